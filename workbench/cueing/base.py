@@ -1,0 +1,65 @@
+"""What every motion cueing algorithm takes and returns."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from workbench.sources.motion import MotionSignal
+
+__all__ = ["CueingAlgorithm", "CueingResult", "PlatformMotion"]
+
+
+@dataclass(frozen=True, eq=False)
+class PlatformMotion:
+    """Desired motion of the platform reference point, relative to its neutral pose.
+
+    All arrays are (N, 3). Position, velocity and acceleration are in the inertial base frame
+    [m, m/s, m/s^2]; orientation is roll, pitch, yaw (R = Rz(yaw) Ry(pitch) Rx(roll)) [rad] with
+    Euler-angle rates [rad/s] and accelerations [rad/s^2].
+    """
+
+    t_s: np.ndarray
+    position_m: np.ndarray
+    velocity_mps: np.ndarray
+    acceleration_mps2: np.ndarray
+    euler_rad: np.ndarray
+    euler_rate_radps: np.ndarray
+    euler_acc_radps2: np.ndarray
+
+    def __post_init__(self) -> None:
+        n = self.t_s.shape[0]
+        for name in ("position_m", "velocity_mps", "acceleration_mps2", "euler_rad", "euler_rate_radps", "euler_acc_radps2"):
+            arr = getattr(self, name)
+            if arr.shape != (n, 3):
+                raise ValueError(f"PlatformMotion.{name}: expected shape ({n}, 3), got {arr.shape}")
+
+
+@dataclass(frozen=True, eq=False)
+class CueingResult:
+    """Output of a cueing algorithm.
+
+    motion: the desired platform motion.
+    scaled_specific_force_mps2, scaled_angular_velocity_radps: (N, 3) the cues the algorithm
+        tries to reproduce (vehicle cues after scaling and limiting), vehicle frame.
+    channels: named (N,) or (N, k) intermediate signals for plots and diagnostics.
+    """
+
+    motion: PlatformMotion
+    scaled_specific_force_mps2: np.ndarray
+    scaled_angular_velocity_radps: np.ndarray
+    channels: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+class CueingAlgorithm(ABC):
+    """Turns vehicle motion into a desired platform motion.
+
+    Contract (tests/test_cueing_contract.py): output shapes match the input, everything is finite,
+    and a vehicle at rest gives a platform at rest in its neutral pose.
+    """
+
+    @abstractmethod
+    def run(self, signal: MotionSignal) -> CueingResult:
+        """Cue a uniformly sampled signal (raises InputError if it is not uniform)."""

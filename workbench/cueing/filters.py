@@ -1,0 +1,168 @@
+"""Washout filter sections and their exact discretisation.
+
+Each filter is a frozen dataclass holding its parameters and giving its transfer function. The
+cueing algorithms combine a filter with the integrators that follow it into one companion-form
+state space (state z, z', z'', ... of the common denominator) so that position, velocity and
+acceleration are read off the same exact state.
+
+Discretisation: the input is taken as piecewise *linear* between samples (first-order hold),
+which is how sampled telemetry is meant, and the state is advanced exactly over each period
+(matrix exponential). For a smooth input the result therefore converges as O(dt^2) when the
+sample period shrinks; the input derivative u' (piecewise constant) is also exact, which gives
+finite angular accelerations after the rotational high-pass.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import expm
+
+from workbench.errors import InputError
+
+__all__ = [
+    "FirstOrderHold",
+    "block_diag_companion",
+    "HighPass2",
+    "HighPass3",
+    "LowPass2",
+    "companion",
+]
+
+
+def _check_positive(owner: str, **values: float) -> None:
+    for name, v in values.items():
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise InputError(f"{owner}.{name} must be a positive finite number, got {v!r}")
+
+
+@dataclass(frozen=True)
+class HighPass2:
+    """Second-order high-pass s^2 / (s^2 + 2 zeta omega_n s + omega_n^2)."""
+
+    zeta: float = 1.0
+    omega_n_radps: float = 1.0
+
+    def __post_init__(self) -> None:
+        _check_positive("HighPass2", zeta=self.zeta, omega_n_radps=self.omega_n_radps)
+
+    @property
+    def denominator(self) -> np.ndarray:
+        w = self.omega_n_radps
+        return np.array([1.0, 2 * self.zeta * w, w * w])
+
+    def transfer_function(self) -> tuple[np.ndarray, np.ndarray]:
+        """(numerator, denominator) polynomial coefficients in s, highest power first."""
+        return np.array([1.0, 0.0, 0.0]), self.denominator
+
+
+@dataclass(frozen=True)
+class HighPass3:
+    """Third-order high-pass s^2 / (s^2 + 2 zeta omega_n s + omega_n^2) * s / (s + omega_b)."""
+
+    zeta: float = 1.0
+    omega_n_radps: float = 1.0
+    omega_b_radps: float = 1.0
+
+    def __post_init__(self) -> None:
+        _check_positive(
+            "HighPass3", zeta=self.zeta, omega_n_radps=self.omega_n_radps, omega_b_radps=self.omega_b_radps
+        )
+
+    @property
+    def denominator(self) -> np.ndarray:
+        return np.polymul(HighPass2(self.zeta, self.omega_n_radps).denominator, [1.0, self.omega_b_radps])
+
+    def transfer_function(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.array([1.0, 0.0, 0.0, 0.0]), self.denominator
+
+
+@dataclass(frozen=True)
+class LowPass2:
+    """Second-order low-pass omega_n^2 / (s^2 + 2 zeta omega_n s + omega_n^2), unit DC gain."""
+
+    zeta: float = 1.0
+    omega_n_radps: float = 1.0
+
+    def __post_init__(self) -> None:
+        _check_positive("LowPass2", zeta=self.zeta, omega_n_radps=self.omega_n_radps)
+
+    @property
+    def denominator(self) -> np.ndarray:
+        return HighPass2(self.zeta, self.omega_n_radps).denominator
+
+    def transfer_function(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.array([self.omega_n_radps**2]), self.denominator
+
+
+def companion(denominator: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """State space of z^(n) + a_{n-1} z^(n-1) + ... + a_0 z = u with state (z, z', ..., z^(n-1)).
+
+    ``denominator`` is monic, highest power first. Returns (A (n, n), B (n,)).
+    """
+    den = np.asarray(denominator, dtype=float)
+    n = den.size - 1
+    a = np.zeros((n, n))
+    a[:-1, 1:] = np.eye(n - 1)
+    a[-1, :] = -den[:0:-1]
+    b = np.zeros(n)
+    b[-1] = 1.0
+    return a, b
+
+
+class FirstOrderHold:
+    """Exact discretisation of x' = A x + B u for u linear between samples.
+
+    The augmented state X = (x, u) obeys X' = [[A, B], [0, 0]] X + [0, 1] v with v = u' constant
+    over each period, so ``X[k+1] = Phi X[k] + Gamma v[k]`` holds exactly.
+    Several independent channels are handled at once by block-diagonal A (shape (n, n)) and
+    B (shape (n, m)); X then stacks (x, u) as (n + m,).
+    """
+
+    def __init__(self, a: np.ndarray, b: np.ndarray, period_s: float):
+        a = np.atleast_2d(np.asarray(a, dtype=float))
+        b = np.asarray(b, dtype=float).reshape(a.shape[0], -1)
+        n, m = b.shape
+        big = np.zeros((n + 2 * m, n + 2 * m))
+        big[:n, :n] = a
+        big[:n, n : n + m] = b
+        big[n : n + m, n + m :] = np.eye(m)
+        e = expm(big * period_s)
+        self.n_states, self.n_inputs, self.period_s = n, m, float(period_s)
+        self.phi = e[: n + m, : n + m]
+        self.gamma = e[: n + m, n + m :]
+
+    def run(self, u: np.ndarray) -> np.ndarray:
+        """States x at every sample for the input samples u (N, m), from rest with x(0) = 0.
+
+        Returns (N, n). The input starts at u[0] at t = 0 (a step from zero if u[0] != 0).
+        """
+        u = np.asarray(u, dtype=float).reshape(len(u), self.n_inputs)
+        v = np.zeros_like(u)
+        v[:-1] = np.diff(u, axis=0) / self.period_s
+        out = np.empty((len(u), self.n_states))
+        x = np.concatenate([np.zeros(self.n_states), u[0]])
+        phi, gamma, n = self.phi, self.gamma, self.n_states
+        for k in range(len(u)):
+            out[k] = x[:n]
+            x = phi @ x + gamma @ v[k]
+            x[n:] = u[min(k + 1, len(u) - 1)]  # the held input is known exactly: no drift
+        return out
+
+
+def block_diag_companion(denominators: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, list[slice]]:
+    """Stack companion forms of several channels: (A, B (n, m), state slice of each channel)."""
+    blocks = [companion(d) for d in denominators]
+    n = sum(a.shape[0] for a, _ in blocks)
+    a_all = np.zeros((n, n))
+    b_all = np.zeros((n, len(blocks)))
+    slices, i = [], 0
+    for j, (a, b) in enumerate(blocks):
+        k = a.shape[0]
+        a_all[i : i + k, i : i + k] = a
+        b_all[i : i + k, j] = b
+        slices.append(slice(i, i + k))
+        i += k
+    return a_all, b_all, slices

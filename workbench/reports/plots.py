@@ -1,0 +1,96 @@
+"""Plots of one run (PNG). Computation lives elsewhere; these only draw a ``RunResult``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from workbench.evaluation.fidelity import AXES, UNITS  # noqa: E402
+from workbench.pipeline import RunResult  # noqa: E402
+
+__all__ = ["PLOT_FILES", "write_plots"]
+
+PLOT_FILES = ("pose.png", "actuators.png", "cues.png")
+
+
+def write_plots(result: RunResult, folder: Path) -> None:
+    """Write every file of ``PLOT_FILES`` into ``folder``."""
+    _pose(result, folder / "pose.png")
+    _actuators(result, folder / "actuators.png")
+    _cues(result, folder / "cues.png")
+
+
+def _pose(result: RunResult, path: Path) -> None:
+    """Heave, roll and pitch over time, commanded (as seed 001 Figs. 8-10)."""
+    t = result.trajectory.t_s
+    m = result.cueing.motion
+    fig, axes = plt.subplots(3, 1, sharex=True, figsize=(9, 7))
+    series = (
+        (m.position_m[:, 2] * 1e3, "heave [mm]"),
+        (np.degrees(m.euler_rad[:, 0]), "roll [deg]"),
+        (np.degrees(m.euler_rad[:, 1]), "pitch [deg]"),
+    )
+    tilt = result.cueing.channels.get("tilt_euler_rad")
+    for k, (ax, (y, label)) in enumerate(zip(axes, series)):
+        ax.plot(t, y, lw=1.2, label="platform")
+        if tilt is not None and k > 0:
+            ax.plot(t, np.degrees(tilt[:, k - 1]), lw=0.9, ls="--", label="tilt coordination part")
+            ax.legend(loc="upper right", fontsize=8)
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle(f"{result.study.name}: platform pose")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _actuators(result: RunResult, path: Path) -> None:
+    """Per-actuator stroke, velocity, acceleration with limit lines (as seed 001 Figs. 12-14)."""
+    t = result.trajectory.t_s
+    tr = result.trajectory
+    fig, axes = plt.subplots(3, 1, sharex=True, figsize=(9, 8))
+    rows = (
+        (tr.actuator_m - result.rest_actuator_m, "stroke_m", "stroke [m]"),
+        (tr.actuator_mps, "velocity_mps", "velocity [m/s]"),
+        (tr.actuator_mps2, "acceleration_mps2", "acceleration [m/s²]"),
+    )
+    for ax, (values, field, label) in zip(axes, rows):
+        for j, name in enumerate(result.actuator_names):
+            (line,) = ax.plot(t, values[:, j], lw=1.0, label=name)
+            lim = getattr(result.study.limits[j], field)
+            ax.axhline(lim, color=line.get_color(), ls=":", lw=0.9)
+            ax.axhline(-lim, color=line.get_color(), ls=":", lw=0.9)
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8, ncol=len(result.actuator_names))
+    axes[-1].set_xlabel("time [s]")
+    verdict = "PASS" if result.passed else "FAIL: limit exceeded"
+    fig.suptitle(f"{result.study.name}: actuators (dotted: limits) — {verdict}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _cues(result: RunResult, path: Path) -> None:
+    """Desired (scaled vehicle) versus reproduced cues per axis."""
+    t = result.trajectory.t_s
+    fig, axes = plt.subplots(3, 2, sharex=True, figsize=(11, 7))
+    for j, axis in enumerate(AXES):
+        ax = axes[j % 3, j // 3]
+        ax.plot(t, result.desired_cues[:, j], lw=1.2, label="desired (scaled vehicle)")
+        ax.plot(t, result.felt_cues[:, j], lw=1.0, ls="--", label="reproduced at centroid")
+        ax.set_ylabel(f"{axis} [{UNITS[axis]}]")
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(loc="upper right", fontsize=8)
+    for ax in axes[-1]:
+        ax.set_xlabel("time [s]")
+    fig.suptitle(f"{result.study.name}: specific force and angular velocity")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

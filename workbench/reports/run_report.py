@@ -1,0 +1,173 @@
+"""The files of one run: report.json, report.md, timeseries.csv and the plots."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from workbench import __version__
+from workbench.config import to_table
+from workbench.evaluation.fidelity import UNITS
+from workbench.pipeline import RunResult
+from workbench.reports.output import atomic_directory
+from workbench.reports.plots import PLOT_FILES, write_plots
+
+__all__ = ["report_dict", "timeseries_columns", "write_run"]
+
+
+def write_run(result: RunResult, out_dir: str | Path) -> Path:
+    """Write every output file of ``result`` into ``out_dir`` (replaced whole, atomically)."""
+    out_dir = Path(out_dir)
+    with atomic_directory(out_dir) as tmp:
+        report = report_dict(result)
+        (tmp / "report.json").write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")
+        (tmp / "report.md").write_text(_markdown(result, report))
+        cols = timeseries_columns(result)
+        with open(tmp / "timeseries.csv", "w", newline="") as fh:
+            fh.write(",".join(cols) + "\n")
+            np.savetxt(fh, np.column_stack(list(cols.values())), delimiter=",", fmt="%.10g")
+        write_plots(result, tmp)
+    return out_dir
+
+
+def timeseries_columns(result: RunResult) -> dict[str, np.ndarray]:
+    """Every column of timeseries.csv, in order, units in the names."""
+    cols = dict(result.signal.as_columns())
+    for j, axis in enumerate("xyz"):
+        cols[f"f{axis}_scaled_mps2"] = result.desired_cues[:, j]
+    for j, axis in enumerate("xyz"):
+        cols[f"w{axis}_scaled_radps"] = result.desired_cues[:, 3 + j]
+    m = result.cueing.motion
+    cols["heave_m"] = m.position_m[:, 2]
+    cols["roll_rad"] = m.euler_rad[:, 0]
+    cols["pitch_rad"] = m.euler_rad[:, 1]
+    tr = result.trajectory
+    cols["px_m"], cols["py_m"] = tr.position_m[:, 0], tr.position_m[:, 1]
+    cols["yaw_rad"] = tr.euler_rad[:, 2]
+    for j in range(len(result.actuator_names)):
+        cols[f"l{j + 1}_m"] = tr.actuator_m[:, j]
+        cols[f"l{j + 1}_mps"] = tr.actuator_mps[:, j]
+        cols[f"l{j + 1}_mps2"] = tr.actuator_mps2[:, j]
+    for j, axis in enumerate("xyz"):
+        cols[f"f{axis}_sim_mps2"] = result.felt_cues[:, j]
+    for j, axis in enumerate("xyz"):
+        cols[f"w{axis}_sim_radps"] = result.felt_cues[:, 3 + j]
+    return cols
+
+
+def _finite_or_none(x):
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+def report_dict(result: RunResult) -> dict:
+    """The content of report.json."""
+    m = result.cueing.motion
+    tr = result.trajectory
+    study = result.study
+    return {
+        "workbench_version": __version__,
+        "study": study.name,
+        "study_file": str(study.path),
+        "description": study.description,
+        "pass": result.passed,
+        "limit_check": f"every sample, period {result.limits.period_s:g} s",
+        "samples": int(tr.t_s.size),
+        "duration_s": float(tr.t_s[-1] - tr.t_s[0]),
+        "period_s": result.limits.period_s,
+        "actuators": [{k: _finite_or_none(v) for k, v in a.as_dict().items()} for a in result.limits.actuators],
+        "fidelity": {
+            f.axis: {"unit": UNITS[f.axis], "rms_error": f.rms_error, "correlation": f.correlation}
+            for f in result.fidelity
+        },
+        "fidelity_definition": (
+            "RMS of (reproduced - desired) and Pearson correlation, per axis; desired = vehicle cues "
+            "after scaling and limiting (vehicle frame), reproduced = specific force and angular "
+            "velocity at the platform centroid (platform frame)"
+        ),
+        "pose": {
+            "peak_heave_m": float(np.max(np.abs(m.position_m[:, 2]))),
+            "peak_roll_rad": float(np.max(np.abs(m.euler_rad[:, 0]))),
+            "peak_pitch_rad": float(np.max(np.abs(m.euler_rad[:, 1]))),
+            "dependent_px_range_m": [float(tr.position_m[:, 0].min()), float(tr.position_m[:, 0].max())],
+            "dependent_py_range_m": [float(tr.position_m[:, 1].min()), float(tr.position_m[:, 1].max())],
+            "dependent_yaw_range_rad": [float(tr.euler_rad[:, 2].min()), float(tr.euler_rad[:, 2].max())],
+            "unrealised_surge_sway_yaw": "the 3-DOF platform drops the washout's surge, sway and yaw commands",
+        },
+        "parameters": {
+            "cueing": {"algorithm": "classical", **to_table(study.cueing)},
+            "platform": {"type": "pneumatic_3dof", **to_table(study.platform)},
+            "limits": [to_table(lim) for lim in study.limits],
+        },
+        "plots": list(PLOT_FILES),
+    }
+
+
+def _fmt(x, digits=4) -> str:
+    return "—" if x is None else f"{x:.{digits}g}"
+
+
+def _markdown(result: RunResult, report: dict) -> str:
+    study = result.study
+    lines = [
+        f"# {study.name}",
+        "",
+        study.description,
+        "",
+        f"**Result: {'PASS — every actuator stays inside every limit' if result.passed else 'FAIL — a limit is exceeded'}**",
+        "",
+        f"Study file `{study.path}`; {report['samples']} samples over {report['duration_s']:.2f} s; "
+        f"limits checked at {report['limit_check']}.",
+        "",
+        "## Actuators",
+        "",
+        "| actuator | peak stroke [m] | limit | margin | peak velocity [m/s] | limit | margin "
+        "| peak accel. [m/s²] | limit | margin | time beyond [s] | first violation [s] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for a in result.limits.actuators:
+        beyond = a.stroke_violation_s + a.velocity_violation_s + a.acceleration_violation_s
+        lines.append(
+            f"| {a.name} | {a.peak_stroke_m:.4f} | {a.limits.stroke_m:g} | {a.stroke_margin_pct:.1f} % "
+            f"| {a.peak_velocity_mps:.4f} | {a.limits.velocity_mps:g} | {a.velocity_margin_pct:.1f} % "
+            f"| {a.peak_acceleration_mps2:.4f} | {a.limits.acceleration_mps2:g} | {a.acceleration_margin_pct:.1f} % "
+            f"| {beyond:.2f} | {_fmt(a.first_violation_s)} |"
+        )
+    lines += [
+        "",
+        "Margin = 1 − peak/limit (negative: violated). Stroke is measured from the rest length "
+        + ", ".join(f"{a.name} {a.rest_m:.4f} m" for a in result.limits.actuators)
+        + ".",
+        "",
+        "## Cue fidelity",
+        "",
+        report["fidelity_definition"] + ".",
+        "",
+        "| axis | RMS error | correlation |",
+        "|---|---|---|",
+    ]
+    for f in result.fidelity:
+        lines.append(f"| {f.axis} | {f.rms_error:.4g} {UNITS[f.axis]} | {_fmt(f.correlation, 3)} |")
+    pose = report["pose"]
+    lines += [
+        "",
+        "## Platform motion",
+        "",
+        f"Peak heave {pose['peak_heave_m'] * 1e3:.1f} mm, roll {math.degrees(pose['peak_roll_rad']):.2f}°, "
+        f"pitch {math.degrees(pose['peak_pitch_rad']):.2f}°. {pose['unrealised_surge_sway_yaw'].capitalize()}; "
+        "the dependent surge, sway and yaw of the mechanism are in timeseries.csv (px_m, py_m, yaw_rad).",
+        "",
+        "![pose](pose.png)",
+        "",
+        "![actuators](actuators.png)",
+        "",
+        "![cues](cues.png)",
+        "",
+        "Full parameters: `report.json` → `parameters`.",
+        "",
+    ]
+    return "\n".join(lines)
