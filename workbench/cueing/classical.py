@@ -245,6 +245,15 @@ def _rate_limited(target, rate: float, bandwidth: float, dt: float):
     return x, dx, ddx
 
 
+def _euler_rates(roll: float, pitch: float, w) -> np.ndarray:
+    """Scalar form of ``euler_rates_from_body_rates`` for the per-sample loop."""
+    sa, ca = math.sin(roll), math.cos(roll)
+    cb = math.cos(pitch)
+    tb = math.sin(pitch) / cb
+    p, q, r = float(w[0]), float(w[1]), float(w[2])
+    return np.array([p + sa * tb * q + ca * tb * r, ca * q - sa * r, (sa * q + ca * r) / cb])
+
+
 class ClassicalWashout(CueingAlgorithm):
     """Classical washout of seed 001 §3; ``run`` returns the desired centroid motion."""
 
@@ -329,28 +338,35 @@ class ClassicalWashout(CueingAlgorithm):
         n = w1.shape[0]
         out = np.empty((n, 3))
         out_rate = np.empty((n, 3))
-        out_acc = np.empty((n, 3))
+        v_all = np.zeros((n, 3))  # u' on each period [k, k+1]
         x = np.zeros(9)  # (z_r, z_r', z_p, z_p', z_y, z_y', u_r, u_p, u_y)
         x[6:] = euler_rates_from_body_rates(tilt_angle[0], w1[0])
         for k in range(n):
-            z, dz, u = x[0:6:2], x[1:6:2], x[6:]
-            rate = u - two_zw * dz - w2 * z
+            dz, u = x[1:6:2], x[6:]
+            rate = u - two_zw * dz - w2 * x[0:6:2]
             out[k] = dz
             out_rate[k] = rate
             if k + 1 == n:
-                out_acc[k] = -w2 * dz - two_zw * rate
                 break
             # Solve u_next = T(phi_L[k+1] + phi_H[k+1](u_next)) omega1[k+1] by fixed point; the
-            # map contracts by ~|omega| dt^2, so three passes reach round-off.
-            u_next = euler_rates_from_body_rates(tilt_angle[k + 1] + dz + dt * rate, w1[k + 1])
-            for _ in range(3):
-                v = (u_next - u) / dt
-                x_next = phi_mat @ x + gam_mat @ v
-                u_next = euler_rates_from_body_rates(tilt_angle[k + 1] + x_next[1:6:2], w1[k + 1])
-            v = (u_next - u) / dt
-            out_acc[k] = v - w2 * dz - two_zw * rate
-            x = phi_mat @ x + gam_mat @ v
+            # map contracts by ~|omega| dt^2, so two passes after an Euler guess reach round-off.
+            roll_l, pitch_l = tilt_angle[k + 1, 0], tilt_angle[k + 1, 1]
+            wk = w1[k + 1]
+            guess = dz + dt * rate
+            u_next = _euler_rates(roll_l + guess[0], pitch_l + guess[1], wk)
+            for _ in range(2):
+                x_next = phi_mat @ x + gam_mat @ ((u_next - u) / dt)
+                u_next = _euler_rates(roll_l + x_next[1], pitch_l + x_next[3], wk)
+            v_all[k] = (u_next - u) / dt
+            x = phi_mat @ x + gam_mat @ v_all[k]
             x[6:] = u_next
+        # phi_H'' = u' - 2 zeta w phi_H' - w^2 phi_H. u' jumps at samples (u is linear between
+        # them); the sample value is the mean of its left and right limits, which converges as dt^2.
+        v_mid = np.empty_like(v_all)
+        v_mid[0] = v_all[0]
+        v_mid[1:-1] = 0.5 * (v_all[:-2] + v_all[1:-1])
+        v_mid[-1] = v_all[-2] if n > 1 else 0.0
+        out_acc = v_mid - w2 * out - two_zw * out_rate
         return out, out_rate, out_acc
 
     def _translational_high_pass(self, a2: np.ndarray, dt: float):
