@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from workbench.cueing.base import CueingResult
+from workbench.errors import InputError
 from workbench.evaluation.fidelity import AxisFidelity, cue_fidelity
 from workbench.evaluation.limits import LimitCheck, check_limits
 from workbench.platforms.base import PlatformTrajectory
@@ -43,9 +44,12 @@ class RunResult:
 def run_study(study: Study, signal: MotionSignal | None = None) -> RunResult:
     """Simulate ``study`` (on ``signal`` if given, else on the study's own input)."""
     signal = signal if signal is not None else study.load_signal()
-    cueing = study.make_cueing().run(signal)
     platform = study.make_platform()
-    traj = platform.realise(cueing.motion)
+    try:
+        cueing = study.make_cueing().run(signal)
+        traj = platform.realise(cueing.motion)
+    except InputError as exc:
+        raise InputError(f"{study.path}: {exc}") from None
     rest = platform.rest_actuator_m
     limits = check_limits(
         traj.t_s, platform.actuator_names, rest, traj.actuator_m, traj.actuator_mps, traj.actuator_mps2, study.limits

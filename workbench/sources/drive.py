@@ -50,7 +50,7 @@ class Maneuver:
             raise InputError(f"maneuver duration_s must be > 0, got {self.duration_s!r}")
         if not (math.isfinite(self.peak_mps2) and self.peak_mps2 >= 0):
             raise InputError(f"maneuver peak_mps2 must be >= 0 (direction comes from kind), got {self.peak_mps2!r}")
-        if self.kind != "bump" and not (0 < self.ramp_s <= self.duration_s / 2):
+        if self.kind not in ("bump", "cruise") and not (0 < self.ramp_s <= self.duration_s / 2):
             raise InputError(
                 f"maneuver ramp_s must be in (0, duration_s / 2] = (0, {self.duration_s / 2}], got {self.ramp_s!r}"
             )

@@ -144,6 +144,8 @@ def write_motion_csv(signal: MotionSignal, path: str | Path) -> None:
 def read_motion_csv(path: str | Path) -> MotionSignal:
     """Read a motion CSV with the header ``CSV_COLUMNS`` (any column order, extra columns ignored).
 
+    Lines starting with ``#`` are comments. Line numbers in messages are those of the file.
+
     Raises ``InputError`` naming the file and, where it applies, the line and column: missing
     file or columns, empty file, a value that is not a finite number, time that does not increase.
     """
@@ -154,18 +156,19 @@ def read_motion_csv(path: str | Path) -> MotionSignal:
         raise InputError(f"{path}: cannot open motion CSV ({exc.strerror})") from None
     with fh:
         reader = csv.reader(fh)
-        header = next(reader, None)
-        if header is None:
+        lines = ((reader.line_num, row) for row in reader if row and not row[0].lstrip().startswith("#"))
+        first = next(lines, None)
+        if first is None:
             raise InputError(f"{path}: empty file, expected a header {','.join(CSV_COLUMNS)}")
-        header = [h.strip() for h in header]
+        header_line, header = first[0], [h.strip() for h in first[1]]
         missing = [c for c in CSV_COLUMNS if c not in header]
         if missing:
-            raise InputError(f"{path} line 1: missing column(s) {', '.join(missing)}")
+            raise InputError(f"{path} line {header_line}: missing column(s) {', '.join(missing)}")
         index = [header.index(c) for c in CSV_COLUMNS]
         rows: list[list[float]] = []
         last_t = -math.inf
-        for lineno, row in enumerate(reader, start=2):
-            if not row or all(not cell.strip() for cell in row):
+        for lineno, row in lines:
+            if all(not cell.strip() for cell in row):
                 continue
             if len(row) < len(header):
                 raise InputError(f"{path} line {lineno}: {len(row)} fields, header has {len(header)}")

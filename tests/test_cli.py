@@ -1,0 +1,167 @@
+"""`workbench run` end to end: outputs, PASS/FAIL, and every bad-input case (exit 2, one message)."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import DATA, PAPER_STUDY, ROOT
+
+BAD_STUDIES = sorted((DATA / "bad_studies").glob("*.toml"))
+BAD_CSVS = sorted((DATA / "bad_csv").glob("*.csv"))
+
+
+def _cli(*args, cwd=None):
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.run([sys.executable, "-m", "workbench", *map(str, args)], capture_output=True, text=True,
+                          cwd=cwd, env=env, timeout=300)
+
+
+def _expectation(path: Path) -> str:
+    first = path.read_text().splitlines()[0]
+    assert first.startswith("# expect: "), f"{path} must start with '# expect: <message fragment>'"
+    return first[len("# expect: "):]
+
+
+def _assert_clean_failure(proc, expect, out: Path):
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert expect in lines[0], lines[0]
+    assert proc.stdout == ""
+    assert not out.exists()
+    assert [p.name for p in out.parent.iterdir() if p.name.startswith(".")] == []  # no temp folder left
+
+
+@pytest.mark.parametrize("study", BAD_STUDIES, ids=[p.stem for p in BAD_STUDIES])
+def test_bad_study_file(study, tmp_path):
+    out = tmp_path / "out"
+    proc = _cli("run", study, "--out", out)
+    _assert_clean_failure(proc, _expectation(study), out)
+    assert str(study) in proc.stderr  # the message names the file
+
+
+@pytest.mark.parametrize("csv", BAD_CSVS, ids=[p.stem for p in BAD_CSVS])
+def test_bad_csv_input(csv, tmp_path):
+    study = tmp_path / "s.toml"
+    study.write_text(f'[input]\ncsv = "{csv}"\n[cueing]\n[platform]\ntype = "pneumatic_3dof"\n')
+    out = tmp_path / "out"
+    proc = _cli("run", study, "--out", out)
+    _assert_clean_failure(proc, _expectation(csv), out)
+    assert str(csv) in proc.stderr
+
+
+def test_missing_study_file_and_bad_arguments(tmp_path):
+    proc = _cli("run", tmp_path / "nope.toml")
+    assert proc.returncode == 2 and "cannot read study file" in proc.stderr and "Traceback" not in proc.stderr
+    proc = _cli("run")
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    proc = _cli("fly", "x")
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+
+
+def _variant(tmp_path: Path, name: str, replacements: dict[str, str]) -> Path:
+    text = PAPER_STUDY.read_text()
+    for old, new in replacements.items():
+        assert old in text, old
+        text = text.replace(old, new)
+    path = tmp_path / f"{name}.toml"
+    path.write_text(text)
+    return path
+
+
+@pytest.fixture(scope="module")
+def paper_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("paper") / "out"
+    proc = _cli("run", PAPER_STUDY, "--out", out)
+    return proc, out
+
+
+def test_default_study_runs_and_passes(paper_run):
+    proc, out = paper_run
+    assert proc.returncode == 0, proc.stderr
+    assert "PASS" in proc.stdout
+    for name in ("report.md", "report.json", "timeseries.csv", "pose.png", "actuators.png", "cues.png"):
+        assert (out / name).stat().st_size > 0, name
+    report = json.loads((out / "report.json").read_text())
+    assert report["pass"] is True
+    assert report["duration_s"] >= 60.0
+    assert [a["name"] for a in report["actuators"]] == ["A1", "A2", "A3"]
+    for a in report["actuators"]:
+        for key in ("peak_stroke_m", "peak_velocity_mps", "peak_acceleration_mps2", "stroke_limit_m",
+                    "velocity_limit_mps", "acceleration_limit_mps2", "stroke_margin_pct", "velocity_margin_pct",
+                    "acceleration_margin_pct", "stroke_violation_s", "velocity_violation_s",
+                    "acceleration_violation_s", "first_violation_s"):
+            assert key in a, key
+        assert a["first_violation_s"] is None and min(a["stroke_margin_pct"], a["velocity_margin_pct"],
+                                                       a["acceleration_margin_pct"]) > 0
+    assert set(report["fidelity"]) == {"fx", "fy", "fz", "wx", "wy", "wz"}
+    assert all("rms_error" in v and "correlation" in v for v in report["fidelity"].values())
+    assert "PASS" in (out / "report.md").read_text()
+
+
+def test_timeseries_columns_and_consistency(paper_run):
+    _, out = paper_run
+    path = out / "timeseries.csv"
+    header = path.read_text().splitlines()[0].split(",")
+    required = ["t_s", "fx_mps2", "fy_mps2", "fz_mps2", "wx_radps", "wy_radps", "wz_radps", "heave_m", "roll_rad",
+                "pitch_rad"] + [f"l{i}_{u}" for i in (1, 2, 3) for u in ("m", "mps", "mps2")] + [
+        "fx_sim_mps2", "fy_sim_mps2", "fz_sim_mps2", "wx_sim_radps", "wy_sim_radps", "wz_sim_radps"]
+    for col in required:
+        assert col in header, col
+    data = np.loadtxt(path, delimiter=",", skiprows=1)
+    report = json.loads((out / "report.json").read_text())
+    col = {c: data[:, i] for i, c in enumerate(header)}
+    rest = report["actuators"][0]["rest_length_m"]
+    assert np.abs(col["l1_m"] - rest).max() == pytest.approx(report["actuators"][0]["peak_stroke_m"], rel=1e-6)
+    assert np.abs(col["l2_mps"]).max() == pytest.approx(report["actuators"][1]["peak_velocity_mps"], rel=1e-6)
+
+
+def test_violating_study_fails_and_says_where(tmp_path):
+    # Full-scale cues and no tilt limit: 0.7 g braking asks for 44 deg of pitch.
+    study = _variant(tmp_path, "violent", {
+        "scale = { x = 0.5, y = 0.5, z = 0.5 }\n\n[cueing.angular_velocity]": "scale = { x = 1.0, y = 1.0, z = 1.0 }\n\n[cueing.angular_velocity]",
+        "max_angle_rad = 0.1396          # 8 deg, smooth limit\n": "",
+    })
+    out = tmp_path / "out"
+    proc = _cli("run", study, "--out", out)
+    assert proc.returncode == 1, proc.stderr
+    assert "FAIL" in proc.stdout and "exceeded from t =" in proc.stdout
+    report = json.loads((out / "report.json").read_text())
+    assert report["pass"] is False
+    worst = min(report["actuators"], key=lambda a: a["stroke_margin_pct"])
+    assert worst["stroke_margin_pct"] < 0 and worst["stroke_violation_s"] > 0
+    assert worst["stroke_first_violation_s"] is not None
+    assert "FAIL" in (out / "report.md").read_text()
+
+
+def test_calm_study_passes(tmp_path):
+    study = _variant(tmp_path, "calm", {
+        "scale = { x = 0.5, y = 0.5, z = 0.5 }\n\n[cueing.angular_velocity]": "scale = { x = 0.2, y = 0.2, z = 0.2 }\n\n[cueing.angular_velocity]",
+    })
+    proc = _cli("run", study, "--out", tmp_path / "out")
+    assert proc.returncode == 0 and "PASS" in proc.stdout
+    report = json.loads((tmp_path / "out" / "report.json").read_text())
+    assert report["pass"] is True
+    assert all(a["velocity_margin_pct"] > 50 for a in report["actuators"])
+
+
+def test_rerun_replaces_the_output_folder_whole(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "stale.txt").write_text("old")
+    study = _variant(tmp_path, "short", {'kind = "cruise"\nduration_s = 6.0': 'kind = "cruise"\nduration_s = 1.0'})
+    assert _cli("run", study, "--out", out).returncode == 0
+    assert not (out / "stale.txt").exists() and (out / "report.json").exists()
+
+
+def test_default_output_folder_is_results_study_name(tmp_path):
+    study = _variant(tmp_path, "short", {'name = "pneumatic_3dof_paper"': 'name = "short_one"'})
+    proc = _cli("run", study, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert (tmp_path / "results" / "short_one" / "report.json").exists()

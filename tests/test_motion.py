@@ -1,0 +1,88 @@
+"""MotionSignal validation, CSV round trip and errors, resampling."""
+
+import numpy as np
+import pytest
+
+from workbench.errors import InputError
+from workbench.sources.motion import CSV_COLUMNS, MotionSignal, read_motion_csv, write_motion_csv
+
+
+def _signal(n=50, dt=0.01, seed=0):
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * dt
+    f = rng.normal(size=(n, 3)) + [0, 0, 9.81]
+    w = rng.normal(scale=0.1, size=(n, 3))
+    return MotionSignal(t, f, w)
+
+
+def test_rest_signal_reads_plus_g():
+    s = MotionSignal.at_rest(1.0, 0.01)
+    np.testing.assert_allclose(s.specific_force_mps2, np.tile([0, 0, 9.81], (s.n_samples, 1)))
+    assert s.period_s == pytest.approx(0.01)
+
+
+@pytest.mark.parametrize(
+    "field, mutate, expect",
+    [
+        ("specific_force_mps2", lambda t, f, w: (t, f[:, :2], w), "specific_force_mps2: expected shape (5, 3)"),
+        ("angular_velocity_radps", lambda t, f, w: (t, f, w[:4]), "angular_velocity_radps: expected shape (5, 3)"),
+        ("t_s", lambda t, f, w: (t[:1], f[:1], w[:1]), "t_s: expected shape (N,) with N >= 2"),
+        ("specific_force_mps2", lambda t, f, w: (t, np.where(np.arange(5)[:, None] == 3, np.nan, f), w),
+         "specific_force_mps2: non-finite value at sample 3"),
+        ("angular_velocity_radps", lambda t, f, w: (t, f, np.where(np.arange(5)[:, None] == 2, np.inf, w)),
+         "angular_velocity_radps: non-finite value at sample 2"),
+        ("t_s", lambda t, f, w: (np.array([0, 0.1, 0.2, 0.2, 0.4]), f, w), "t_s: time does not increase at sample 3"),
+        ("t_s", lambda t, f, w: (np.array([0, 0.1, 0.05, 0.3, 0.4]), f, w), "t_s: time does not increase at sample 2"),
+    ],
+)
+def test_construction_rejects_bad_values_naming_field_and_sample(field, mutate, expect):
+    t = np.arange(5) * 0.1
+    f = np.zeros((5, 3))
+    w = np.zeros((5, 3))
+    with pytest.raises(InputError, match=expect.replace("(", r"\(").replace(")", r"\)")):
+        MotionSignal(*mutate(t, f, w))
+
+
+def test_arrays_are_read_only_copies():
+    t = np.arange(3) * 0.1
+    f = np.zeros((3, 3))
+    s = MotionSignal(t, f, np.zeros((3, 3)))
+    f[0, 0] = 5.0
+    assert s.specific_force_mps2[0, 0] == 0.0
+    with pytest.raises(ValueError):
+        s.t_s[0] = 1.0
+
+
+def test_csv_round_trip_is_exact(tmp_path):
+    s = _signal()
+    path = tmp_path / "m.csv"
+    write_motion_csv(s, path)
+    assert path.read_text().splitlines()[0] == ",".join(CSV_COLUMNS)
+    back = read_motion_csv(path)
+    np.testing.assert_array_equal(back.t_s, s.t_s)
+    np.testing.assert_array_equal(back.specific_force_mps2, s.specific_force_mps2)
+    np.testing.assert_array_equal(back.angular_velocity_radps, s.angular_velocity_radps)
+
+
+def test_csv_columns_in_any_order_extra_columns_ignored(tmp_path):
+    path = tmp_path / "m.csv"
+    path.write_text(
+        "speed_mps,wz_radps,wy_radps,wx_radps,fz_mps2,fy_mps2,fx_mps2,t_s\n"
+        "10,0.3,0.2,0.1,9.81,2,1,0\n"
+        "10,0.3,0.2,0.1,9.81,2,1,0.5\n"
+    )
+    s = read_motion_csv(path)
+    np.testing.assert_array_equal(s.specific_force_mps2[0], [1, 2, 9.81])
+    np.testing.assert_array_equal(s.angular_velocity_radps[0], [0.1, 0.2, 0.3])
+
+
+def test_resampling_is_linear_interpolation_on_a_uniform_grid():
+    t = np.array([0.0, 0.3, 1.0])
+    f = np.column_stack([t * 2.0, np.zeros(3), np.full(3, 9.81)])
+    s = MotionSignal(t, f, np.zeros((3, 3)))
+    assert not s.is_uniform
+    r = s.resampled(0.1)
+    assert r.is_uniform and r.n_samples == 11
+    np.testing.assert_allclose(r.specific_force_mps2[:, 0], 2.0 * r.t_s, atol=1e-12)
+    with pytest.raises(InputError, match="not uniform"):
+        _ = s.period_s
