@@ -1,0 +1,26 @@
+"""Every study in studies/ loads, and a short version of it runs through the chain."""
+
+
+import numpy as np
+import pytest
+
+from conftest import STUDIES
+from workbench.pipeline import run_study
+from workbench.study import load_study
+
+ALL = sorted(STUDIES.glob("*.toml"))
+
+
+def test_there_are_studies():
+    assert ALL
+
+
+@pytest.mark.parametrize("path", ALL, ids=[p.stem for p in ALL])
+def test_study_loads_and_runs_short(path):
+    study = load_study(path)
+    signal = study.load_signal()
+    n = min(signal.n_samples, int(round(10.0 / signal.period_s)) + 1)  # first 10 s
+    short = type(signal)(signal.t_s[:n], signal.specific_force_mps2[:n], signal.angular_velocity_radps[:n])
+    result = run_study(study, short)
+    assert np.isfinite(result.trajectory.actuator_m).all()
+    assert len(result.limits.actuators) == len(result.actuator_names)
