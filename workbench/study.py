@@ -30,6 +30,16 @@ Layout (every key is checked; unknown keys are errors)::
     stroke_m = 0.1
     velocity_mps = 0.2
     acceleration_mps2 = 2.0
+
+    [tracking]                           # optional; default tracker = "ideal" (no actuator dynamics)
+    tracker = "ruckig"                   # jerk-limited tracking at the study's sample period
+    preview_s = 0.01                     # reference taken this far ahead (>= one period)
+    jerk_mps3 = 20.0                     # per actuator or one for all
+    # velocity_mps, acceleration_mps2, stroke_m: tracker limits, default [limits]
+    # park_m: park position of every actuator, default its rest position
+    [tracking.servo]                     # optional servo lag after the tracker, per actuator
+    kind = "first_order"                 # "none", "first_order" (time_constant_s),
+    time_constant_s = 0.05               # "second_order" (omega_n_radps, zeta)
 """
 
 from __future__ import annotations
@@ -46,8 +56,15 @@ from workbench.evaluation.limits import ActuatorLimits
 from workbench.platforms.pneumatic_3dof import Pneumatic3Dof, Pneumatic3DofGeometry
 from workbench.sources.drive import DriveSpec, synthesize_drive
 from workbench.sources.motion import MotionSignal, read_motion_csv
+from workbench.tracking.base import AxisLimits, IdealTracker, Tracker
+from workbench.tracking.ruckig_tracker import RuckigTracker
+from workbench.tracking.servo import ServoLag
 
-__all__ = ["InputSpec", "Study", "load_study"]
+__all__ = ["InputSpec", "Study", "TrackingSpec", "load_study"]
+
+DEFAULT_JERK_MPS3 = 20.0
+"""Actuator jerk limit when a study gives none. Seed 001 publishes no jerk limit; 20 m/s^3 is ten
+times its 2 m/s^2 acceleration limit per second (unverified, configurable)."""
 
 
 @dataclass(frozen=True)
@@ -68,6 +85,27 @@ class InputSpec:
 
 
 @dataclass(frozen=True)
+class TrackingSpec:
+    """How the actuators follow their references (per-actuator tuples, one entry each).
+
+    tracker: "ideal" (exactly, today's behaviour) or "ruckig" (jerk-limited, position-safe).
+    limits: the tracker's limits per actuator (position range about the park-independent rest).
+    park_m: park position per actuator (None: the rest position). servo: lag after the tracker.
+    """
+
+    tracker: str = "ideal"
+    preview_s: float | None = None
+    limits: tuple[ActuatorLimits, ...] = ()
+    jerk_mps3: tuple[float, ...] = ()
+    park_m: tuple[float, ...] | None = None
+    servo: tuple[ServoLag, ...] = ()
+
+    @property
+    def has_servo(self) -> bool:
+        return any(lag.kind != "none" for lag in self.servo)
+
+
+@dataclass(frozen=True)
 class Study:
     """A parsed, validated study. ``base_dir`` resolves relative paths (the study file's folder)."""
 
@@ -78,6 +116,7 @@ class Study:
     cueing: ClassicalWashoutParams
     platform: Pneumatic3DofGeometry
     limits: tuple[ActuatorLimits, ...]
+    tracking: TrackingSpec = TrackingSpec()
 
     @property
     def base_dir(self) -> Path:
@@ -88,6 +127,17 @@ class Study:
 
     def make_platform(self) -> Pneumatic3Dof:
         return Pneumatic3Dof(self.platform)
+
+    def make_tracker(self, rest_m, period_s: float) -> Tracker:
+        """The study's tracker for actuators resting at ``rest_m``, updated every ``period_s``."""
+        spec = self.tracking
+        if spec.tracker == "ideal":
+            return IdealTracker()
+        axes = tuple(
+            AxisLimits(l0 - lim.stroke_m, l0 + lim.stroke_m, lim.velocity_mps, lim.acceleration_mps2, jerk)
+            for l0, lim, jerk in zip(rest_m, spec.limits, spec.jerk_mps3)
+        )
+        return RuckigTracker(axes, period_s, spec.preview_s)
 
     def load_signal(self) -> MotionSignal:
         """The study's vehicle motion, uniformly sampled (raises InputError naming the file)."""
@@ -107,8 +157,10 @@ class Study:
         return signal
 
 
-_TOP_KEYS = ("name", "description", "input", "cueing", "platform", "limits")
+_TOP_KEYS = ("name", "description", "input", "cueing", "platform", "limits", "tracking")
 _LIMIT_KEYS = ("stroke_m", "velocity_mps", "acceleration_mps2")
+_TRACKING_KEYS = ("tracker", "preview_s", "jerk_mps3", "park_m", "servo") + _LIMIT_KEYS
+_SERVO_KEYS = ("kind", "time_constant_s", "omega_n_radps", "zeta")
 
 
 def load_study(path: str | Path) -> Study:
@@ -158,14 +210,9 @@ def load_study(path: str | Path) -> Study:
     except InputError as exc:
         raise InputError(f"{where}: platform: {exc}") from None
 
-    limits = _parse_limits(doc.get("limits", {}), len(rest), f"{where}: limits")
-    for i, (lim, l0) in enumerate(zip(limits, rest)):
-        if lim.stroke_m >= l0:
-            raise InputError(
-                f"{where}: limits.stroke_m: {lim.stroke_m} m for actuator {i + 1} is not less than its "
-                f"rest length {l0:.4f} m; the leg cannot shorten that far"
-            )
-    return Study(name, description, path, input_spec, cueing, geometry, limits)
+    limits = _parse_limits(doc.get("limits", {}), rest, f"{where}: limits", {})
+    tracking = _parse_tracking(doc.get("tracking", {}), rest, limits, f"{where}: tracking")
+    return Study(name, description, path, input_spec, cueing, geometry, limits, tracking)
 
 
 def _table(doc: dict, key: str, where: str) -> dict:
@@ -175,16 +222,70 @@ def _table(doc: dict, key: str, where: str) -> dict:
     return value
 
 
-def _parse_limits(table, n: int, where: str) -> tuple[ActuatorLimits, ...]:
+def _per_actuator(table: dict, keys: tuple[str, ...], n: int, where: str) -> list[dict]:
+    """Split {key: number or array of n} into n dicts; unknown keys are errors."""
     if not isinstance(table, dict):
         raise InputError(f"{where}: expected a table")
     per_axis: list[dict] = [{} for _ in range(n)]
     for key, value in table.items():
-        if key not in _LIMIT_KEYS:
-            raise InputError(f"{where}: unknown key '{key}' (allowed: {', '.join(_LIMIT_KEYS)})")
+        if key not in keys:
+            raise InputError(f"{where}: unknown key '{key}' (allowed: {', '.join(keys)})")
         values = value if isinstance(value, list) else [value] * n
         if len(values) != n:
             raise InputError(f"{where}.{key}: expected a number or an array of {n}, got {len(values)} values")
         for axis, v in zip(per_axis, values):
             axis[key] = v
-    return tuple(build(ActuatorLimits, axis, where) for axis in per_axis)
+    return per_axis
+
+
+def _parse_limits(table, rest, where: str, defaults: dict) -> tuple[ActuatorLimits, ...]:
+    per_axis = _per_actuator(table, _LIMIT_KEYS, len(rest), where)
+    limits = tuple(build(ActuatorLimits, {**defaults.get(i, {}), **axis}, where) for i, axis in enumerate(per_axis))
+    for i, (lim, l0) in enumerate(zip(limits, rest)):
+        if lim.stroke_m >= l0:
+            raise InputError(
+                f"{where}.stroke_m: {lim.stroke_m} m for actuator {i + 1} is not less than its "
+                f"rest length {l0:.4f} m; the leg cannot shorten that far"
+            )
+    return limits
+
+
+def _parse_tracking(table, rest, limits, where: str) -> TrackingSpec:
+    if not isinstance(table, dict):
+        raise InputError(f"{where}: expected a table")
+    table = dict(table)
+    tracker = table.pop("tracker", "ideal")
+    if tracker not in ("ideal", "ruckig"):
+        raise InputError(f"{where}.tracker: expected 'ideal' or 'ruckig', got {tracker!r}")
+    preview = table.pop("preview_s", None)
+    if preview is not None and (isinstance(preview, bool) or not isinstance(preview, (int, float)) or not preview > 0):
+        raise InputError(f"{where}.preview_s: expected a positive number of seconds, got {preview!r}")
+    servo_table = table.pop("servo", {})
+    n = len(rest)
+    per_axis = _per_actuator(table, _TRACKING_KEYS, n, where)
+    jerk, park = [], []
+    for i, axis in enumerate(per_axis):
+        j = axis.pop("jerk_mps3", DEFAULT_JERK_MPS3)
+        if isinstance(j, bool) or not isinstance(j, (int, float)) or not (math.isfinite(j) and j > 0):
+            raise InputError(f"{where}.jerk_mps3: expected a positive number, got {j!r}")
+        jerk.append(float(j))
+        park.append(axis.pop("park_m", None))
+    defaults = {i: {k: getattr(lim, k) for k in _LIMIT_KEYS} for i, lim in enumerate(limits)}
+    tracker_limits = _parse_limits({k: [a[k] for a in per_axis] for k in _LIMIT_KEYS if k in per_axis[0]},
+                                   rest, where, defaults)
+    park_m = None
+    if any(p is not None for p in park):
+        park_m = []
+        for i, (p, l0, lim) in enumerate(zip(park, rest, tracker_limits)):
+            p = l0 if p is None else p
+            if isinstance(p, bool) or not isinstance(p, (int, float)) or not abs(p - l0) <= lim.stroke_m:
+                raise InputError(
+                    f"{where}.park_m: {p!r} for actuator {i + 1} is outside its range "
+                    f"{l0 - lim.stroke_m:.4f} .. {l0 + lim.stroke_m:.4f} m"
+                )
+            park_m.append(float(p))
+        park_m = tuple(park_m)
+    servo = tuple(build(ServoLag, axis, f"{where}.servo") for axis in _per_actuator(servo_table, _SERVO_KEYS, n, f"{where}.servo"))
+    if tracker == "ideal" and (preview is not None or any(lag.kind != "none" for lag in servo)):
+        raise InputError(f"{where}: preview_s and servo need tracker = 'ruckig'")
+    return TrackingSpec(tracker, None if preview is None else float(preview), tracker_limits, tuple(jerk), park_m, servo)

@@ -1,45 +1,64 @@
-"""How well the platform reproduces the cues it was asked for: per-axis RMS error and correlation."""
+"""How well the cues are reproduced: per-axis RMS error, correlation and delay."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import signal as sps
 
-__all__ = ["AXES", "AxisFidelity", "cue_fidelity"]
+__all__ = ["AXES", "UNITS", "AxisFidelity", "cue_fidelity", "estimate_delay_s"]
 
 AXES = ("fx", "fy", "fz", "wx", "wy", "wz")
 """Cue axes: specific force x, y, z [m/s^2] and angular velocity x, y, z [rad/s], rider frame."""
 UNITS = {"fx": "m/s^2", "fy": "m/s^2", "fz": "m/s^2", "wx": "rad/s", "wy": "rad/s", "wz": "rad/s"}
+MAX_DELAY_S = 1.0
+"""Delays are searched within +-1 s (cueing lags are tens to hundreds of milliseconds)."""
 
 
 @dataclass(frozen=True)
 class AxisFidelity:
-    """RMS of (reproduced - desired) in the axis' SI unit; Pearson correlation (None when either
-    signal is constant, where correlation is undefined)."""
+    """RMS of (reproduced - desired) in the axis' SI unit; Pearson correlation; delay [s] of the
+    reproduced cue behind the desired one by cross-correlation (positive: reproduced lags).
+    Correlation and delay are None when either signal is constant."""
 
     axis: str
     rms_error: float
     correlation: float | None
+    delay_s: float | None
 
     def as_dict(self) -> dict:
         return {
-            "axis": self.axis,
             "unit": UNITS[self.axis],
             "rms_error": self.rms_error,
             "correlation": self.correlation,
+            "delay_s": self.delay_s,
         }
 
 
-def cue_fidelity(desired: np.ndarray, reproduced: np.ndarray) -> tuple[AxisFidelity, ...]:
+def _varies(x: np.ndarray) -> bool:
+    return float(np.ptp(x)) > 1e-12 * max(1.0, float(np.max(np.abs(x))))
+
+
+def estimate_delay_s(desired: np.ndarray, reproduced: np.ndarray, period_s: float,
+                     max_delay_s: float = MAX_DELAY_S) -> float | None:
+    """Lag of ``reproduced`` behind ``desired`` [s] maximising their cross-correlation."""
+    if not (_varies(desired) and _varies(reproduced)):
+        return None
+    d = desired - desired.mean()
+    r = reproduced - reproduced.mean()
+    xc = sps.correlate(r, d, mode="full", method="fft")
+    lags = sps.correlation_lags(r.size, d.size, mode="full")
+    keep = np.abs(lags) * period_s <= max_delay_s
+    return float(lags[keep][np.argmax(xc[keep])] * period_s)
+
+
+def cue_fidelity(desired: np.ndarray, reproduced: np.ndarray, period_s: float) -> tuple[AxisFidelity, ...]:
     """Compare (N, 6) desired and reproduced cues (columns in ``AXES`` order)."""
     out = []
     for j, axis in enumerate(AXES):
         d, r = desired[:, j], reproduced[:, j]
         rms = float(np.sqrt(np.mean((r - d) ** 2)))
-        dd, rr = d - d.mean(), r - r.mean()
-        denom = float(np.sqrt(np.sum(dd * dd) * np.sum(rr * rr)))
-        scale = max(float(np.max(np.abs(d))), float(np.max(np.abs(r))), 1e-300)
-        corr = float(np.sum(dd * rr) / denom) if denom > (1e-12 * scale) ** 2 * d.size else None
-        out.append(AxisFidelity(axis, rms, corr))
+        corr = float(np.corrcoef(d, r)[0, 1]) if _varies(d) and _varies(r) else None
+        out.append(AxisFidelity(axis, rms, corr, estimate_delay_s(d, r, period_s)))
     return tuple(out)

@@ -70,3 +70,10 @@ class Platform(ABC):
     @abstractmethod
     def forward_kinematics(self, actuator_m: np.ndarray) -> np.ndarray:
         """(N, n_actuators) actuator positions -> (N, n_dof) independent coordinates."""
+
+    @abstractmethod
+    def follow(
+        self, t_s: np.ndarray, actuator_m: np.ndarray, actuator_mps: np.ndarray, actuator_mps2: np.ndarray
+    ) -> PlatformTrajectory:
+        """Forward kinematics of motion: the trajectory the platform makes when its actuators
+        move as given (pose by forward kinematics, twist and its derivative exactly)."""

@@ -200,6 +200,16 @@ class Pneumatic3Dof(Platform):
             idx(motion.acceleration_mps2, motion.euler_acc_radps2),
         )
 
+    def follow(self, t_s, actuator_m, actuator_mps, actuator_mps2) -> PlatformTrajectory:
+        """x = FK(l); x' = J^-1 l'; x'' = J^-1 (l'' - J' x'), where J' x' = l''(x, x', x'' = 0)."""
+        x = self.forward_kinematics(actuator_m)
+        jac = self.leg_jacobian(x)
+        dx = np.linalg.solve(jac, np.asarray(actuator_mps, dtype=float)[..., None])[..., 0]
+        zero = np.zeros_like(x)
+        velocity_term = self.trajectory(t_s, x, dx, zero).actuator_mps2
+        ddx = np.linalg.solve(jac, (np.asarray(actuator_mps2, dtype=float) - velocity_term)[..., None])[..., 0]
+        return self.trajectory(t_s, x, dx, ddx)
+
     def forward_kinematics(self, actuator_m: np.ndarray, tol_m: float = 1e-12) -> np.ndarray:
         """Leg lengths (N, 3) -> (heave, roll, pitch) (N, 3) by Newton with the exact Jacobian."""
         target = np.atleast_2d(np.asarray(actuator_m, dtype=float))

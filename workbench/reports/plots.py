@@ -13,16 +13,23 @@ import numpy as np  # noqa: E402
 from workbench.evaluation.fidelity import AXES, UNITS  # noqa: E402
 from workbench.pipeline import RunResult  # noqa: E402
 
-__all__ = ["PLOT_FILES", "write_plots"]
+__all__ = ["plot_files", "write_plots"]
 
-PLOT_FILES = ("pose.png", "actuators.png", "cues.png")
+
+def plot_files(result: RunResult) -> tuple[str, ...]:
+    """Names of the PNG files ``write_plots`` writes for ``result``."""
+    base = ("pose.png", "actuators.png", "cues.png")
+    return base + (("tracking_cues.png", "tracking_actuators.png") if result.tracking is not None else ())
 
 
 def write_plots(result: RunResult, folder: Path) -> None:
-    """Write every file of ``PLOT_FILES`` into ``folder``."""
+    """Write every file of ``plot_files(result)`` into ``folder``."""
     _pose(result, folder / "pose.png")
     _actuators(result, folder / "actuators.png")
     _cues(result, folder / "cues.png")
+    if result.tracking is not None:
+        _tracking_cues(result, folder / "tracking_cues.png")
+        _tracking_actuators(result, folder / "tracking_actuators.png")
 
 
 def _pose(result: RunResult, path: Path) -> None:
@@ -91,6 +98,55 @@ def _cues(result: RunResult, path: Path) -> None:
     for ax in axes[-1]:
         ax.set_xlabel("time [s]")
     fig.suptitle(f"{result.study.name}: specific force and angular velocity")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _tracking_cues(result: RunResult, path: Path) -> None:
+    """Felt (tracked motion, solid) versus commanded (dashed) cues, as seed 000 Fig. 7."""
+    t = result.trajectory.t_s
+    ref = result.tracking.reference_cues
+    fig, axes = plt.subplots(3, 2, sharex=True, figsize=(11, 7))
+    for j, axis in enumerate(AXES):
+        ax = axes[j % 3, j // 3]
+        ax.plot(t, result.felt_cues[:, j], lw=1.2, label="felt (tracked motion)")
+        ax.plot(t, ref[:, j], lw=1.0, ls="--", label="commanded (ideal actuators)")
+        ax.set_ylabel(f"{axis} [{UNITS[axis]}]")
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(loc="upper right", fontsize=8)
+    for ax in axes[-1]:
+        ax.set_xlabel("time [s]")
+    fig.suptitle(f"{result.study.name}: cues felt on the tracked motion")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _tracking_actuators(result: RunResult, path: Path) -> None:
+    """Reference versus tracked stroke per actuator, and the gap between them."""
+    tr = result.tracking
+    t = result.trajectory.t_s
+    n = len(result.actuator_names)
+    fig, axes = plt.subplots(n + 1, 1, sharex=True, figsize=(9, 2.2 * (n + 1)))
+    rest = result.rest_actuator_m
+    for j, name in enumerate(result.actuator_names):
+        ax = axes[j]
+        ax.plot(t, result.reference.actuator_m[:, j] - rest[j], lw=1.0, ls="--", label="reference")
+        ax.plot(t, tr.actuated.position_m[:, j] - rest[j], lw=1.2, label="actuator")
+        lim = result.study.limits[j].stroke_m
+        ax.axhline(lim, color="k", ls=":", lw=0.8)
+        ax.axhline(-lim, color="k", ls=":", lw=0.8)
+        ax.set_ylabel(f"{name} stroke [m]")
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8)
+    for j, name in enumerate(result.actuator_names):
+        axes[-1].plot(t, tr.tracked.position_m[:, j] - result.reference.actuator_m[:, j], lw=1.0, label=name)
+    axes[-1].set_ylabel("tracked − ref. [m]")
+    axes[-1].legend(loc="upper right", fontsize=8, ncol=n)
+    axes[-1].grid(alpha=0.3)
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle(f"{result.study.name}: references and tracked actuators")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -13,7 +13,7 @@ from workbench.config import to_table
 from workbench.evaluation.fidelity import UNITS
 from workbench.pipeline import RunResult
 from workbench.reports.output import atomic_directory
-from workbench.reports.plots import PLOT_FILES, write_plots
+from workbench.reports.plots import plot_files, write_plots
 
 __all__ = ["report_dict", "timeseries_columns", "write_run"]
 
@@ -51,6 +51,22 @@ def timeseries_columns(result: RunResult) -> dict[str, np.ndarray]:
         cols[f"l{j + 1}_m"] = tr.actuator_m[:, j]
         cols[f"l{j + 1}_mps"] = tr.actuator_mps[:, j]
         cols[f"l{j + 1}_mps2"] = tr.actuator_mps2[:, j]
+    if result.tracking is not None:
+        tr = result.tracking
+        servo = result.study.tracking.has_servo
+        for j in range(len(result.actuator_names)):
+            cols[f"l{j + 1}_trk_m"] = tr.tracked.position_m[:, j]
+            cols[f"l{j + 1}_trk_mps"] = tr.tracked.velocity_mps[:, j]
+            cols[f"l{j + 1}_trk_mps2"] = tr.tracked.acceleration_mps2[:, j]
+            cols[f"l{j + 1}_trk_mps3"] = tr.tracked.jerk_mps3[:, j]
+            if servo:
+                cols[f"l{j + 1}_act_m"] = tr.actuated.position_m[:, j]
+                cols[f"l{j + 1}_act_mps"] = tr.actuated.velocity_mps[:, j]
+                cols[f"l{j + 1}_act_mps2"] = tr.actuated.acceleration_mps2[:, j]
+        for j, axis in enumerate("xyz"):
+            cols[f"f{axis}_des_mps2"] = tr.reference_cues[:, j]
+        for j, axis in enumerate("xyz"):
+            cols[f"w{axis}_des_radps"] = tr.reference_cues[:, 3 + j]
     for j, axis in enumerate("xyz"):
         cols[f"f{axis}_sim_mps2"] = result.felt_cues[:, j]
     for j, axis in enumerate("xyz"):
@@ -79,16 +95,15 @@ def report_dict(result: RunResult) -> dict:
         "samples": int(tr.t_s.size),
         "duration_s": float(tr.t_s[-1] - tr.t_s[0]),
         "period_s": result.limits.period_s,
-        "actuators": [{k: _finite_or_none(v) for k, v in a.as_dict().items()} for a in result.limits.actuators],
-        "fidelity": {
-            f.axis: {"unit": UNITS[f.axis], "rms_error": f.rms_error, "correlation": f.correlation}
-            for f in result.fidelity
-        },
+        "actuators": _checks(result.limits),
+        "fidelity": {f.axis: f.as_dict() for f in result.fidelity},
         "fidelity_definition": (
-            "RMS of (reproduced - desired) and Pearson correlation, per axis; desired = vehicle cues "
-            "after scaling and limiting (vehicle frame), reproduced = specific force and angular "
-            "velocity at the platform centroid (platform frame)"
+            "RMS of (reproduced - desired), Pearson correlation and delay by cross-correlation "
+            "(positive: reproduced lags), per axis; desired = vehicle cues after scaling and limiting "
+            "(vehicle frame), reproduced = specific force and angular velocity at the platform "
+            "centroid (platform frame) on the motion the platform makes"
         ),
+        "tracking": _tracking_dict(result),
         "pose": {
             "peak_heave_m": float(np.max(np.abs(m.position_m[:, 2]))),
             "peak_roll_rad": float(np.max(np.abs(m.euler_rad[:, 0]))),
@@ -102,8 +117,60 @@ def report_dict(result: RunResult) -> dict:
             "cueing": {"algorithm": "classical", **to_table(study.cueing)},
             "platform": {"type": "pneumatic_3dof", **to_table(study.platform)},
             "limits": [to_table(lim) for lim in study.limits],
+            "tracking": to_table(study.tracking),
         },
-        "plots": list(PLOT_FILES),
+        "plots": list(plot_files(result)),
+    }
+
+
+GAP_THRESHOLD_M = 1e-3
+"""A reference-versus-tracked gap above 1 mm counts as "not followed" in the time share."""
+
+
+def _checks(check) -> list[dict]:
+    return [{k: _finite_or_none(v) for k, v in a.as_dict().items()} for a in check.actuators]
+
+
+def _tracking_dict(result: RunResult) -> dict:
+    tr = result.tracking
+    if tr is None:
+        return {"tracker": "ideal"}
+    spec = result.study.tracking
+    ref = result.reference
+    actuators = []
+    for j, name in enumerate(result.actuator_names):
+        gap = tr.tracked.position_m[:, j] - ref.actuator_m[:, j]
+        actuators.append({
+            "name": name,
+            "jerk_limit_mps3": spec.jerk_mps3[j],
+            "peak_jerk_mps3": float(np.max(np.abs(tr.tracked.jerk_mps3[:, j]))),
+            "peak_gap_m": float(np.max(np.abs(gap))),
+            "rms_gap_m": float(np.sqrt(np.mean(gap**2))),
+            "gap_time_share": float(np.mean(np.abs(gap) > GAP_THRESHOLD_M)),
+            "braking_time_share": float(np.mean(tr.tracked.braking[:, j])),
+        })
+    return {
+        "tracker": spec.tracker,
+        "period_s": result.limits.period_s,
+        "preview_s": spec.preview_s if spec.preview_s is not None else result.limits.period_s,
+        "servo": [to_table(lag) for lag in spec.servo],
+        "gap_threshold_m": GAP_THRESHOLD_M,
+        "actuators": actuators,
+        "reference_pass": tr.reference_limits.passed,
+        "reference_actuators": _checks(tr.reference_limits),
+        "phases": {
+            name: {
+                "duration_s": float(m.t_s[-1] - m.t_s[0]),
+                "pass": tr.phase_limits[name].passed,
+                "actuators": _checks(tr.phase_limits[name]),
+            }
+            for name, m in tr.phases.items()
+        },
+        "cues": {f.axis: f.as_dict() for f in tr.cues},
+        "cues_definition": (
+            "desired = cues of the platform motion the cueing commands (ideal actuators); "
+            "reproduced = cues felt on the tracked motion; start and park phases excluded"
+        ),
     }
 
 
@@ -147,11 +214,10 @@ def _markdown(result: RunResult, report: dict) -> str:
         "",
         report["fidelity_definition"] + ".",
         "",
-        "| axis | RMS error | correlation |",
-        "|---|---|---|",
+        *_fidelity_table(result.fidelity),
     ]
-    for f in result.fidelity:
-        lines.append(f"| {f.axis} | {f.rms_error:.4g} {UNITS[f.axis]} | {_fmt(f.correlation, 3)} |")
+    if result.tracking is not None:
+        lines += _tracking_markdown(result, report["tracking"])
     pose = report["pose"]
     lines += [
         "",
@@ -161,13 +227,47 @@ def _markdown(result: RunResult, report: dict) -> str:
         f"pitch {math.degrees(pose['peak_pitch_rad']):.2f}°. {pose['unrealised_surge_sway_yaw'].capitalize()}; "
         "the dependent surge, sway and yaw of the mechanism are in timeseries.csv (px_m, py_m, yaw_rad).",
         "",
-        "![pose](pose.png)",
-        "",
-        "![actuators](actuators.png)",
-        "",
-        "![cues](cues.png)",
-        "",
+        *[f"![{Path(name).stem}]({name})\n" for name in plot_files(result)],
         "Full parameters: `report.json` → `parameters`.",
         "",
     ]
     return "\n".join(lines)
+
+
+def _fidelity_table(fidelity) -> list[str]:
+    rows = ["| axis | RMS error | correlation | delay [s] |", "|---|---|---|---|"]
+    for f in fidelity:
+        rows.append(f"| {f.axis} | {f.rms_error:.4g} {UNITS[f.axis]} | {_fmt(f.correlation, 3)} | {_fmt(f.delay_s, 3)} |")
+    return rows
+
+
+def _tracking_markdown(result: RunResult, tracking: dict) -> list[str]:
+    ref_ok = tracking["reference_pass"]
+    lines = [
+        "",
+        "## Tracking",
+        "",
+        f"Tracker `{tracking['tracker']}`, period {tracking['period_s']:g} s, preview {tracking['preview_s']:g} s. "
+        "The limits above are checked on the motion the actuators make; the references the cueing asked for "
+        + ("were inside every limit too." if ref_ok else "**exceeded a limit** (the tracker kept the machine inside)."),
+        "",
+        "| actuator | peak jerk [m/s³] | jerk limit | peak gap [m] | RMS gap [m] | time gap > 1 mm | time braking |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for a in tracking["actuators"]:
+        lines.append(
+            f"| {a['name']} | {a['peak_jerk_mps3']:.3g} | {a['jerk_limit_mps3']:g} | {a['peak_gap_m']:.4f} "
+            f"| {a['rms_gap_m']:.4f} | {100 * a['gap_time_share']:.1f} % | {100 * a['braking_time_share']:.1f} % |"
+        )
+    lines += ["", "Reference (wish) against the limits:", "",
+              "| actuator | peak stroke [m] | peak velocity [m/s] | peak accel. [m/s²] | first violation [s] |",
+              "|---|---|---|---|---|"]
+    for a in tracking["reference_actuators"]:
+        lines.append(f"| {a['name']} | {a['peak_stroke_m']:.4f} | {a['peak_velocity_mps']:.4f} "
+                     f"| {a['peak_acceleration_mps2']:.4f} | {_fmt(a['first_violation_s'])} |")
+    lines += ["", "Start and park phases (excluded from the cue figures, included in PASS):", ""]
+    for name, ph in tracking["phases"].items():
+        lines.append(f"- {name}: {ph['duration_s']:.2f} s, {'inside every limit' if ph['pass'] else 'LIMIT EXCEEDED'}")
+    lines += ["", "Commanded versus felt cues (" + tracking["cues_definition"] + "):", "",
+              *_fidelity_table(result.tracking.cues)]
+    return lines

@@ -1,0 +1,199 @@
+"""Ruckig tracking and its safety guarantee; start/park phases; servo lag; felt cues."""
+
+import math
+
+import numpy as np
+import pytest
+import ruckig
+from hypothesis import given, settings, strategies as st
+
+from conftest import PAPER_STUDY
+from workbench.pipeline import run_study
+from workbench.study import load_study
+from workbench.tracking import AxisLimits, IdealTracker, RuckigTracker, TrackedMotion
+from workbench.tracking.servo import ServoLag, apply_servo
+
+LIM = AxisLimits(-0.1, 0.1, 0.2, 2.0, 20.0)
+DT = 0.01
+TOL = 1e-9  # relative tolerance of the limit checks on sampled output (floating point only)
+
+
+def _assert_within(out: TrackedMotion, lim: AxisLimits = LIM):
+    for arr in (out.position_m, out.velocity_mps, out.acceleration_mps2, out.jerk_mps3):
+        assert np.isfinite(arr).all()
+    span = lim.max_position_m - lim.min_position_m
+    assert out.position_m.min() >= lim.min_position_m - TOL * span
+    assert out.position_m.max() <= lim.max_position_m + TOL * span
+    assert np.abs(out.velocity_mps).max() <= lim.max_velocity_mps * (1 + TOL)
+    assert np.abs(out.acceleration_mps2).max() <= lim.max_acceleration_mps2 * (1 + TOL)
+    assert np.abs(out.jerk_mps3).max() <= lim.max_jerk_mps3 * (1 + TOL)
+
+
+def test_ruckig_community_edition_does_not_enforce_position_limits():
+    # Why the safety filter exists: with max_position = 0.1 a target at 0.5 is still reached.
+    otg, inp, traj = ruckig.Ruckig(1), ruckig.InputParameter(1), ruckig.Trajectory(1)
+    inp.current_position, inp.current_velocity, inp.current_acceleration = [0.0], [0.0], [0.0]
+    inp.target_position, inp.target_velocity, inp.target_acceleration = [0.5], [0.0], [0.0]
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = [0.2], [2.0], [20.0]
+    inp.min_position, inp.max_position = [-0.1], [0.1]
+    otg.calculate(inp, traj)
+    assert traj.at_time(traj.duration)[0][0] == pytest.approx(0.5)
+
+
+def _random_reference(rng, n, kind):
+    t = np.arange(n) * DT
+    if kind == "steps":
+        p = np.repeat(rng.uniform(-0.3, 0.3, size=n // 50 + 1), 50)[:n]
+    elif kind == "noise":
+        p = rng.normal(scale=0.2, size=n)
+    elif kind == "far":
+        p = np.where(rng.uniform(size=n) < 0.5, 10.0, -10.0)
+    else:  # "chirp" near the limits
+        p = 0.099 * np.sin(2 * np.pi * (0.1 + 2.0 * t / t[-1]) * t)
+    v = rng.normal(scale=5.0, size=n) if kind != "chirp" else np.gradient(p, DT)
+    a = rng.normal(scale=50.0, size=n) if kind != "chirp" else np.gradient(v, DT)
+    return t, p[:, None], v[:, None], a[:, None]
+
+
+@pytest.mark.parametrize("kind", ["steps", "noise", "far", "chirp"])
+@pytest.mark.parametrize("seed", range(5))
+def test_limits_hold_on_adversarial_references(kind, seed):
+    rng = np.random.default_rng(seed)
+    t, p, v, a = _random_reference(rng, 1500, kind)
+    out = RuckigTracker((LIM,), DT, preview_s=DT * rng.integers(1, 6)).track(t, p, v, a)
+    _assert_within(out)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    refs=st.lists(st.floats(-5.0, 5.0, allow_nan=False), min_size=2, max_size=60),
+    vel=st.floats(-50, 50),
+    preview=st.integers(1, 8),
+    start=st.floats(-0.1, 0.1),
+)
+def test_property_limits_hold_for_any_finite_reference(refs, vel, preview, start):
+    p = np.repeat(np.array(refs), 7)[:, None]
+    t = np.arange(p.shape[0]) * DT
+    v = np.full_like(p, vel)
+    out = RuckigTracker((LIM,), DT, preview_s=preview * DT).track(t, p, v, -v, start_position_m=[start])
+    _assert_within(out)
+
+
+def test_feasible_smooth_reference_is_tracked_closely():
+    # p = A (1 - cos w t)^2 starts at rest with zero acceleration, as the tracker does; peaks
+    # 0.06 m/s, 0.1 m/s^2 and 0.2 m/s^3 are far inside the limits.
+    t = np.arange(2000) * DT
+    w, amp = 1.0, 0.02
+    c, s_ = np.cos(w * t), np.sin(w * t)
+    p = (amp * (1 - c) ** 2)[:, None]
+    v = (2 * amp * w * (1 - c) * s_)[:, None]
+    a = (2 * amp * w * w * (s_**2 + (1 - c) * c))[:, None]
+    out = RuckigTracker((LIM,), DT).track(t, p, v, a)
+    assert np.abs(out.position_m - p).max() < 1e-6
+    assert np.abs(out.velocity_mps - v).max() < 1e-5
+    assert not out.braking.any()
+
+
+def test_infeasible_step_is_followed_at_the_limits_with_bang_bang_jerk():
+    t = np.arange(300) * DT
+    p = np.where(t >= 0.5, 0.09, 0.0)[:, None]
+    out = RuckigTracker((LIM,), DT).track(t, p, np.zeros_like(p), np.zeros_like(p))
+    _assert_within(out)
+    assert out.position_m[-1, 0] == pytest.approx(0.09, abs=1e-12)
+    jerk = np.round(out.jerk_mps3[:, 0], 9)
+    # Time-optimal: jerk only at +-20 m/s^3 (or 0 on cruise/hold phases, or a partial period at a switch).
+    assert np.count_nonzero(np.isclose(np.abs(jerk), 20.0)) >= 15
+    assert np.abs(out.velocity_mps).max() == pytest.approx(0.2, rel=1e-9)  # cruises at the velocity limit
+    assert np.abs(out.acceleration_mps2).max() == pytest.approx(2.0, rel=1e-9)
+
+
+def test_reference_outside_the_range_parks_at_the_edge():
+    t = np.arange(400) * DT
+    p = np.full((400, 1), 0.5)
+    out = RuckigTracker((LIM,), DT).track(t, p, np.zeros_like(p), np.zeros_like(p))
+    _assert_within(out)
+    assert out.position_m[-1, 0] == pytest.approx(0.1, abs=1e-12)
+
+
+def test_ideal_tracker_passes_the_reference_through():
+    t = np.arange(5) * DT
+    p = np.arange(5.0)[:, None]
+    out = IdealTracker().track(t, p, p, p)
+    np.testing.assert_array_equal(out.position_m, p)
+
+
+def test_move_and_stop_start_and_end_at_rest():
+    tr = RuckigTracker((LIM, LIM), DT)
+    m = tr.move(0.0, [0.0, 0.05], [0.08, -0.09])
+    np.testing.assert_array_equal(m.position_m[-1], [0.08, -0.09])
+    assert np.all(m.velocity_mps[[0, -1]] == 0) and np.all(m.acceleration_mps2[[0, -1]] == 0)
+    _assert_within(m)
+    s = tr.stop(1.0, [0.0, 0.05], [0.2, -0.15], [-0.5, 0.5])
+    assert np.all(s.velocity_mps[-1] == 0) and np.all(s.acceleration_mps2[-1] == 0)
+    _assert_within(s)
+
+
+@pytest.mark.parametrize("lag", [ServoLag("first_order", time_constant_s=0.1), ServoLag("second_order", omega_n_radps=10.0, zeta=1.0)])
+def test_servo_lag_of_a_ramp_settles_on_it_with_the_expected_delay(lag):
+    t = np.arange(1000) * DT
+    u = np.clip(t - 1.0, 0, None)[:, None] * 0.01
+    du = np.where(t >= 1.0, 0.01, 0.0)[:, None]
+    m = TrackedMotion(t, u, du, np.zeros_like(u), np.zeros_like(u), np.zeros(u.shape, bool))
+    out = apply_servo((lag,), m, DT)
+    # Steady ramp error = slope x (tau, or 2 zeta / w_n for the second-order lag).
+    delay = lag.time_constant_s if lag.kind == "first_order" else 2 * lag.zeta / lag.omega_n_radps
+    assert u[-1, 0] - out.position_m[-1, 0] == pytest.approx(0.01 * delay, rel=1e-3)
+    assert out.velocity_mps[-1, 0] == pytest.approx(0.01, rel=1e-3)
+    later = t > 1.2  # away from the kink of the ramp at t = 1 s
+    np.testing.assert_allclose(np.gradient(out.position_m[:, 0], DT)[later], out.velocity_mps[later, 0], atol=1e-5)
+
+
+@pytest.fixture(scope="module")
+def tracked_calm_run():
+    """The default study, calm (scale 0.2), with Ruckig tracking and no servo lag."""
+    text = PAPER_STUDY.read_text().replace("scale = { x = 0.5, y = 0.5, z = 0.5 }", "scale = { x = 0.2, y = 0.2, z = 0.2 }")
+    text += '\n[tracking]\ntracker = "ruckig"\njerk_mps3 = 20.0\n'
+    import tempfile
+    from pathlib import Path
+
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "calm_tracked.toml"
+        path.write_text(text)
+        return run_study(load_study(path))
+
+
+def test_felt_cues_of_a_calm_reference_equal_the_commanded(tracked_calm_run):
+    cues = {f.axis: f for f in tracked_calm_run.tracking.cues}
+    # Tolerances: 1 % of the 1.96 m/s^2 peak scaled surge cue for specific force, and 2e-3 rad/s
+    # (0.1 deg/s, below the 3 deg/s canal threshold) for angular velocity.
+    for axis in ("fx", "fy", "fz"):
+        assert cues[axis].rms_error < 0.02, (axis, cues[axis])
+    for axis in ("wx", "wy", "wz"):
+        assert cues[axis].rms_error < 2e-3, (axis, cues[axis])
+    assert cues["fx"].correlation > 0.999 and cues["fx"].delay_s == pytest.approx(0.0, abs=0.011)
+    assert tracked_calm_run.passed and tracked_calm_run.tracking.reference_limits.passed
+
+
+def test_start_and_park_phases_begin_and_end_at_rest(tracked_calm_run):
+    rest = tracked_calm_run.rest_actuator_m
+    for name, phase in tracked_calm_run.tracking.phases.items():
+        assert np.all(phase.velocity_mps[[0, -1]] == 0) or name == "park"
+        assert np.all(phase.velocity_mps[-1] == 0) and np.all(phase.acceleration_mps2[-1] == 0)
+    np.testing.assert_allclose(tracked_calm_run.tracking.phases["park"].position_m[-1], rest, atol=1e-12)
+    np.testing.assert_allclose(tracked_calm_run.tracking.phases["start"].position_m[0], rest, atol=1e-12)
+
+
+def test_start_phase_moves_from_a_distinct_park_position(tmp_path):
+    text = PAPER_STUDY.read_text()
+    text = text.replace('kind = "cruise"\nduration_s = 6.0', 'kind = "cruise"\nduration_s = 1.0')
+    text += '\n[tracking]\ntracker = "ruckig"\npark_m = [0.70, 0.75, 0.75]\n'
+    path = tmp_path / "parked.toml"
+    path.write_text(text)
+    res = run_study(load_study(path))
+    start, park = res.tracking.phases["start"], res.tracking.phases["park"]
+    np.testing.assert_allclose(start.position_m[0], [0.70, 0.75, 0.75], atol=1e-12)
+    np.testing.assert_allclose(start.position_m[-1], res.tracking.tracked.position_m[0], atol=1e-12)
+    assert start.t_s[-1] == pytest.approx(res.trajectory.t_s[0]) and start.t_s[0] < 0
+    np.testing.assert_allclose(park.position_m[-1], [0.70, 0.75, 0.75], atol=1e-12)
+    assert all(np.all(p.velocity_mps[[0, -1]] == 0) for p in (start,))
+    assert res.tracking.phase_limits["start"].passed and res.tracking.phase_limits["park"].passed

@@ -1,0 +1,219 @@
+"""Jerk-limited online tracking with Ruckig, plus a safety filter that keeps every axis in range.
+
+Each axis is its own 1-DOF Ruckig problem, updated once per control period: from the current
+state (p, v, a) to the reference state ``preview_s`` ahead (position clipped into the range,
+velocity and acceleration clipped to the limits), with that preview as minimum duration. Ruckig
+keeps velocity, acceleration and jerk inside their limits.
+
+Position limits: Ruckig's community edition accepts ``min_position``/``max_position`` but does not
+enforce them (a target outside the range is simply reached; tests/test_tracking.py checks this
+still holds for the installed version), and its ``position_extrema`` are wrong for the velocity
+interface, so the stop's position range is computed here from the profile. The range is therefore enforced here by invariance: a
+state is *safe* when the time-optimal stop from it (Ruckig's velocity interface to v = a = 0)
+stays inside the range. The start state is at rest inside the range, hence safe. Each period the
+tracking candidate is accepted only if its own stop is safe; otherwise the axis follows its stop
+from the current (safe) state, and the rest of a stop is again a safe stop. So by induction every
+sample, and the motion between samples, stays inside the range.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import ruckig
+
+from workbench.errors import InputError
+from workbench.tracking.base import AxisLimits, TrackedMotion, Tracker, mean_jerk
+
+__all__ = ["RuckigTracker"]
+
+_OK = (ruckig.Result.Working, ruckig.Result.Finished)
+_RANGE_TOL_M = 1e-12
+
+
+def _position_range(traj, p0: float) -> tuple[float, float]:
+    """(min, max) position over a 1-DOF Ruckig trajectory, from its jerk-constant phases.
+
+    Ruckig's ``position_extrema`` is not usable for velocity-interface trajectories (0.19.4 reports
+    a minimum of 0 regardless of the position), so extrema are found here: phase ends and the
+    instants inside a phase where the velocity v0 + a0 t + j t^2 / 2 crosses zero.
+    """
+    prof = traj.profiles[0][0]
+    if abs(prof.p[0] - p0) > 1e-12:  # a brake pre-phase we do not model: sample densely instead
+        ts = np.linspace(0.0, traj.duration, 2001)
+        ps = [traj.at_time(t)[0][0] for t in ts]
+        return min(ps), max(ps)
+    lo = hi = p0
+    for k, dt in enumerate(prof.t):
+        if dt <= 0:
+            continue
+        p, v, a, jk = prof.p[k], prof.v[k], prof.a[k], prof.j[k]
+        roots = np.roots([0.5 * jk, a, v]) if jk != 0 else (np.array([-v / a]) if a != 0 else np.array([]))
+        for tau in [dt, *(r.real for r in np.atleast_1d(roots) if abs(r.imag) < 1e-15 and 0 < r.real < dt)]:
+            x = p + v * tau + a * tau**2 / 2 + jk * tau**3 / 6
+            lo, hi = min(lo, x), max(hi, x)
+    return lo, hi
+
+
+class RuckigTracker(Tracker):
+    """Ruckig tracking of n axes with the limits of each, every ``period_s``."""
+
+    def __init__(self, limits: tuple[AxisLimits, ...], period_s: float, preview_s: float | None = None):
+        if not (math.isfinite(period_s) and period_s > 0):
+            raise InputError(f"tracking period must be > 0 s, got {period_s!r}")
+        preview_s = period_s if preview_s is None else preview_s
+        if not (math.isfinite(preview_s) and preview_s >= period_s * (1 - 1e-9)):
+            raise InputError(f"tracking.preview_s must be at least the control period {period_s} s, got {preview_s!r}")
+        self.limits = tuple(limits)
+        self.period_s = float(period_s)
+        self.preview_s = float(preview_s)
+        self._otg = ruckig.Ruckig(1)
+        self._traj = ruckig.Trajectory(1)
+        self._stop_traj = ruckig.Trajectory(1)
+        self._inputs = [self._make_input(lim) for lim in self.limits]
+
+    @staticmethod
+    def _make_input(lim: AxisLimits):
+        inp = ruckig.InputParameter(1)
+        inp.max_velocity = [lim.max_velocity_mps]
+        inp.max_acceleration = [lim.max_acceleration_mps2]
+        inp.max_jerk = [lim.max_jerk_mps3]
+        return inp
+
+    # -- single-axis primitives -------------------------------------------------------------
+
+    def _stop(self, j: int, p: float, v: float, a: float, traj=None):
+        """Time-optimal stop from (p, v, a) (into ``traj`` if given), or None when already at rest."""
+        if v == 0.0 and a == 0.0:
+            return None
+        traj = self._stop_traj if traj is None else traj
+        inp = self._inputs[j]
+        inp.control_interface = ruckig.ControlInterface.Velocity
+        inp.current_position, inp.current_velocity, inp.current_acceleration = [p], [v], [a]
+        inp.target_velocity, inp.target_acceleration = [0.0], [0.0]
+        inp.minimum_duration = None
+        if self._otg.calculate(inp, traj) not in _OK:
+            raise RuntimeError(f"ruckig could not stop axis {j} from ({p}, {v}, {a})")  # not reachable from a valid state
+        return traj
+
+    def _is_safe(self, j: int, p: float, v: float, a: float) -> bool:
+        lim = self.limits[j]
+        traj = self._stop(j, p, v, a)
+        lo, hi = (p, p) if traj is None else _position_range(traj, p)
+        return lo >= lim.min_position_m - _RANGE_TOL_M and hi <= lim.max_position_m + _RANGE_TOL_M
+
+    def _toward(self, j: int, p, v, a, pt, vt, at, duration):
+        """State after one period on the time-optimal way to (pt, vt, at), or None if infeasible."""
+        inp = self._inputs[j]
+        inp.control_interface = ruckig.ControlInterface.Position
+        inp.current_position, inp.current_velocity, inp.current_acceleration = [p], [v], [a]
+        inp.minimum_duration = duration
+        # A target whose acceleration must carry it past a velocity limit is unreachable as given;
+        # then aim for the same position and velocity without acceleration.
+        for target_acc in (at, 0.0) if at != 0.0 else (0.0,):
+            inp.target_position, inp.target_velocity, inp.target_acceleration = [pt], [vt], [target_acc]
+            try:
+                result = self._otg.calculate(inp, self._traj)
+            except ruckig.RuckigError:
+                continue
+            if result in _OK:
+                pos, vel, acc = self._traj.at_time(self.period_s)
+                return pos[0], vel[0], acc[0]
+        return None
+
+    def _target(self, j: int, p_ref: float, v_ref: float, a_ref: float):
+        lim = self.limits[j]
+        pt = min(max(p_ref, lim.min_position_m), lim.max_position_m)
+        vt = min(max(v_ref, -lim.max_velocity_mps), lim.max_velocity_mps)
+        at = min(max(a_ref, -lim.max_acceleration_mps2), lim.max_acceleration_mps2)
+        if (pt >= lim.max_position_m and vt > 0) or (pt <= lim.min_position_m and vt < 0):
+            vt = 0.0
+        # A target still accelerating out of reach (v at its limit, a pushing further, or a stop
+        # that would leave the range) is made to arrive without acceleration.
+        if abs(vt) >= lim.max_velocity_mps * (1 - 1e-9) or vt == 0.0:
+            at = 0.0
+        return pt, vt, at
+
+    # -- Tracker interface ------------------------------------------------------------------
+
+    def track(self, t_s, position_m, velocity_mps, acceleration_mps2, start_position_m=None) -> TrackedMotion:
+        """Track the references from rest at ``start_position_m`` (default: first reference, clipped)."""
+        t = np.asarray(t_s, dtype=float)
+        ref_p, ref_v, ref_a = (np.asarray(x, dtype=float) for x in (position_m, velocity_mps, acceleration_mps2))
+        n, m = ref_p.shape
+        if m != len(self.limits):
+            raise ValueError(f"RuckigTracker: {len(self.limits)} axes configured, references have {m}")
+        tp = t + self.preview_s
+        out_p, out_v, out_a = np.empty((n, m)), np.empty((n, m)), np.empty((n, m))
+        braking = np.zeros((n, m), dtype=bool)
+        for j, lim in enumerate(self.limits):
+            p0 = ref_p[0, j] if start_position_m is None else float(start_position_m[j])
+            p, v, a = min(max(p0, lim.min_position_m), lim.max_position_m), 0.0, 0.0
+            # Reference state one preview ahead of every sample (linear interpolation, held at the end).
+            tgt_p, tgt_v, tgt_a = (np.interp(tp, t, ref[:, j]) for ref in (ref_p, ref_v, ref_a))
+            for k in range(n):
+                out_p[k, j], out_v[k, j], out_a[k, j] = p, v, a
+                if k + 1 == n:
+                    break
+                nxt = self._toward(j, p, v, a, *self._target(j, tgt_p[k], tgt_v[k], tgt_a[k]), self.preview_s)
+                if nxt is None or not self._is_safe(j, *nxt):
+                    stop = self._stop(j, p, v, a)
+                    if stop is None:
+                        nxt = (p, 0.0, 0.0)
+                    else:
+                        pos, vel, acc = stop.at_time(self.period_s)
+                        nxt = (pos[0], vel[0], acc[0])
+                    braking[k + 1, j] = True
+                p, v, a = nxt
+        return TrackedMotion(t, out_p, out_v, out_a, mean_jerk(out_a, self.period_s), braking)
+
+    def move(self, t0_s: float, from_m: np.ndarray, to_m: np.ndarray) -> TrackedMotion:
+        """Jerk-limited rest-to-rest move of every axis (all axes arrive together), from t0_s.
+
+        Rest-to-rest moves are monotonic, so a move between two positions inside the ranges stays
+        inside. The last sample is exactly ``to_m`` at rest.
+        """
+        from_m = np.asarray(from_m, dtype=float)
+        to_m = np.clip(np.asarray(to_m, dtype=float), [l.min_position_m for l in self.limits],
+                       [l.max_position_m for l in self.limits])
+        m = len(self.limits)
+        otg = ruckig.Ruckig(m)
+        inp = ruckig.InputParameter(m)
+        traj = ruckig.Trajectory(m)
+        inp.current_position, inp.current_velocity, inp.current_acceleration = list(from_m), [0.0] * m, [0.0] * m
+        inp.target_position, inp.target_velocity, inp.target_acceleration = list(to_m), [0.0] * m, [0.0] * m
+        inp.max_velocity = [l.max_velocity_mps for l in self.limits]
+        inp.max_acceleration = [l.max_acceleration_mps2 for l in self.limits]
+        inp.max_jerk = [l.max_jerk_mps3 for l in self.limits]
+        if otg.calculate(inp, traj) not in _OK:
+            raise RuntimeError("ruckig could not plan a rest-to-rest move")
+        steps = int(math.ceil(traj.duration / self.period_s - 1e-9))
+        times = np.arange(steps + 1) * self.period_s
+        states = [traj.at_time(min(tk, traj.duration)) for tk in times]
+        p = np.array([s[0] for s in states]).reshape(-1, m)
+        v = np.array([s[1] for s in states]).reshape(-1, m)
+        a = np.array([s[2] for s in states]).reshape(-1, m)
+        p[-1], v[-1], a[-1] = to_m, 0.0, 0.0
+        return TrackedMotion(t0_s + times, p, v, a, mean_jerk(a, self.period_s), np.zeros(p.shape, dtype=bool))
+
+    def stop(self, t0_s: float, position_m, velocity_mps, acceleration_mps2) -> TrackedMotion:
+        """Time-optimal stop of every axis from the given state, sampled until all are at rest."""
+        m = len(self.limits)
+        trajs = [
+            self._stop(j, float(position_m[j]), float(velocity_mps[j]), float(acceleration_mps2[j]), ruckig.Trajectory(1))
+            for j in range(m)
+        ]
+        duration = max((tr.duration for tr in trajs if tr is not None), default=0.0)
+        steps = int(math.ceil(duration / self.period_s - 1e-9))
+        times = np.arange(steps + 1) * self.period_s
+        p, v, a = (np.empty((steps + 1, m)) for _ in range(3))
+        for j, tr in enumerate(trajs):
+            for k, tk in enumerate(times):
+                if tr is None:
+                    p[k, j], v[k, j], a[k, j] = position_m[j], 0.0, 0.0
+                else:
+                    pos, vel, acc = tr.at_time(min(tk, tr.duration))
+                    p[k, j], v[k, j], a[k, j] = pos[0], vel[0], acc[0]
+        v[-1], a[-1] = 0.0, 0.0
+        return TrackedMotion(t0_s + times, p, v, a, mean_jerk(a, self.period_s), np.ones(p.shape, dtype=bool))
