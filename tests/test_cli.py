@@ -165,3 +165,15 @@ def test_default_output_folder_is_results_study_name(tmp_path):
     proc = _cli("run", study, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert (tmp_path / "results" / "short_one" / "report.json").exists()
+
+
+def test_omct_command_writes_its_table(tmp_path):
+    out = tmp_path / "omct"
+    proc = _cli("omct", PAPER_STUDY, "--tests", "6", "--out", out)
+    assert proc.returncode == 0, proc.stderr
+    rows = (out / "omct.csv").read_text().splitlines()
+    assert rows[0] == "test,input,output,frequency_radps,gain,phase_deg"
+    assert len(rows) == 1 + 12 and all(r.startswith("6,fz,fz,") for r in rows[1:])
+    assert (out / "omct.png").stat().st_size > 0 and "Test 6" in (out / "omct.md").read_text()
+    bad = _cli("omct", PAPER_STUDY, "--tests", "11", "--out", tmp_path / "x")
+    assert bad.returncode == 2 and "numbered 1-10" in bad.stderr and not (tmp_path / "x").exists()

@@ -1,7 +1,10 @@
-"""Command line: ``workbench run STUDY.toml [--out DIR]``.
+"""Command line over the library.
 
-Exit codes: 0 the run passed every limit, 1 it completed but a limit is exceeded, 2 bad input
-(one message on stderr, nothing written), 130 interrupted.
+    workbench run STUDY.toml [--out DIR]     simulate a study, write its report
+    workbench omct STUDY.toml [--out DIR]    objective motion cueing test of the study's chain
+
+Exit codes: 0 done (for ``run``: every limit held), 1 ``run`` completed but a limit is exceeded,
+2 bad input (one message on stderr, nothing written), 130 interrupted (nothing written).
 """
 
 from __future__ import annotations
@@ -37,6 +40,35 @@ def _run(args: argparse.Namespace) -> int:
     return 0 if result.passed else 1
 
 
+def _progress(done: int, total: int, what: str) -> None:
+    end = "\n" if done == total or not sys.stderr.isatty() else "\r"
+    print(f"  [{done}/{total}] {what}" + " " * 10, end=end, file=sys.stderr, flush=True)
+
+
+def _omct(args: argparse.Namespace) -> int:
+    from workbench.omct import analytic_omct, run_omct
+    from workbench.reports.omct_report import write_omct
+    from workbench.study import load_study
+
+    from workbench.omct import OMCT_TESTS
+
+    study = load_study(args.study)
+    tests = OMCT_TESTS
+    if args.tests:
+        try:
+            wanted = {int(x) for x in args.tests.split(",")}
+        except ValueError:
+            raise InputError(f"--tests: expected test numbers like 1,4,6, got {args.tests!r}") from None
+        if not wanted <= {t.number for t in OMCT_TESTS}:
+            raise InputError(f"--tests: OMCT tests are numbered 1-10, got {args.tests!r}")
+        tests = tuple(t for t in OMCT_TESTS if t.number in wanted)
+    points = run_omct(study, tests=tests, progress=_progress)
+    out = Path(args.out) if args.out else Path("results") / f"{study.name}-omct"
+    write_omct(study, points, analytic_omct(study), out)
+    print(f"{study.name}: OMCT of {len(points)} points; wrote {out}/ (omct.csv, omct.md, omct.png)")
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="workbench", description="Motion-simulator cueing workbench")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -44,6 +76,11 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("study", help="study file (TOML)")
     run.add_argument("--out", help="output folder (default: results/<study name>/)")
     run.set_defaults(func=_run)
+    om = sub.add_parser("omct", help="objective motion cueing test (10 tests x 12 frequencies) of a study's chain")
+    om.add_argument("study", help="study file (TOML)")
+    om.add_argument("--out", help="output folder (default: results/<study name>-omct/)")
+    om.add_argument("--tests", help="comma-separated test numbers to run (default: all 10)")
+    om.set_defaults(func=_omct)
     return parser
 
 

@@ -15,6 +15,12 @@ from workbench.cueing.base import CueingResult
 from workbench.errors import InputError
 from workbench.evaluation.fidelity import AxisFidelity, cue_fidelity
 from workbench.evaluation.limits import LimitCheck, check_limits
+from workbench.evaluation.perception import (
+    PerceptionMetrics,
+    perceive,
+    perception_metrics,
+    tilt_rate_above_threshold_share,
+)
 from workbench.platforms.base import Platform, PlatformTrajectory
 from workbench.sources.motion import MotionSignal
 from workbench.study import Study
@@ -22,7 +28,19 @@ from workbench.tracking.base import TrackedMotion
 from workbench.tracking.ruckig_tracker import RuckigTracker
 from workbench.tracking.servo import apply_servo
 
-__all__ = ["RunResult", "TrackingResult", "run_study"]
+__all__ = ["PerceptionResult", "RunResult", "TrackingResult", "run_study"]
+
+
+@dataclass(frozen=True, eq=False)
+class PerceptionResult:
+    """Perceived cues (N, 6) of the vehicle's occupant (unscaled vehicle cues) and of the rider
+    (cues felt on the platform's motion), their metrics, and the share of time the tilt rate is
+    above the canal threshold."""
+
+    vehicle: np.ndarray
+    simulator: np.ndarray
+    metrics: tuple[PerceptionMetrics, ...]
+    tilt_rate_above_threshold_share: dict[str, float]
 
 
 @dataclass(frozen=True, eq=False)
@@ -67,6 +85,7 @@ class RunResult:
     desired_cues: np.ndarray
     felt_cues: np.ndarray
     fidelity: tuple[AxisFidelity, ...]
+    perception: PerceptionResult
     tracking: TrackingResult | None = field(default=None)
 
     @property
@@ -105,7 +124,15 @@ def run_study(study: Study, signal: MotionSignal | None = None) -> RunResult:
     desired = np.hstack([cueing.scaled_specific_force_mps2, cueing.scaled_angular_velocity_radps])
     felt = _cues(trajectory, g)
     fidelity = cue_fidelity(desired, felt, signal.period_s)
-    return RunResult(study, signal, cueing, reference, trajectory, rest, names, limits, desired, felt, fidelity, tracking)
+    vehicle = np.hstack([signal.specific_force_mps2, signal.angular_velocity_radps])
+    model = study.perception
+    pv, ps = perceive(model, vehicle, signal.period_s), perceive(model, felt, signal.period_s)
+    perception = PerceptionResult(
+        pv, ps, perception_metrics(model, pv, ps, signal.period_s),
+        tilt_rate_above_threshold_share(model, cueing.channels["tilt_euler_rate_radps"]),
+    )
+    return RunResult(study, signal, cueing, reference, trajectory, rest, names, limits, desired, felt, fidelity,
+                     perception, tracking)
 
 
 def _track(study: Study, platform: Platform, tracker: RuckigTracker, reference: PlatformTrajectory, check, period_s):

@@ -40,6 +40,10 @@ Layout (every key is checked; unknown keys are errors)::
     [tracking.servo]                     # optional servo lag after the tracker, per actuator
     kind = "first_order"                 # "none", "first_order" (time_constant_s),
     time_constant_s = 0.05               # "second_order" (omega_n_radps, zeta)
+
+    [perception]                         # optional; defaults REFERENCE.md §2
+    canal.x.t_l_s = 6.1                  # fields of evaluation.perception.PerceptionModel
+    threshold_specific_force_mps2 = { x = 0.17, y = 0.17, z = 0.28 }
 """
 
 from __future__ import annotations
@@ -53,6 +57,7 @@ from workbench.config import build
 from workbench.cueing.classical import ClassicalWashout, ClassicalWashoutParams
 from workbench.errors import InputError
 from workbench.evaluation.limits import ActuatorLimits
+from workbench.evaluation.perception import PerceptionModel
 from workbench.platforms.pneumatic_3dof import Pneumatic3Dof, Pneumatic3DofGeometry
 from workbench.sources.drive import DriveSpec, synthesize_drive
 from workbench.sources.motion import MotionSignal, read_motion_csv
@@ -117,6 +122,7 @@ class Study:
     platform: Pneumatic3DofGeometry
     limits: tuple[ActuatorLimits, ...]
     tracking: TrackingSpec = TrackingSpec()
+    perception: PerceptionModel = PerceptionModel()
 
     @property
     def base_dir(self) -> Path:
@@ -157,7 +163,7 @@ class Study:
         return signal
 
 
-_TOP_KEYS = ("name", "description", "input", "cueing", "platform", "limits", "tracking")
+_TOP_KEYS = ("name", "description", "input", "cueing", "platform", "limits", "tracking", "perception")
 _LIMIT_KEYS = ("stroke_m", "velocity_mps", "acceleration_mps2")
 _TRACKING_KEYS = ("tracker", "preview_s", "jerk_mps3", "park_m", "servo") + _LIMIT_KEYS
 _SERVO_KEYS = ("kind", "time_constant_s", "omega_n_radps", "zeta")
@@ -212,7 +218,8 @@ def load_study(path: str | Path) -> Study:
 
     limits = _parse_limits(doc.get("limits", {}), rest, f"{where}: limits", {})
     tracking = _parse_tracking(doc.get("tracking", {}), rest, limits, f"{where}: tracking")
-    return Study(name, description, path, input_spec, cueing, geometry, limits, tracking)
+    perception = build(PerceptionModel, doc.get("perception", {}), f"{where}: perception")
+    return Study(name, description, path, input_spec, cueing, geometry, limits, tracking, perception)
 
 
 def _table(doc: dict, key: str, where: str) -> dict:

@@ -290,6 +290,7 @@ class ClassicalWashout(CueingAlgorithm):
         motion = PlatformMotion(signal.t_s, pos, vel, acc, euler, euler_rate, euler_acc)
         channels = {
             "tilt_euler_rad": tilt[0],
+            "tilt_euler_rate_radps": tilt[1],
             "high_pass_euler_rad": phi_h[0],
             "base_frame_acceleration_mps2": a2,
         }

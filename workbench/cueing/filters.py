@@ -25,6 +25,7 @@ from workbench.errors import InputError
 __all__ = [
     "FirstOrderHold",
     "block_diag_companion",
+    "simulate_transfer_function",
     "HighPass2",
     "HighPass3",
     "LowPass2",
@@ -150,6 +151,24 @@ class FirstOrderHold:
             x = phi @ x + gamma @ v[k]
             x[n:] = u[min(k + 1, len(u) - 1)]  # the held input is known exactly: no drift
         return out
+
+
+def simulate_transfer_function(numerator, denominator, u: np.ndarray, period_s: float, settled: bool = True) -> np.ndarray:
+    """Response of a proper transfer function to samples u (N,), input linear between samples.
+
+    settled=True starts in steady state for the constant input u[0] (y = G(0) u[0] at t = 0),
+    as for a sensor that has been exposed to the first sample for ever; otherwise from rest.
+    """
+    from scipy.signal import tf2ss
+
+    num = np.atleast_1d(np.asarray(numerator, dtype=float))
+    den = np.atleast_1d(np.asarray(denominator, dtype=float))
+    u = np.asarray(u, dtype=float)
+    a, b, c, d = tf2ss(num, den)
+    u0 = u[0] if settled else 0.0
+    dc = num[-1] / den[-1] if den[-1] != 0 else 0.0
+    x = FirstOrderHold(a, b[:, 0], period_s).run(u - u0)
+    return x @ c[0] + d[0, 0] * (u - u0) + dc * u0
 
 
 def block_diag_companion(denominators: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, list[slice]]:

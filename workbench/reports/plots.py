@@ -18,7 +18,7 @@ __all__ = ["plot_files", "write_plots"]
 
 def plot_files(result: RunResult) -> tuple[str, ...]:
     """Names of the PNG files ``write_plots`` writes for ``result``."""
-    base = ("pose.png", "actuators.png", "cues.png")
+    base = ("pose.png", "actuators.png", "cues.png", "perception.png")
     return base + (("tracking_cues.png", "tracking_actuators.png") if result.tracking is not None else ())
 
 
@@ -27,6 +27,7 @@ def write_plots(result: RunResult, folder: Path) -> None:
     _pose(result, folder / "pose.png")
     _actuators(result, folder / "actuators.png")
     _cues(result, folder / "cues.png")
+    _perception(result, folder / "perception.png")
     if result.tracking is not None:
         _tracking_cues(result, folder / "tracking_cues.png")
         _tracking_actuators(result, folder / "tracking_actuators.png")
@@ -147,6 +148,30 @@ def _tracking_actuators(result: RunResult, path: Path) -> None:
     axes[-1].grid(alpha=0.3)
     axes[-1].set_xlabel("time [s]")
     fig.suptitle(f"{result.study.name}: references and tracked actuators")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _perception(result: RunResult, path: Path) -> None:
+    """Perceived cues of the vehicle's occupant and of the rider, with the threshold band."""
+    t = result.trajectory.t_s
+    pv, ps = result.perception.vehicle, result.perception.simulator
+    th = result.study.perception.thresholds
+    fig, axes = plt.subplots(3, 2, sharex=True, figsize=(11, 7))
+    for j, axis in enumerate(AXES):
+        ax = axes[j % 3, j // 3]
+        v = pv[:, j] - (pv[0, j] if j < 3 else 0.0)
+        s = ps[:, j] - (ps[0, j] if j < 3 else 0.0)
+        ax.axhspan(-th[j], th[j], color="0.9", label="below threshold")
+        ax.plot(t, v, lw=1.2, label="vehicle (perceived)")
+        ax.plot(t, s, lw=1.0, ls="--", label="simulator (perceived)")
+        ax.set_ylabel(f"{axis} [{UNITS[axis]}]" + (" − rest" if j < 3 else ""))
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(loc="upper right", fontsize=8)
+    for ax in axes[-1]:
+        ax.set_xlabel("time [s]")
+    fig.suptitle(f"{result.study.name}: perceived cues (canal and otolith models)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -71,6 +71,11 @@ def timeseries_columns(result: RunResult) -> dict[str, np.ndarray]:
         cols[f"f{axis}_sim_mps2"] = result.felt_cues[:, j]
     for j, axis in enumerate("xyz"):
         cols[f"w{axis}_sim_radps"] = result.felt_cues[:, 3 + j]
+    for who, perceived in (("veh", result.perception.vehicle), ("sim", result.perception.simulator)):
+        for j, axis in enumerate("xyz"):
+            cols[f"f{axis}_{who}_perceived_mps2"] = perceived[:, j]
+        for j, axis in enumerate("xyz"):
+            cols[f"w{axis}_{who}_perceived_radps"] = perceived[:, 3 + j]
     return cols
 
 
@@ -103,6 +108,16 @@ def report_dict(result: RunResult) -> dict:
             "(vehicle frame), reproduced = specific force and angular velocity at the platform "
             "centroid (platform frame) on the motion the platform makes"
         ),
+        "perception": {
+            "axes": {m.axis: m.as_dict() for m in result.perception.metrics},
+            "tilt_rate_above_threshold_share": result.perception.tilt_rate_above_threshold_share,
+            "thresholds": dict(zip(("fx", "fy", "fz", "wx", "wy", "wz"), result.study.perception.thresholds.tolist())),
+            "definition": (
+                "vehicle occupant's perceived cues (unscaled vehicle cues through the canal and otolith "
+                "models) versus the rider's (cues felt on the platform motion through the same models); "
+                "specific force as deviation from the rest cue"
+            ),
+        },
         "tracking": _tracking_dict(result),
         "pose": {
             "peak_heave_m": float(np.max(np.abs(m.position_m[:, 2]))),
@@ -118,6 +133,7 @@ def report_dict(result: RunResult) -> dict:
             "platform": {"type": "pneumatic_3dof", **to_table(study.platform)},
             "limits": [to_table(lim) for lim in study.limits],
             "tracking": to_table(study.tracking),
+            "perception": to_table(study.perception),
         },
         "plots": list(plot_files(result)),
     }
@@ -216,6 +232,7 @@ def _markdown(result: RunResult, report: dict) -> str:
         "",
         *_fidelity_table(result.fidelity),
     ]
+    lines += _perception_markdown(result, report["perception"])
     if result.tracking is not None:
         lines += _tracking_markdown(result, report["tracking"])
     pose = report["pose"]
@@ -239,6 +256,22 @@ def _fidelity_table(fidelity) -> list[str]:
     for f in fidelity:
         rows.append(f"| {f.axis} | {f.rms_error:.4g} {UNITS[f.axis]} | {_fmt(f.correlation, 3)} | {_fmt(f.delay_s, 3)} |")
     return rows
+
+
+def _perception_markdown(result: RunResult, perception: dict) -> list[str]:
+    lines = ["", "## Perceived cues", "", perception["definition"] + ".", "",
+             "| axis | RMS error | correlation | delay [s] | error above threshold | false cues | threshold |",
+             "|---|---|---|---|---|---|---|"]
+    for axis, m in perception["axes"].items():
+        lines.append(
+            f"| {axis} | {m['rms_error']:.4g} {m['unit']} | {_fmt(m['correlation'], 3)} | {_fmt(m['delay_s'], 3)} "
+            f"| {100 * m['error_above_threshold_share']:.1f} % | {100 * m['false_cue_share']:.1f} % "
+            f"| {perception['thresholds'][axis]:.3g} {m['unit']} |"
+        )
+    share = perception["tilt_rate_above_threshold_share"]
+    lines += ["", f"Tilt-coordination rate above the canal threshold: roll {100 * share['roll']:.1f} %, "
+              f"pitch {100 * share['pitch']:.1f} % of the time."]
+    return lines
 
 
 def _tracking_markdown(result: RunResult, tracking: dict) -> list[str]:

@@ -1,0 +1,173 @@
+"""Vestibular perception models and perception-based fidelity metrics.
+
+Models (REFERENCE.md §2):
+- semicircular canals, angular velocity -> perceived angular velocity,
+  T_A T_L s^2 / ((T_A s + 1)(T_L s + 1)(T_S s + 1)), T_L = 6.1 s roll, 5.3 s pitch, 10.2 s yaw,
+  T_S = 0.1 s, T_A = 30 s (the form used after Reid & Nahon);
+- otoliths, specific force -> perceived specific force (Young & Meiry),
+  K (T_A s + 1) / ((T_L s + 1)(T_S s + 1)), K = 0.4, T_A = 13.2 s, T_L = 5.33 s, T_S = 0.66 s.
+Thresholds (commonly quoted, unverified): 0.17 m/s^2 (x, y), 0.28 m/s^2 (z); 3.0, 3.6, 2.6 deg/s.
+
+Both sensors start settled on the first sample (a rider sitting still before the run starts).
+Perceived signals keep the sensors' gains, so a sustained 1 m/s^2 is perceived as 0.4 m/s^2 by
+the vehicle's occupant and the simulator's rider alike: errors compare like with like.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from workbench.cueing.classical import Axes
+from workbench.cueing.filters import simulate_transfer_function
+from workbench.errors import InputError
+from workbench.evaluation.fidelity import AXES, UNITS, estimate_delay_s
+
+__all__ = ["CanalModel", "OtolithModel", "PerceptionMetrics", "PerceptionModel", "perceive", "perception_metrics"]
+
+
+def _positive(owner: str, **values) -> None:
+    for name, v in values.items():
+        if not (math.isfinite(v) and v > 0):
+            raise InputError(f"{owner}.{name} must be a positive finite number, got {v!r}")
+
+
+@dataclass(frozen=True)
+class CanalModel:
+    """Semicircular canal of one axis: T_A T_L s^2 / ((T_A s + 1)(T_L s + 1)(T_S s + 1))."""
+
+    t_l_s: float = 6.1
+    t_s_s: float = 0.1
+    t_a_s: float = 30.0
+
+    def __post_init__(self) -> None:
+        _positive("canal", t_l_s=self.t_l_s, t_s_s=self.t_s_s, t_a_s=self.t_a_s)
+
+    def transfer_function(self) -> tuple[np.ndarray, np.ndarray]:
+        den = np.polymul(np.polymul([self.t_a_s, 1.0], [self.t_l_s, 1.0]), [self.t_s_s, 1.0])
+        return np.array([self.t_a_s * self.t_l_s, 0.0, 0.0]), den
+
+
+@dataclass(frozen=True)
+class OtolithModel:
+    """Otolith of one axis: K (T_A s + 1) / ((T_L s + 1)(T_S s + 1))."""
+
+    gain: float = 0.4
+    t_a_s: float = 13.2
+    t_l_s: float = 5.33
+    t_s_s: float = 0.66
+
+    def __post_init__(self) -> None:
+        _positive("otolith", gain=self.gain, t_a_s=self.t_a_s, t_l_s=self.t_l_s, t_s_s=self.t_s_s)
+
+    def transfer_function(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.gain * np.array([self.t_a_s, 1.0]), np.polymul([self.t_l_s, 1.0], [self.t_s_s, 1.0])
+
+
+@dataclass(frozen=True)
+class CanalAxes:
+    x: CanalModel = CanalModel(t_l_s=6.1)
+    y: CanalModel = CanalModel(t_l_s=5.3)
+    z: CanalModel = CanalModel(t_l_s=10.2)
+
+
+@dataclass(frozen=True)
+class OtolithAxes:
+    x: OtolithModel = OtolithModel()
+    y: OtolithModel = OtolithModel()
+    z: OtolithModel = OtolithModel()
+
+
+@dataclass(frozen=True)
+class PerceptionModel:
+    """Sensor models and perception thresholds per axis (x forward, y left, z up)."""
+
+    canal: CanalAxes = field(default_factory=CanalAxes)
+    otolith: OtolithAxes = field(default_factory=OtolithAxes)
+    threshold_specific_force_mps2: Axes = Axes(0.17, 0.17, 0.28)
+    threshold_angular_velocity_radps: Axes = Axes(math.radians(3.0), math.radians(3.6), math.radians(2.6))
+
+    def __post_init__(self) -> None:
+        for name in ("threshold_specific_force_mps2", "threshold_angular_velocity_radps"):
+            if not all(v > 0 and math.isfinite(v) for v in getattr(self, name).as_array()):
+                raise InputError(f"perception.{name} must be positive finite numbers")
+
+    def sensors(self):
+        """Transfer function of each cue axis, in ``AXES`` order."""
+        o, c = self.otolith, self.canal
+        return tuple(m.transfer_function() for m in (o.x, o.y, o.z, c.x, c.y, c.z))
+
+    @property
+    def thresholds(self) -> np.ndarray:
+        """(6,) thresholds in ``AXES`` order [m/s^2, rad/s]."""
+        return np.concatenate([self.threshold_specific_force_mps2.as_array(), self.threshold_angular_velocity_radps.as_array()])
+
+
+def perceive(model: PerceptionModel, cues: np.ndarray, period_s: float) -> np.ndarray:
+    """(N, 6) cues (fx, fy, fz [m/s^2], wx, wy, wz [rad/s]) -> (N, 6) perceived cues."""
+    return np.column_stack(
+        [simulate_transfer_function(num, den, cues[:, j], period_s) for j, (num, den) in enumerate(model.sensors())]
+    )
+
+
+@dataclass(frozen=True)
+class PerceptionMetrics:
+    """Per-axis metrics of the simulator's perceived cue against the vehicle's.
+
+    error_above_threshold_share: share of samples where |perceived error| > threshold.
+    false_cue_share: share of samples where the simulator cue is perceived (above threshold) while
+    the vehicle's is not, or both are perceived with opposite signs.
+    """
+
+    axis: str
+    rms_error: float
+    correlation: float | None
+    delay_s: float | None
+    error_above_threshold_share: float
+    false_cue_share: float
+
+    def as_dict(self) -> dict:
+        return {
+            "unit": UNITS[self.axis],
+            "rms_error": self.rms_error,
+            "correlation": self.correlation,
+            "delay_s": self.delay_s,
+            "error_above_threshold_share": self.error_above_threshold_share,
+            "false_cue_share": self.false_cue_share,
+        }
+
+
+def perception_metrics(model: PerceptionModel, vehicle_perceived: np.ndarray, sim_perceived: np.ndarray,
+                       period_s: float) -> tuple[PerceptionMetrics, ...]:
+    """Metrics per axis. Specific-force axes compare deviations from the first sample (the rest
+    cue), so gravity does not count as a perceived cue."""
+    out = []
+    thresholds = model.thresholds
+    for j, axis in enumerate(AXES):
+        v = vehicle_perceived[:, j] - (vehicle_perceived[0, j] if j < 3 else 0.0)
+        s = sim_perceived[:, j] - (sim_perceived[0, j] if j < 3 else 0.0)
+        th = thresholds[j]
+        err = s - v
+        sim_felt, veh_felt = np.abs(s) > th, np.abs(v) > th
+        false = sim_felt & (~veh_felt | (np.sign(s) != np.sign(v)))
+        varies = np.ptp(v) > 0 and np.ptp(s) > 0
+        out.append(PerceptionMetrics(
+            axis,
+            float(np.sqrt(np.mean(err**2))),
+            float(np.corrcoef(v, s)[0, 1]) if varies else None,
+            estimate_delay_s(v, s, period_s),
+            float(np.mean(np.abs(err) > th)),
+            float(np.mean(false)),
+        ))
+    return tuple(out)
+
+
+def tilt_rate_above_threshold_share(model: PerceptionModel, tilt_rate_radps: np.ndarray) -> dict[str, float]:
+    """Share of samples where the tilt-coordination rate exceeds the canal threshold (roll, pitch)."""
+    th = model.threshold_angular_velocity_radps
+    return {
+        "roll": float(np.mean(np.abs(tilt_rate_radps[:, 0]) > th.x)),
+        "pitch": float(np.mean(np.abs(tilt_rate_radps[:, 1]) > th.y)),
+    }

@@ -1,0 +1,98 @@
+"""OMCT outputs: omct.csv, omct.md and omct.png (gain and phase, one panel pair per test)."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from workbench import omct  # noqa: E402
+from workbench.evaluation.fidelity import UNITS  # noqa: E402
+from workbench.reports.output import atomic_directory  # noqa: E402
+from workbench.study import Study  # noqa: E402
+
+__all__ = ["write_omct"]
+
+CSV_COLUMNS = ("test", "input", "output", "frequency_radps", "gain", "phase_deg")
+
+
+def write_omct(study: Study, points, analytic, out_dir: str | Path) -> Path:
+    """Write the OMCT of ``study`` (``points``) beside the linearised washout (``analytic``)."""
+    out_dir = Path(out_dir)
+    with atomic_directory(out_dir) as tmp:
+        with open(tmp / "omct.csv", "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(CSV_COLUMNS)
+            for p in points:
+                w.writerow([p.test.number, p.test.input, p.test.output, f"{p.frequency_radps:.6g}", f"{p.gain:.8g}",
+                            f"{p.phase_deg:.4f}"])
+        (tmp / "omct.md").write_text(_markdown(study, points, analytic))
+        _plot(study, points, analytic, tmp / "omct.png")
+    return out_dir
+
+
+def _unit(test) -> str:
+    return f"({UNITS[test.output]})/({UNITS[test.input]})"
+
+
+def _markdown(study: Study, points, analytic) -> str:
+    lines = [
+        f"# OMCT: {study.name}",
+        "",
+        "Objective Motion Cueing Test (ICAO Doc 9625 structure) through the whole chain of the study: "
+        "cueing, kinematics, tracking and forward kinematics, i.e. the cues the rider feels. "
+        f"Inputs: angular velocity {omct.ROTATION_AMPLITUDE_RADPS} rad/s or specific force "
+        f"{omct.SPECIFIC_FORCE_AMPLITUDE_MPS2} m/s² amplitude; gain = output/input amplitude, phase = output − input. "
+        "'linear' is the linearised classical washout with ideal actuators (workbench.omct.analytic_omct).",
+        "",
+    ]
+    ana = {(a.test.number, a.frequency_radps): a for a in analytic}
+    for test in omct.OMCT_TESTS:
+        rows = [p for p in points if p.test.number == test.number]
+        if not rows:
+            continue
+        lines += [f"## Test {test.number}: {test.name} ({test.input} → {test.output}), gain in {_unit(test)}", "",
+                  "| ω [rad/s] | gain | phase [deg] | linear gain | linear phase [deg] |", "|---|---|---|---|---|"]
+        for p in rows:
+            a = ana.get((test.number, p.frequency_radps))
+            lines.append(f"| {p.frequency_radps:.3f} | {p.gain:.4g} | {p.phase_deg:.1f} "
+                         f"| {a.gain:.4g} | {a.phase_deg:.1f} |" if a else f"| {p.frequency_radps:.3f} | {p.gain:.4g} | {p.phase_deg:.1f} | — | — |")
+        lines.append("")
+    lines.append("![omct](omct.png)\n")
+    return "\n".join(lines)
+
+
+def _plot(study: Study, points, analytic, path: Path) -> None:
+    fig, axes = plt.subplots(4, 5, figsize=(17, 10), sharex=True)
+    for k, test in enumerate(omct.OMCT_TESTS):
+        row, col = 2 * (k // 5), k % 5
+        gain_ax, phase_ax = axes[row, col], axes[row + 1, col]
+        for data, style, label in ((points, "o-", "simulated chain"), (analytic, "--", "linear washout")):
+            rows = [p for p in data if p.test.number == test.number]
+            if not rows:
+                continue
+            w = np.array([p.frequency_radps for p in rows])
+            gain = np.array([p.gain for p in rows])
+            phase = np.degrees(np.unwrap(np.radians([p.phase_deg for p in rows])))
+            positive = gain > 0
+            if positive.any():
+                gain_ax.loglog(w[positive], gain[positive], style, ms=3, lw=1, label=label)
+            phase_ax.semilogx(w, phase, style, ms=3, lw=1)
+        gain_ax.set_title(f"{test.number}: {test.name}", fontsize=9)
+        gain_ax.set_ylabel(f"gain {_unit(test)}", fontsize=7)
+        phase_ax.set_ylabel("phase [deg]", fontsize=7)
+        for ax in (gain_ax, phase_ax):
+            ax.grid(alpha=0.3, which="both")
+            ax.tick_params(labelsize=7)
+        if row + 1 == 3:
+            phase_ax.set_xlabel("ω [rad/s]", fontsize=8)
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle(f"{study.name}: objective motion cueing test")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
