@@ -2,9 +2,13 @@
 
     workbench run STUDY.toml [--out DIR]     simulate a study, write its report
     workbench omct STUDY.toml [--out DIR]    objective motion cueing test of the study's chain
+    workbench tune STUDY.toml [...] [--trials N] [--jobs J] [--storage URL]
+                                             search the study's [tune] space against its limits
+    workbench compare A.toml B.toml [...]    side-by-side report of several studies
 
-Exit codes: 0 done (for ``run``: every limit held), 1 ``run`` completed but a limit is exceeded,
-2 bad input (one message on stderr, nothing written), 130 interrupted (nothing written).
+Exit codes: 0 done (``run``: every limit held; ``tune``: a feasible best was found), 1 ``run``
+completed but a limit is exceeded / ``tune`` found no feasible trial, 2 bad input (one message
+on stderr, nothing written), 130 interrupted (``tune``: every finished trial is kept).
 """
 
 from __future__ import annotations
@@ -24,8 +28,10 @@ def _run(args: argparse.Namespace) -> int:
     from workbench.study import load_study
 
     study = load_study(args.study)
-    result = run_study(study)
     out = Path(args.out) if args.out else Path("results") / study.name
+    if (out / "tune.db").exists():
+        raise InputError(f"{out} holds the tuning study of {study.name} (tune.db); give --out to write the run elsewhere")
+    result = run_study(study)
     write_run(result, out)
     verdict = "PASS" if result.passed else "FAIL"
     print(f"{study.name}: {verdict} ({result.trajectory.t_s.size} samples, {result.signal.duration_s:.1f} s)")
@@ -69,6 +75,56 @@ def _omct(args: argparse.Namespace) -> int:
     return 0
 
 
+def _tune(args: argparse.Namespace) -> int:
+    from workbench.reports.tune_report import write_tuning
+    from workbench.tuning.runner import load_spec, run_tuning
+
+    if args.out and len(args.studies) > 1:
+        raise InputError("--out works with one study file; several studies write to results/<name>/ each")
+    specs = [load_spec(p) for p in args.studies]  # validate every file before the first trial
+    status = 0
+    for spec in specs:
+        out = Path(args.out) if args.out else Path("results") / spec.name
+        print(f"{spec.name}: tuning ({spec.sampler}, {args.trials or spec.trials} trials, {args.jobs} job(s)) -> {out}/",
+              file=sys.stderr)
+        try:
+            run = run_tuning(spec, out, trials=args.trials, jobs=args.jobs, storage=args.storage, progress=_progress)
+        except KeyboardInterrupt:
+            print(f"workbench: interrupted; finished trials are kept in {out}/tune.db (or --storage): "
+                  "run the same command to resume", file=sys.stderr)
+            return 130
+        summary = write_tuning(run, out)
+        if run.best is None:
+            c = summary.get("closest_to_feasible")
+            closest = f"; closest: {c['limit']} exceeded by {c['exceeded_by_pct']:.1f} % (trial {c['trial']})" if c else ""
+            print(f"{spec.name}: NO FEASIBLE TRIAL in {summary['trials_complete']} trials{closest}")
+            status = 1
+        else:
+            best = summary["best"]
+            gain = f", {summary['improvement_pct']:.1f} % better than the study file" if summary.get("improvement_pct") is not None else ""
+            print(f"{spec.name}: best feasible trial {best['trial']}: objective "
+                  + ", ".join(f"{v:.6g}" for v in best["objectives"]) + gain + f"; wrote {out}/tuned.toml")
+    return status
+
+
+def _compare(args: argparse.Namespace) -> int:
+    from workbench.pipeline import run_study
+    from workbench.reports.compare_report import write_comparison
+    from workbench.study import load_study
+
+    if len(args.studies) < 2:
+        raise InputError("compare needs at least two study files")
+    studies = [load_study(p) for p in args.studies]
+    names = [s.name for s in studies]
+    if len(set(names)) != len(names):
+        raise InputError(f"compare: study names must differ, got {', '.join(names)}")
+    results = [run_study(s) for s in studies]
+    out = Path(args.out) if args.out else Path("results") / ("compare-" + "-vs-".join(names))
+    write_comparison(results, out)
+    print(f"compared {', '.join(names)}; wrote {out}/ (report.md, comparison.json, plots)")
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="workbench", description="Motion-simulator cueing workbench")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -81,6 +137,18 @@ def _parser() -> argparse.ArgumentParser:
     om.add_argument("--out", help="output folder (default: results/<study name>-omct/)")
     om.add_argument("--tests", help="comma-separated test numbers to run (default: all 10)")
     om.set_defaults(func=_omct)
+    tu = sub.add_parser("tune", help="tune a study's [tune] parameters with Optuna, limits as constraints")
+    tu.add_argument("studies", nargs="+", help="study files with a [tune] section, tuned one after another")
+    tu.add_argument("--trials", type=int, help="total number of trials (default: tune.trials); reruns resume")
+    tu.add_argument("--jobs", type=int, default=1, help="worker processes on this machine (default 1)")
+    tu.add_argument("--storage", help="Optuna storage URL (default: sqlite in the output folder), "
+                                      "e.g. postgresql://user:pw@host/db for workers on several machines")
+    tu.add_argument("--out", help="output folder (one study only; default: results/<study name>/)")
+    tu.set_defaults(func=_tune)
+    co = sub.add_parser("compare", help="run several studies and report them side by side")
+    co.add_argument("studies", nargs="+", help="two or more study files")
+    co.add_argument("--out", help="output folder (default: results/compare-<A>-vs-<B>/)")
+    co.set_defaults(func=_compare)
     return parser
 
 

@@ -71,6 +71,8 @@ class RunResult:
     trajectory: motion the platform makes (equals reference with the ideal tracker).
     desired_cues: (N, 6) scaled vehicle cues (fx, fy, fz [m/s^2], wx, wy, wz [rad/s]), vehicle frame.
     felt_cues: (N, 6) the cues at the platform centroid on ``trajectory``, platform frame.
+    fidelity: felt versus desired (scaled) cues; vehicle_fidelity: felt versus the unscaled
+    vehicle cues (what a tuning that also moves the scale factors must compare with).
     limits: ``trajectory``'s actuators against the limits over the run.
     """
 
@@ -85,6 +87,7 @@ class RunResult:
     desired_cues: np.ndarray
     felt_cues: np.ndarray
     fidelity: tuple[AxisFidelity, ...]
+    vehicle_fidelity: tuple[AxisFidelity, ...]
     perception: PerceptionResult
     tracking: TrackingResult | None = field(default=None)
 
@@ -125,6 +128,7 @@ def run_study(study: Study, signal: MotionSignal | None = None) -> RunResult:
     felt = _cues(trajectory, g)
     fidelity = cue_fidelity(desired, felt, signal.period_s)
     vehicle = np.hstack([signal.specific_force_mps2, signal.angular_velocity_radps])
+    vehicle_fidelity = cue_fidelity(vehicle, felt, signal.period_s)
     model = study.perception
     pv, ps = perceive(model, vehicle, signal.period_s), perceive(model, felt, signal.period_s)
     perception = PerceptionResult(
@@ -132,7 +136,7 @@ def run_study(study: Study, signal: MotionSignal | None = None) -> RunResult:
         tilt_rate_above_threshold_share(model, cueing.channels["tilt_euler_rate_radps"]),
     )
     return RunResult(study, signal, cueing, reference, trajectory, rest, names, limits, desired, felt, fidelity,
-                     perception, tracking)
+                     vehicle_fidelity, perception, tracking)
 
 
 def _track(study: Study, platform: Platform, tracker: RuckigTracker, reference: PlatformTrajectory, check, period_s):

@@ -65,7 +65,7 @@ from workbench.tracking.base import AxisLimits, IdealTracker, Tracker
 from workbench.tracking.ruckig_tracker import RuckigTracker
 from workbench.tracking.servo import ServoLag
 
-__all__ = ["InputSpec", "Study", "TrackingSpec", "load_study"]
+__all__ = ["InputSpec", "Study", "TrackingSpec", "load_study", "parse_study", "read_study_document"]
 
 DEFAULT_JERK_MPS3 = 20.0
 """Actuator jerk limit when a study gives none. Seed 001 publishes no jerk limit; 20 m/s^3 is ten
@@ -163,23 +163,35 @@ class Study:
         return signal
 
 
-_TOP_KEYS = ("name", "description", "input", "cueing", "platform", "limits", "tracking", "perception")
+_TOP_KEYS = ("name", "description", "input", "cueing", "platform", "limits", "tracking", "perception", "tune")
 _LIMIT_KEYS = ("stroke_m", "velocity_mps", "acceleration_mps2")
 _TRACKING_KEYS = ("tracker", "preview_s", "jerk_mps3", "park_m", "servo") + _LIMIT_KEYS
 _SERVO_KEYS = ("kind", "time_constant_s", "omega_n_radps", "zeta")
 
 
-def load_study(path: str | Path) -> Study:
-    """Read and validate a study file; every problem raises one ``InputError`` naming file and key."""
+def read_study_document(path: str | Path) -> dict:
+    """The raw TOML document of a study file (InputError if unreadable or not TOML)."""
     path = Path(path)
     try:
         text = path.read_text()
     except OSError as exc:
         raise InputError(f"{path}: cannot read study file ({exc.strerror})") from None
     try:
-        doc = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"{path}: invalid TOML: {exc}") from None
+
+
+def load_study(path: str | Path) -> Study:
+    """Read and validate a study file; every problem raises one ``InputError`` naming file and key."""
+    return parse_study(read_study_document(path), Path(path))
+
+
+def parse_study(doc: dict, path: Path) -> Study:
+    """Validate a study document; ``path`` names it in messages and anchors relative paths.
+
+    A ``[tune]`` section is allowed and ignored here (``workbench.tuning`` reads it).
+    """
     where = str(path)
     for key in doc:
         if key not in _TOP_KEYS:

@@ -135,22 +135,54 @@ class FirstOrderHold:
         self.phi = e[: n + m, : n + m]
         self.gamma = e[: n + m, n + m :]
 
-    def run(self, u: np.ndarray) -> np.ndarray:
+    def run(self, u: np.ndarray, chunk: int = 128) -> np.ndarray:
         """States x at every sample for the input samples u (N, m), from rest with x(0) = 0.
 
         Returns (N, n). The input starts at u[0] at t = 0 (a step from zero if u[0] != 0).
+        The recursion is evaluated ``chunk`` samples at a time with precomputed powers of Phi
+        (same result as the sample-by-sample loop, to rounding, at a fraction of the cost).
         """
         u = np.asarray(u, dtype=float).reshape(len(u), self.n_inputs)
+        n_samples, m = u.shape
+        n, big = self.n_states, self.n_states + m
         v = np.zeros_like(u)
         v[:-1] = np.diff(u, axis=0) / self.period_s
-        out = np.empty((len(u), self.n_states))
-        x = np.concatenate([np.zeros(self.n_states), u[0]])
-        phi, gamma, n = self.phi, self.gamma, self.n_states
-        for k in range(len(u)):
-            out[k] = x[:n]
-            x = phi @ x + gamma @ v[k]
-            x[n:] = u[min(k + 1, len(u) - 1)]  # the held input is known exactly: no drift
+        steps = min(chunk, max(n_samples - 1, 1))
+        powers, toeplitz = self._chunk_operators(steps)
+        out = np.empty((n_samples, n))
+        x = np.concatenate([np.zeros(n), u[0]])
+        out[0] = x[:n]
+        k = 0
+        while k + 1 < n_samples:
+            length = min(steps, n_samples - 1 - k)
+            forced = toeplitz[: length * big, : length * m] @ v[k : k + length].ravel()
+            states = (powers[:length] @ x) + forced.reshape(length, big)
+            out[k + 1 : k + 1 + length] = states[:, :n]
+            x = states[-1]
+            x[n:] = u[k + length]  # the held input is known exactly: no drift
+            k += length
         return out
+
+    def _chunk_operators(self, steps: int):
+        """Phi^1..Phi^steps (steps, n+m, n+m) and the block lower-triangular map from v to states."""
+        cache = getattr(self, "_cache", {})
+        if steps not in cache:
+            big, m = self.phi.shape[0], self.n_inputs
+            powers = np.empty((steps, big, big))
+            gains = np.empty((steps, big, m))  # Phi^d Gamma
+            p, g = np.eye(big), self.gamma
+            for d in range(steps):
+                gains[d] = g
+                g = self.phi @ g
+                p = self.phi @ p
+                powers[d] = p
+            lag = np.subtract.outer(np.arange(steps), np.arange(steps))  # j - i
+            # State j+1 gets Phi^(j-i) Gamma v[i] for i <= j.
+            blocks = gains[np.clip(lag, 0, None)] * (lag >= 0)[:, :, None, None]  # (j, i, big, m)
+            toeplitz = blocks.transpose(0, 2, 1, 3).reshape(steps * big, steps * m)
+            cache[steps] = (powers, toeplitz)
+            self._cache = cache
+        return cache[steps]
 
 
 def simulate_transfer_function(numerator, denominator, u: np.ndarray, period_s: float, settled: bool = True) -> np.ndarray:

@@ -102,11 +102,13 @@ def report_dict(result: RunResult) -> dict:
         "period_s": result.limits.period_s,
         "actuators": _checks(result.limits),
         "fidelity": {f.axis: f.as_dict() for f in result.fidelity},
+        "vehicle_fidelity": {f.axis: f.as_dict() for f in result.vehicle_fidelity},
         "fidelity_definition": (
             "RMS of (reproduced - desired), Pearson correlation and delay by cross-correlation "
             "(positive: reproduced lags), per axis; desired = vehicle cues after scaling and limiting "
             "(vehicle frame), reproduced = specific force and angular velocity at the platform "
-            "centroid (platform frame) on the motion the platform makes"
+            "centroid (platform frame) on the motion the platform makes; vehicle_fidelity: the same "
+            "against the unscaled vehicle cues"
         ),
         "perception": {
             "axes": {m.axis: m.as_dict() for m in result.perception.metrics},

@@ -1,0 +1,208 @@
+"""Optuna studies over a ``[tune]`` space: storage, samplers, workers, resume, best feasible trial.
+
+Storage is an Optuna RDB storage (default: SQLite ``tune.db`` in the output folder) with
+heartbeats, so a killed worker's unfinished trial is marked failed and every finished trial stays.
+Running the same command again resumes: it runs only the trials still missing to reach the
+requested total. ``jobs`` worker processes share the storage; with a PostgreSQL URL, workers on
+several machines can join the same study (each runs ``workbench tune --storage URL``).
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import optuna
+
+from workbench.errors import InputError
+from workbench.study import read_study_document
+from workbench.tuning.evaluate import TrialOutcome, evaluate
+from workbench.tuning.space import TuneSpec, parse_tune
+
+__all__ = ["TuneRun", "best_feasible", "load_spec", "run_tuning", "storage_url"]
+
+optuna.logging.set_verbosity(optuna.logging.WARNING)
+
+
+def load_spec(path: str | Path) -> TuneSpec:
+    path = Path(path)
+    return parse_tune(read_study_document(path), path)
+
+
+def storage_url(out_dir: Path, storage: str | None) -> str:
+    return storage or f"sqlite:///{(out_dir / 'tune.db').resolve()}"
+
+
+def _constraints(trial: optuna.trial.FrozenTrial) -> list[float]:
+    return list(trial.user_attrs.get("constraints", {}).values())
+
+
+def _sampler(spec: TuneSpec, seed: int) -> optuna.samplers.BaseSampler:
+    if spec.sampler == "tpe":
+        return optuna.samplers.TPESampler(seed=seed, constraints_func=_constraints, n_startup_trials=10)
+    if spec.sampler == "nsga2":
+        return optuna.samplers.NSGAIISampler(seed=seed, constraints_func=_constraints, population_size=20)
+    if spec.sampler == "cmaes":  # Optuna's CMA-ES takes no constraints: they still decide the best
+        return optuna.samplers.CmaEsSampler(seed=seed, warn_independent_sampling=False)
+    return optuna.samplers.RandomSampler(seed=seed)
+
+
+def _space_signature(spec: TuneSpec) -> str:
+    return repr([(p.name, p.paths, p.low, p.high, p.log, p.choices) for p in spec.parameters]
+                + [o.label for o in spec.objectives] + [spec.aggregate, len(spec.training_inputs)])
+
+
+def _open(spec: TuneSpec, url: str, seed: int) -> optuna.Study:
+    storage = optuna.storages.RDBStorage(url, heartbeat_interval=5, grace_period=20)
+    study = optuna.create_study(
+        study_name=spec.name, storage=storage, load_if_exists=True, sampler=_sampler(spec, seed),
+        directions=["minimize"] * len(spec.objectives),
+    )
+    signature = _space_signature(spec)
+    stored = study.user_attrs.get("space")
+    if stored is None:
+        study.set_user_attr("space", signature)
+    elif stored != signature:
+        raise InputError(
+            f"{spec.path}: the stored tuning study '{spec.name}' ({url}) was made with another search space "
+            "or objective; delete its storage or rename the study"
+        )
+    return study
+
+
+def _suggest(trial: optuna.Trial, spec: TuneSpec) -> dict[str, Any]:
+    values = {}
+    for p in spec.parameters:
+        if p.choices is not None:
+            values[p.name] = trial.suggest_categorical(p.name, list(p.choices))
+        else:
+            values[p.name] = trial.suggest_float(p.name, p.low, p.high, log=p.log)
+    return values
+
+
+def _objective(spec: TuneSpec):
+    def objective(trial: optuna.Trial):
+        outcome = evaluate(spec, _suggest(trial, spec))
+        trial.set_user_attr("constraints", outcome.constraints)
+        trial.set_user_attr("feasible", outcome.feasible)
+        trial.set_user_attr("per_input", [list(x) for x in outcome.per_input])
+        return outcome.objectives if len(outcome.objectives) > 1 else outcome.objectives[0]
+
+    return objective
+
+
+def _finished(study: optuna.Study) -> list[optuna.trial.FrozenTrial]:
+    states = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.FAIL)
+    return study.get_trials(deepcopy=False, states=states)
+
+
+def best_feasible(study: optuna.Study) -> optuna.trial.FrozenTrial | None:
+    """The best trial that respects every limit. Two objectives: the feasible Pareto point with the
+    smallest sum of objectives normalised by their ranges over the feasible Pareto front."""
+    feasible = [t for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
+                if t.user_attrs.get("feasible")]
+    if not feasible:
+        return None
+    if len(feasible[0].values) == 1:
+        return min(feasible, key=lambda t: (t.values[0], t.number))
+    front = [t for t in feasible if not any(
+        all(a <= b for a, b in zip(o.values, t.values)) and o.values != t.values for o in feasible)]
+    lo = [min(t.values[k] for t in front) for k in range(2)]
+    span = [max(t.values[k] for t in front) - lo[k] or 1.0 for k in range(2)]
+    return min(front, key=lambda t: (sum((t.values[k] - lo[k]) / span[k] for k in range(2)), t.number))
+
+
+def _worker(spec_path: str, url: str, n_trials: int, seed: int, timeout_s: float | None) -> None:
+    spec = load_spec(spec_path)
+    study = _open(spec, url, seed)
+    study.optimize(_objective(spec), n_trials=n_trials, timeout=timeout_s, catch=(InputError,))
+
+
+@dataclass(frozen=True)
+class TuneRun:
+    """A finished (or stopped) tuning: the Optuna study and what it found."""
+
+    spec: TuneSpec
+    study: optuna.Study
+    best: optuna.trial.FrozenTrial | None
+    baseline: optuna.trial.FrozenTrial | None
+    elapsed_s: float
+    trials_run: int
+
+
+def run_tuning(spec: TuneSpec, out_dir: Path, trials: int | None = None, jobs: int = 1, storage: str | None = None,
+               progress: Callable[[int, int, str], None] | None = None) -> TuneRun:
+    """Run trials until ``trials`` (default: the spec's) have finished in the storage."""
+    if jobs < 1:
+        raise InputError(f"--jobs must be >= 1, got {jobs}")
+    total = spec.trials if trials is None else trials
+    if total < 1:
+        raise InputError(f"--trials must be >= 1, got {total}")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    url = storage_url(out_dir, storage)
+    done0 = len(_finished(optuna.load_study(study_name=spec.name, storage=url))) if _exists(spec, url) else 0
+    study = _open(spec, url, spec.seed + done0)
+    if not study.trials:
+        baseline = spec.baseline_values()
+        if all(v is not None for v in baseline.values()):
+            study.enqueue_trial(baseline, user_attrs={"baseline": True})
+    todo = max(0, total - len(_finished(study)))
+    start = time.monotonic()
+
+    def report(_study=None, _trial=None):
+        if progress:
+            finished = _finished(study)
+            best = best_feasible(study)
+            rate = (len(finished) - done0) / max(time.monotonic() - start, 1e-9)
+            eta = (total - len(finished)) / rate if rate > 0 else math.inf
+            if best is None:
+                best_text = "no feasible trial yet"
+            elif len(best.values) == 1:
+                best_text = f"best feasible {best.values[0]:.5g} (trial {best.number})"
+            else:
+                best_text = f"feasible knee point: trial {best.number}"
+            progress(len(finished), total, f"{best_text}, {rate:.2f} trials/s, ETA {eta:.0f} s")
+
+    if todo and jobs == 1:
+        study.optimize(_objective(spec), n_trials=todo, timeout=spec.timeout_s, catch=(InputError,), callbacks=[report])
+    elif todo:
+        ctx = multiprocessing.get_context("spawn")
+        shares = [todo // jobs + (1 if k < todo % jobs else 0) for k in range(jobs)]
+        procs = [ctx.Process(target=_worker, args=(str(spec.path), url, n, spec.seed + done0 + 7919 * (k + 1), spec.timeout_s))
+                 for k, n in enumerate(shares) if n]
+        for p in procs:
+            p.start()
+        try:
+            while any(p.is_alive() for p in procs):
+                time.sleep(0.5)
+                report()
+        finally:
+            for p in procs:
+                if p.is_alive():
+                    p.terminate()
+                p.join()
+        if any(p.exitcode != 0 for p in procs):
+            raise RuntimeError("a tuning worker failed; see its message above")
+        report()
+    trials_run = len(_finished(study)) - done0
+    base = next((t for t in study.trials if t.user_attrs.get("baseline")), None)
+    return TuneRun(spec, study, best_feasible(study), base, time.monotonic() - start, trials_run)
+
+
+def _exists(spec: TuneSpec, url: str) -> bool:
+    try:
+        return spec.name in optuna.get_all_study_names(storage=url)
+    except Exception:  # a new SQLite file has no tables yet
+        return False
+
+
+def validate(spec: TuneSpec, trial: optuna.trial.FrozenTrial) -> TrialOutcome | None:
+    """The trial's outcome on the held-out validation inputs (None if there are none)."""
+    if not spec.validation_inputs:
+        return None
+    return evaluate(spec, trial.params, spec.validation_inputs)

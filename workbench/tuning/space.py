@@ -1,0 +1,277 @@
+"""The ``[tune]`` section of a study: search space, objectives, sampler, inputs.
+
+Layout::
+
+    [tune]
+    trials = 200                  # total trials (a resumed study runs only the missing ones)
+    seed = 1
+    sampler = "tpe"               # "tpe" (default), "cmaes", "random", "nsga2"
+    timeout_s = 600               # optional wall-clock limit of one `workbench tune` call
+    aggregate = "mean"            # over the training inputs: "mean" or "worst"
+
+    [[tune.parameter]]            # a number in [low, high] (log = true: log-uniform) ...
+    path = "cueing.tilt.x.omega_n_radps"
+    also = ["cueing.tilt.y.omega_n_radps"]   # optional: more paths that take the same value
+    low = 1.0
+    high = 6.0
+    log = true
+    [[tune.parameter]]            # ... or one of a list
+    path = "cueing.tilt.mode"
+    choices = ["exact", "small_angle"]
+
+    [[tune.objective]]            # one, or two for a Pareto front; all minimised
+    metric = "perception.rms_error"          # see METRICS
+    weights = { fx = 1.0, fy = 1.0, wx = 5.0, wy = 5.0 }
+
+    [[tune.input]]                # optional extra inputs (same form as [input]); the study's
+    csv = "other_drive.csv"       # own [input] is always the first training input
+    validation = true             # held out: reported for the best trial, not used in the search
+
+Paths address keys of the study document; every trial's document is validated by the same
+parser as a study file, so a parameter can only take values a study file could hold.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from workbench.errors import InputError
+from workbench.evaluation.fidelity import AXES
+from workbench.study import Study, parse_study
+
+__all__ = ["METRICS", "Objective", "Parameter", "TuneSpec", "parse_tune"]
+
+METRICS = {
+    "fidelity.rms_error": "RMS of felt minus scaled vehicle cue",
+    "fidelity.one_minus_correlation": "1 - Pearson correlation of felt and scaled vehicle cue",
+    "fidelity.abs_delay_s": "|delay| of felt behind scaled vehicle cue",
+    "vehicle.rms_error": "RMS of felt minus unscaled vehicle cue",
+    "vehicle.one_minus_correlation": "1 - correlation of felt and unscaled vehicle cue",
+    "perception.rms_error": "RMS of perceived simulator minus perceived vehicle cue",
+    "perception.one_minus_correlation": "1 - correlation of perceived cues",
+    "perception.abs_delay_s": "|delay| of the perceived simulator cue",
+    "perception.error_above_threshold_share": "share of time the perceived error is above threshold",
+    "perception.false_cue_share": "share of time with a false cue",
+}
+SAMPLERS = ("tpe", "cmaes", "random", "nsga2")
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """One search dimension. ``paths``: document keys set to the sampled value (dot-separated)."""
+
+    name: str
+    paths: tuple[str, ...]
+    low: float | None = None
+    high: float | None = None
+    log: bool = False
+    choices: tuple[Any, ...] | None = None
+
+
+@dataclass(frozen=True)
+class Objective:
+    metric: str
+    weights: dict[str, float]
+
+    @property
+    def label(self) -> str:
+        return f"{self.metric}[" + ",".join(f"{a}:{w:g}" for a, w in self.weights.items()) + "]"
+
+
+@dataclass(frozen=True)
+class TuneSpec:
+    """A parsed ``[tune]`` section with the study document it belongs to."""
+
+    path: Path
+    document: dict
+    parameters: tuple[Parameter, ...]
+    objectives: tuple[Objective, ...]
+    sampler: str
+    trials: int
+    seed: int
+    timeout_s: float | None
+    aggregate: str
+    training_inputs: tuple[dict, ...]
+    validation_inputs: tuple[dict, ...]
+
+    @property
+    def name(self) -> str:
+        return self.document.get("name", self.path.stem)
+
+    def baseline_values(self) -> dict[str, Any]:
+        """The values the study file itself gives each parameter (None where it gives none)."""
+        return {p.name: _get(self.document, p.paths[0]) for p in self.parameters}
+
+    def document_with(self, values: dict[str, Any], input_table: dict | None = None) -> dict:
+        """A copy of the study document with the parameters set (and the input replaced)."""
+        doc = copy.deepcopy(self.document)
+        doc.pop("tune", None)
+        for p in self.parameters:
+            for path in p.paths:
+                _set(doc, path, values[p.name])
+        if input_table is not None:
+            doc["input"] = copy.deepcopy(input_table)
+        return doc
+
+    def study_with(self, values: dict[str, Any], input_table: dict | None = None) -> Study:
+        return parse_study(self.document_with(values, input_table), self.path)
+
+
+def _get(doc: dict, path: str):
+    node: Any = doc
+    for key in path.split("."):
+        if not isinstance(node, dict) or key not in node:
+            return None
+        node = node[key]
+    return node
+
+
+def _set(doc: dict, path: str, value) -> None:
+    keys = path.split(".")
+    node = doc
+    for key in keys[:-1]:
+        nxt = node.setdefault(key, {})
+        if not isinstance(nxt, dict):
+            raise InputError(f"tune parameter path '{path}': '{key}' is not a table")
+        node = nxt
+    node[keys[-1]] = value
+
+
+def _number(table: dict, key: str, where: str, default=None, positive=False, integer=False):
+    v = table.get(key, default)
+    if v is None:
+        return None
+    ok = isinstance(v, int) if integer else isinstance(v, (int, float))
+    if isinstance(v, bool) or not ok or (isinstance(v, float) and not math.isfinite(v)) or (positive and v <= 0):
+        kind = "a positive integer" if integer else ("a positive number" if positive else "a number")
+        raise InputError(f"{where}.{key}: expected {kind}, got {v!r}")
+    return v
+
+
+def parse_tune(document: dict, path: Path) -> TuneSpec:
+    """Validate the ``[tune]`` section of ``document``, including every parameter path's range."""
+    where = f"{path}: tune"
+    table = document.get("tune")
+    if not isinstance(table, dict):
+        raise InputError(f"{path}: no [tune] section; `workbench tune` needs one (see workbench/tuning/space.py)")
+    allowed = ("trials", "seed", "sampler", "timeout_s", "aggregate", "parameter", "objective", "input")
+    for key in table:
+        if key not in allowed:
+            raise InputError(f"{where}: unknown key '{key}' (allowed: {', '.join(allowed)})")
+    sampler = table.get("sampler", "tpe")
+    if sampler not in SAMPLERS:
+        raise InputError(f"{where}.sampler: expected one of {', '.join(SAMPLERS)}, got {sampler!r}")
+    aggregate = table.get("aggregate", "mean")
+    if aggregate not in ("mean", "worst"):
+        raise InputError(f"{where}.aggregate: expected 'mean' or 'worst', got {aggregate!r}")
+    trials = _number(table, "trials", where, 100, positive=True, integer=True)
+    seed = _number(table, "seed", where, 0, integer=True)
+    timeout = _number(table, "timeout_s", where, None, positive=True)
+
+    params = tuple(_parameter(t, f"{where}.parameter[{i}]") for i, t in enumerate(_array(table, "parameter", where)))
+    if not params:
+        raise InputError(f"{where}: give at least one [[tune.parameter]]")
+    names = [p.name for p in params]
+    if len(set(names)) != len(names):
+        raise InputError(f"{where}.parameter: the same path is tuned twice")
+    objectives = tuple(_objective(t, f"{where}.objective[{i}]") for i, t in enumerate(_array(table, "objective", where)))
+    if not 1 <= len(objectives) <= 2:
+        raise InputError(f"{where}.objective: give one objective, or two for a Pareto front (got {len(objectives)})")
+    if len(objectives) == 2 and sampler == "cmaes":
+        raise InputError(f"{where}.sampler: cmaes optimises one objective; use 'nsga2' or 'tpe' for two")
+
+    training, validation = [document.get("input")], []
+    for i, t in enumerate(_array(table, "input", where)):
+        t = dict(t)
+        flag = t.pop("validation", False)
+        if not isinstance(flag, bool):
+            raise InputError(f"{where}.input[{i}].validation: expected true or false")
+        (validation if flag else training).append(t)
+    spec = TuneSpec(path, document, params, objectives, sampler, trials, seed, timeout, aggregate,
+                    tuple(training), tuple(validation))
+    _check_space(spec, where)
+    return spec
+
+
+def _array(table: dict, key: str, where: str) -> list:
+    value = table.get(key, [])
+    if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
+        raise InputError(f"{where}.{key}: expected [[tune.{key}]] tables")
+    return value
+
+
+def _parameter(t: dict, where: str) -> Parameter:
+    allowed = ("path", "also", "low", "high", "log", "choices")
+    for key in t:
+        if key not in allowed:
+            raise InputError(f"{where}: unknown key '{key}' (allowed: {', '.join(allowed)})")
+    path = t.get("path")
+    also = t.get("also", [])
+    if not isinstance(path, str) or not path or not isinstance(also, list) or not all(isinstance(a, str) for a in also):
+        raise InputError(f"{where}.path: expected a dotted key path such as 'cueing.tilt.x.omega_n_radps'")
+    if path.split(".")[0] in ("name", "description", "tune", "input"):
+        raise InputError(f"{where}.path: '{path}' cannot be tuned")
+    paths = (path, *also)
+    if "choices" in t:
+        if any(k in t for k in ("low", "high", "log")):
+            raise InputError(f"{where}: give either choices or low/high, not both")
+        choices = t["choices"]
+        if not isinstance(choices, list) or not choices:
+            raise InputError(f"{where}.choices: expected a non-empty array")
+        return Parameter(path, paths, choices=tuple(choices))
+    low, high = _number(t, "low", where), _number(t, "high", where)
+    if low is None or high is None:
+        raise InputError(f"{where}: give low and high (or choices)")
+    if not low < high:
+        raise InputError(f"{where}: low ({low}) must be below high ({high})")
+    log = t.get("log", False)
+    if not isinstance(log, bool):
+        raise InputError(f"{where}.log: expected true or false")
+    if log and low <= 0:
+        raise InputError(f"{where}: a log-scale range needs low > 0, got {low}")
+    return Parameter(path, paths, float(low), float(high), log)
+
+
+def _objective(t: dict, where: str) -> Objective:
+    for key in t:
+        if key not in ("metric", "weights"):
+            raise InputError(f"{where}: unknown key '{key}' (allowed: metric, weights)")
+    metric = t.get("metric")
+    if metric not in METRICS:
+        raise InputError(f"{where}.metric: expected one of {', '.join(METRICS)}, got {metric!r}")
+    weights = t.get("weights", {a: 1.0 for a in AXES})
+    if not isinstance(weights, dict) or not weights:
+        raise InputError(f"{where}.weights: expected a table such as {{ fx = 1.0, wy = 2.0 }}")
+    for axis, w in weights.items():
+        if axis not in AXES:
+            raise InputError(f"{where}.weights: unknown axis '{axis}' (axes: {', '.join(AXES)})")
+        if isinstance(w, bool) or not isinstance(w, (int, float)) or not (math.isfinite(w) and w >= 0):
+            raise InputError(f"{where}.weights.{axis}: expected a number >= 0, got {w!r}")
+    return Objective(metric, {a: float(w) for a, w in weights.items()})
+
+
+def _check_space(spec: TuneSpec, where: str) -> None:
+    """Every corner of the space must give a valid study (names the parameter otherwise)."""
+    base = spec.baseline_values()
+    for i, p in enumerate(spec.parameters):
+        values = [p.low, p.high] if p.choices is None else list(p.choices)
+        for v in values:
+            trial = {q.name: (base[q.name] if base[q.name] is not None else _first(q)) for q in spec.parameters}
+            trial[p.name] = v
+            try:
+                spec.study_with(trial)
+            except InputError as exc:
+                raise InputError(f"{where}.parameter[{i}] ({p.name} = {v!r}): {exc}") from None
+    for i, table in enumerate(spec.training_inputs[1:] + spec.validation_inputs):
+        try:
+            spec.study_with({q.name: base[q.name] if base[q.name] is not None else _first(q) for q in spec.parameters}, table)
+        except InputError as exc:
+            raise InputError(f"{where}.input[{i}]: {exc}") from None
+
+
+def _first(p: Parameter):
+    return p.low if p.choices is None else p.choices[0]
