@@ -18,7 +18,7 @@ import numpy as np  # noqa: E402
 import optuna  # noqa: E402
 import tomli_w  # noqa: E402
 
-from workbench.tuning.runner import TuneRun, validate  # noqa: E402
+from workbench.tuning.runner import TuneRun, is_feasible, validate  # noqa: E402
 from workbench.tuning.space import METRICS  # noqa: E402
 
 __all__ = ["write_tuning"]
@@ -53,16 +53,16 @@ def _finite(x):
 def _trials_csv(run: TuneRun, trials, path: Path) -> None:
     spec = run.spec
     names = [p.name for p in spec.parameters]
-    cnames = list(next((t.user_attrs["constraints"] for t in trials if "constraints" in t.user_attrs), {}))
+    cnames = list(next((t.constraints for t in trials if t.constraints), {}))
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["number", "state", "baseline", "feasible"] + [f"objective_{k}" for k in range(len(spec.objectives))]
                    + names + [f"constraint_{c}" for c in cnames] + ["duration_s"])
         for t in trials:
             values = list(t.values) if t.values else [""] * len(spec.objectives)
-            cons = t.user_attrs.get("constraints", {})
+            cons = t.constraints
             dur = t.duration.total_seconds() if t.duration else ""
-            w.writerow([t.number, t.state.name, bool(t.user_attrs.get("baseline")), t.user_attrs.get("feasible", "")]
+            w.writerow([t.number, t.state.name, bool(t.user_attrs.get("baseline")), is_feasible(t) if t.values else ""]
                        + values + [t.params.get(n, "") for n in names] + [cons.get(c, "") for c in cnames] + [dur])
 
 
@@ -70,9 +70,9 @@ def _outcome_dict(trial, spec, validation) -> dict:
     d = {
         "trial": trial.number,
         "objectives": list(trial.values),
-        "feasible": bool(trial.user_attrs.get("feasible")),
+        "feasible": is_feasible(trial),
         "parameters": trial.params,
-        "constraints": trial.user_attrs.get("constraints", {}),
+        "constraints": trial.constraints,
         "per_input_objectives": trial.user_attrs.get("per_input", []),
     }
     if validation is not None:
@@ -84,7 +84,7 @@ def _outcome_dict(trial, spec, validation) -> dict:
 def _summary(run: TuneRun, trials) -> dict:
     spec = run.spec
     complete = [t for t in trials if t.state == optuna.trial.TrialState.COMPLETE]
-    feasible = [t for t in complete if t.user_attrs.get("feasible")]
+    feasible = [t for t in complete if is_feasible(t)]
     summary = {
         "study": spec.name,
         "study_file": str(spec.path),
@@ -105,7 +105,7 @@ def _summary(run: TuneRun, trials) -> dict:
     if run.best is None:
         closest = None
         for t in complete:
-            cons = t.user_attrs.get("constraints", {})
+            cons = t.constraints
             if cons:
                 worst = max(cons, key=cons.get)
                 if closest is None or cons[worst] < closest[2]:
@@ -138,7 +138,7 @@ def _plots(run: TuneRun, trials, folder: Path) -> list[str]:
         return []
     files = ["history.png", "margins.png"]
     n_obj = len(run.spec.objectives)
-    feas = np.array([bool(t.user_attrs.get("feasible")) for t in complete])
+    feas = np.array([is_feasible(t) for t in complete])
     num = np.array([t.number for t in complete])
     vals = np.array([t.values for t in complete])
 
@@ -157,14 +157,14 @@ def _plots(run: TuneRun, trials, folder: Path) -> list[str]:
     fig.savefig(folder / "history.png", dpi=110)
     plt.close(fig)
 
-    cnames = list(complete[0].user_attrs.get("constraints", {}))
+    cnames = list(complete[0].constraints)
     if cnames:
         cols = 3
         rows = math.ceil(len(cnames) / cols)
         fig, axes = plt.subplots(rows, cols, figsize=(11, 2.8 * rows), squeeze=False)
         for k, c in enumerate(cnames):
             ax = axes[k // cols, k % cols]
-            margin = np.array([-100 * t.user_attrs["constraints"][c] for t in complete])
+            margin = np.array([-100 * t.constraints[c] for t in complete])
             ax.scatter(margin, vals[:, 0], s=8, c=np.where(feas, "tab:blue", "tab:red"))
             ax.axvline(0, color="k", lw=0.8)
             ax.set_title(f"{c} margin [%]", fontsize=9)
@@ -196,7 +196,7 @@ def _plots(run: TuneRun, trials, folder: Path) -> list[str]:
         fig, ax = plt.subplots(figsize=(6, 5))
         ax.scatter(vals[feas, 0], vals[feas, 1], s=12, label="feasible")
         ax.scatter(vals[~feas, 0], vals[~feas, 1], s=12, marker="x", color="tab:red", label="limit exceeded")
-        front = [t for t in run.study.best_trials if t.user_attrs.get("feasible")]
+        front = [t for t in run.study.best_trials if is_feasible(t)]
         if front:
             f = np.array(sorted(t.values for t in front))
             ax.plot(f[:, 0], f[:, 1], "k-", lw=1, label="Pareto front")

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import multiprocessing
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,9 +25,10 @@ from workbench.study import read_study_document
 from workbench.tuning.evaluate import TrialOutcome, evaluate
 from workbench.tuning.space import TuneSpec, parse_tune
 
-__all__ = ["TuneRun", "best_feasible", "load_spec", "run_tuning", "storage_url"]
+__all__ = ["TuneRun", "best_feasible", "is_feasible", "load_spec", "run_tuning", "storage_url", "validate"]
 
 optuna.logging.set_verbosity(optuna.logging.WARNING)
+warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)  # RDB heartbeats
 
 
 def load_spec(path: str | Path) -> TuneSpec:
@@ -38,15 +40,11 @@ def storage_url(out_dir: Path, storage: str | None) -> str:
     return storage or f"sqlite:///{(out_dir / 'tune.db').resolve()}"
 
 
-def _constraints(trial: optuna.trial.FrozenTrial) -> list[float]:
-    return list(trial.user_attrs.get("constraints", {}).values())
-
-
 def _sampler(spec: TuneSpec, seed: int) -> optuna.samplers.BaseSampler:
     if spec.sampler == "tpe":
-        return optuna.samplers.TPESampler(seed=seed, constraints_func=_constraints, n_startup_trials=10)
+        return optuna.samplers.TPESampler(seed=seed, n_startup_trials=10)  # reads the trials' constraints
     if spec.sampler == "nsga2":
-        return optuna.samplers.NSGAIISampler(seed=seed, constraints_func=_constraints, population_size=20)
+        return optuna.samplers.NSGAIISampler(seed=seed, population_size=20)
     if spec.sampler == "cmaes":  # Optuna's CMA-ES takes no constraints: they still decide the best
         return optuna.samplers.CmaEsSampler(seed=seed, warn_independent_sampling=False)
     return optuna.samplers.RandomSampler(seed=seed)
@@ -88,8 +86,8 @@ def _suggest(trial: optuna.Trial, spec: TuneSpec) -> dict[str, Any]:
 def _objective(spec: TuneSpec):
     def objective(trial: optuna.Trial):
         outcome = evaluate(spec, _suggest(trial, spec))
-        trial.set_user_attr("constraints", outcome.constraints)
-        trial.set_user_attr("feasible", outcome.feasible)
+        for name, value in outcome.constraints.items():
+            trial.set_constraint(name, value)
         trial.set_user_attr("per_input", [list(x) for x in outcome.per_input])
         return outcome.objectives if len(outcome.objectives) > 1 else outcome.objectives[0]
 
@@ -101,11 +99,16 @@ def _finished(study: optuna.Study) -> list[optuna.trial.FrozenTrial]:
     return study.get_trials(deepcopy=False, states=states)
 
 
+def is_feasible(trial: optuna.trial.FrozenTrial) -> bool:
+    """True for a finished trial whose every limit constraint is <= 0."""
+    return bool(trial.constraints) and all(v <= 0 for v in trial.constraints.values())
+
+
 def best_feasible(study: optuna.Study) -> optuna.trial.FrozenTrial | None:
     """The best trial that respects every limit. Two objectives: the feasible Pareto point with the
     smallest sum of objectives normalised by their ranges over the feasible Pareto front."""
     feasible = [t for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
-                if t.user_attrs.get("feasible")]
+                if is_feasible(t)]
     if not feasible:
         return None
     if len(feasible[0].values) == 1:
@@ -153,10 +156,14 @@ def run_tuning(spec: TuneSpec, out_dir: Path, trials: int | None = None, jobs: i
             study.enqueue_trial(baseline, user_attrs={"baseline": True})
     todo = max(0, total - len(_finished(study)))
     start = time.monotonic()
+    shown = [-1]
 
     def report(_study=None, _trial=None):
         if progress:
             finished = _finished(study)
+            if len(finished) == shown[0]:
+                return
+            shown[0] = len(finished)
             best = best_feasible(study)
             rate = (len(finished) - done0) / max(time.monotonic() - start, 1e-9)
             eta = (total - len(finished)) / rate if rate > 0 else math.inf
