@@ -3,18 +3,18 @@
 import json
 import os
 import signal
-import sqlite3
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+import optuna
 import pytest
 
 from conftest import DATA, PAPER_STUDY, ROOT
 from workbench.errors import InputError
 from workbench.tuning import load_spec, run_tuning
-from workbench.tuning.runner import is_feasible
+from workbench.tuning.runner import is_feasible, open_storage
 
 BAD_TUNE = sorted((DATA / "bad_tune").glob("*.toml"))
 
@@ -123,12 +123,9 @@ def test_no_feasible_trial_is_said_plainly(tmp_path):
     assert "No feasible trial" in report and not (tmp_path / "out" / "tuned.toml").exists()
 
 
-def _complete_trials(db: Path):
-    con = sqlite3.connect(db)
-    try:
-        return con.execute("select number from trials where state = 'COMPLETE' order by number").fetchall()
-    finally:
-        con.close()
+def _complete_trials(out: Path, name: str):
+    study = optuna.load_study(study_name=name, storage=open_storage(out, None))
+    return [t.number for t in study.get_trials(states=(optuna.trial.TrialState.COMPLETE,))]
 
 
 def test_a_killed_run_resumes_keeping_every_finished_trial(tmp_path):
@@ -140,17 +137,21 @@ def test_a_killed_run_resumes_keeping_every_finished_trial(tmp_path):
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
         time.sleep(0.5)
-        if (out / "tune.db").exists() and len(_complete_trials(out / "tune.db")) >= 4:
-            break
+        if (out / "tune.log").exists():
+            try:
+                if len(_complete_trials(out, "resumable")) >= 4:
+                    break
+            except KeyError:  # the study is not created yet
+                pass
     proc.send_signal(signal.SIGKILL)  # the worst case: no chance to clean up
     proc.wait()
-    before = _complete_trials(out / "tune.db")
+    before = _complete_trials(out, "resumable")
     assert len(before) >= 4
     spec = load_spec(study)
     first = {t.number: t.params for t in run_tuning(spec, out, trials=len(before)).study.trials if t.values}
     resumed = run_tuning(spec, out, trials=len(before) + 3)
     after = {t.number: t.params for t in resumed.study.trials if t.values}
-    assert all(after[n] == first[n] for (n,) in before)  # every finished trial kept as it was
+    assert all(after[n] == first[n] for n in before)  # every finished trial kept as it was
     assert len([t for t in resumed.study.trials if t.state.is_finished()]) >= len(before) + 3
 
 
@@ -180,8 +181,8 @@ def test_run_refuses_to_overwrite_a_tuning_folder(tmp_path):
     study = _tune_study(tmp_path, name="guarded", trials=2)
     assert _cli("tune", study, cwd=tmp_path).returncode == 0
     proc = _cli("run", study, cwd=tmp_path)
-    assert proc.returncode == 2 and "tune.db" in proc.stderr
-    assert (tmp_path / "results" / "guarded" / "tune.db").exists()
+    assert proc.returncode == 2 and "tune.log" in proc.stderr
+    assert (tmp_path / "results" / "guarded" / "tune.log").exists()
 
 
 def test_two_objectives_with_nsga2_give_a_pareto_plot(tmp_path):
@@ -196,4 +197,11 @@ def test_parallel_jobs_share_one_storage(tmp_path):
     study = _tune_study(tmp_path, name="parallel", trials=6)
     proc = _cli("tune", study, "--jobs", "2", "--out", tmp_path / "out")
     assert proc.returncode == 0, proc.stderr
-    assert len(_complete_trials(tmp_path / "out" / "tune.db")) == 6
+    assert len(_complete_trials(tmp_path / "out", "parallel")) == 6
+
+
+@pytest.mark.parametrize("sampler", ["cmaes", "random"])
+def test_every_sampler_runs_and_keeps_the_best_feasible(sampler, tmp_path):
+    spec = load_spec(_tune_study(tmp_path, name=sampler, trials=4, sampler=sampler))
+    run = run_tuning(spec, tmp_path / "out")
+    assert len(run.study.trials) == 4 and run.best is not None and is_feasible(run.best)

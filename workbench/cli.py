@@ -29,8 +29,8 @@ def _run(args: argparse.Namespace) -> int:
 
     study = load_study(args.study)
     out = Path(args.out) if args.out else Path("results") / study.name
-    if (out / "tune.db").exists():
-        raise InputError(f"{out} holds the tuning study of {study.name} (tune.db); give --out to write the run elsewhere")
+    if (out / "tune.log").exists():
+        raise InputError(f"{out} holds the tuning study of {study.name} (tune.log); give --out to write the run elsewhere")
     result = run_study(study)
     write_run(result, out)
     verdict = "PASS" if result.passed else "FAIL"
@@ -90,7 +90,7 @@ def _tune(args: argparse.Namespace) -> int:
         try:
             run = run_tuning(spec, out, trials=args.trials, jobs=args.jobs, storage=args.storage, progress=_progress)
         except KeyboardInterrupt:
-            print(f"workbench: interrupted; finished trials are kept in {out}/tune.db (or --storage): "
+            print(f"workbench: interrupted; finished trials are kept in {out}/tune.log (or --storage): "
                   "run the same command to resume", file=sys.stderr)
             return 130
         summary = write_tuning(run, out)

@@ -1,10 +1,11 @@
 """Optuna studies over a ``[tune]`` space: storage, samplers, workers, resume, best feasible trial.
 
-Storage is an Optuna RDB storage (default: SQLite ``tune.db`` in the output folder) with
-heartbeats, so a killed worker's unfinished trial is marked failed and every finished trial stays.
-Running the same command again resumes: it runs only the trials still missing to reach the
-requested total. ``jobs`` worker processes share the storage; with a PostgreSQL URL, workers on
-several machines can join the same study (each runs ``workbench tune --storage URL``).
+Default storage: Optuna's journal file ``tune.log`` in the output folder, an append-only log
+with file locks, which several worker processes on one machine share safely and which keeps
+every finished trial when a run is killed. ``--storage URL`` takes an RDB storage instead
+(e.g. PostgreSQL, so that workers on several machines join one study), with heartbeats that mark
+a killed worker's unfinished trial as failed. Running the same command again resumes: it runs
+only the trials still missing to reach the requested total (unfinished trials do not count).
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from workbench.study import read_study_document
 from workbench.tuning.evaluate import TrialOutcome, evaluate
 from workbench.tuning.space import TuneSpec, parse_tune
 
-__all__ = ["TuneRun", "best_feasible", "is_feasible", "load_spec", "run_tuning", "storage_url", "validate"]
+__all__ = ["JOURNAL_FILE", "TuneRun", "best_feasible", "is_feasible", "load_spec", "open_storage", "run_tuning", "validate"]
 
 optuna.logging.set_verbosity(optuna.logging.WARNING)
 warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)  # RDB heartbeats
@@ -36,8 +37,18 @@ def load_spec(path: str | Path) -> TuneSpec:
     return parse_tune(read_study_document(path), path)
 
 
-def storage_url(out_dir: Path, storage: str | None) -> str:
-    return storage or f"sqlite:///{(out_dir / 'tune.db').resolve()}"
+JOURNAL_FILE = "tune.log"
+
+
+def open_storage(out_dir: Path, url: str | None) -> optuna.storages.BaseStorage:
+    """The journal file in ``out_dir``, or the RDB storage at ``url``."""
+    if url is None:
+        return optuna.storages.JournalStorage(
+            optuna.storages.journal.JournalFileBackend(str((out_dir / JOURNAL_FILE).resolve())))
+    try:
+        return optuna.storages.RDBStorage(url, heartbeat_interval=5, grace_period=20)
+    except Exception as exc:  # bad URL, missing driver, unreachable server
+        raise InputError(f"--storage {url!r}: {exc}") from None
 
 
 def _sampler(spec: TuneSpec, seed: int) -> optuna.samplers.BaseSampler:
@@ -55,8 +66,7 @@ def _space_signature(spec: TuneSpec) -> str:
                 + [o.label for o in spec.objectives] + [spec.aggregate, len(spec.training_inputs)])
 
 
-def _open(spec: TuneSpec, url: str, seed: int) -> optuna.Study:
-    storage = optuna.storages.RDBStorage(url, heartbeat_interval=5, grace_period=20)
+def _open(spec: TuneSpec, storage: optuna.storages.BaseStorage, seed: int) -> optuna.Study:
     study = optuna.create_study(
         study_name=spec.name, storage=storage, load_if_exists=True, sampler=_sampler(spec, seed),
         directions=["minimize"] * len(spec.objectives),
@@ -67,7 +77,7 @@ def _open(spec: TuneSpec, url: str, seed: int) -> optuna.Study:
         study.set_user_attr("space", signature)
     elif stored != signature:
         raise InputError(
-            f"{spec.path}: the stored tuning study '{spec.name}' ({url}) was made with another search space "
+            f"{spec.path}: the stored tuning study '{spec.name}' was made with another search space "
             "or objective; delete its storage or rename the study"
         )
     return study
@@ -120,9 +130,9 @@ def best_feasible(study: optuna.Study) -> optuna.trial.FrozenTrial | None:
     return min(front, key=lambda t: (sum((t.values[k] - lo[k]) / span[k] for k in range(2)), t.number))
 
 
-def _worker(spec_path: str, url: str, n_trials: int, seed: int, timeout_s: float | None) -> None:
+def _worker(spec_path: str, out_dir: str, url: str | None, n_trials: int, seed: int, timeout_s: float | None) -> None:
     spec = load_spec(spec_path)
-    study = _open(spec, url, seed)
+    study = _open(spec, open_storage(Path(out_dir), url), seed)
     study.optimize(_objective(spec), n_trials=n_trials, timeout=timeout_s, catch=(InputError,))
 
 
@@ -147,9 +157,10 @@ def run_tuning(spec: TuneSpec, out_dir: Path, trials: int | None = None, jobs: i
     if total < 1:
         raise InputError(f"--trials must be >= 1, got {total}")
     out_dir.mkdir(parents=True, exist_ok=True)
-    url = storage_url(out_dir, storage)
-    done0 = len(_finished(optuna.load_study(study_name=spec.name, storage=url))) if _exists(spec, url) else 0
-    study = _open(spec, url, spec.seed + done0)
+    store = open_storage(out_dir, storage)
+    done0 = len(_finished(optuna.load_study(study_name=spec.name, storage=store))) \
+        if spec.name in optuna.get_all_study_names(storage=store) else 0
+    study = _open(spec, store, spec.seed + done0)
     if not study.trials:
         baseline = spec.baseline_values()
         if all(v is not None for v in baseline.values()):
@@ -180,7 +191,8 @@ def run_tuning(spec: TuneSpec, out_dir: Path, trials: int | None = None, jobs: i
     elif todo:
         ctx = multiprocessing.get_context("spawn")
         shares = [todo // jobs + (1 if k < todo % jobs else 0) for k in range(jobs)]
-        procs = [ctx.Process(target=_worker, args=(str(spec.path), url, n, spec.seed + done0 + 7919 * (k + 1), spec.timeout_s))
+        procs = [ctx.Process(target=_worker, args=(str(spec.path), str(out_dir), storage, n,
+                                                   spec.seed + done0 + 7919 * (k + 1), spec.timeout_s))
                  for k, n in enumerate(shares) if n]
         for p in procs:
             p.start()
@@ -199,13 +211,6 @@ def run_tuning(spec: TuneSpec, out_dir: Path, trials: int | None = None, jobs: i
     trials_run = len(_finished(study)) - done0
     base = next((t for t in study.trials if t.user_attrs.get("baseline")), None)
     return TuneRun(spec, study, best_feasible(study), base, time.monotonic() - start, trials_run)
-
-
-def _exists(spec: TuneSpec, url: str) -> bool:
-    try:
-        return spec.name in optuna.get_all_study_names(storage=url)
-    except Exception:  # a new SQLite file has no tables yet
-        return False
 
 
 def validate(spec: TuneSpec, trial: optuna.trial.FrozenTrial) -> TrialOutcome | None:
