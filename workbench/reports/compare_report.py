@@ -9,10 +9,12 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
 
 from workbench.evaluation.fidelity import AXES, UNITS  # noqa: E402
 from workbench.pipeline import RunResult  # noqa: E402
 from workbench.reports.output import atomic_directory  # noqa: E402
+from workbench.reports.plots import cue_grid  # noqa: E402
 from workbench.reports.run_report import report_dict  # noqa: E402
 
 __all__ = ["write_comparison"]
@@ -92,23 +94,10 @@ def _markdown(results, reports, comparison, n_params) -> str:
 
 
 def _overlay(results: list[RunResult], folder: Path) -> None:
-    fig, axes = plt.subplots(3, 2, sharex=True, figsize=(11, 7))
     ref = results[0]
-    for j, axis in enumerate(AXES):
-        ax = axes[j % 3, j // 3]
-        vehicle = (ref.signal.specific_force_mps2 if j < 3 else ref.signal.angular_velocity_radps)[:, j % 3]
-        ax.plot(ref.signal.t_s, vehicle, color="0.6", lw=1.0, label="vehicle")
-        for r in results:
-            ax.plot(r.trajectory.t_s, r.felt_cues[:, j], lw=1.0, label=r.study.name)
-        ax.set_ylabel(f"{axis} [{UNITS[axis]}]")
-        ax.grid(alpha=0.3)
-    axes[0, 0].legend(fontsize=7)
-    for ax in axes[-1]:
-        ax.set_xlabel("time [s]")
-    fig.suptitle("felt cues")
-    fig.tight_layout()
-    fig.savefig(folder / "cues.png", dpi=110)
-    plt.close(fig)
+    vehicle = np.hstack([ref.signal.specific_force_mps2, ref.signal.angular_velocity_radps])
+    cue_grid(ref.signal.t_s, [(vehicle, "vehicle", {"lw": 1.0, "color": "0.6"})]
+             + [(r.felt_cues, r.study.name, {"lw": 1.0}) for r in results], "felt cues", folder / "cues.png")
 
     n = len(ref.actuator_names)
     fig, axes = plt.subplots(n, 1, sharex=True, figsize=(9, 2.4 * n), squeeze=False)

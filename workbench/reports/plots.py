@@ -85,43 +85,40 @@ def _actuators(result: RunResult, path: Path) -> None:
     plt.close(fig)
 
 
-def _cues(result: RunResult, path: Path) -> None:
-    """Desired (scaled vehicle) versus reproduced cues per axis."""
-    t = result.trajectory.t_s
+def cue_grid(t: np.ndarray, series, title: str, path: Path, ylabel_suffix=("", "")) -> None:
+    """Six panels (fx, fy, fz | wx, wy, wz), one line per (values (N, 6), label, style) of series."""
     fig, axes = plt.subplots(3, 2, sharex=True, figsize=(11, 7))
     for j, axis in enumerate(AXES):
         ax = axes[j % 3, j // 3]
-        ax.plot(t, result.desired_cues[:, j], lw=1.2, label="desired (scaled vehicle)")
-        ax.plot(t, result.felt_cues[:, j], lw=1.0, ls="--", label="reproduced at centroid")
-        ax.set_ylabel(f"{axis} [{UNITS[axis]}]")
+        for values, label, style in series:
+            ax.plot(t, values[:, j], label=label, **style)
+        ax.set_ylabel(f"{axis} [{UNITS[axis]}]" + ylabel_suffix[j // 3])
         ax.grid(alpha=0.3)
     axes[0, 0].legend(loc="upper right", fontsize=8)
     for ax in axes[-1]:
         ax.set_xlabel("time [s]")
-    fig.suptitle(f"{result.study.name}: specific force and angular velocity")
+    fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+_SOLID = {"lw": 1.2}
+_DASHED = {"lw": 1.0, "ls": "--"}
+
+
+def _cues(result: RunResult, path: Path) -> None:
+    """Desired (scaled vehicle) versus reproduced cues per axis."""
+    cue_grid(result.trajectory.t_s, [(result.desired_cues, "desired (scaled vehicle)", _SOLID),
+                                     (result.felt_cues, "reproduced at centroid", _DASHED)],
+             f"{result.study.name}: specific force and angular velocity", path)
 
 
 def _tracking_cues(result: RunResult, path: Path) -> None:
     """Felt (tracked motion, solid) versus commanded (dashed) cues, as seed 000 Fig. 7."""
-    t = result.trajectory.t_s
-    ref = result.tracking.reference_cues
-    fig, axes = plt.subplots(3, 2, sharex=True, figsize=(11, 7))
-    for j, axis in enumerate(AXES):
-        ax = axes[j % 3, j // 3]
-        ax.plot(t, result.felt_cues[:, j], lw=1.2, label="felt (tracked motion)")
-        ax.plot(t, ref[:, j], lw=1.0, ls="--", label="commanded (ideal actuators)")
-        ax.set_ylabel(f"{axis} [{UNITS[axis]}]")
-        ax.grid(alpha=0.3)
-    axes[0, 0].legend(loc="upper right", fontsize=8)
-    for ax in axes[-1]:
-        ax.set_xlabel("time [s]")
-    fig.suptitle(f"{result.study.name}: cues felt on the tracked motion")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    cue_grid(result.trajectory.t_s, [(result.felt_cues, "felt (tracked motion)", _SOLID),
+                                     (result.tracking.reference_cues, "commanded (ideal actuators)", _DASHED)],
+             f"{result.study.name}: cues felt on the tracked motion", path)
 
 
 def _tracking_actuators(result: RunResult, path: Path) -> None:
@@ -154,24 +151,9 @@ def _tracking_actuators(result: RunResult, path: Path) -> None:
 
 
 def _perception(result: RunResult, path: Path) -> None:
-    """Perceived cues of the vehicle's occupant and of the rider, with the threshold band."""
-    t = result.trajectory.t_s
+    """Perceived cues of the vehicle's occupant and of the rider (specific force less the rest cue)."""
     pv, ps = result.perception.vehicle, result.perception.simulator
-    th = result.study.perception.thresholds
-    fig, axes = plt.subplots(3, 2, sharex=True, figsize=(11, 7))
-    for j, axis in enumerate(AXES):
-        ax = axes[j % 3, j // 3]
-        v = pv[:, j] - (pv[0, j] if j < 3 else 0.0)
-        s = ps[:, j] - (ps[0, j] if j < 3 else 0.0)
-        ax.axhspan(-th[j], th[j], color="0.9", label="below threshold")
-        ax.plot(t, v, lw=1.2, label="vehicle (perceived)")
-        ax.plot(t, s, lw=1.0, ls="--", label="simulator (perceived)")
-        ax.set_ylabel(f"{axis} [{UNITS[axis]}]" + (" − rest" if j < 3 else ""))
-        ax.grid(alpha=0.3)
-    axes[0, 0].legend(loc="upper right", fontsize=8)
-    for ax in axes[-1]:
-        ax.set_xlabel("time [s]")
-    fig.suptitle(f"{result.study.name}: perceived cues (canal and otolith models)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    rest = lambda p: p - np.concatenate([p[0, :3], np.zeros(3)])
+    cue_grid(result.trajectory.t_s, [(rest(pv), "vehicle (perceived)", _SOLID), (rest(ps), "simulator (perceived)", _DASHED)],
+             f"{result.study.name}: perceived cues (canal and otolith models; thresholds in report.md)", path,
+             (" − rest", ""))
