@@ -93,7 +93,20 @@ def _tune(args: argparse.Namespace) -> int:
             print(f"workbench: interrupted; finished trials are kept in {out}/tune.log (or --storage): "
                   "run the same command to resume", file=sys.stderr)
             return 130
-        summary = write_tuning(run, out)
+        refinement = None
+        if args.refine and run.best is not None:
+            import dataclasses
+
+            from workbench.tuning.refine import refine
+            from workbench.tuning.runner import best_feasible
+
+            print(f"{spec.name}: refining trial {run.best.number} with IPOPT on the CasADi model ...", file=sys.stderr)
+            refinement = refine(spec, run.study)
+            run = dataclasses.replace(run, best=best_feasible(run.study))
+            print(f"{spec.name}: refinement {refinement.ipopt_status} after {refinement.iterations} iterations: objective "
+                  f"{refinement.start_objective:.6g} -> {refinement.refined_objective:.6g} "
+                  f"({'accepted' if refinement.accepted else 'not better or not feasible: kept the trial'})", file=sys.stderr)
+        summary = write_tuning(run, out, refinement)
         if run.best is None:
             c = summary.get("closest_to_feasible")
             closest = f"; closest: {c['limit']} exceeded by {c['exceeded_by_pct']:.1f} % (trial {c['trial']})" if c else ""
@@ -144,6 +157,8 @@ def _parser() -> argparse.ArgumentParser:
     tu.add_argument("--storage", help="Optuna storage URL (default: sqlite in the output folder), "
                                       "e.g. postgresql://user:pw@host/db for workers on several machines")
     tu.add_argument("--out", help="output folder (one study only; default: results/<study name>/)")
+    tu.add_argument("--refine", action="store_true",
+                    help="refine the best trial with IPOPT on the CasADi model of the chain (rms_error objectives)")
     tu.set_defaults(func=_tune)
     co = sub.add_parser("compare", help="run several studies and report them side by side")
     co.add_argument("studies", nargs="+", help="two or more study files")

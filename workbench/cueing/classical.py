@@ -172,51 +172,83 @@ class ClassicalWashoutParams:
 
 
 # --- small helpers: a "jet" is (value, first derivative, second derivative) of (N,) arrays ---
+# They take an ``ops`` namespace (numpy by default) so that the CasADi model of the washout
+# (workbench.tuning.casadi_model) evaluates the very same formulas on symbols.
 
 
-def _jet_soft_limit(j, limit: float):
+class NumpyOps:
+    where = staticmethod(np.where)
+    abs = staticmethod(np.abs)
+    sign = staticmethod(np.sign)
+    tanh = staticmethod(np.tanh)
+    sqrt = staticmethod(np.sqrt)
+    asin = staticmethod(np.arcsin)
+    sin = staticmethod(np.sin)
+    cos = staticmethod(np.cos)
+
+
+def jet_soft_limit(j, limit: float, ops=NumpyOps):
     """C2 soft saturation: identity up to knee*limit, then tanh approach to +-limit."""
     u, du, ddu = j
     if math.isinf(limit):
         return j
     knee = _SOFT_KNEE * limit
     span = limit - knee
-    a = np.abs(u)
+    a = ops.abs(u)
     over = a > knee
-    z = (a[over] - knee) / span
-    th = np.tanh(z)
+    th = ops.tanh(ops.where(over, a - knee, 0.0) / span)
     sech2 = 1.0 - th * th
-    s = np.sign(u[over])
-    y, d1, d2 = u.copy(), np.ones_like(u), np.zeros_like(u)
-    y[over] = s * (knee + span * th)
-    d1[over] = sech2
-    d2[over] = -2.0 * sech2 * th / span * s
+    s = ops.sign(u)
+    y = ops.where(over, s * (knee + span * th), u)
+    d1 = ops.where(over, sech2, 1.0)
+    d2 = ops.where(over, -2.0 * sech2 * th / span * s, 0.0)
     return y, d1 * du, d2 * du * du + d1 * ddu
 
 
-def _jet_asin(j, where: str):
+def jet_asin(j, ops=NumpyOps):
     u, du, ddu = j
+    c = ops.sqrt(1.0 - u * u)
+    return ops.asin(u), du / c, ddu / c + u * du * du / c**3
+
+
+def _check_asin(u: np.ndarray, where: str) -> None:
     if np.any(np.abs(u) >= 1.0):
         k = int(np.argmax(np.abs(u) >= 1.0))
         raise InputError(
             f"tilt coordination: {where} needs asin({u[k]:.3f}) at sample {k}, i.e. a sustained cue "
             "beyond 1 g; lower the specific-force scale or set cueing.tilt.max_angle_rad"
         )
-    c = np.sqrt(1.0 - u * u)
-    return np.arcsin(u), du / c, ddu / c + u * du * du / c**3
 
 
-def _jet_div_by_cos(num, ang):
+def jet_div_by_cos(num, ang, ops=NumpyOps):
     """num / cos(ang) for jets."""
     n, dn, ddn = num
     b, db, ddb = ang
-    c = np.cos(b)
-    dc = -np.sin(b) * db
-    ddc = -np.cos(b) * db * db - np.sin(b) * ddb
+    c = ops.cos(b)
+    dc = -ops.sin(b) * db
+    ddc = -ops.cos(b) * db * db - ops.sin(b) * ddb
     w = n / c
     dw = (dn - w * dc) / c
     ddw = (ddn - 2 * dw * dc - w * ddc) / c
     return w, dw, ddw
+
+
+def tilt_jets(ux, uy, tilt: TiltCoordination, ops=NumpyOps, check=None):
+    """(roll, pitch) jets of the tilt coordination from the jets of f_Lx / g and f_Ly / g."""
+    lim = tilt.max_angle_rad
+    if tilt.mode == "small_angle":
+        pitch = tuple(-v for v in jet_soft_limit(ux, lim, ops))
+        roll = jet_soft_limit(uy, lim, ops)
+        return roll, pitch
+    sin_lim = math.sin(lim) if math.isfinite(lim) else math.inf
+    sx = jet_soft_limit(ux, sin_lim, ops)
+    if check:
+        check(sx[0], "pitch")
+    pitch = tuple(-v for v in jet_asin(sx, ops))
+    sy = jet_soft_limit(jet_div_by_cos(uy, pitch, ops), sin_lim, ops)
+    if check:
+        check(sy[0], "roll")
+    return jet_asin(sy, ops), pitch
 
 
 def _rate_limited(target, rate: float, bandwidth: float, dt: float):
@@ -311,15 +343,7 @@ class ClassicalWashout(CueingAlgorithm):
             w2 = lp.omega_n_radps**2
             ddz = f1[:, j] - 2 * lp.zeta * lp.omega_n_radps * dz - w2 * z
             jets.append((w2 * z / g, w2 * dz / g, w2 * ddz / g))  # f_L / g and derivatives
-        ux, uy = jets
-        lim = tc.max_angle_rad
-        if tc.mode == "small_angle":
-            pitch = tuple(-v for v in _jet_soft_limit(ux, lim))
-            roll = _jet_soft_limit(uy, lim)
-        else:
-            sin_lim = math.sin(lim) if math.isfinite(lim) else math.inf
-            pitch = tuple(-v for v in _jet_asin(_jet_soft_limit(ux, sin_lim), "pitch"))
-            roll = _jet_asin(_jet_soft_limit(_jet_div_by_cos(uy, pitch), sin_lim), "roll")
+        roll, pitch = tilt_jets(*jets, tc, check=_check_asin)
         if math.isfinite(tc.max_rate_radps):
             roll = _rate_limited(roll, tc.max_rate_radps, tc.rate_limit_bandwidth_radps, dt)
             pitch = _rate_limited(pitch, tc.max_rate_radps, tc.rate_limit_bandwidth_radps, dt)

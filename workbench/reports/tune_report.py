@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -24,13 +25,15 @@ from workbench.tuning.space import METRICS  # noqa: E402
 __all__ = ["write_tuning"]
 
 
-def write_tuning(run: TuneRun, out_dir: Path) -> dict:
+def write_tuning(run: TuneRun, out_dir: Path, refinement=None) -> dict:
     """Write every output file into ``out_dir`` (each replaced whole); return the summary."""
     tmp = Path(tempfile.mkdtemp(prefix=".tune.tmp-", dir=out_dir))
     try:
         trials = run.study.get_trials(deepcopy=False)
         _trials_csv(run, trials, tmp / "trials.csv")
         summary = _summary(run, trials)
+        if refinement is not None:
+            summary["refinement"] = dataclasses.asdict(refinement)
         if run.best is not None:
             (tmp / "tuned.toml").write_text(_tuned_toml(run, out_dir))
         plots = _plots(run, trials, tmp)
@@ -259,6 +262,16 @@ def _markdown(run: TuneRun, s: dict) -> str:
                 lines.append(f"| `{o.metric}` | {b} | {best['validation']['objectives'][k]:.6g} |")
             lines.append(f"| every limit respected | {'yes' if base and base.get('validation', {}).get('feasible') else 'no'} "
                          f"| {'yes' if best['validation']['feasible'] else '**no**'} |")
+        ref = s.get("refinement")
+        if ref:
+            lines += ["", "## Gradient refinement (IPOPT on the CasADi model)", "",
+                      f"From trial {ref['start_trial']} (objective {ref['start_objective']:.6g}) over "
+                      + ", ".join(f"`{v}`" for v in ref["variables"])
+                      + f": IPOPT {ref['ipopt_status']} after {ref['iterations']} iterations; model objective "
+                      f"{ref['model_objective_before']:.6g} → {ref['model_objective_after']:.6g}. Re-run through the "
+                      f"simulation as trial {ref['refined_trial']}: objective {_fmt(ref['refined_objective'])}, "
+                      f"{'every limit held' if ref['refined_feasible'] else 'a limit exceeded'}; "
+                      + ("accepted as the best." if ref["accepted"] else "not better, the best trial stays.")]
         lines += ["", "`tuned.toml` is the complete study with the tuned parameters; `workbench run` accepts it as is."]
     lines += ["", *[f"![{Path(p).stem}]({p})\n" for p in s.get("plots", [])], "Every trial: `trials.csv`."]
     return "\n".join(lines) + "\n"

@@ -1,0 +1,97 @@
+"""Gradient refinement of a tuned parameter set with IPOPT on the CasADi model of the chain.
+
+Decision variables: the tuned continuous parameters the model covers (the others stay at the
+trial's values), within their [tune] bounds. Cost: the objective (an rms_error metric),
+aggregated over the training inputs like the search (mean, or worst through an epigraph
+variable). Constraints: for every input, actuator and limit, a smooth log-sum-exp upper bound of
+max |x| / limit <= 1 (``ChainModel.limit_aggregates``). The refined set is then run through the
+numpy simulation as an ordinary trial: it replaces the best only if every limit holds there and
+the objective is lower, so refinement never worsens the result.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+import optuna
+
+from workbench.errors import InputError
+from workbench.tuning.casadi_model import PARAMETER_PATHS, ChainModel
+from workbench.tuning.runner import _objective, best_feasible, is_feasible
+from workbench.tuning.space import TuneSpec
+
+__all__ = ["Refinement", "refine"]
+
+
+@dataclass(frozen=True)
+class Refinement:
+    start_trial: int
+    start_objective: float
+    model_objective_before: float
+    model_objective_after: float
+    ipopt_status: str
+    iterations: int
+    refined_trial: int | None
+    refined_objective: float | None
+    refined_feasible: bool
+    accepted: bool
+    variables: tuple[str, ...]
+
+
+def refine(spec: TuneSpec, study: optuna.Study, max_iter: int = 60) -> Refinement:
+    """Refine the best feasible trial of ``study``; the refined set is added as a trial."""
+    if len(spec.objectives) != 1:
+        raise InputError("--refine works on one objective; this study has two")
+    objective = spec.objectives[0]
+    if not objective.metric.endswith(".rms_error"):
+        raise InputError(f"--refine needs a smooth objective (an rms_error metric), not '{objective.metric}'")
+    best = best_feasible(study)
+    if best is None:
+        raise InputError("--refine needs a feasible trial to start from; none was found")
+    free = [p for p in spec.parameters if p.choices is None and all(path in PARAMETER_PATHS for path in p.paths)]
+    if not free:
+        raise InputError("--refine: none of the tuned parameters is in the CasADi model")
+    x0 = np.array([best.params[p.name] for p in free])
+    lo, hi = np.array([p.low for p in free]), np.array([p.high for p in free])
+    opti_x = ca.MX.sym("x", len(free))
+    costs, cons = [], []
+    for table in spec.training_inputs:
+        st = spec.study_with(best.params, table)
+        model = ChainModel(st, st.load_signal(), [p.paths for p in free])
+        f = ca.Function("f", [model.pm], [model.rms_objective(objective.metric, objective.weights), model.limit_aggregates()])
+        c, g = f(opti_x)
+        costs.append(c)
+        cons.append(g)
+    if spec.aggregate == "worst" and len(costs) > 1:
+        t = ca.MX.sym("t")
+        x_all, cost = ca.vertcat(opti_x, t), t
+        g_all = ca.vertcat(*cons, *[c - t for c in costs])
+        lbg = np.concatenate([-np.inf * np.ones(sum(g.shape[0] for g in cons)), -np.inf * np.ones(len(costs))])
+        ubg = np.concatenate([np.ones(sum(g.shape[0] for g in cons)), np.zeros(len(costs))])
+        lbx, ubx = np.append(lo, -np.inf), np.append(hi, np.inf)
+    else:
+        x_all, cost = opti_x, sum(costs) / len(costs)
+        g_all = ca.vertcat(*cons)
+        lbg, ubg = -np.inf * np.ones(g_all.shape[0]), np.ones(g_all.shape[0])
+        lbx, ubx = lo, hi
+    solver = ca.nlpsol("refine", "ipopt", {"x": x_all, "f": cost, "g": g_all}, {
+        "ipopt.hessian_approximation": "limited-memory", "ipopt.max_iter": max_iter, "ipopt.tol": 1e-7,
+        "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes"})
+    cost_fn = ca.Function("cost", [opti_x], [sum(costs) / len(costs) if spec.aggregate == "mean" else ca.mmax(ca.vertcat(*costs))])
+    start = x0 if x_all.shape[0] == len(free) else np.append(x0, float(cost_fn(x0)))
+    sol = solver(x0=start, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+    x_opt = np.clip(np.array(sol["x"]).ravel()[: len(free)], lo, hi)
+    stats = solver.stats()
+    values = dict(best.params)
+    values.update({p.name: float(v) for p, v in zip(free, x_opt)})
+    study.enqueue_trial(values, user_attrs={"refined_from": best.number})
+    study.optimize(_objective(spec), n_trials=1, catch=(InputError,))
+    trial = study.trials[-1]
+    feasible = trial.values is not None and is_feasible(trial)
+    return Refinement(
+        best.number, best.values[0], float(cost_fn(x0)), float(cost_fn(x_opt)), stats.get("return_status", "?"),
+        int(stats.get("iter_count", 0)), trial.number, trial.values[0] if trial.values else None, feasible,
+        feasible and trial.values[0] < best.values[0], tuple(p.name for p in free),
+    )
