@@ -205,3 +205,41 @@ def test_every_sampler_runs_and_keeps_the_best_feasible(sampler, tmp_path):
     spec = load_spec(_tune_study(tmp_path, name=sampler, trials=4, sampler=sampler))
     run = run_tuning(spec, tmp_path / "out")
     assert len(run.study.trials) == 4 and run.best is not None and is_feasible(run.best)
+
+
+def test_batch_inputs_aggregate_the_worst_and_constrain_all(tmp_path):
+    extra = '''
+[[tune.input]]
+sample_rate_hz = 50.0
+[tune.input.drive]
+initial_speed_mps = 20.0
+[[tune.input.drive.maneuvers]]
+kind = "turn_right"
+duration_s = 4.0
+peak_mps2 = 5.0
+ramp_s = 1.0
+[[tune.input]]
+validation = true
+sample_rate_hz = 50.0
+[tune.input.drive]
+initial_speed_mps = 15.0
+[[tune.input.drive.maneuvers]]
+kind = "accelerate"
+duration_s = 4.0
+peak_mps2 = 3.0
+ramp_s = 1.0
+'''
+    study = _tune_study(tmp_path, name="batch", trials=3, extra=extra).read_text().replace(
+        'sampler = "tpe"', 'sampler = "tpe"\naggregate = "worst"')
+    path = tmp_path / "batch.toml"
+    path.write_text(study)
+    spec = load_spec(path)
+    assert len(spec.training_inputs) == 2 and len(spec.validation_inputs) == 1
+    run = run_tuning(spec, tmp_path / "out")
+    for t in run.study.trials:
+        per_input = t.user_attrs["per_input"]
+        assert len(per_input) == 2 and t.values[0] == pytest.approx(max(p[0] for p in per_input))
+    from workbench.reports.tune_report import write_tuning
+
+    summary = write_tuning(run, tmp_path / "out")
+    assert "validation" in summary["best"] and len(summary["best"]["per_input_objectives"]) == 2

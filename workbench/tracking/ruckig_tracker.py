@@ -49,11 +49,22 @@ def _position_range(traj, p0: float) -> tuple[float, float]:
         if dt <= 0:
             continue
         p, v, a, jk = prof.p[k], prof.v[k], prof.a[k], prof.j[k]
-        roots = np.roots([0.5 * jk, a, v]) if jk != 0 else (np.array([-v / a]) if a != 0 else np.array([]))
-        for tau in [dt, *(r.real for r in np.atleast_1d(roots) if abs(r.imag) < 1e-15 and 0 < r.real < dt)]:
-            x = p + v * tau + a * tau**2 / 2 + jk * tau**3 / 6
-            lo, hi = min(lo, x), max(hi, x)
+        for tau in (dt, *_velocity_zeros(v, a, jk)):
+            if 0 < tau <= dt:
+                x = p + v * tau + a * tau * tau / 2 + jk * tau**3 / 6
+                lo, hi = min(lo, x), max(hi, x)
     return lo, hi
+
+
+def _velocity_zeros(v: float, a: float, j: float) -> tuple[float, ...]:
+    """Times tau > 0 where v + a tau + j tau^2 / 2 = 0 (closed form; the hot path of the filter)."""
+    if j == 0.0:
+        return (-v / a,) if a != 0.0 else ()
+    disc = a * a - 2.0 * j * v
+    if disc < 0.0:
+        return ()
+    r = math.sqrt(disc)
+    return ((-a + r) / j, (-a - r) / j)
 
 
 class RuckigTracker(Tracker):

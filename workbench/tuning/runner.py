@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import multiprocessing
+import os
 import time
 import warnings
 from collections.abc import Callable
@@ -29,6 +30,7 @@ from workbench.tuning.space import TuneSpec, parse_tune
 __all__ = ["JOURNAL_FILE", "TuneRun", "best_feasible", "is_feasible", "load_spec", "open_storage", "run_tuning", "validate"]
 
 optuna.logging.set_verbosity(optuna.logging.WARNING)
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)  # RDB heartbeats
 
 
@@ -191,11 +193,19 @@ def run_tuning(spec: TuneSpec, out_dir: Path, trials: int | None = None, jobs: i
     elif todo:
         ctx = multiprocessing.get_context("spawn")
         shares = [todo // jobs + (1 if k < todo % jobs else 0) for k in range(jobs)]
+        # One BLAS thread per worker: the workers are the parallelism (spawned children read
+        # the environment at start-up).
+        saved = {k: os.environ.get(k) for k in _THREAD_VARS}
+        os.environ.update({k: "1" for k in _THREAD_VARS})
         procs = [ctx.Process(target=_worker, args=(str(spec.path), str(out_dir), storage, n,
                                                    spec.seed + done0 + 7919 * (k + 1), spec.timeout_s))
                  for k, n in enumerate(shares) if n]
-        for p in procs:
-            p.start()
+        try:
+            for p in procs:
+                p.start()
+        finally:
+            for k, v in saved.items():
+                os.environ.pop(k) if v is None else os.environ.__setitem__(k, v)
         try:
             while any(p.is_alive() for p in procs):
                 time.sleep(0.5)

@@ -1,0 +1,2 @@
+"""Benchmarks: `python -m benchmarks` (see README). Throughput is reported against plain
+per-sample Python loops of the same chains measured in the same run (benchmarks/baseline.py)."""

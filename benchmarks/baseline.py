@@ -1,0 +1,142 @@
+"""Plain per-sample Python loop of the 3-DOF chain: classical washout -> inverse kinematics with
+exact derivatives -> limit peaks. The benchmark's baseline; tests/test_benchmarks.py checks that
+it gives the library's numbers to 1e-9.
+
+It uses the library's exact filter matrices (FirstOrderHold) and nothing vectorised over time:
+every sample is processed on its own, as a straightforward simulator would.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from workbench.cueing.classical import ClassicalWashoutParams
+from workbench.cueing.filters import FirstOrderHold, block_diag_companion
+from workbench.platforms.pneumatic_3dof import Pneumatic3Dof
+from workbench.sources.motion import MotionSignal
+
+
+def _soft(u, du, ddu, limit, knee=0.8):
+    if math.isinf(limit) or abs(u) <= knee * limit:
+        return u, du, ddu
+    span = limit - knee * limit
+    th = math.tanh((abs(u) - knee * limit) / span)
+    s = math.copysign(1.0, u)
+    d1 = 1 - th * th
+    d2 = -2 * d1 * th / span * s
+    return s * (knee * limit + span * th), d1 * du, d2 * du * du + d1 * ddu
+
+
+def _asin(u, du, ddu):
+    c = math.sqrt(1 - u * u)
+    return math.asin(u), du / c, ddu / c + u * du * du / c**3
+
+
+def _rates(roll, pitch, w):
+    sa, ca, cb = math.sin(roll), math.cos(roll), math.cos(pitch)
+    tb = math.sin(pitch) / cb
+    return np.array([w[0] + sa * tb * w[1] + ca * tb * w[2], ca * w[1] - sa * w[2], (sa * w[1] + ca * w[2]) / cb])
+
+
+def run_chain(params: ClassicalWashoutParams, platform: Pneumatic3Dof, signal: MotionSignal):
+    """Leg lengths, rates and accelerations (N, 3) each, sample by sample (exact tilt mode only)."""
+    p, dt, g = params, signal.period_s, params.gravity_mps2
+    n = signal.n_samples
+    kf, kw = p.specific_force.scale.as_array(), p.angular_velocity.scale.as_array()
+    # Filters: one FirstOrderHold per section, stepped by hand.
+    lp = (p.tilt.x, p.tilt.y)
+    hp2 = (p.rotational.x, p.rotational.y, p.rotational.z)
+    hp3 = (p.translational.x, p.translational.y, p.translational.z)
+    tilt_f = [FirstOrderHold(*block_diag_companion([f.denominator])[:2], dt) for f in lp]
+    rot_f = FirstOrderHold(*block_diag_companion([f.denominator for f in hp2])[:2], dt)
+    tr_f = [FirstOrderHold(*block_diag_companion([f.denominator])[:2], dt) for f in hp3]
+    two_zw = np.array([2 * f.zeta * f.omega_n_radps for f in hp2])
+    w2 = np.array([f.omega_n_radps**2 for f in hp2])
+    lim = p.tilt.max_angle_rad
+    sin_lim = math.sin(lim) if math.isfinite(lim) else math.inf
+    g_rest = np.array([0.0, 0.0, g])
+
+    f1 = np.empty((n, 3))
+    w1 = np.empty((n, 3))
+    for k in range(n):
+        f1[k] = g_rest + kf * (signal.specific_force_mps2[k] - g_rest)
+        w1[k] = kw * signal.angular_velocity_radps[k]
+
+    # Tilt (per sample).
+    tilt = np.zeros((n, 3, 3))  # sample, (value, rate, acc), (roll, pitch, yaw)
+    xs = [np.array([0.0, 0.0, f1[0, j]]) for j in range(2)]
+    for k in range(n):
+        jets = []
+        for j in range(2):
+            z, dz = xs[j][0], xs[j][1]
+            ww = lp[j].omega_n_radps
+            ddz = f1[k, j] - 2 * lp[j].zeta * ww * dz - ww * ww * z
+            jets.append((ww * ww * z / g, ww * ww * dz / g, ww * ww * ddz / g))
+            if k + 1 < n:
+                v = (f1[k + 1, j] - f1[k, j]) / dt
+                xs[j] = tilt_f[j].phi @ xs[j] + tilt_f[j].gamma[:, 0] * v
+                xs[j][2] = f1[k + 1, j]
+        sx = _soft(*jets[0], sin_lim)
+        pitch = tuple(-x for x in _asin(*sx))
+        b, db, ddb = pitch
+        c, dc, ddc = math.cos(b), -math.sin(b) * db, -math.cos(b) * db * db - math.sin(b) * ddb
+        u, du, ddu = jets[1]
+        wv = u / c
+        dwv = (du - wv * dc) / c
+        ddwv = (ddu - 2 * dwv * dc - wv * ddc) / c
+        roll = _asin(*_soft(wv, dwv, ddwv, sin_lim))
+        tilt[k, :, 0], tilt[k, :, 1] = roll, pitch
+
+    # Rotational high-pass (per sample, implicit in T(phi)).
+    phi_h = np.zeros((n, 3, 3))
+    v_all = np.zeros((n, 3))
+    x = np.zeros(9)
+    x[6:] = _rates(tilt[0, 0, 0], tilt[0, 0, 1], w1[0])
+    for k in range(n):
+        dz, u = x[1:6:2].copy(), x[6:].copy()
+        rate = u - two_zw * dz - w2 * x[0:6:2]
+        phi_h[k, 0], phi_h[k, 1] = dz, rate
+        if k + 1 == n:
+            break
+        guess = dz + dt * rate
+        u_next = _rates(tilt[k + 1, 0, 0] + guess[0], tilt[k + 1, 0, 1] + guess[1], w1[k + 1])
+        for _ in range(2):
+            xn = rot_f.phi @ x + rot_f.gamma @ ((u_next - u) / dt)
+            u_next = _rates(tilt[k + 1, 0, 0] + xn[1], tilt[k + 1, 0, 1] + xn[3], w1[k + 1])
+        v_all[k] = (u_next - u) / dt
+        x = rot_f.phi @ x + rot_f.gamma @ v_all[k]
+        x[6:] = u_next
+    for k in range(n):
+        vm = v_all[0] if k == 0 else (v_all[k - 2] if k == n - 1 else 0.5 * (v_all[k - 1] + v_all[k]))
+        phi_h[k, 2] = vm - w2 * phi_h[k, 0] - two_zw * phi_h[k, 1]
+
+    # Translational high-pass and the platform, per sample.
+    euler = tilt + phi_h
+    legs = np.empty((n, 3))
+    legs_v = np.empty((n, 3))
+    legs_a = np.empty((n, 3))
+    from workbench.rotations import rotation_zyx
+
+    a2 = np.empty((n, 3))
+    for k in range(n):
+        a2[k] = rotation_zyx(euler[k, 0]) @ f1[k] - g_rest
+    xt = [np.array([0.0, 0.0, 0.0, a2[0, j]]) for j in range(3)]
+    for k in range(n):
+        pz = xt[2][1]
+        vz = xt[2][2]
+        den = hp3[2].denominator
+        az = a2[k, 2] - (den[3] * xt[2][0] + den[2] * xt[2][1] + den[1] * xt[2][2])
+        tr = platform.trajectory(np.zeros(1), np.array([[pz, euler[k, 0, 0], euler[k, 0, 1]]]),
+                                 np.array([[vz, euler[k, 1, 0], euler[k, 1, 1]]]),
+                                 np.array([[az, euler[k, 2, 0], euler[k, 2, 1]]]))
+        legs[k], legs_v[k], legs_a[k] = tr.actuator_m[0], tr.actuator_mps[0], tr.actuator_mps2[0]
+        if k + 1 < n:
+            for j in range(3):
+                v = (a2[k + 1, j] - a2[k, j]) / dt
+                xt[j] = tr_f[j].phi @ xt[j] + tr_f[j].gamma[:, 0] * v
+                xt[j][3] = a2[k + 1, j]
+    rest = platform.rest_actuator_m
+    peaks = (np.abs(legs - rest).max(axis=0), np.abs(legs_v).max(axis=0), np.abs(legs_a).max(axis=0))
+    return legs, legs_v, legs_a, peaks
