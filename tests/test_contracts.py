@@ -9,6 +9,7 @@ import pytest
 from conftest import PAPER_STUDY
 from workbench.cueing.base import CueingAlgorithm, PlatformMotion
 from workbench.cueing.classical import ClassicalWashout
+from workbench.cueing.cylindrical import CylindricalWashout
 from workbench.platforms.base import Platform
 from workbench.platforms.pneumatic_3dof import Pneumatic3Dof
 from workbench.sources.motion import MotionSignal
@@ -17,6 +18,7 @@ from workbench.study import load_study
 CUEING = {
     "classical-default": lambda: ClassicalWashout(),
     "classical-paper": lambda: load_study(PAPER_STUDY).make_cueing(),
+    "cylindrical-default": lambda: CylindricalWashout(),
 }
 PLATFORMS = {"pneumatic_3dof": lambda: Pneumatic3Dof()}
 

@@ -2,5 +2,9 @@
 
 from workbench.cueing.base import CueingAlgorithm, CueingResult, PlatformMotion
 from workbench.cueing.classical import ClassicalWashout, ClassicalWashoutParams
+from workbench.cueing.cylindrical import CylindricalWashout, CylindricalWashoutParams
 
-__all__ = ["ClassicalWashout", "ClassicalWashoutParams", "CueingAlgorithm", "CueingResult", "PlatformMotion"]
+__all__ = [
+    "ClassicalWashout", "ClassicalWashoutParams", "CueingAlgorithm", "CueingResult", "CylindricalWashout",
+    "CylindricalWashoutParams", "PlatformMotion",
+]
