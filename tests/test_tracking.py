@@ -1,6 +1,5 @@
 """Ruckig tracking and its safety guarantee; start/park phases; servo lag; felt cues."""
 
-import math
 
 import numpy as np
 import pytest

@@ -11,7 +11,7 @@ from pathlib import Path
 import optuna
 import pytest
 
-from conftest import DATA, PAPER_STUDY, ROOT
+from conftest import DATA, ROOT
 from workbench.errors import InputError
 from workbench.tuning import load_spec, run_tuning
 from workbench.tuning.runner import is_feasible, open_storage

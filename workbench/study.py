@@ -283,7 +283,7 @@ def _parse_tracking(table, rest, limits, where: str) -> TrackingSpec:
     n = len(rest)
     per_axis = _per_actuator(table, _TRACKING_KEYS, n, where)
     jerk, park = [], []
-    for i, axis in enumerate(per_axis):
+    for axis in per_axis:
         j = axis.pop("jerk_mps3", DEFAULT_JERK_MPS3)
         if isinstance(j, bool) or not isinstance(j, (int, float)) or not (math.isfinite(j) and j > 0):
             raise InputError(f"{where}.jerk_mps3: expected a positive number, got {j!r}")

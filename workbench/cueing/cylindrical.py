@@ -140,10 +140,9 @@ class CylindricalWashout(CueingAlgorithm):
             return np.array([-radius * alpha_dot**2, 2 * radius_dot * alpha_dot, 0.0])
 
         start = np.array([p.start_radius_m, 0.0, p.start_height_m])
-        out = {k: np.zeros((n, 3)) for k in ("xi", "xi_dot", "xi_ddot", "eta_t", "eta_hp", "eta_hp_rate", "a_lp", "a_hp_p",
+        out = {k: np.zeros((n, 3)) for k in ("xi", "xi_dot", "xi_ddot", "eta_t", "eta_hp", "eta_hp_rate", "a_lp",
                                              "a_in_p", "a_t")}
         # State at sample 0: every filter at rest holding its first input.
-        eta_w = np.zeros(3)
         x_cyl = np.zeros(12)
         x_lp = np.concatenate([np.zeros(9), a_s[0]])
         x_rot = np.zeros(9)

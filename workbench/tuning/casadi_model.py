@@ -22,8 +22,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from workbench.cueing.classical import TiltCoordination, tilt_jets
-from workbench.cueing.filters import HighPass2, HighPass3, LowPass2, companion
+from workbench.cueing.classical import tilt_jets
 from workbench.errors import InputError
 from workbench.evaluation.perception import PerceptionModel
 from workbench.sources.motion import MotionSignal
