@@ -77,7 +77,7 @@ class Axes:
 _NO_LIMIT = Axes(math.inf, math.inf, math.inf)
 
 
-def _check_scale_and_limit(owner: str, scale: Axes, limit: Axes, limit_name: str) -> None:
+def check_scale_and_limit(owner: str, scale: Axes, limit: Axes, limit_name: str) -> None:
     for axis in "xyz":
         k, lim = getattr(scale, axis), getattr(limit, axis)
         if not (math.isfinite(k) and k >= 0):
@@ -94,7 +94,7 @@ class SpecificForceShaping:
     limit_mps2: Axes = _NO_LIMIT
 
     def __post_init__(self) -> None:
-        _check_scale_and_limit("specific_force", self.scale, self.limit_mps2, "limit_mps2")
+        check_scale_and_limit("specific_force", self.scale, self.limit_mps2, "limit_mps2")
 
 
 @dataclass(frozen=True)
@@ -105,7 +105,7 @@ class AngularVelocityShaping:
     limit_radps: Axes = _NO_LIMIT
 
     def __post_init__(self) -> None:
-        _check_scale_and_limit("angular_velocity", self.scale, self.limit_radps, "limit_radps")
+        check_scale_and_limit("angular_velocity", self.scale, self.limit_radps, "limit_radps")
 
 
 @dataclass(frozen=True)

@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from workbench.cueing.base import CueingAlgorithm, CueingResult, PlatformMotion
-from workbench.cueing.classical import AngularVelocityShaping, Axes, RotationalChannel
+from workbench.cueing.classical import AngularVelocityShaping, Axes, RotationalChannel, check_scale_and_limit
 from workbench.cueing.filters import FirstOrderHold, HighPass3, block_diag_companion
 from workbench.errors import InputError
 from workbench.rotations import euler_rates_from_body_rates, rotation_zyx
@@ -50,12 +50,7 @@ class AccelerationShaping:
     limit_mps2: Axes = Axes(math.inf, math.inf, math.inf)
 
     def __post_init__(self) -> None:
-        for axis in "xyz":
-            k, lim = getattr(self.scale, axis), getattr(self.limit_mps2, axis)
-            if not (math.isfinite(k) and k >= 0):
-                raise InputError(f"acceleration.scale.{axis} must be a finite number >= 0, got {k!r}")
-            if not lim > 0:
-                raise InputError(f"acceleration.limit_mps2.{axis} must be > 0, got {lim!r}")
+        check_scale_and_limit("acceleration", self.scale, self.limit_mps2, "limit_mps2")
 
 
 @dataclass(frozen=True)
