@@ -1,0 +1,112 @@
+"""KR 500-class robot with cabin: forward kinematics, home pose, best-feasible-motion IK."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from workbench.platforms.serial_robot import IkParams, SerialRobot, best_feasible_motion
+
+ROBOT = SerialRobot()
+TOL = 1e-9
+
+
+def test_forward_kinematics_at_poses_checked_by_hand():
+    g = ROBOT.geometry
+    flange = np.array([g.a1_m + g.a2_m + g.d4_m + g.d6_m, 0.0, g.axis2_height_m + g.a3_m])  # (3.115, 0, 1.1)
+    head0 = flange + np.array(g.head_offset_m)
+    np.testing.assert_allclose(ROBOT.head(np.zeros(6)).position_m, head0, atol=1e-12)
+    # A1 = +90 deg turns the whole arm to +y.
+    np.testing.assert_allclose(ROBOT.head(np.radians([90, 0, 0, 0, 0, 0])).position_m, [0.0, head0[0], head0[2]], atol=1e-12)
+    # A2 = -90 deg raises the upper arm vertical and the forearm (still in line) with it: the elbow
+    # offset a3 now points backwards, the flange's x axis up and its z axis backwards.
+    st = ROBOT.head(np.radians([0, -90, 0, 0, 0, 0]))
+    off = g.head_offset_m
+    np.testing.assert_allclose(st.rotation @ [1, 0, 0], [0, 0, 1], atol=1e-12)
+    np.testing.assert_allclose(st.position_m, [g.a1_m - g.a3_m - off[2], 0.0,
+                                               g.axis2_height_m + g.a2_m + g.d4_m + g.d6_m + off[0]], atol=1e-12)
+    # A2 = -90, A3 = +90: upper arm vertical, forearm horizontal forward again.
+    st = ROBOT.head(np.radians([0, -90, 90, 0, 0, 0]))
+    np.testing.assert_allclose(st.rotation, np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(st.position_m, [g.a1_m + g.d4_m + g.d6_m + off[0], 0.0,
+                                               g.axis2_height_m + g.a2_m + g.a3_m + off[2]], atol=1e-12)
+
+
+def test_home_pose_puts_the_head_at_2_5_m_inside_every_limit():
+    st = ROBOT.head(ROBOT.home_q)
+    assert math.hypot(st.position_m[0], st.position_m[1]) == pytest.approx(2.5, abs=1e-12)
+    np.testing.assert_allclose(st.rotation, np.eye(3), atol=1e-12)  # level, facing +x
+    lo, hi, *_ = ROBOT.limits.arrays()
+    assert np.all(ROBOT.home_q > lo) and np.all(ROBOT.home_q < hi)
+    np.testing.assert_allclose(st.felt_specific_force_mps2(9.81), [0, 0, 9.81], atol=1e-12)
+
+
+def test_head_velocity_and_acceleration_match_finite_differences():
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        q, dq, ddq = ROBOT.home_q + rng.uniform(-0.4, 0.4, 6), rng.normal(size=6), rng.normal(size=6)
+        st = ROBOT.head(q, dq, ddq)
+        path = lambda t: q + dq * t + 0.5 * ddq * t * t
+        h = 1e-4
+        pos = lambda t: ROBOT.head(path(t)).position_m
+        np.testing.assert_allclose((pos(h) - pos(-h)) / (2 * h), st.velocity_mps, atol=1e-7)
+        np.testing.assert_allclose((pos(h) - 2 * pos(0) + pos(-h)) / h**2, st.acceleration_mps2, atol=1e-5)
+        w = lambda t: ROBOT.head(path(t), dq + ddq * t).angular_velocity_radps
+        np.testing.assert_allclose((w(h) - w(-h)) / (2 * h), st.angular_acceleration_radps2, atol=1e-6)
+        rot = lambda t: ROBOT.head(path(t)).rotation
+        skew = (rot(h) - rot(-h)) / (2 * h) @ rot(0).T
+        np.testing.assert_allclose([skew[2, 1], skew[0, 2], skew[1, 0]], st.angular_velocity_radps, atol=1e-7)
+
+
+def _reference_from_joints(t, q, dq, ddq):
+    states = [ROBOT.head(q[k], dq[k], ddq[k]) for k in range(len(t))]
+    euler = np.array([Rotation.from_matrix(s.rotation).as_euler("ZYX")[::-1] for s in states])
+    get = lambda name: np.array([getattr(s, name) for s in states])
+    return (get("position_m"), euler, get("velocity_mps"), get("angular_velocity_radps"), get("acceleration_mps2"),
+            get("angular_acceleration_radps2"))
+
+
+def test_ik_reproduces_a_feasible_reference():
+    """A reference made by FK of a smooth joint motion (well inside the limits) is tracked to
+    0.1 mm / 0.1 mrad once the start transient (the robot starts at rest) has died out."""
+    dt = 0.004
+    t = np.arange(0, 6, dt)
+    amp = np.radians([10, 5, 5, 5, 5, 5])
+    w = np.array([0.7, 0.9, 1.1, 0.5, 1.3, 0.8])
+    q = ROBOT.home_q + amp * np.sin(np.outer(t, w))
+    dq = amp * w * np.cos(np.outer(t, w))
+    ddq = -amp * w * w * np.sin(np.outer(t, w))
+    motion = best_feasible_motion(ROBOT, t, *_reference_from_joints(t, q, dq, ddq))
+    settled = t > 2.0
+    assert np.abs(motion.task_error[settled, :3]).max() < 1e-4
+    assert np.abs(motion.task_error[settled, 3:]).max() < 1e-4
+    assert not motion.jerk_yielded.any()
+
+
+def _assert_joint_limits(m):
+    lo, hi, v, a, _ = ROBOT.limits.arrays()
+    assert np.isfinite(m.q_rad).all()
+    assert np.all(m.q_rad >= lo - TOL) and np.all(m.q_rad <= hi + TOL)
+    assert np.all(np.abs(m.dq_radps) <= v * (1 + TOL))
+    assert np.all(np.abs(m.ddq_radps2) <= a * (1 + TOL))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_joint_limits_hold_on_infeasible_references(seed):
+    """Seeded random head references with large steps (metres, radians): the robot follows as
+    best it can and never leaves a joint limit."""
+    rng = np.random.default_rng(seed)
+    dt = 0.004
+    t = np.arange(0, 6, dt)
+    home = ROBOT.head(ROBOT.home_q).position_m
+    n_steps = 6
+    idx = np.minimum((t / t[-1] * n_steps).astype(int), n_steps - 1)
+    pos = home + rng.uniform(-2.0, 2.0, size=(n_steps, 3))[idx]
+    euler = rng.uniform(-1.5, 1.5, size=(n_steps, 3))[idx]
+    zero = np.zeros_like(pos)
+    vel = rng.normal(scale=3.0, size=pos.shape)
+    motion = best_feasible_motion(ROBOT, t, pos, euler, vel, zero, zero, zero, IkParams(period_s=dt))
+    _assert_joint_limits(motion)
+    # It did try: the joints moved substantially towards the targets.
+    assert np.abs(motion.q_rad - ROBOT.home_q).max() > 0.3

@@ -1,0 +1,318 @@
+"""KR 500-class 6-axis serial robot carrying a cabin (the MPI CyberMotion Simulator, seed 000).
+
+Kinematic model (product of exponentials, REFERENCE.md §1 lengths): in the zero pose the arm is
+stretched horizontally along +x of the base frame F_0 (z up):
+  A1 about +z through the origin; A2 about +y through (a1, 0, h2); A3 about +y through
+  (a1 + a2, 0, h2); A4 about +x through the forearm (z = h2 + a3); A5 about +y at the wrist
+  centre (a1 + a2 + d4, 0, h2 + a3); A6 about +x; flange at the wrist centre + (d6, 0, 0),
+  flange frame axes = F_0 axes.
+with h2 = 1.045 m (axis 2 above the floor), a1 = 0.5, a2 = 1.3, a3 = 0.055, d4 = 1.025,
+d6 = 0.29 m. Signs follow KUKA's for A2 and A3: A2 = -90 deg raises the upper arm vertical,
+A3 = +90 deg then turns the forearm horizontal, so the data-sheet ranges apply as they are.
+
+The cabin: the pilot's head frame F_P relative to the flange frame is ``head_rotation_rad``
+(roll, pitch, yaw) and ``head_offset_m`` (in the flange frame). The default hangs the head
+1.25 m below and 0.6 m ahead of the flange, aligned with it (the cabin hangs from the flange).
+``home_q`` (A1 = A4 = A6 = 0, about A2 = -85 deg, A3 = +75 deg, A5 = +10 deg, inside every
+limit) puts the head at R = 2.5 m, 1.3 m above the floor, level and facing +x.
+
+Forward kinematics gives the head pose, its twist and its acceleration from (q, q', q''), so
+the specific force and angular velocity felt at the head follow from joint motion.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from workbench.errors import InputError
+from workbench.rotations import rotation_zyx
+
+__all__ = ["HeadState", "IkParams", "JointLimits", "JointMotion", "SerialRobot", "SerialRobotGeometry",
+           "best_feasible_motion"]
+
+Vec3 = tuple[float, float, float]
+Vec6 = tuple[float, float, float, float, float, float]
+
+
+@dataclass(frozen=True)
+class SerialRobotGeometry:
+    """Link lengths [m] (REFERENCE.md §1) and the flange-to-head transform of the cabin."""
+
+    axis2_height_m: float = 1.045
+    a1_m: float = 0.500
+    a2_m: float = 1.300
+    a3_m: float = 0.055
+    d4_m: float = 1.025
+    d6_m: float = 0.290
+    head_offset_m: Vec3 = (0.6, 0.0, -1.25)      # in the flange frame (+x forward, +z up at home)
+    head_rotation_rad: Vec3 = (0.0, 0.0, 0.0)    # roll, pitch, yaw of F_P in the flange frame
+    home_head_height_m: float = 1.3              # head height above the floor in the home pose
+
+    def __post_init__(self) -> None:
+        for name in ("axis2_height_m", "a1_m", "a2_m", "d4_m", "d6_m"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise InputError(f"robot.{name} must be a positive length, got {v!r}")
+
+
+# Joint limits (REFERENCE.md §1): position ranges of the CMS MPC code where given, else the data
+# sheet; velocity and acceleration of the MPC code; jerk not published: 8x the acceleration
+# limit per second (unverified, configurable).
+_POS_LO = (-math.radians(185), -2.1447, -0.7540, -3.0159, -0.8727, -3.0159)
+_POS_HI = (math.radians(185), -0.8727, 1.5415, 3.0159, 0.8727, 3.0159)
+_VEL = (1.1802, 0.9749, 1.1802, 1.2999, 1.2999, 2.0525)
+_ACC = (1.6762, 1.1973, 2.1893, 0.5644, 1.6249, 1.3170)
+
+
+@dataclass(frozen=True)
+class JointLimits:
+    """Per-axis joint limits [rad, rad/s, rad/s^2, rad/s^3]."""
+
+    min_position_rad: Vec6 = _POS_LO
+    max_position_rad: Vec6 = _POS_HI
+    max_velocity_radps: Vec6 = _VEL
+    max_acceleration_radps2: Vec6 = _ACC
+    max_jerk_radps3: Vec6 = tuple(8.0 * a for a in _ACC)
+
+    def __post_init__(self) -> None:
+        lo, hi = np.array(self.min_position_rad), np.array(self.max_position_rad)
+        if not np.all(lo < hi):
+            raise InputError("robot joint limits: every min_position_rad must be below max_position_rad")
+        for name in ("max_velocity_radps", "max_acceleration_radps2", "max_jerk_radps3"):
+            v = np.array(getattr(self, name))
+            if not (np.all(np.isfinite(v)) and np.all(v > 0)):
+                raise InputError(f"robot joint limits: {name} must be positive")
+
+    def arrays(self):
+        return tuple(np.array(getattr(self, n)) for n in (
+            "min_position_rad", "max_position_rad", "max_velocity_radps", "max_acceleration_radps2", "max_jerk_radps3"))
+
+
+@dataclass(frozen=True, eq=False)
+class HeadState:
+    """Head pose in F_0: position (3,), rotation (3, 3) (F_P -> F_0), linear velocity and
+    acceleration (3,), angular velocity and acceleration (3,), all in F_0; Jacobian (6, 6) and
+    the bias J' q' (6,) mapping joint rates/accelerations to (v, omega) and (a, omega')."""
+
+    position_m: np.ndarray
+    rotation: np.ndarray
+    velocity_mps: np.ndarray
+    acceleration_mps2: np.ndarray
+    angular_velocity_radps: np.ndarray
+    angular_acceleration_radps2: np.ndarray
+    jacobian: np.ndarray
+    bias: np.ndarray
+
+    def felt_specific_force_mps2(self, gravity_mps2: float) -> np.ndarray:
+        """f = R^T (a - (0, 0, -g)) in the head frame."""
+        return self.rotation.T @ (self.acceleration_mps2 + np.array([0.0, 0.0, gravity_mps2]))
+
+    def felt_angular_velocity_radps(self) -> np.ndarray:
+        return self.rotation.T @ self.angular_velocity_radps
+
+
+def _rot(axis: np.ndarray, angle: float) -> np.ndarray:
+    x, y, z = axis
+    c, s = math.cos(angle), math.sin(angle)
+    k = np.array([[0, -z, y], [z, 0, -x], [-y, x, 0]])
+    return np.eye(3) + s * k + (1 - c) * (k @ k)
+
+
+class SerialRobot:
+    """Kinematics of the 6R arm with its cabin; joint vectors are (6,) [rad]."""
+
+    joint_names = ("A1", "A2", "A3", "A4", "A5", "A6")
+
+    def __init__(self, geometry: SerialRobotGeometry | None = None, limits: JointLimits | None = None):
+        self.geometry = g = geometry or SerialRobotGeometry()
+        self.limits = limits or JointLimits()
+        h, x2 = g.axis2_height_m, g.a1_m
+        x3 = x2 + g.a2_m
+        xw = x3 + g.d4_m
+        zf = h + g.a3_m
+        ex, ey, ez = np.eye(3)
+        self._axes = np.array([ez, ey, ey, ex, ey, ex])
+        self._points = np.array([[0, 0, 0], [x2, 0, h], [x3, 0, h], [x3, 0, zf], [xw, 0, zf], [xw, 0, zf]], dtype=float)
+        self._flange0 = np.array([xw + g.d6_m, 0.0, zf])
+        self._head_rot = rotation_zyx(np.array(g.head_rotation_rad))
+        self._head_off = np.array(g.head_offset_m)
+        self.home_q = self._find_home()
+
+    # -- forward kinematics -----------------------------------------------------------------
+
+    def _joint_frames(self, q):
+        """Axis directions and points (6, 3) of every joint in F_0, and the flange transform."""
+        rot, trans = np.eye(3), np.zeros(3)
+        axes, points = np.empty((6, 3)), np.empty((6, 3))
+        for i in range(6):
+            axes[i] = rot @ self._axes[i]
+            points[i] = rot @ self._points[i] + trans
+            r_i = _rot(self._axes[i], q[i])  # rotation about the zero-pose axis through p_i
+            trans = rot @ ((np.eye(3) - r_i) @ self._points[i]) + trans
+            rot = rot @ r_i
+        return axes, points, rot, trans
+
+    def head(self, q, dq=None, ddq=None) -> HeadState:
+        """Head pose, twist and acceleration for joints q (and rates dq, accelerations ddq)."""
+        q = np.asarray(q, dtype=float)
+        dq = np.zeros(6) if dq is None else np.asarray(dq, dtype=float)
+        ddq = np.zeros(6) if ddq is None else np.asarray(ddq, dtype=float)
+        axes, points, rot, trans = self._joint_frames(q)
+        head_rot = rot @ self._head_rot
+        head_pos = rot @ (self._flange0 + self._head_off) + trans
+        arm = head_pos - points
+        jac = np.vstack([np.cross(axes, arm).T, axes.T])
+        v_head, w_head = jac[:3] @ dq, jac[3:] @ dq
+        # J' q': the axes turn with the bodies before them, the points move with them.
+        bias_v, bias_w = np.zeros(3), np.zeros(3)
+        omega = np.zeros(3)
+        for i in range(6):
+            daxis = np.cross(omega, axes[i])
+            dpoint = sum((np.cross(axes[k], points[i] - points[k]) * dq[k] for k in range(i)), np.zeros(3))
+            bias_w += daxis * dq[i]
+            bias_v += (np.cross(daxis, arm[i]) + np.cross(axes[i], v_head - dpoint)) * dq[i]
+            omega = omega + axes[i] * dq[i]
+        bias = np.concatenate([bias_v, bias_w])
+        acc = jac @ ddq + bias
+        return HeadState(head_pos, head_rot, v_head, acc[:3], w_head, acc[3:], jac, bias)
+
+    def _find_home(self) -> np.ndarray:
+        """Joints that put the head at R = 2.5 m and the home height, level and facing +x."""
+        q = np.radians([0.0, -85.0, 75.0, 0.0, 10.0, 0.0])
+        for _ in range(100):  # A2, A3 set the head's radius and height; A5 keeps the head level
+            st = self.head(q)
+            pitch = -math.asin(np.clip(st.rotation[2, 0], -1, 1))
+            err = np.array([st.position_m[0] - 2.5, st.position_m[2] - self.geometry.home_head_height_m, pitch])
+            if np.max(np.abs(err)) < 1e-13:
+                return q
+            jac = np.vstack([st.jacobian[0, [1, 2, 4]], st.jacobian[2, [1, 2, 4]], st.jacobian[4, [1, 2, 4]]])
+            q[[1, 2, 4]] -= np.clip(np.linalg.solve(jac, err), -0.2, 0.2)
+        raise RuntimeError("serial robot: no home pose with the head at R = 2.5 m")  # geometry defaults are fixed
+
+
+# -- inverse kinematics that realises the best feasible motion ------------------------------
+
+
+@dataclass(frozen=True)
+class IkParams:
+    """Differential inverse kinematics at a fixed control period.
+
+    Each period the joint accelerations minimise ||W (J q'' + J' q' - a_cmd)||^2 + damping ||q''||^2
+    (a bounded least-squares problem, i.e. a QP with box constraints, solved by
+    scipy.optimize.lsq_linear), with a_cmd = a_ref + kd (v_ref - v) + kp (x_ref - x) for the head's
+    position and orientation. The boxes keep every joint inside its acceleration limit, its
+    velocity limit at the end of the period, and a position from which it can still brake to a
+    stop inside its range (stopping distance v^2 / (2 a_max) + v dt). Jerk limits are honoured
+    whenever that is compatible with the safety boxes; position, velocity and acceleration limits
+    always win (the number of periods where jerk had to yield is reported).
+    """
+
+    period_s: float = 0.004
+    kp_1ps2: float = 100.0  # with kd: critically damped task error, 10 rad/s (slow enough for the
+    kd_1ps: float = 20.0    # jerk limits: at 400 / 40 the jerk-limited loop oscillates)
+    position_weight: float = 1.0
+    orientation_weight_m: float = 1.0   # orientation errors count like position errors of 1 m * rad
+    damping: float = 1e-4
+
+    def __post_init__(self) -> None:
+        for name in ("period_s", "kp_1ps2", "kd_1ps", "position_weight", "orientation_weight_m", "damping"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise InputError(f"robot.ik.{name} must be a positive number, got {v!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class JointMotion:
+    """(N,) times, (N, 6) joint positions, rates, accelerations and mean jerks, (N, 6) head task
+    error (position [m], orientation [rad] in F_0), and the periods where jerk yielded to safety."""
+
+    t_s: np.ndarray
+    q_rad: np.ndarray
+    dq_radps: np.ndarray
+    ddq_radps2: np.ndarray
+    jerk_radps3: np.ndarray
+    task_error: np.ndarray
+    jerk_yielded: np.ndarray
+
+
+def _braking_bounds(q, v, lo, hi, a_max, dt):
+    """Bounds (x_lo, x_hi) on q'' that keep a stop inside [lo, hi] possible after one period.
+
+    Stopping distance from velocity v1 > 0 at the full deceleration a: at most v1^2 / (2 a) + v1 dt
+    (the last, partial period included). Requiring q1 + that <= hi with q1 = q + (v + v1) dt / 2
+    gives v1^2 / (2 a) + 1.5 dt v1 + (q + 0.5 v dt - hi) <= 0. Braking keeps this true: one period
+    at -a lowers the left side by a dt^2, so a safe state always has a safe successor.
+    """
+    c = q + 0.5 * v * dt - hi
+    disc = 2.25 * dt * dt - 2.0 * c / a_max
+    v1 = a_max * (-1.5 * dt + np.sqrt(np.clip(disc, 0.0, None)))
+    x_hi = np.where(disc < 0, -np.inf, (v1 - v) / dt)
+    c = -q - 0.5 * v * dt + lo
+    disc = 2.25 * dt * dt - 2.0 * c / a_max
+    v1 = a_max * (-1.5 * dt + np.sqrt(np.clip(disc, 0.0, None)))
+    x_lo = np.where(disc < 0, np.inf, -(v1 + v) / dt)
+    return x_lo, x_hi
+
+
+def best_feasible_motion(robot: SerialRobot, t_s, head_position_m, head_euler_rad, head_velocity_mps,
+                         head_angular_velocity_radps, head_acceleration_mps2, head_angular_acceleration_radps2,
+                         params: IkParams | None = None, q0=None) -> JointMotion:
+    """Joint motion tracking a head reference (all arrays (N, 3) in F_0, sampled every
+    ``params.period_s``) as closely as the joint limits allow, from rest at ``q0`` (default home)."""
+    from scipy.optimize import lsq_linear
+    from scipy.spatial.transform import Rotation
+
+    p = params or IkParams()
+    dt = p.period_s
+    lo, hi, v_max, a_max, j_max = robot.limits.arrays()
+    n = len(t_s)
+    q = (robot.home_q if q0 is None else np.asarray(q0, dtype=float)).copy()
+    dq = np.zeros(6)
+    ddq_prev = np.zeros(6)
+    w = np.diag([p.position_weight] * 3 + [p.orientation_weight_m] * 3)
+    damp = math.sqrt(p.damping) * np.eye(6)
+    out_q, out_dq, out_ddq = np.empty((n, 6)), np.empty((n, 6)), np.empty((n, 6))
+    err = np.empty((n, 6))
+    yielded = np.zeros(n, dtype=bool)
+    r_ref = rotation_zyx(np.asarray(head_euler_rad, dtype=float))
+    for k in range(n):
+        st = robot.head(q, dq)
+        e_pos = head_position_m[k] - st.position_m
+        e_rot = Rotation.from_matrix(r_ref[k] @ st.rotation.T).as_rotvec()
+        err[k] = np.concatenate([e_pos, e_rot])
+        cmd = np.concatenate([
+            head_acceleration_mps2[k] + p.kd_1ps * (head_velocity_mps[k] - st.velocity_mps) + p.kp_1ps2 * e_pos,
+            head_angular_acceleration_radps2[k] + p.kd_1ps * (head_angular_velocity_radps[k] - st.angular_velocity_radps)
+            + p.kp_1ps2 * e_rot,
+        ])
+        b_lo, b_hi = _braking_bounds(q, dq, lo, hi, a_max, dt)
+        safe_lo = np.maximum.reduce([-a_max, (-v_max - dq) / dt, b_lo])
+        safe_hi = np.minimum.reduce([a_max, (v_max - dq) / dt, b_hi])
+        # A safe state always admits braking; guard against round-off by braking if not.
+        empty = safe_lo > safe_hi
+        brake = np.clip(-dq / dt, -a_max, a_max)
+        safe_lo = np.where(empty, brake, safe_lo)
+        safe_hi = np.where(empty, brake, safe_hi)
+        x_lo = np.maximum(safe_lo, ddq_prev - j_max * dt)
+        x_hi = np.minimum(safe_hi, ddq_prev + j_max * dt)
+        jerk_ok = x_lo <= x_hi
+        if not jerk_ok.all():
+            yielded[k] = True
+            x_lo = np.where(jerk_ok, x_lo, safe_lo)
+            x_hi = np.where(jerk_ok, x_hi, safe_hi)
+        fixed = x_lo >= x_hi
+        x_hi = np.where(fixed, x_lo + 1e-15, x_hi)
+        a_mat = np.vstack([w @ st.jacobian, damp])
+        b_vec = np.concatenate([w @ (cmd - st.bias), np.zeros(6)])
+        ddq = np.clip(lsq_linear(a_mat, b_vec, bounds=(x_lo, x_hi), method="bvls").x, x_lo, x_hi)
+        ddq = np.where(fixed, x_lo, ddq)
+        out_q[k], out_dq[k], out_ddq[k] = q, dq, ddq
+        q = q + dq * dt + 0.5 * ddq * dt * dt
+        dq = dq + ddq * dt
+        ddq_prev = ddq
+    jerk = np.zeros((n, 6))
+    jerk[1:] = np.diff(out_ddq, axis=0) / dt
+    return JointMotion(np.asarray(t_s, dtype=float), out_q, out_dq, out_ddq, jerk, err, yielded)
