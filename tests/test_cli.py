@@ -177,3 +177,28 @@ def test_omct_command_writes_its_table(tmp_path):
     assert (out / "omct.png").stat().st_size > 0 and "Test 6" in (out / "omct.md").read_text()
     bad = _cli("omct", PAPER_STUDY, "--tests", "11", "--out", tmp_path / "x")
     assert bad.returncode == 2 and "numbered 1-10" in bad.stderr and not (tmp_path / "x").exists()
+
+
+def test_cms_study_runs_end_to_end(tmp_path):
+    text = (ROOT / "studies" / "cms_lateral_step.toml").read_text().replace("duration_s = 20.0", "duration_s = 3.0")
+    study = tmp_path / "cms_short.toml"
+    study.write_text(text)
+    out = tmp_path / "out"
+    proc = _cli("run", study, "--out", out)
+    assert proc.returncode in (0, 1), proc.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert [j["name"] for j in report["joints"]] == ["A1", "A2", "A3", "A4", "A5", "A6"]
+    assert report["pass"] == all(j["pass"] for j in report["joints"])
+    header = (out / "timeseries.csv").read_text().splitlines()[0].split(",")
+    for col in ["t_s", "fx_mps2", "x_des_m", "y_des_m", "z_des_m", "x_m", "y_m", "z_m", "R_m", "alpha_rad", "roll_rad",
+                "pitch_rad", "yaw_rad"] + [f"q{i}_{u}" for i in range(1, 7) for u in ("rad", "radps", "radps2")] + [
+            "fx_sim_mps2", "wz_sim_radps"]:
+        assert col in header, col
+    assert "lag" in (out / "report.md").read_text()
+    for plot in ("trajectory.png", "joints.png", "cues.png"):
+        assert (out / plot).stat().st_size > 0
+    data = np.loadtxt(out / "timeseries.csv", delimiter=",", skiprows=1)
+    col = {c: data[:, i] for i, c in enumerate(header)}
+    assert np.hypot(col["x_m"][0], col["y_m"][0]) == pytest.approx(2.5, abs=1e-9)  # home: R = 2.5 m
+    bad = _cli("omct", study, "--out", tmp_path / "o")
+    assert bad.returncode == 2 and "serial robot" in bad.stderr

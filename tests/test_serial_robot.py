@@ -7,6 +7,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from workbench.platforms.serial_robot import IkParams, SerialRobot, best_feasible_motion
+from workbench.rotations import rotation_zyx
 
 ROBOT = SerialRobot()
 TOL = 1e-9
@@ -23,12 +24,13 @@ def test_forward_kinematics_at_poses_checked_by_hand():
     # offset a3 now points backwards, the flange's x axis up and its z axis backwards.
     st = ROBOT.head(np.radians([0, -90, 0, 0, 0, 0]))
     off = g.head_offset_m
-    np.testing.assert_allclose(st.rotation @ [1, 0, 0], [0, 0, 1], atol=1e-12)
+    mount = rotation_zyx(np.array(g.head_rotation_rad))  # head in the flange frame
+    np.testing.assert_allclose(st.rotation @ mount.T @ [1, 0, 0], [0, 0, 1], atol=1e-12)  # flange x points up
     np.testing.assert_allclose(st.position_m, [g.a1_m - g.a3_m - off[2], 0.0,
                                                g.axis2_height_m + g.a2_m + g.d4_m + g.d6_m + off[0]], atol=1e-12)
     # A2 = -90, A3 = +90: upper arm vertical, forearm horizontal forward again.
     st = ROBOT.head(np.radians([0, -90, 90, 0, 0, 0]))
-    np.testing.assert_allclose(st.rotation, np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(st.rotation, mount, atol=1e-12)  # flange frame = F_0
     np.testing.assert_allclose(st.position_m, [g.a1_m + g.d4_m + g.d6_m + off[0], 0.0,
                                                g.axis2_height_m + g.a2_m + g.a3_m + off[2]], atol=1e-12)
 

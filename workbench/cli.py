@@ -27,10 +27,14 @@ def _run(args: argparse.Namespace) -> int:
     from workbench.reports import write_run
     from workbench.study import load_study
 
+    from workbench.cms import CmsStudy
+
     study = load_study(args.study)
     out = Path(args.out) if args.out else Path("results") / study.name
     if (out / "tune.log").exists():
         raise InputError(f"{out} holds the tuning study of {study.name} (tune.log); give --out to write the run elsewhere")
+    if isinstance(study, CmsStudy):
+        return _run_cms(study, out)
     result = run_study(study)
     write_run(result, out)
     verdict = "PASS" if result.passed else "FAIL"
@@ -43,6 +47,29 @@ def _run(args: argparse.Namespace) -> int:
             + ("" if a.passed else f"  <- exceeded from t = {a.first_violation_s:.2f} s")
         )
     print(f"wrote {out}/ (report.md, report.json, timeseries.csv, plots)")
+    return 0 if result.passed else 1
+
+
+def _require_3dof(study, command: str) -> None:
+    from workbench.cms import CmsStudy
+
+    if isinstance(study, CmsStudy):
+        raise InputError(f"{study.path}: `workbench {command}` does not cover the serial robot yet (3-DOF studies only)")
+
+
+def _run_cms(study, out: Path) -> int:
+    from workbench.cms import run_cms
+    from workbench.reports.cms_report import write_cms_run
+
+    result = run_cms(study)
+    write_cms_run(result, out)
+    print(f"{study.name}: {'PASS' if result.passed else 'FAIL'} ({result.signal.n_samples} control periods, "
+          f"{result.signal.duration_s:.1f} s)")
+    for j in result.joints:
+        print(f"  {j.name}: position margin {j.position_margin_pct:.1f} %, velocity {j.peak_velocity:.3f}/{j.max_velocity:.3f} rad/s, "
+              f"acceleration {j.peak_acceleration:.3f}/{j.max_acceleration:.3f} rad/s^2")
+    lag = {f.axis: f.delay_s for f in result.fidelity}
+    print(f"  felt vs desired lag: fx {lag['fx']:.3f} s, fy {lag['fy']:.3f} s; wrote {out}/")
     return 0 if result.passed else 1
 
 
@@ -59,6 +86,7 @@ def _omct(args: argparse.Namespace) -> int:
     from workbench.omct import OMCT_TESTS
 
     study = load_study(args.study)
+    _require_3dof(study, "omct")
     tests = OMCT_TESTS
     if args.tests:
         try:
@@ -128,6 +156,8 @@ def _compare(args: argparse.Namespace) -> int:
     if len(args.studies) < 2:
         raise InputError("compare needs at least two study files")
     studies = [load_study(p) for p in args.studies]
+    for s in studies:
+        _require_3dof(s, "compare")
     names = [s.name for s in studies]
     if len(set(names)) != len(names):
         raise InputError(f"compare: study names must differ, got {', '.join(names)}")

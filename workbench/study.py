@@ -53,6 +53,8 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from workbench.config import build
 from workbench.cueing.classical import ClassicalWashout, ClassicalWashoutParams
 from workbench.errors import InputError
@@ -73,20 +75,55 @@ times its 2 m/s^2 acceleration limit per second (unverified, configurable)."""
 
 
 @dataclass(frozen=True)
+class StepInput:
+    """Constant vehicle cues from t = 0 (a step from rest at t = 0, e.g. seed 000 §II-C)."""
+
+    duration_s: float
+    specific_force_mps2: tuple[float, float, float] = (0.0, 0.0, 9.81)
+    angular_velocity_radps: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.duration_s) and self.duration_s > 0):
+            raise InputError(f"step.duration_s must be > 0, got {self.duration_s!r}")
+
+    def signal(self, period_s: float) -> MotionSignal:
+        t = np.arange(int(math.floor(self.duration_s / period_s + 1e-9)) + 1) * period_s
+        return MotionSignal(t, np.tile(self.specific_force_mps2, (t.size, 1)), np.tile(self.angular_velocity_radps, (t.size, 1)))
+
+
+@dataclass(frozen=True)
 class InputSpec:
-    """Where the vehicle motion comes from: a CSV file or a synthetic drive."""
+    """Where the vehicle motion comes from: a CSV file, a synthetic drive or a constant step."""
 
     csv: str | None = None
     drive: DriveSpec | None = None
+    step: StepInput | None = None
     sample_rate_hz: float | None = None
 
     def __post_init__(self) -> None:
-        if (self.csv is None) == (self.drive is None):
-            raise InputError("give exactly one of 'csv' or 'drive'")
+        if sum(x is not None for x in (self.csv, self.drive, self.step)) != 1:
+            raise InputError("give exactly one of 'csv', 'drive' or 'step'")
         if self.sample_rate_hz is not None and not (math.isfinite(self.sample_rate_hz) and self.sample_rate_hz > 0):
             raise InputError(f"sample_rate_hz must be > 0, got {self.sample_rate_hz!r}")
-        if self.drive is not None and self.sample_rate_hz is None:
-            raise InputError("a drive needs 'sample_rate_hz'")
+        if (self.drive is not None or self.step is not None) and self.sample_rate_hz is None:
+            raise InputError("a drive or step input needs 'sample_rate_hz'")
+
+    def load(self, study_path: Path) -> MotionSignal:
+        """The uniformly sampled signal (InputError naming the study or CSV file)."""
+        if self.step is not None:
+            return self.step.signal(1.0 / self.sample_rate_hz)
+        if self.drive is not None:
+            try:
+                return synthesize_drive(self.drive, 1.0 / self.sample_rate_hz)
+            except InputError as exc:
+                raise InputError(f"{study_path}: input.drive: {exc}") from None
+        csv_path = study_path.parent / self.csv
+        signal = read_motion_csv(csv_path)
+        if self.sample_rate_hz is not None:
+            return signal.resampled(1.0 / self.sample_rate_hz)
+        if not signal.is_uniform:
+            raise InputError(f"{csv_path}: sample times are not uniform; set input.sample_rate_hz in {study_path}")
+        return signal
 
 
 @dataclass(frozen=True)
@@ -147,20 +184,7 @@ class Study:
 
     def load_signal(self) -> MotionSignal:
         """The study's vehicle motion, uniformly sampled (raises InputError naming the file)."""
-        spec = self.input
-        if spec.drive is not None:
-            try:
-                return synthesize_drive(spec.drive, 1.0 / spec.sample_rate_hz)
-            except InputError as exc:
-                raise InputError(f"{self.path}: input.drive: {exc}") from None
-        signal = read_motion_csv(self.base_dir / spec.csv)
-        if spec.sample_rate_hz is not None:
-            return signal.resampled(1.0 / spec.sample_rate_hz)
-        if not signal.is_uniform:
-            raise InputError(
-                f"{self.base_dir / spec.csv}: sample times are not uniform; set input.sample_rate_hz in {self.path}"
-            )
-        return signal
+        return self.input.load(self.path)
 
 
 _TOP_KEYS = ("name", "description", "input", "cueing", "platform", "limits", "tracking", "perception", "tune")
@@ -212,16 +236,20 @@ def parse_study(doc: dict, path: Path) -> Study:
     if input_spec.csv is not None and not (path.parent / input_spec.csv).is_file():
         raise InputError(f"{where}: input.csv: file not found: {path.parent / input_spec.csv}")
 
-    cueing_table = dict(_table(doc, "cueing", where))
-    algorithm = cueing_table.pop("algorithm", "classical")
-    if algorithm != "classical":
-        raise InputError(f"{where}: cueing.algorithm: unknown algorithm {algorithm!r} (available: 'classical')")
-    cueing = build(ClassicalWashoutParams, cueing_table, f"{where}: cueing")
-
     platform_table = dict(_table(doc, "platform", where))
     kind = platform_table.pop("type", None)
+    cueing_table = dict(_table(doc, "cueing", where))
+    if kind == "serial_robot":
+        from workbench.cms import parse_cms_study
+
+        return parse_cms_study(doc, path, name, description, input_spec, cueing_table, platform_table)
     if kind != "pneumatic_3dof":
-        raise InputError(f"{where}: platform.type: expected 'pneumatic_3dof', got {kind!r}")
+        raise InputError(f"{where}: platform.type: expected 'pneumatic_3dof' or 'serial_robot', got {kind!r}")
+    algorithm = cueing_table.pop("algorithm", "classical")
+    if algorithm != "classical":
+        raise InputError(f"{where}: cueing.algorithm: unknown algorithm {algorithm!r} for the 3-DOF platform (available: 'classical')")
+    cueing = build(ClassicalWashoutParams, cueing_table, f"{where}: cueing")
+
     geometry = build(Pneumatic3DofGeometry, platform_table, f"{where}: platform")
     try:
         rest = Pneumatic3Dof(geometry).rest_actuator_m

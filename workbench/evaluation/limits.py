@@ -14,7 +14,7 @@ import numpy as np
 
 from workbench.errors import InputError
 
-__all__ = ["ActuatorCheck", "ActuatorLimits", "LimitCheck", "check_limits"]
+__all__ = ["ActuatorCheck", "ActuatorLimits", "LimitCheck", "RangeCheck", "check_limits", "check_ranges"]
 
 
 @dataclass(frozen=True)
@@ -150,3 +150,85 @@ def check_limits(
             first.append(float(t[np.argmax(beyond)]) if beyond.any() else None)
         checks.append(ActuatorCheck(name, float(rest_m[j]), lim, *peaks, *seconds, *first))
     return LimitCheck(period, tuple(checks))
+
+
+@dataclass(frozen=True)
+class RangeCheck:
+    """One axis (e.g. a robot joint) against a position range and rate limits.
+
+    position_margin_pct = 100 * (closest distance to a range end) / (half the range), negative
+    when outside; rate margins as for actuators. Violation times and first violations per limit.
+    """
+
+    name: str
+    min_position: float
+    max_position: float
+    max_velocity: float
+    max_acceleration: float
+    max_jerk: float
+    peak_low: float
+    peak_high: float
+    peak_velocity: float
+    peak_acceleration: float
+    peak_jerk: float
+    violation_s: dict
+    first_violation_s: dict
+
+    @property
+    def position_margin_pct(self) -> float:
+        half = 0.5 * (self.max_position - self.min_position)
+        return 100.0 * min(self.max_position - self.peak_high, self.peak_low - self.min_position) / half
+
+    @property
+    def passed(self) -> bool:
+        return all(v is None for v in self.first_violation_s.values())
+
+    def as_dict(self, unit: str = "rad") -> dict:
+        return {
+            "name": self.name,
+            "pass": self.passed,
+            f"min_position_{unit}": self.min_position,
+            f"max_position_{unit}": self.max_position,
+            f"lowest_position_{unit}": self.peak_low,
+            f"highest_position_{unit}": self.peak_high,
+            f"peak_velocity_{unit}ps": self.peak_velocity,
+            f"peak_acceleration_{unit}ps2": self.peak_acceleration,
+            f"peak_jerk_{unit}ps3": self.peak_jerk,
+            f"velocity_limit_{unit}ps": self.max_velocity,
+            f"acceleration_limit_{unit}ps2": self.max_acceleration,
+            f"jerk_limit_{unit}ps3": self.max_jerk,
+            "position_margin_pct": self.position_margin_pct,
+            "velocity_margin_pct": 100.0 * (1 - self.peak_velocity / self.max_velocity),
+            "acceleration_margin_pct": 100.0 * (1 - self.peak_acceleration / self.max_acceleration),
+            "jerk_margin_pct": 100.0 * (1 - self.peak_jerk / self.max_jerk),
+            "violation_s": self.violation_s,
+            "first_violation_s": self.first_violation_s,
+        }
+
+
+def check_ranges(t_s, names, position, velocity, acceleration, jerk, lo, hi, v_max, a_max, j_max) -> tuple[RangeCheck, ...]:
+    """Check (N, n) samples of n axes against ranges [lo, hi] and symmetric rate limits.
+
+    Jerk is the mean jerk over each period; it is reported (and counted) like the others.
+    """
+    t = np.asarray(t_s, dtype=float)
+    period = float((t[-1] - t[0]) / (t.size - 1)) if t.size > 1 else 0.0
+    out = []
+    for j, name in enumerate(names):
+        p = position[:, j]
+        series = {
+            "position": ~((p >= lo[j]) & (p <= hi[j])),
+            "velocity": ~(np.abs(velocity[:, j]) <= v_max[j]),
+            "acceleration": ~(np.abs(acceleration[:, j]) <= a_max[j]),
+            # Mean jerk is a difference quotient of accelerations clipped to their bounds: allow
+            # its round-off (1e-9 relative), far below any physical meaning.
+            "jerk": ~(np.abs(jerk[:, j]) <= j_max[j] * (1 + 1e-9)),
+        }
+        seconds = {k: float(np.count_nonzero(b) * period) for k, b in series.items()}
+        first = {k: (float(t[np.argmax(b)]) if b.any() else None) for k, b in series.items()}
+        finite = lambda x: float(np.max(np.abs(x))) if np.isfinite(x).all() else math.inf
+        out.append(RangeCheck(name, float(lo[j]), float(hi[j]), float(v_max[j]), float(a_max[j]), float(j_max[j]),
+                              float(np.min(p)) if np.isfinite(p).all() else -math.inf,
+                              float(np.max(p)) if np.isfinite(p).all() else math.inf,
+                              finite(velocity[:, j]), finite(acceleration[:, j]), finite(jerk[:, j]), seconds, first))
+    return tuple(out)

@@ -12,9 +12,10 @@ A3 = +90 deg then turns the forearm horizontal, so the data-sheet ranges apply a
 
 The cabin: the pilot's head frame F_P relative to the flange frame is ``head_rotation_rad``
 (roll, pitch, yaw) and ``head_offset_m`` (in the flange frame). The default hangs the head
-1.25 m below and 0.6 m ahead of the flange, aligned with it (the cabin hangs from the flange).
-``home_q`` (A1 = A4 = A6 = 0, about A2 = -85 deg, A3 = +75 deg, A5 = +10 deg, inside every
-limit) puts the head at R = 2.5 m, 1.3 m above the floor, level and facing +x.
+1.25 m below and 0.6 m ahead of the flange in the home pose, where the flange points 20.25 deg
+down: ``home_q`` (A1 = A4 = A6 = 0, A2 = -83.3 deg, A3 = +68.6 deg, A5 = +35 deg, inside every
+limit) puts the head at R = 2.5 m, 1.3 m above the floor, level and facing +x. A5 = 35 deg keeps
+the wrist away from its singular pose (A5 = 0, where A4 and A6 align), which the tilt needs.
 
 Forward kinematics gives the head pose, its twist and its acceleration from (q, q', q''), so
 the specific force and angular velocity felt at the head follow from joint motion.
@@ -47,8 +48,8 @@ class SerialRobotGeometry:
     a3_m: float = 0.055
     d4_m: float = 1.025
     d6_m: float = 0.290
-    head_offset_m: Vec3 = (0.6, 0.0, -1.25)      # in the flange frame (+x forward, +z up at home)
-    head_rotation_rad: Vec3 = (0.0, 0.0, 0.0)    # roll, pitch, yaw of F_P in the flange frame
+    head_offset_m: Vec3 = (0.9956, 0.0, -0.9651)  # in the flange frame
+    head_rotation_rad: Vec3 = (0.0, -0.35344, 0.0)  # roll, pitch, yaw of F_P in the flange frame
     home_head_height_m: float = 1.3              # head height above the floor in the home pose
 
     def __post_init__(self) -> None:
@@ -181,7 +182,7 @@ class SerialRobot:
 
     def _find_home(self) -> np.ndarray:
         """Joints that put the head at R = 2.5 m and the home height, level and facing +x."""
-        q = np.radians([0.0, -85.0, 75.0, 0.0, 10.0, 0.0])
+        q = np.radians([0.0, -83.0, 69.0, 0.0, 35.0, 0.0])
         for _ in range(100):  # A2, A3 set the head's radius and height; A5 keeps the head level
             st = self.head(q)
             pitch = -math.asin(np.clip(st.rotation[2, 0], -1, 1))
@@ -205,7 +206,7 @@ class IkParams:
     scipy.optimize.lsq_linear), with a_cmd = a_ref + kd (v_ref - v) + kp (x_ref - x) for the head's
     position and orientation. The boxes keep every joint inside its acceleration limit, its
     velocity limit at the end of the period, and a position from which it can still brake to a
-    stop inside its range (stopping distance v^2 / (2 a_max) + v dt). Jerk limits are honoured
+    stop inside its range (stopping distance v^2 / (2 a_max) + v (dt + a_max / j_max)). Jerk limits are honoured
     whenever that is compatible with the safety boxes; position, velocity and acceleration limits
     always win (the number of periods where jerk had to yield is reported).
     """
@@ -238,22 +239,24 @@ class JointMotion:
     jerk_yielded: np.ndarray
 
 
-def _braking_bounds(q, v, lo, hi, a_max, dt):
+def _braking_bounds(q, v, lo, hi, a_max, j_max, dt):
     """Bounds (x_lo, x_hi) on q'' that keep a stop inside [lo, hi] possible after one period.
 
-    Stopping distance from velocity v1 > 0 at the full deceleration a: at most v1^2 / (2 a) + v1 dt
-    (the last, partial period included). Requiring q1 + that <= hi with q1 = q + (v + v1) dt / 2
-    gives v1^2 / (2 a) + 1.5 dt v1 + (q + 0.5 v dt - hi) <= 0. Braking keeps this true: one period
-    at -a lowers the left side by a dt^2, so a safe state always has a safe successor.
+    Stopping distance from velocity v1 > 0 at full deceleration a: taken as
+    S(v1) = v1^2 / (2 a) + c v1 with c = dt + a / j (one period for the last, partial step and the
+    time the jerk limit needs to swing the acceleration round). Requiring q1 + S(v1) <= hi with
+    q1 = q + (v + v1) dt / 2 gives v1^2 / (2 a) + (c + dt / 2) v1 + (q + v dt / 2 - hi) <= 0.
+    Braking keeps it true: one period at -a lowers the left side by c a dt, so a safe state
+    always has a safe successor.
     """
-    c = q + 0.5 * v * dt - hi
-    disc = 2.25 * dt * dt - 2.0 * c / a_max
-    v1 = a_max * (-1.5 * dt + np.sqrt(np.clip(disc, 0.0, None)))
-    x_hi = np.where(disc < 0, -np.inf, (v1 - v) / dt)
-    c = -q - 0.5 * v * dt + lo
-    disc = 2.25 * dt * dt - 2.0 * c / a_max
-    v1 = a_max * (-1.5 * dt + np.sqrt(np.clip(disc, 0.0, None)))
-    x_lo = np.where(disc < 0, np.inf, -(v1 + v) / dt)
+    c = dt + a_max / j_max + 0.5 * dt
+
+    def v1_max(gap):  # largest v1 with v1^2/(2a) + c v1 - gap <= 0, where gap = hi - q - v dt / 2
+        disc = c * c + 2.0 * gap / a_max
+        return np.where(disc < 0, -np.inf, a_max * (-c + np.sqrt(np.clip(disc, 0.0, None))))
+
+    x_hi = (v1_max(hi - q - 0.5 * v * dt) - v) / dt
+    x_lo = -(v1_max(q + 0.5 * v * dt - lo) + v) / dt
     return x_lo, x_hi
 
 
@@ -288,7 +291,7 @@ def best_feasible_motion(robot: SerialRobot, t_s, head_position_m, head_euler_ra
             head_angular_acceleration_radps2[k] + p.kd_1ps * (head_angular_velocity_radps[k] - st.angular_velocity_radps)
             + p.kp_1ps2 * e_rot,
         ])
-        b_lo, b_hi = _braking_bounds(q, dq, lo, hi, a_max, dt)
+        b_lo, b_hi = _braking_bounds(q, dq, lo, hi, a_max, j_max, dt)
         safe_lo = np.maximum.reduce([-a_max, (-v_max - dq) / dt, b_lo])
         safe_hi = np.minimum.reduce([a_max, (v_max - dq) / dt, b_hi])
         # A safe state always admits braking; guard against round-off by braking if not.

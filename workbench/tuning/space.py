@@ -193,6 +193,8 @@ def parse_tune(document: dict, path: Path) -> TuneSpec:
         (validation if flag else training).append(t)
     spec = TuneSpec(path, document, params, objectives, sampler, trials, seed, timeout, aggregate,
                     tuple(training), tuple(validation))
+    if document.get("platform", {}).get("type") == "serial_robot":
+        raise InputError(f"{where}: tuning does not cover the serial robot yet (3-DOF studies only)")
     _check_space(spec, where)
     return spec
 
