@@ -50,7 +50,7 @@ def estimate_delay_s(desired: np.ndarray, reproduced: np.ndarray, period_s: floa
     xc = sps.correlate(r, d, mode="full", method="fft")
     lags = sps.correlation_lags(r.size, d.size, mode="full")
     keep = np.abs(lags) * period_s <= max_delay_s
-    return float(lags[keep][np.argmax(xc[keep])] * period_s)
+    return round(float(lags[keep][np.argmax(xc[keep])] * period_s), 9)
 
 
 def cue_fidelity(desired: np.ndarray, reproduced: np.ndarray, period_s: float) -> tuple[AxisFidelity, ...]:
