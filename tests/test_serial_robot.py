@@ -83,15 +83,16 @@ def test_ik_reproduces_a_feasible_reference():
     settled = t > 2.0
     assert np.abs(motion.task_error[settled, :3]).max() < 1e-4
     assert np.abs(motion.task_error[settled, 3:]).max() < 1e-4
-    assert not motion.jerk_yielded.any()
+    assert not motion.braked.any()
 
 
 def _assert_joint_limits(m):
-    lo, hi, v, a, _ = ROBOT.limits.arrays()
+    lo, hi, v, a, j = ROBOT.limits.arrays()
     assert np.isfinite(m.q_rad).all()
     assert np.all(m.q_rad >= lo - TOL) and np.all(m.q_rad <= hi + TOL)
     assert np.all(np.abs(m.dq_radps) <= v * (1 + TOL))
     assert np.all(np.abs(m.ddq_radps2) <= a * (1 + TOL))
+    assert np.all(np.abs(m.jerk_radps3) <= j * (1 + TOL))
 
 
 @pytest.mark.parametrize("seed", range(4))

@@ -30,6 +30,8 @@ import numpy as np
 
 from workbench.errors import InputError
 from workbench.rotations import rotation_zyx
+from workbench.tracking.base import AxisLimits
+from workbench.tracking.ruckig_tracker import RuckigTracker
 
 __all__ = ["HeadState", "IkParams", "JointLimits", "JointMotion", "SerialRobot", "SerialRobotGeometry",
            "best_feasible_motion"]
@@ -228,7 +230,7 @@ class IkParams:
 @dataclass(frozen=True, eq=False)
 class JointMotion:
     """(N,) times, (N, 6) joint positions, rates, accelerations and mean jerks, (N, 6) head task
-    error (position [m], orientation [rad] in F_0), and the periods where jerk yielded to safety."""
+    error (position [m], orientation [rad] in F_0), and (N, 6) periods where a joint braked."""
 
     t_s: np.ndarray
     q_rad: np.ndarray
@@ -236,7 +238,7 @@ class JointMotion:
     ddq_radps2: np.ndarray
     jerk_radps3: np.ndarray
     task_error: np.ndarray
-    jerk_yielded: np.ndarray
+    braked: np.ndarray
 
 
 def _braking_bounds(q, v, lo, hi, a_max, j_max, dt):
@@ -279,7 +281,8 @@ def best_feasible_motion(robot: SerialRobot, t_s, head_position_m, head_euler_ra
     damp = math.sqrt(p.damping) * np.eye(6)
     out_q, out_dq, out_ddq = np.empty((n, 6)), np.empty((n, 6)), np.empty((n, 6))
     err = np.empty((n, 6))
-    yielded = np.zeros(n, dtype=bool)
+    braked = np.zeros((n, 6), dtype=bool)
+    joints = RuckigTracker(tuple(AxisLimits(*x) for x in zip(lo, hi, v_max, a_max, j_max)), dt)
     r_ref = rotation_zyx(np.asarray(head_euler_rad, dtype=float))
     for k in range(n):
         st = robot.head(q, dq)
@@ -292,30 +295,23 @@ def best_feasible_motion(robot: SerialRobot, t_s, head_position_m, head_euler_ra
             + p.kp_1ps2 * e_rot,
         ])
         b_lo, b_hi = _braking_bounds(q, dq, lo, hi, a_max, j_max, dt)
-        safe_lo = np.maximum.reduce([-a_max, (-v_max - dq) / dt, b_lo])
-        safe_hi = np.minimum.reduce([a_max, (v_max - dq) / dt, b_hi])
-        # A safe state always admits braking; guard against round-off by braking if not.
-        empty = safe_lo > safe_hi
-        brake = np.clip(-dq / dt, -a_max, a_max)
-        safe_lo = np.where(empty, brake, safe_lo)
-        safe_hi = np.where(empty, brake, safe_hi)
-        x_lo = np.maximum(safe_lo, ddq_prev - j_max * dt)
-        x_hi = np.minimum(safe_hi, ddq_prev + j_max * dt)
-        jerk_ok = x_lo <= x_hi
-        if not jerk_ok.all():
-            yielded[k] = True
-            x_lo = np.where(jerk_ok, x_lo, safe_lo)
-            x_hi = np.where(jerk_ok, x_hi, safe_hi)
-        fixed = x_lo >= x_hi
-        x_hi = np.where(fixed, x_lo + 1e-15, x_hi)
+        step_jerk = j_max * dt * (1 - 1e-6)  # strictly inside, so the target below is exactly reachable
+        x_lo = np.maximum.reduce([-a_max, (-v_max - dq) / dt, b_lo, ddq_prev - step_jerk])
+        x_hi = np.minimum.reduce([a_max, (v_max - dq) / dt, b_hi, ddq_prev + step_jerk])
+        x_lo, x_hi = np.minimum(x_lo, x_hi), np.maximum(x_lo, x_hi + 1e-15)  # the step below keeps it safe
         a_mat = np.vstack([w @ st.jacobian, damp])
         b_vec = np.concatenate([w @ (cmd - st.bias), np.zeros(6)])
-        ddq = np.clip(lsq_linear(a_mat, b_vec, bounds=(x_lo, x_hi), method="bvls").x, x_lo, x_hi)
-        ddq = np.where(fixed, x_lo, ddq)
-        out_q[k], out_dq[k], out_ddq[k] = q, dq, ddq
-        q = q + dq * dt + 0.5 * ddq * dt * dt
-        dq = dq + ddq * dt
-        ddq_prev = ddq
+        wish = np.clip(lsq_linear(a_mat, b_vec, bounds=(x_lo, x_hi), method="bvls").x, x_lo, x_hi)
+        out_q[k], out_dq[k], out_ddq[k] = q, dq, ddq_prev
+        q_new, dq_new, ddq_new = np.empty(6), np.empty(6), np.empty(6)
+        # The wish as a state one period ahead, reached with constant jerk (inside its box).
+        jerk = (wish - ddq_prev) / dt
+        target_v = dq + 0.5 * (ddq_prev + wish) * dt
+        target_q = q + dq * dt + 0.5 * ddq_prev * dt * dt + jerk * dt**3 / 6
+        for i in range(6):
+            q_new[i], dq_new[i], ddq_new[i], braked[k, i] = joints.step(
+                i, q[i], dq[i], ddq_prev[i], target_q[i], target_v[i], wish[i])
+        q, dq, ddq_prev = q_new, dq_new, ddq_new
     jerk = np.zeros((n, 6))
     jerk[1:] = np.diff(out_ddq, axis=0) / dt
-    return JointMotion(np.asarray(t_s, dtype=float), out_q, out_dq, out_ddq, jerk, err, yielded)
+    return JointMotion(np.asarray(t_s, dtype=float), out_q, out_dq, out_ddq, jerk, err, braked)

@@ -41,7 +41,7 @@ def cms_report_dict(r: CmsResult) -> dict:
         "samples": int(r.signal.n_samples),
         "duration_s": r.signal.duration_s,
         "joints": [_finite(j.as_dict()) for j in r.joints],
-        "jerk_yielded_periods": int(r.motion.jerk_yielded.sum()),
+        "braking_share": {name: float(r.motion.braked[:, j].mean()) for j, name in enumerate(r.study.make_robot().joint_names)},
         "task_tracking_error": {
             "peak_position_m": float(np.max(np.linalg.norm(err[:, :3], axis=1))),
             "rms_position_m": float(np.sqrt(np.mean(np.sum(err[:, :3] ** 2, axis=1)))),
@@ -115,7 +115,8 @@ def _markdown(r: CmsResult, rep: dict) -> str:
     te = rep["task_tracking_error"]
     lines += ["", f"Head tracking error: peak {te['peak_position_m'] * 1e3:.1f} mm, RMS {te['rms_position_m'] * 1e3:.1f} mm; "
               f"orientation peak {math.degrees(te['peak_orientation_rad']):.2f}°, RMS {math.degrees(te['rms_orientation_rad']):.2f}°. "
-              f"Jerk limits yielded to position/velocity safety in {rep['jerk_yielded_periods']} periods.", "",
+              "Share of periods in which the safety filter braked a joint: "
+              + ", ".join(f"{k} {100 * v:.1f} %" for k, v in rep["braking_share"].items()) + ".", "",
               "## Felt versus desired cues (seed 000 Fig. 7)", "", rep["fidelity_definition"] + ".", "",
               "| axis | RMS error | correlation | lag [s] |", "|---|---|---|---|"]
     for f in r.fidelity:

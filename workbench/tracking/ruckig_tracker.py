@@ -11,9 +11,10 @@ still holds for the installed version), and its ``position_extrema`` are wrong f
 interface, so the stop's position range is computed here from the profile. The range is therefore enforced here by invariance: a
 state is *safe* when the time-optimal stop from it (Ruckig's velocity interface to v = a = 0)
 stays inside the range. The start state is at rest inside the range, hence safe. Each period the
-tracking candidate is accepted only if its own stop is safe; otherwise the axis follows its stop
-from the current (safe) state, and the rest of a stop is again a safe stop. So by induction every
-sample, and the motion between samples, stays inside the range.
+tracking candidate is accepted only if its own stop is safe and it does not already carry an
+acceleration that must push the velocity past its limit under the jerk limit; otherwise the
+axis follows its stop from the current (safe) state, and the rest of a stop is again a safe
+stop. So by induction every sample, and the motion between samples, stays inside the range.
 """
 
 from __future__ import annotations
@@ -54,6 +55,16 @@ def _position_range(traj, p0: float) -> tuple[float, float]:
                 x = p + v * tau + a * tau * tau / 2 + jk * tau**3 / 6
                 lo, hi = min(lo, x), max(hi, x)
     return lo, hi
+
+
+def _roundoff(x: float, lo: float, hi: float) -> float:
+    """x clipped to [lo, hi] when it is outside by floating-point round-off only (< 1e-9 of the span)."""
+    tol = 1e-9 * (hi - lo)
+    if hi < x <= hi + tol:
+        return hi
+    if lo - tol <= x < lo:
+        return lo
+    return x
 
 
 def _velocity_zeros(v: float, a: float, j: float) -> tuple[float, ...]:
@@ -109,7 +120,12 @@ class RuckigTracker(Tracker):
         return traj
 
     def _is_safe(self, j: int, p: float, v: float, a: float) -> bool:
+        """The stop from (p, v, a) stays inside the range, and no velocity overshoot is inevitable
+        (|v| + a^2 / (2 j) <= v_max while a pushes v further from zero)."""
         lim = self.limits[j]
+        pushing = a * v > 0 or v == 0.0
+        if abs(v) + (a * a / (2.0 * lim.max_jerk_mps3) if pushing else 0.0) > lim.max_velocity_mps * (1 + 1e-12):
+            return False
         traj = self._stop(j, p, v, a)
         lo, hi = (p, p) if traj is None else _position_range(traj, p)
         return lo >= lim.min_position_m - _RANGE_TOL_M and hi <= lim.max_position_m + _RANGE_TOL_M
@@ -146,6 +162,24 @@ class RuckigTracker(Tracker):
             at = 0.0
         return pt, vt, at
 
+    def step(self, j: int, p: float, v: float, a: float, p_ref: float, v_ref: float, a_ref: float):
+        """One control period of axis j from the safe state (p, v, a) towards the reference state
+        (reached after ``preview_s``): the next state and whether the safety filter braked."""
+        nxt = self._toward(j, p, v, a, *self._target(j, p_ref, v_ref, a_ref), self.preview_s)
+        braked = nxt is None or not self._is_safe(j, *nxt)
+        if braked:
+            stop = self._stop(j, p, v, a)
+            if stop is None:
+                return p, 0.0, 0.0, True
+            pos, vel, acc = stop.at_time(self.period_s)
+            nxt = (pos[0], vel[0], acc[0])
+        lim = self.limits[j]
+        # Ruckig meets its limits to floating-point round-off (seen: 1.2999000000000045 for 1.2999);
+        # such excess, below 1e-9 of the limit, is clipped so that reports compare exactly.
+        return (_roundoff(nxt[0], lim.min_position_m, lim.max_position_m),
+                _roundoff(nxt[1], -lim.max_velocity_mps, lim.max_velocity_mps),
+                _roundoff(nxt[2], -lim.max_acceleration_mps2, lim.max_acceleration_mps2), braked)
+
     # -- Tracker interface ------------------------------------------------------------------
 
     def track(self, t_s, position_m, velocity_mps, acceleration_mps2, start_position_m=None) -> TrackedMotion:
@@ -167,16 +201,7 @@ class RuckigTracker(Tracker):
                 out_p[k, j], out_v[k, j], out_a[k, j] = p, v, a
                 if k + 1 == n:
                     break
-                nxt = self._toward(j, p, v, a, *self._target(j, tgt_p[k], tgt_v[k], tgt_a[k]), self.preview_s)
-                if nxt is None or not self._is_safe(j, *nxt):
-                    stop = self._stop(j, p, v, a)
-                    if stop is None:
-                        nxt = (p, 0.0, 0.0)
-                    else:
-                        pos, vel, acc = stop.at_time(self.period_s)
-                        nxt = (pos[0], vel[0], acc[0])
-                    braking[k + 1, j] = True
-                p, v, a = nxt
+                p, v, a, braking[k + 1, j] = self.step(j, p, v, a, tgt_p[k], tgt_v[k], tgt_a[k])
         return TrackedMotion(t, out_p, out_v, out_a, mean_jerk(out_a, self.period_s), braking)
 
     def move(self, t0_s: float, from_m: np.ndarray, to_m: np.ndarray) -> TrackedMotion:
