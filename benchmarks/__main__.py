@@ -46,7 +46,7 @@ def _peak_mb(fn) -> float:
 
 def _row(chain, samples, seconds, baseline_samples, baseline_seconds, memory_mb, note=""):
     sps = samples / seconds
-    base = baseline_samples / baseline_seconds if baseline_seconds else None
+    base = baseline_samples / baseline_seconds if baseline_seconds else None  # None: no baseline
     return {"chain": chain, "samples_per_s": sps, "baseline_samples_per_s": base,
             "speedup": sps / base if base else None, "peak_memory_mb": memory_mb, "note": note}
 
@@ -115,6 +115,18 @@ def bench_ruckig(axes: int, steps: int = 3000) -> dict:
                 "axis-updates/s with the position safety filter; baseline: plain Ruckig update, no range guarantee")
 
 
+def bench_cms(seconds_of_input: float) -> dict:
+    from workbench.cms import run_cms
+
+    study = load_study(ROOT / "studies" / "cms_lateral_step.toml")
+    signal = study.load_signal()
+    n = int(seconds_of_input / signal.period_s) + 1
+    short = type(signal)(signal.t_s[:n], signal.specific_force_mps2[:n], signal.angular_velocity_radps[:n])
+    seconds = _best_time(lambda: run_cms(study, short), repeat=1)
+    return _row("serial_robot_cylindrical_ik_250hz", n, seconds, n, None, _peak_mb(lambda: run_cms(study, short)),
+                "cylindrical washout + best-feasible IK with Ruckig joint steps + FK; no separate baseline (the chain is per-sample)")
+
+
 def bench_tuning(trials: int) -> dict:
     from workbench.tuning import load_spec, run_tuning
 
@@ -139,7 +151,7 @@ def main() -> None:
     args = parser.parse_args()
     base_n = 600 if args.quick else 2000
     rows = [bench_3dof(100.0, base_n), bench_3dof(1000.0, base_n), bench_3dof_tracked(base_n),
-            bench_ruckig(3), bench_ruckig(6), bench_tuning(8 if args.quick else 40)]
+            bench_ruckig(3), bench_ruckig(6), bench_cms(1.0 if args.quick else 4.0), bench_tuning(8 if args.quick else 40)]
     print(f"{'chain':28} {'samples/s':>12} {'baseline/s':>12} {'speedup':>8} {'peak MB':>8}")
     for r in rows:
         fmt = lambda x, f: format(x, f) if x is not None else "—"
