@@ -30,6 +30,7 @@ import numpy as np
 from workbench.cueing.classical import ClassicalWashoutParams
 from workbench.evaluation.fidelity import AXES
 from workbench.pipeline import run_study
+from workbench.sources.maneuvers import sinusoid
 from workbench.sources.motion import MotionSignal
 from workbench.study import Study
 
@@ -88,14 +89,8 @@ def _window(omega: float, params: ClassicalWashoutParams) -> tuple[float, float]
 
 
 def _sine_signal(test: OmctTest, omega: float, duration_s: float, period_s: float, g: float) -> MotionSignal:
-    t = np.arange(int(math.ceil(duration_s / period_s)) + 1) * period_s
-    f = np.zeros((t.size, 3))
-    f[:, 2] = g
-    w = np.zeros((t.size, 3))
-    j = AXES.index(test.input)
-    amp = ROTATION_AMPLITUDE_RADPS if j >= 3 else SPECIFIC_FORCE_AMPLITUDE_MPS2
-    (w if j >= 3 else f)[:, j % 3] += amp * np.sin(omega * t)
-    return MotionSignal(t, f, w)
+    amp = ROTATION_AMPLITUDE_RADPS if test.input.startswith("w") else SPECIFIC_FORCE_AMPLITUDE_MPS2
+    return sinusoid(test.input, amp, omega / (2 * math.pi), duration_s + period_s, period_s, gravity_mps2=g)
 
 
 def fundamental(t: np.ndarray, y: np.ndarray, omega: float, t0: float, length: float) -> complex:

@@ -63,6 +63,7 @@ from workbench.evaluation.perception import PerceptionModel
 from workbench.platforms.pneumatic_3dof import Pneumatic3Dof, Pneumatic3DofGeometry
 from workbench.sources.drive import DriveSpec, synthesize_drive
 from workbench.sources.motion import MotionSignal, read_motion_csv
+from workbench.sources.telemetry import TelemetrySpec, import_telemetry
 from workbench.tracking.base import AxisLimits, IdealTracker, Tracker
 from workbench.tracking.ruckig_tracker import RuckigTracker
 from workbench.tracking.servo import ServoLag
@@ -98,11 +99,12 @@ class InputSpec:
     csv: str | None = None
     drive: DriveSpec | None = None
     step: StepInput | None = None
+    telemetry: TelemetrySpec | None = None
     sample_rate_hz: float | None = None
 
     def __post_init__(self) -> None:
-        if sum(x is not None for x in (self.csv, self.drive, self.step)) != 1:
-            raise InputError("give exactly one of 'csv', 'drive' or 'step'")
+        if sum(x is not None for x in (self.csv, self.drive, self.step, self.telemetry)) != 1:
+            raise InputError("give exactly one of 'csv', 'drive', 'step' or 'telemetry'")
         if self.sample_rate_hz is not None and not (math.isfinite(self.sample_rate_hz) and self.sample_rate_hz > 0):
             raise InputError(f"sample_rate_hz must be > 0, got {self.sample_rate_hz!r}")
         if (self.drive is not None or self.step is not None) and self.sample_rate_hz is None:
@@ -117,12 +119,16 @@ class InputSpec:
                 return synthesize_drive(self.drive, 1.0 / self.sample_rate_hz)
             except InputError as exc:
                 raise InputError(f"{study_path}: input.drive: {exc}") from None
-        csv_path = study_path.parent / self.csv
-        signal = read_motion_csv(csv_path)
+        if self.telemetry is not None:
+            source = study_path.parent / self.telemetry.file
+            signal = import_telemetry(self.telemetry, study_path.parent)
+        else:
+            source = study_path.parent / self.csv
+            signal = read_motion_csv(source)
         if self.sample_rate_hz is not None:
             return signal.resampled(1.0 / self.sample_rate_hz)
         if not signal.is_uniform:
-            raise InputError(f"{csv_path}: sample times are not uniform; set input.sample_rate_hz in {study_path}")
+            raise InputError(f"{source}: sample times are not uniform; set input.sample_rate_hz in {study_path}")
         return signal
 
 
@@ -235,6 +241,8 @@ def parse_study(doc: dict, path: Path) -> Study:
     input_spec = build(InputSpec, doc["input"], f"{where}: input")
     if input_spec.csv is not None and not (path.parent / input_spec.csv).is_file():
         raise InputError(f"{where}: input.csv: file not found: {path.parent / input_spec.csv}")
+    if input_spec.telemetry is not None and not (path.parent / input_spec.telemetry.file).is_file():
+        raise InputError(f"{where}: input.telemetry.file: file not found: {path.parent / input_spec.telemetry.file}")
 
     platform_table = dict(_table(doc, "platform", where))
     kind = platform_table.pop("type", None)

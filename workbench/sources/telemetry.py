@@ -1,0 +1,151 @@
+"""Telemetry import: any CSV with a column mapping, units and frame conventions -> MotionSignal.
+
+Study layout::
+
+    [input.telemetry]
+    file = "data/example_telemetry.csv"   # relative to the study file
+    time_column = "time_ms"               # or file_sample_rate_hz = 100.0 (no time column)
+    time_unit = "ms"                      # "s" or "ms"
+    acceleration_unit = "g"               # "mps2" or "g" (9.80665 m/s^2)
+    angular_unit = "degps"                # "radps" or "degps"
+    frame = "z_down_y_right"              # or "z_up_y_left" (workbench's own)
+    includes_gravity = true               # true: accelerometer (specific force); false: kinematic
+                                          # acceleration of a level vehicle (gravity is added)
+    lowpass_hz = 10.0                     # optional zero-phase 2nd-order Butterworth low-pass
+    [input.telemetry.columns]             # fx, fy required; fz defaults to 1 g, w* to 0
+    fx = "ax"
+    fy = "ay"
+    wz = "yaw_rate"
+
+``[input] sample_rate_hz`` then resamples the imported signal as for any input.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from scipy import signal as sps
+
+from workbench.errors import InputError
+from workbench.sources.motion import MotionSignal
+
+__all__ = ["STANDARD_GRAVITY_MPS2", "TelemetryColumns", "TelemetrySpec", "import_telemetry"]
+
+STANDARD_GRAVITY_MPS2 = 9.80665
+"""The g of telemetry units (acceleration_unit = "g")."""
+
+
+@dataclass(frozen=True)
+class TelemetryColumns:
+    fx: str
+    fy: str
+    fz: str | None = None
+    wx: str | None = None
+    wy: str | None = None
+    wz: str | None = None
+
+
+@dataclass(frozen=True)
+class TelemetrySpec:
+    file: str
+    columns: TelemetryColumns
+    time_column: str | None = None
+    time_unit: Literal["s", "ms"] = "s"
+    file_sample_rate_hz: float | None = None
+    acceleration_unit: Literal["mps2", "g"] = "mps2"
+    angular_unit: Literal["radps", "degps"] = "radps"
+    frame: Literal["z_up_y_left", "z_down_y_right"] = "z_up_y_left"
+    includes_gravity: bool = True
+    gravity_mps2: float = 9.81
+    lowpass_hz: float | None = None
+
+    def __post_init__(self) -> None:
+        if (self.time_column is None) == (self.file_sample_rate_hz is None):
+            raise InputError("give exactly one of 'time_column' or 'file_sample_rate_hz'")
+        for name in ("file_sample_rate_hz", "lowpass_hz"):
+            v = getattr(self, name)
+            if v is not None and not (math.isfinite(v) and v > 0):
+                raise InputError(f"{name} must be a positive number, got {v!r}")
+
+
+def _read_columns(path: Path, wanted: list[str]) -> dict[str, np.ndarray]:
+    try:
+        fh = open(path, newline="")
+    except OSError as exc:
+        raise InputError(f"{path}: cannot open telemetry file ({exc.strerror})") from None
+    with fh:
+        reader = csv.reader(fh)
+        rows = ((reader.line_num, r) for r in reader if r and not r[0].lstrip().startswith("#"))
+        first = next(rows, None)
+        if first is None:
+            raise InputError(f"{path}: empty telemetry file")
+        header_line, header = first[0], [h.strip() for h in first[1]]
+        missing = [c for c in wanted if c not in header]
+        if missing:
+            raise InputError(f"{path} line {header_line}: missing column(s) {', '.join(missing)} "
+                             f"(the file has: {', '.join(header)})")
+        index = {c: header.index(c) for c in wanted}
+        data = {c: [] for c in wanted}
+        for lineno, row in rows:
+            for c, i in index.items():
+                text = row[i].strip() if i < len(row) else ""
+                try:
+                    v = float(text)
+                except ValueError:
+                    raise InputError(f"{path} line {lineno}: column {c}: not a number ({text!r})") from None
+                if not math.isfinite(v):
+                    raise InputError(f"{path} line {lineno}: column {c}: not a finite number ({text!r})")
+                data[c].append(v)
+    if len(next(iter(data.values()))) < 2:
+        raise InputError(f"{path}: needs at least 2 data rows")
+    return {c: np.array(v) for c, v in data.items()}
+
+
+def import_telemetry(spec: TelemetrySpec, base_dir: Path) -> MotionSignal:
+    """Read, convert to SI and workbench's frame (x forward, y left, z up), optionally low-pass."""
+    path = base_dir / spec.file
+    cols = spec.columns
+    mapping = {k: getattr(cols, k) for k in ("fx", "fy", "fz", "wx", "wy", "wz") if getattr(cols, k)}
+    wanted = list(dict.fromkeys(([spec.time_column] if spec.time_column else []) + list(mapping.values())))
+    data = _read_columns(path, wanted)
+    n = len(next(iter(data.values())))
+    if spec.time_column:
+        t = data[spec.time_column] * (1e-3 if spec.time_unit == "ms" else 1.0)
+        bad = np.diff(t) <= 0
+        if bad.any():
+            k = int(np.argmax(bad)) + 1
+            raise InputError(f"{path}: column {spec.time_column}: time does not increase at data row {k + 1} "
+                             f"({t[k - 1]!r} s -> {t[k]!r} s)")
+    else:
+        t = np.arange(n) / spec.file_sample_rate_hz
+    acc = STANDARD_GRAVITY_MPS2 if spec.acceleration_unit == "g" else 1.0
+    ang = math.pi / 180 if spec.angular_unit == "degps" else 1.0
+    sign = np.array([1.0, -1.0, -1.0]) if spec.frame == "z_down_y_right" else np.ones(3)
+    f = np.zeros((n, 3))
+    w = np.zeros((n, 3))
+    for j, axis in enumerate("xyz"):
+        if f"f{axis}" in mapping:
+            f[:, j] = sign[j] * acc * data[mapping[f"f{axis}"]]
+        if f"w{axis}" in mapping:
+            w[:, j] = sign[j] * ang * data[mapping[f"w{axis}"]]
+    if "fz" not in mapping:  # level road: the vertical cue is gravity alone
+        f[:, 2] = spec.gravity_mps2 if spec.includes_gravity else 0.0
+    if not spec.includes_gravity:
+        f[:, 2] += spec.gravity_mps2  # f = a - g with g = (0, 0, -g), vehicle level
+    if spec.lowpass_hz is not None:
+        fs = (n - 1) / (t[-1] - t[0])
+        if spec.lowpass_hz >= fs / 2:
+            raise InputError(f"{path}: lowpass_hz = {spec.lowpass_hz} is not below half the sample rate ({fs / 2:.3g} Hz)")
+        sos = sps.butter(2, spec.lowpass_hz, fs=fs, output="sos")
+        if n <= 3 * (2 * sos.shape[0] + 1):
+            raise InputError(f"{path}: too few samples ({n}) to low-pass")
+        f, w = sps.sosfiltfilt(sos, f, axis=0), sps.sosfiltfilt(sos, w, axis=0)
+    try:
+        return MotionSignal(t, f, w)
+    except InputError as exc:
+        raise InputError(f"{path}: {exc}") from None
