@@ -1,6 +1,5 @@
 """Maneuver library: shapes, rest cue, composition, errors."""
 
-import math
 
 import numpy as np
 import pytest

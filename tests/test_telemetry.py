@@ -37,7 +37,7 @@ def test_example_file_round_trips_to_the_drive_it_was_made_from():
 
 
 def test_z_down_y_right_at_rest_reads_plus_g_and_turn_signs_flip(tmp_path):
-    path = _write(tmp_path, "t,ax,ay,az,p,q,r\n0,0.1,0.2,-1,1,2,3\n0.5,0.1,0.2,-1,1,2,3\n")
+    _write(tmp_path, "t,ax,ay,az,p,q,r\n0,0.1,0.2,-1,1,2,3\n0.5,0.1,0.2,-1,1,2,3\n")
     spec = TelemetrySpec("t.csv", COLS, time_column="t", acceleration_unit="g", angular_unit="degps", frame="z_down_y_right")
     s = import_telemetry(spec, tmp_path)
     g0 = STANDARD_GRAVITY_MPS2
@@ -69,8 +69,8 @@ def test_lowpass_removes_vibration_but_keeps_the_maneuver(tmp_path):
     ("t,ax\n0,1\n1,1\n", {}, "missing column(s) ay"),
     ("t,ax,ay\n0,1,1\n1,x,1\n", {}, "line 3: column ax: not a number ('x')"),
     ("t,ax,ay\n0,1,1\n1,nan,1\n", {}, "line 3: column ax: not a finite number ('nan')"),
-    ("t,ax,ay\n0,1,1\n2,1,1\n1,1,1\n", {}, "column t: time does not increase at data row 3"),
-    ("t,ax,ay\n0,1,1\n", {}, "needs at least 2 data rows"),
+    ("t,ax,ay\n0,1,1\n2,1,1\n1,1,1\n", {}, "line 4: column t: time does not increase"),
+    ("t,ax,ay\n0,1,1\n", {}, "needs at least 2 data rows, found 1"),
     ("t,ax,ay\n0,1,1\n0.1,1,1\n0.2,1,1\n", {"lowpass_hz": 50.0}, "is not below half the sample rate"),
 ])
 def test_each_mismatch_has_a_clear_error(tmp_path, text, kwargs, expect):

@@ -15,7 +15,7 @@ import numpy as np  # noqa: E402
 from workbench import __version__  # noqa: E402
 from workbench.cms import CmsResult  # noqa: E402
 from workbench.config import to_table  # noqa: E402
-from workbench.reports.output import atomic_directory  # noqa: E402
+from workbench.reports.output import atomic_directory, write_columns  # noqa: E402
 from workbench.reports.plots import cue_grid  # noqa: E402
 
 __all__ = ["write_cms_run"]
@@ -93,9 +93,7 @@ def write_cms_run(r: CmsResult, out_dir: str | Path) -> Path:
         (tmp / "report.json").write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")
         (tmp / "report.md").write_text(_markdown(r, report))
         cols = cms_timeseries(r)
-        with open(tmp / "timeseries.csv", "w", newline="") as fh:
-            fh.write(",".join(cols) + "\n")
-            np.savetxt(fh, np.column_stack(list(cols.values())), delimiter=",", fmt="%.10g")
+        write_columns(tmp / "timeseries.csv", cols)
         _plots(r, tmp)
     return out_dir
 

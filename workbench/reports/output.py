@@ -11,7 +11,7 @@ from pathlib import Path
 
 from workbench.errors import InputError
 
-__all__ = ["atomic_directory"]
+__all__ = ["atomic_directory", "write_columns"]
 
 
 @contextmanager
@@ -41,3 +41,12 @@ def atomic_directory(final: str | Path) -> Iterator[Path]:
         shutil.rmtree(old, ignore_errors=True)
     else:
         os.rename(tmp, final)
+
+
+def write_columns(path: Path, columns: dict) -> None:
+    """Write named (N,) columns as CSV with a header line (10 significant digits)."""
+    import numpy as np
+
+    with open(path, "w", newline="") as fh:
+        fh.write(",".join(columns) + "\n")
+        np.savetxt(fh, np.column_stack(list(columns.values())), delimiter=",", fmt="%.10g")

@@ -12,7 +12,7 @@ from workbench import __version__
 from workbench.config import to_table
 from workbench.evaluation.fidelity import UNITS
 from workbench.pipeline import RunResult
-from workbench.reports.output import atomic_directory
+from workbench.reports.output import atomic_directory, write_columns
 from workbench.reports.plots import plot_files, write_plots
 
 __all__ = ["report_dict", "timeseries_columns", "write_run"]
@@ -26,9 +26,7 @@ def write_run(result: RunResult, out_dir: str | Path) -> Path:
         (tmp / "report.json").write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")
         (tmp / "report.md").write_text(_markdown(result, report))
         cols = timeseries_columns(result)
-        with open(tmp / "timeseries.csv", "w", newline="") as fh:
-            fh.write(",".join(cols) + "\n")
-            np.savetxt(fh, np.column_stack(list(cols.values())), delimiter=",", fmt="%.10g")
+        write_columns(tmp / "timeseries.csv", cols)
         write_plots(result, tmp)
     return out_dir
 

@@ -141,39 +141,41 @@ def write_motion_csv(signal: MotionSignal, path: str | Path) -> None:
         np.savetxt(fh, data, delimiter=",", fmt="%.17g")
 
 
-def read_motion_csv(path: str | Path) -> MotionSignal:
-    """Read a motion CSV with the header ``CSV_COLUMNS`` (any column order, extra columns ignored).
+def read_numeric_columns(path: str | Path, wanted: list[str], what: str = "CSV") -> tuple[np.ndarray, np.ndarray]:
+    """Read the ``wanted`` columns of a CSV with a header line (any order, extra columns ignored,
+    ``#`` lines are comments, blank lines skipped).
 
-    Lines starting with ``#`` are comments. Line numbers in messages are those of the file.
-
-    Raises ``InputError`` naming the file and, where it applies, the line and column: missing
-    file or columns, empty file, a value that is not a finite number, time that does not increase.
+    Returns (values (rows, len(wanted)), file line number of each row). Raises ``InputError``
+    naming the file and, where it applies, the line and column: unreadable or empty file,
+    missing columns (listing what the file has), short rows, values that are not finite numbers,
+    fewer than 2 rows.
     """
     path = Path(path)
     try:
         fh = open(path, newline="")
     except OSError as exc:
-        raise InputError(f"{path}: cannot open motion CSV ({exc.strerror})") from None
+        raise InputError(f"{path}: cannot open {what} ({exc.strerror})") from None
     with fh:
         reader = csv.reader(fh)
         lines = ((reader.line_num, row) for row in reader if row and not row[0].lstrip().startswith("#"))
         first = next(lines, None)
         if first is None:
-            raise InputError(f"{path}: empty file, expected a header {','.join(CSV_COLUMNS)}")
+            raise InputError(f"{path}: empty file, expected a header with {', '.join(wanted)}")
         header_line, header = first[0], [h.strip() for h in first[1]]
-        missing = [c for c in CSV_COLUMNS if c not in header]
+        missing = [c for c in wanted if c not in header]
         if missing:
-            raise InputError(f"{path} line {header_line}: missing column(s) {', '.join(missing)}")
-        index = [header.index(c) for c in CSV_COLUMNS]
+            raise InputError(f"{path} line {header_line}: missing column(s) {', '.join(missing)} "
+                             f"(the file has: {', '.join(header)})")
+        index = [header.index(c) for c in wanted]
         rows: list[list[float]] = []
-        last_t = -math.inf
+        numbers: list[int] = []
         for lineno, row in lines:
             if all(not cell.strip() for cell in row):
                 continue
             if len(row) < len(header):
                 raise InputError(f"{path} line {lineno}: {len(row)} fields, header has {len(header)}")
             values = []
-            for col, i in zip(CSV_COLUMNS, index):
+            for col, i in zip(wanted, index):
                 text = row[i].strip()
                 try:
                     v = float(text)
@@ -182,13 +184,21 @@ def read_motion_csv(path: str | Path) -> MotionSignal:
                 if not math.isfinite(v):
                     raise InputError(f"{path} line {lineno}: column {col}: not a finite number ({text!r})")
                 values.append(v)
-            if values[0] <= last_t:
-                raise InputError(
-                    f"{path} line {lineno}: t_s = {values[0]!r} does not increase (previous {last_t!r})"
-                )
-            last_t = values[0]
             rows.append(values)
+            numbers.append(lineno)
     if len(rows) < 2:
         raise InputError(f"{path}: needs at least 2 data rows, found {len(rows)}")
-    data = np.array(rows)
+    return np.array(rows), np.array(numbers)
+
+
+def read_motion_csv(path: str | Path) -> MotionSignal:
+    """Read a motion CSV with the header ``CSV_COLUMNS`` (see ``read_numeric_columns``).
+
+    Raises ``InputError`` naming the file, line and column, also when time does not increase.
+    """
+    data, lines = read_numeric_columns(path, list(CSV_COLUMNS), "motion CSV")
+    bad = np.diff(data[:, 0]) <= 0
+    if bad.any():
+        k = int(np.argmax(bad)) + 1
+        raise InputError(f"{path} line {lines[k]}: t_s = {float(data[k, 0])!r} does not increase (previous {float(data[k - 1, 0])!r})")
     return MotionSignal(data[:, 0], data[:, 1:4], data[:, 4:7])

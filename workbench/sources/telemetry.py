@@ -22,7 +22,6 @@ Study layout::
 
 from __future__ import annotations
 
-import csv
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,7 +31,7 @@ import numpy as np
 from scipy import signal as sps
 
 from workbench.errors import InputError
-from workbench.sources.motion import MotionSignal
+from workbench.sources.motion import MotionSignal, read_numeric_columns
 
 __all__ = ["STANDARD_GRAVITY_MPS2", "TelemetryColumns", "TelemetrySpec", "import_telemetry"]
 
@@ -73,54 +72,22 @@ class TelemetrySpec:
                 raise InputError(f"{name} must be a positive number, got {v!r}")
 
 
-def _read_columns(path: Path, wanted: list[str]) -> dict[str, np.ndarray]:
-    try:
-        fh = open(path, newline="")
-    except OSError as exc:
-        raise InputError(f"{path}: cannot open telemetry file ({exc.strerror})") from None
-    with fh:
-        reader = csv.reader(fh)
-        rows = ((reader.line_num, r) for r in reader if r and not r[0].lstrip().startswith("#"))
-        first = next(rows, None)
-        if first is None:
-            raise InputError(f"{path}: empty telemetry file")
-        header_line, header = first[0], [h.strip() for h in first[1]]
-        missing = [c for c in wanted if c not in header]
-        if missing:
-            raise InputError(f"{path} line {header_line}: missing column(s) {', '.join(missing)} "
-                             f"(the file has: {', '.join(header)})")
-        index = {c: header.index(c) for c in wanted}
-        data = {c: [] for c in wanted}
-        for lineno, row in rows:
-            for c, i in index.items():
-                text = row[i].strip() if i < len(row) else ""
-                try:
-                    v = float(text)
-                except ValueError:
-                    raise InputError(f"{path} line {lineno}: column {c}: not a number ({text!r})") from None
-                if not math.isfinite(v):
-                    raise InputError(f"{path} line {lineno}: column {c}: not a finite number ({text!r})")
-                data[c].append(v)
-    if len(next(iter(data.values()))) < 2:
-        raise InputError(f"{path}: needs at least 2 data rows")
-    return {c: np.array(v) for c, v in data.items()}
-
-
 def import_telemetry(spec: TelemetrySpec, base_dir: Path) -> MotionSignal:
     """Read, convert to SI and workbench's frame (x forward, y left, z up), optionally low-pass."""
     path = base_dir / spec.file
     cols = spec.columns
     mapping = {k: getattr(cols, k) for k in ("fx", "fy", "fz", "wx", "wy", "wz") if getattr(cols, k)}
     wanted = list(dict.fromkeys(([spec.time_column] if spec.time_column else []) + list(mapping.values())))
-    data = _read_columns(path, wanted)
-    n = len(next(iter(data.values())))
+    values, lines = read_numeric_columns(path, wanted, "telemetry file")
+    data = {c: values[:, i] for i, c in enumerate(wanted)}
+    n = values.shape[0]
     if spec.time_column:
         t = data[spec.time_column] * (1e-3 if spec.time_unit == "ms" else 1.0)
         bad = np.diff(t) <= 0
         if bad.any():
             k = int(np.argmax(bad)) + 1
-            raise InputError(f"{path}: column {spec.time_column}: time does not increase at data row {k + 1} "
-                             f"({t[k - 1]!r} s -> {t[k]!r} s)")
+            raise InputError(f"{path} line {lines[k]}: column {spec.time_column}: time does not increase "
+                             f"({float(t[k - 1])!r} s -> {float(t[k])!r} s)")
     else:
         t = np.arange(n) / spec.file_sample_rate_hz
     acc = STANDARD_GRAVITY_MPS2 if spec.acceleration_unit == "g" else 1.0
