@@ -17,6 +17,7 @@ from workbench.cms import CmsResult  # noqa: E402
 from workbench.config import to_table  # noqa: E402
 from workbench.reports.output import atomic_directory, write_columns  # noqa: E402
 from workbench.reports.plots import cue_grid  # noqa: E402
+from workbench.reports.run_report import cue_columns  # noqa: E402
 
 __all__ = ["write_cms_run"]
 
@@ -75,14 +76,8 @@ def cms_timeseries(r: CmsResult) -> dict[str, np.ndarray]:
         cols[f"q{j + 1}_rad"] = r.motion.q_rad[:, j]
         cols[f"q{j + 1}_radps"] = r.motion.dq_radps[:, j]
         cols[f"q{j + 1}_radps2"] = r.motion.ddq_radps2[:, j]
-    for j, axis in enumerate("xyz"):
-        cols[f"f{axis}_des_mps2"] = r.desired_cues[:, j]
-    for j, axis in enumerate("xyz"):
-        cols[f"w{axis}_des_radps"] = r.desired_cues[:, 3 + j]
-    for j, axis in enumerate("xyz"):
-        cols[f"f{axis}_sim_mps2"] = r.felt_cues[:, j]
-    for j, axis in enumerate("xyz"):
-        cols[f"w{axis}_sim_radps"] = r.felt_cues[:, 3 + j]
+    cols.update(cue_columns("des", r.desired_cues))
+    cols.update(cue_columns("sim", r.felt_cues))
     return cols
 
 

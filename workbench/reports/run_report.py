@@ -15,7 +15,7 @@ from workbench.pipeline import RunResult
 from workbench.reports.output import atomic_directory, write_columns
 from workbench.reports.plots import plot_files, write_plots
 
-__all__ = ["report_dict", "timeseries_columns", "write_run"]
+__all__ = ["cue_columns", "report_dict", "timeseries_columns", "write_run"]
 
 
 def write_run(result: RunResult, out_dir: str | Path) -> Path:
@@ -31,13 +31,17 @@ def write_run(result: RunResult, out_dir: str | Path) -> Path:
     return out_dir
 
 
+def cue_columns(tag: str, cues: np.ndarray) -> dict[str, np.ndarray]:
+    """(N, 6) cues as columns f{x,y,z}_{tag}_mps2 and w{x,y,z}_{tag}_radps."""
+    cols = {f"f{axis}_{tag}_mps2": cues[:, j] for j, axis in enumerate("xyz")}
+    cols.update({f"w{axis}_{tag}_radps": cues[:, 3 + j] for j, axis in enumerate("xyz")})
+    return cols
+
+
 def timeseries_columns(result: RunResult) -> dict[str, np.ndarray]:
     """Every column of timeseries.csv, in order, units in the names."""
     cols = dict(result.signal.as_columns())
-    for j, axis in enumerate("xyz"):
-        cols[f"f{axis}_scaled_mps2"] = result.desired_cues[:, j]
-    for j, axis in enumerate("xyz"):
-        cols[f"w{axis}_scaled_radps"] = result.desired_cues[:, 3 + j]
+    cols.update(cue_columns("scaled", result.desired_cues))
     m = result.cueing.motion
     cols["heave_m"] = m.position_m[:, 2]
     cols["roll_rad"] = m.euler_rad[:, 0]
@@ -61,19 +65,10 @@ def timeseries_columns(result: RunResult) -> dict[str, np.ndarray]:
                 cols[f"l{j + 1}_act_m"] = tr.actuated.position_m[:, j]
                 cols[f"l{j + 1}_act_mps"] = tr.actuated.velocity_mps[:, j]
                 cols[f"l{j + 1}_act_mps2"] = tr.actuated.acceleration_mps2[:, j]
-        for j, axis in enumerate("xyz"):
-            cols[f"f{axis}_des_mps2"] = tr.reference_cues[:, j]
-        for j, axis in enumerate("xyz"):
-            cols[f"w{axis}_des_radps"] = tr.reference_cues[:, 3 + j]
-    for j, axis in enumerate("xyz"):
-        cols[f"f{axis}_sim_mps2"] = result.felt_cues[:, j]
-    for j, axis in enumerate("xyz"):
-        cols[f"w{axis}_sim_radps"] = result.felt_cues[:, 3 + j]
-    for who, perceived in (("veh", result.perception.vehicle), ("sim", result.perception.simulator)):
-        for j, axis in enumerate("xyz"):
-            cols[f"f{axis}_{who}_perceived_mps2"] = perceived[:, j]
-        for j, axis in enumerate("xyz"):
-            cols[f"w{axis}_{who}_perceived_radps"] = perceived[:, 3 + j]
+        cols.update(cue_columns("des", tr.reference_cues))
+    cols.update(cue_columns("sim", result.felt_cues))
+    cols.update(cue_columns("veh_perceived", result.perception.vehicle))
+    cols.update(cue_columns("sim_perceived", result.perception.simulator))
     return cols
 
 
