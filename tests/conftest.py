@@ -1,11 +1,16 @@
 from __future__ import annotations
 
 import dataclasses
+import os
+import tempfile
 from pathlib import Path
 
 import pytest
 
 from workbench.study import Study, load_study
+
+# Laps simulated by the tests go to a cache of this session (subprocesses inherit it).
+os.environ["WORKBENCH_CACHE"] = tempfile.mkdtemp(prefix="workbench-test-cache-")
 
 ROOT = Path(__file__).resolve().parents[1]
 STUDIES = ROOT / "studies"

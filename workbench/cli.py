@@ -5,6 +5,8 @@
     workbench tune STUDY.toml [...] [--trials N] [--jobs J] [--storage URL]
                                              search the study's [tune] space against its limits
     workbench compare A.toml B.toml [...]    side-by-side report of several studies
+    workbench lap TRACK [--car CAR] [--out DIR] [--rate-hz R]
+                                             simulate a flying lap (database name or track CSV)
 
 Exit codes: 0 done (``run``: every limit held; ``tune``: a feasible best was found), 1 ``run``
 completed but a limit is exceeded / ``tune`` found no feasible trial, 2 bad input (one message
@@ -23,11 +25,10 @@ __all__ = ["main"]
 
 
 def _run(args: argparse.Namespace) -> int:
+    from workbench.cms import CmsStudy
     from workbench.pipeline import run_study
     from workbench.reports import write_run
     from workbench.study import load_study
-
-    from workbench.cms import CmsStudy
 
     study = load_study(args.study)
     out = Path(args.out) if args.out else Path("results") / study.name
@@ -79,11 +80,9 @@ def _progress(done: int, total: int, what: str) -> None:
 
 
 def _omct(args: argparse.Namespace) -> int:
-    from workbench.omct import analytic_omct, run_omct
+    from workbench.omct import OMCT_TESTS, analytic_omct, run_omct
     from workbench.reports.omct_report import write_omct
     from workbench.study import load_study
-
-    from workbench.omct import OMCT_TESTS
 
     study = load_study(args.study)
     _require_3dof(study, "omct")
@@ -168,6 +167,32 @@ def _compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def _lap(args: argparse.Namespace) -> int:
+    from workbench.reports.lap_report import write_lap
+    from workbench.sources.car import CARS
+    from workbench.sources.lap import cached_lap
+    from workbench.sources.tracks import load_track, load_track_csv
+
+    if args.car not in CARS:
+        raise InputError(f"--car: unknown car {args.car!r}; available: {', '.join(CARS)}")
+    if args.rate_hz is not None and not (args.rate_hz > 0 and args.rate_hz <= 1000):
+        raise InputError(f"--rate-hz: must be in (0, 1000] (the lap is simulated at 1 kHz), got {args.rate_hz!r}")
+    track = load_track_csv(args.track) if args.track.endswith(".csv") else load_track(args.track)
+    if sys.stderr.isatty():
+        print(f"{track.name}: {track.length_m:.0f} m, simulating with {args.car} ...", file=sys.stderr, flush=True)
+    lap = cached_lap(track, CARS[args.car])
+    out = Path(args.out) if args.out else Path("results") / f"lap-{track.name}-{args.car}"
+    s = write_lap(lap, out, args.rate_hz)
+    g = 9.81
+    print(f"{track.name} with {args.car}: lap {s['lap_time_s']:.2f} s, top speed {s['top_speed_kph']:.0f} km/h, "
+          f"minimum {s['min_speed_kph']:.0f} km/h")
+    print(f"  peak traction {s['peak_traction_mps2']:.1f} m/s^2 ({s['peak_traction_mps2'] / g:.2f} g), "
+          f"braking {s['peak_braking_mps2']:.1f} m/s^2 ({s['peak_braking_mps2'] / g:.2f} g), "
+          f"lateral {s['peak_lateral_mps2']:.1f} m/s^2 ({s['peak_lateral_mps2'] / g:.2f} g)")
+    print(f"wrote {out}/ (lap.csv, lap.json, track.png, accelerations.png)")
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="workbench", description="Motion-simulator cueing workbench")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -194,6 +219,12 @@ def _parser() -> argparse.ArgumentParser:
     co.add_argument("studies", nargs="+", help="two or more study files")
     co.add_argument("--out", help="output folder (default: results/compare-<A>-vs-<B>/)")
     co.set_defaults(func=_compare)
+    lp = sub.add_parser("lap", help="simulate a flying lap: toppra speed profile, driver and double-track car")
+    lp.add_argument("track", help="track name of the database (e.g. Monza) or a track CSV (x_m, y_m, ...)")
+    lp.add_argument("--car", default="f1_2019", help="car (default f1_2019)")
+    lp.add_argument("--out", help="output folder (default: results/lap-<track>-<car>/)")
+    lp.add_argument("--rate-hz", type=float, help="CSV sample rate (default: the simulation's 1000 Hz)")
+    lp.set_defaults(func=_lap)
     return parser
 
 

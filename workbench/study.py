@@ -5,8 +5,9 @@ Layout (every key is checked; unknown keys are errors)::
     name = "my_study"                    # optional, defaults to the file name
     description = "..."                  # optional
 
-    [input]                              # exactly one of csv / drive
+    [input]                              # exactly one of csv / telemetry / drive / step / lap
     csv = "drive.csv"                    # path relative to this file (t_s, fx_mps2, ... columns)
+    # lap = "Monza"  car = "f1_2019"     # or a simulated flying lap (workbench.sources.lap)
     sample_rate_hz = 100.0               # resample to this rate (required for drive)
     [input.drive]                        # or a synthetic drive (workbench.sources.drive)
     initial_speed_mps = 20.0
@@ -61,9 +62,11 @@ from workbench.errors import InputError
 from workbench.evaluation.limits import ActuatorLimits
 from workbench.evaluation.perception import PerceptionModel
 from workbench.platforms.pneumatic_3dof import Pneumatic3Dof, Pneumatic3DofGeometry
+from workbench.sources.car import CARS
 from workbench.sources.drive import DriveSpec, synthesize_drive
 from workbench.sources.motion import MotionSignal, read_motion_csv
 from workbench.sources.telemetry import TelemetrySpec, import_telemetry
+from workbench.sources.tracks import available_tracks
 from workbench.tracking.base import AxisLimits, IdealTracker, Tracker
 from workbench.tracking.ruckig_tracker import RuckigTracker
 from workbench.tracking.servo import ServoLag
@@ -94,17 +97,27 @@ class StepInput:
 
 @dataclass(frozen=True)
 class InputSpec:
-    """Where the vehicle motion comes from: a CSV file, a synthetic drive or a constant step."""
+    """Where the vehicle motion comes from: a CSV file, telemetry, a synthetic drive, a constant
+    step, or a simulated flying lap of a database track (``lap = "Monza"``, ``car = "f1_2019"``;
+    simulated at 1 kHz, cached, then resampled to ``sample_rate_hz`` if given)."""
 
     csv: str | None = None
     drive: DriveSpec | None = None
     step: StepInput | None = None
     telemetry: TelemetrySpec | None = None
+    lap: str | None = None
+    car: str | None = None
     sample_rate_hz: float | None = None
 
     def __post_init__(self) -> None:
-        if sum(x is not None for x in (self.csv, self.drive, self.step, self.telemetry)) != 1:
-            raise InputError("give exactly one of 'csv', 'drive', 'step' or 'telemetry'")
+        if sum(x is not None for x in (self.csv, self.drive, self.step, self.telemetry, self.lap)) != 1:
+            raise InputError("give exactly one of 'csv', 'drive', 'step', 'telemetry' or 'lap'")
+        if self.car is not None and self.lap is None:
+            raise InputError("'car' goes with 'lap'")
+        if self.lap is not None and self.lap not in available_tracks():
+            raise InputError(f"lap: unknown track {self.lap!r}; available: {', '.join(available_tracks())}")
+        if self.car is not None and self.car not in CARS:
+            raise InputError(f"car: unknown car {self.car!r}; available: {', '.join(CARS)}")
         if self.sample_rate_hz is not None and not (math.isfinite(self.sample_rate_hz) and self.sample_rate_hz > 0):
             raise InputError(f"sample_rate_hz must be > 0, got {self.sample_rate_hz!r}")
         if (self.drive is not None or self.step is not None) and self.sample_rate_hz is None:
@@ -112,6 +125,13 @@ class InputSpec:
 
     def load(self, study_path: Path) -> MotionSignal:
         """The uniformly sampled signal (InputError naming the study or CSV file)."""
+        if self.lap is not None:
+            from workbench.sources.lap import (
+                LapSpec,  # CasADi and toppra only when a lap is used
+            )
+
+            signal = LapSpec(self.lap, self.car or "f1_2019").lap().motion
+            return signal if self.sample_rate_hz is None else signal.resampled(1.0 / self.sample_rate_hz)
         if self.step is not None:
             return self.step.signal(1.0 / self.sample_rate_hz)
         if self.drive is not None:
