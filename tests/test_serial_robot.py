@@ -113,3 +113,30 @@ def test_joint_limits_hold_on_infeasible_references(seed):
     _assert_joint_limits(motion)
     # It did try: the joints moved substantially towards the targets.
     assert np.abs(motion.q_rad - ROBOT.home_q).max() > 0.3
+
+
+def test_box_least_squares_matches_scipy_on_random_problems():
+    from scipy.optimize import lsq_linear
+
+    from workbench.platforms.serial_robot import _box_least_squares
+
+    rng = np.random.default_rng(7)
+    for _ in range(500):
+        a, b = rng.normal(size=(12, 6)), 3 * rng.normal(size=12)
+        lo, hi = -rng.uniform(0, 1, 6), rng.uniform(0, 1, 6)
+        x = _box_least_squares(a.T @ a, a.T @ b, lo, hi)
+        assert x is not None
+        np.testing.assert_allclose(x, lsq_linear(a, b, bounds=(lo, hi), method="bvls").x, atol=1e-10)
+
+
+def test_rotation_vector_matches_scipy_from_zero_to_pi():
+    from scipy.spatial.transform import Rotation
+
+    from workbench.platforms.serial_robot import _rotation_vector
+
+    rng = np.random.default_rng(3)
+    for angle in (0.0, 1e-9, 1e-4, 1e-3, 0.1, 1.0, 3.0, 3.14, np.pi - 1e-6):
+        axis = rng.normal(size=3)
+        rotvec = angle * axis / np.linalg.norm(axis)
+        got = _rotation_vector(Rotation.from_rotvec(rotvec).as_matrix())
+        np.testing.assert_allclose(got, rotvec, atol=1e-9)

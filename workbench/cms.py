@@ -138,12 +138,10 @@ def run_cms(study: CmsStudy, signal: MotionSignal | None = None) -> CmsResult:
     rot_d = rotation_zyx(m.euler_rad)
     desired = np.hstack([np.einsum("nji,nj->ni", rot_d, m.acceleration_mps2 + [0.0, 0.0, g]),
                          np.einsum("nji,nj->ni", rot_d, omega)])
-    states = [robot.head(q, dq, ddq) for q, dq, ddq in zip(joints.q_rad, joints.dq_radps, joints.ddq_radps2)]
-    felt = np.array([np.concatenate([s.felt_specific_force_mps2(g), s.felt_angular_velocity_radps()]) for s in states])
-    actual_pos = np.array([s.position_m for s in states])
+    actual_pos, actual_rot, felt = robot.felt_cues(joints.q_rad, joints.dq_radps, joints.ddq_radps2, g)
     from scipy.spatial.transform import Rotation
 
-    actual_euler = np.array([Rotation.from_matrix(s.rotation).as_euler("ZYX")[::-1] for s in states])
+    actual_euler = Rotation.from_matrix(actual_rot).as_euler("ZYX")[:, ::-1]
     lo, hi, v, a, j = study.joint_limits.arrays()
     checks = check_ranges(signal.t_s, robot.joint_names, joints.q_rad, joints.dq_radps, joints.ddq_radps2,
                           joints.jerk_radps3, lo, hi, v, a, j)

@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import casadi as ca
 import numpy as np
 
 from workbench.errors import InputError
@@ -117,11 +118,11 @@ class HeadState:
         return self.rotation.T @ self.angular_velocity_radps
 
 
-def _rot(axis: np.ndarray, angle: float) -> np.ndarray:
+def _rot(axis: np.ndarray, angle):
+    """Rotation by ``angle`` (CasADi SX) about the unit ``axis`` (Rodrigues)."""
     x, y, z = axis
-    c, s = math.cos(angle), math.sin(angle)
-    k = np.array([[0, -z, y], [z, 0, -x], [-y, x, 0]])
-    return np.eye(3) + s * k + (1 - c) * (k @ k)
+    k = ca.DM([[0, -z, y], [z, 0, -x], [-y, x, 0]])
+    return ca.SX.eye(3) + ca.sin(angle) * k + (1 - ca.cos(angle)) * (k @ k)
 
 
 class SerialRobot:
@@ -142,45 +143,47 @@ class SerialRobot:
         self._flange0 = np.array([xw + g.d6_m, 0.0, zf])
         self._head_rot = rotation_zyx(np.array(g.head_rotation_rad))
         self._head_off = np.array(g.head_offset_m)
+        self._head_fn = self._kinematics()
         self.home_q = self._find_home()
 
     # -- forward kinematics -----------------------------------------------------------------
 
-    def _joint_frames(self, q):
-        """Axis directions and points (6, 3) of every joint in F_0, and the flange transform."""
-        rot, trans = np.eye(3), np.zeros(3)
-        axes, points = np.empty((6, 3)), np.empty((6, 3))
+    def _kinematics(self) -> ca.Function:
+        """(q, dq, ddq) -> head position, rotation, velocity, acceleration, angular velocity and
+        acceleration (F_0), Jacobian and bias J' q' (exact, by CasADi's forward derivative)."""
+        q, dq, ddq = (ca.SX.sym(n, 6) for n in ("q", "dq", "ddq"))
+        rot, trans = ca.SX.eye(3), ca.SX.zeros(3)
+        axes, points = [], []
         for i in range(6):
-            axes[i] = rot @ self._axes[i]
-            points[i] = rot @ self._points[i] + trans
-            r_i = _rot(self._axes[i], q[i])  # rotation about the zero-pose axis through p_i
-            trans = rot @ ((np.eye(3) - r_i) @ self._points[i]) + trans
+            axes.append(rot @ self._axes[i])
+            points.append(rot @ self._points[i] + trans)
+            r_i = _rot(self._axes[i], q[i])   # rotation about the zero-pose axis through p_i
+            trans = rot @ ((ca.SX.eye(3) - r_i) @ self._points[i]) + trans
             rot = rot @ r_i
-        return axes, points, rot, trans
+        head_pos = rot @ (self._flange0 + self._head_off) + trans
+        jac = ca.vertcat(ca.horzcat(*[ca.cross(a, head_pos - p) for a, p in zip(axes, points)]), ca.horzcat(*axes))
+        twist = jac @ dq
+        bias = ca.jtimes(twist, q, dq)
+        acc = jac @ ddq + bias
+        return ca.Function("head", [q, dq, ddq], [head_pos, rot @ self._head_rot, twist[:3], acc[:3], twist[3:],
+                                                  acc[3:], jac, bias])
 
     def head(self, q, dq=None, ddq=None) -> HeadState:
         """Head pose, twist and acceleration for joints q (and rates dq, accelerations ddq)."""
-        q = np.asarray(q, dtype=float)
-        dq = np.zeros(6) if dq is None else np.asarray(dq, dtype=float)
-        ddq = np.zeros(6) if ddq is None else np.asarray(ddq, dtype=float)
-        axes, points, rot, trans = self._joint_frames(q)
-        head_rot = rot @ self._head_rot
-        head_pos = rot @ (self._flange0 + self._head_off) + trans
-        arm = head_pos - points
-        jac = np.vstack([np.cross(axes, arm).T, axes.T])
-        v_head, w_head = jac[:3] @ dq, jac[3:] @ dq
-        # J' q': the axes turn with the bodies before them, the points move with them.
-        bias_v, bias_w = np.zeros(3), np.zeros(3)
-        omega = np.zeros(3)
-        for i in range(6):
-            daxis = np.cross(omega, axes[i])
-            dpoint = sum((np.cross(axes[k], points[i] - points[k]) * dq[k] for k in range(i)), np.zeros(3))
-            bias_w += daxis * dq[i]
-            bias_v += (np.cross(daxis, arm[i]) + np.cross(axes[i], v_head - dpoint)) * dq[i]
-            omega = omega + axes[i] * dq[i]
-        bias = np.concatenate([bias_v, bias_w])
-        acc = jac @ ddq + bias
-        return HeadState(head_pos, head_rot, v_head, acc[:3], w_head, acc[3:], jac, bias)
+        zero = np.zeros(6)
+        out = self._head_fn(q, zero if dq is None else dq, zero if ddq is None else ddq)
+        pos, rot, v, a, w, dw, jac, bias = (np.array(x) for x in out)
+        return HeadState(pos.ravel(), rot, v.ravel(), a.ravel(), w.ravel(), dw.ravel(), jac, bias.ravel())
+
+    def felt_cues(self, q, dq, ddq, gravity_mps2: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For (N, 6) joint trajectories: head positions (N, 3) and rotations (N, 3, 3) in F_0, and
+        the felt specific force and angular velocity (N, 6) in the head frame."""
+        n = len(q)
+        pos, rot, _, acc, w, *_ = self._head_fn.map(n)(np.asarray(q).T, np.asarray(dq).T, np.asarray(ddq).T)
+        pos, acc, w = (np.array(x).T for x in (pos, acc, w))
+        rot = np.array(rot).reshape(3, n, 3, order="F").transpose(1, 0, 2)   # (N, 3, 3)
+        f = np.einsum("nji,nj->ni", rot, acc + [0.0, 0.0, gravity_mps2])
+        return pos, rot, np.hstack([f, np.einsum("nji,nj->ni", rot, w)])
 
     def _find_home(self) -> np.ndarray:
         """Joints that put the head at R = 2.5 m and the home height, level and facing +x."""
@@ -262,13 +265,48 @@ def _braking_bounds(q, v, lo, hi, a_max, j_max, dt):
     return x_lo, x_hi
 
 
+def _box_least_squares(h: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, iterations: int = 12):
+    """argmin 0.5 x'Hx - g'x over lo <= x <= hi for positive definite H, by an active-set
+    iteration; returns None unless the KKT conditions hold (then the answer is exact)."""
+    x = np.clip(np.linalg.solve(h, g), lo, hi)
+    for _ in range(iterations):
+        grad = h @ x - g
+        fixed = ((x <= lo) & (grad > 0)) | ((x >= hi) & (grad < 0))
+        free = ~fixed
+        x_new = x.copy()
+        if free.any():
+            x_new[free] = np.linalg.solve(h[np.ix_(free, free)], g[free] - h[np.ix_(free, fixed)] @ x[fixed])
+        inside = np.all(x_new >= lo) and np.all(x_new <= hi)
+        x = np.clip(x_new, lo, hi)
+        if inside:
+            grad = h @ x - g
+            scale = 1e-9 * (np.abs(g).max() + 1.0)
+            if (np.all(np.abs(grad[free]) <= scale) and np.all(grad[x <= lo] >= -scale)
+                    and np.all(grad[x >= hi] <= scale)):
+                return x
+    return None
+
+
+def _rotation_vector(r: np.ndarray) -> np.ndarray:
+    """Axis * angle [rad] of a rotation matrix (log map); scipy's from_matrix near angle pi."""
+    cos = 0.5 * (r[0, 0] + r[1, 1] + r[2, 2] - 1.0)
+    axis = 0.5 * np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])   # sin(angle) * unit axis
+    if cos > -0.99:
+        sin = float(np.linalg.norm(axis))
+        angle = math.atan2(sin, cos)
+        factor = 1.0 + angle * angle / 6.0 + 7.0 * angle**4 / 360.0 if angle < 1e-3 else angle / sin
+        return factor * axis
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(r).as_rotvec()
+
+
 def best_feasible_motion(robot: SerialRobot, t_s, head_position_m, head_euler_rad, head_velocity_mps,
                          head_angular_velocity_radps, head_acceleration_mps2, head_angular_acceleration_radps2,
                          params: IkParams | None = None, q0=None) -> JointMotion:
     """Joint motion tracking a head reference (all arrays (N, 3) in F_0, sampled every
     ``params.period_s``) as closely as the joint limits allow, from rest at ``q0`` (default home)."""
     from scipy.optimize import lsq_linear
-    from scipy.spatial.transform import Rotation
 
     p = params or IkParams()
     dt = p.period_s
@@ -287,7 +325,7 @@ def best_feasible_motion(robot: SerialRobot, t_s, head_position_m, head_euler_ra
     for k in range(n):
         st = robot.head(q, dq)
         e_pos = head_position_m[k] - st.position_m
-        e_rot = Rotation.from_matrix(r_ref[k] @ st.rotation.T).as_rotvec()
+        e_rot = _rotation_vector(r_ref[k] @ st.rotation.T)
         err[k] = np.concatenate([e_pos, e_rot])
         cmd = np.concatenate([
             head_acceleration_mps2[k] + p.kd_1ps * (head_velocity_mps[k] - st.velocity_mps) + p.kp_1ps2 * e_pos,
@@ -301,7 +339,9 @@ def best_feasible_motion(robot: SerialRobot, t_s, head_position_m, head_euler_ra
         x_lo, x_hi = np.minimum(x_lo, x_hi), np.maximum(x_lo, x_hi + 1e-15)  # the step below keeps it safe
         a_mat = np.vstack([w @ st.jacobian, damp])
         b_vec = np.concatenate([w @ (cmd - st.bias), np.zeros(6)])
-        wish = np.clip(lsq_linear(a_mat, b_vec, bounds=(x_lo, x_hi), method="bvls").x, x_lo, x_hi)
+        wish = _box_least_squares(a_mat.T @ a_mat, a_mat.T @ b_vec, x_lo, x_hi)
+        if wish is None:   # the active-set iteration did not settle: the general solver
+            wish = np.clip(lsq_linear(a_mat, b_vec, bounds=(x_lo, x_hi), method="bvls").x, x_lo, x_hi)
         out_q[k], out_dq[k], out_ddq[k] = q, dq, ddq_prev
         q_new, dq_new, ddq_new = np.empty(6), np.empty(6), np.empty(6)
         # The wish as a state one period ahead, reached with constant jerk (inside its box).
