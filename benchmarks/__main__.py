@@ -70,6 +70,65 @@ def bench_3dof(rate_hz: float, baseline_samples: int) -> dict:
                 _peak_mb(chain), "washout + IK with exact derivatives + limit check; baseline: per-sample loop")
 
 
+def bench_3dof_compiled(rate_hz: float, baseline_samples: int) -> dict:
+    """The compiled chain (CasADi JIT step over the signal) plus the same limit check."""
+    from workbench.tuning.casadi_model import CompiledChain
+
+    study = load_study(ROOT / "studies" / "pneumatic_3dof_paper.toml")
+    study = dataclasses.replace(study, input=dataclasses.replace(study.input, sample_rate_hz=rate_hz))
+    signal = study.load_signal()
+    platform = study.make_platform()
+    t0 = time.perf_counter()
+    compiled = CompiledChain(study, signal.period_s)
+    compile_s = time.perf_counter() - t0
+
+    def chain():
+        out = compiled.run(signal)
+        check_limits(signal.t_s, platform.actuator_names, platform.rest_actuator_m, out[:, 0:3], out[:, 3:6],
+                     out[:, 6:9], study.limits)
+
+    chain()  # first call builds the chunk runner
+    seconds = _best_time(chain)
+    short = type(signal)(signal.t_s[:baseline_samples], signal.specific_force_mps2[:baseline_samples],
+                         signal.angular_velocity_radps[:baseline_samples])
+    base_seconds = _best_time(lambda: run_chain(study.cueing, platform, short), repeat=1)
+    return _row(f"3dof_compiled_{rate_hz:g}hz", signal.n_samples, seconds, baseline_samples, base_seconds,
+                _peak_mb(chain), f"the same chain, one step compiled to C (CasADi JIT, {compile_s:.2f} s once) and "
+                "run in chunks; baseline: per-sample loop")
+
+
+def bench_long_drive(minutes: float) -> dict:
+    """The default drive repeated to ``minutes`` at 1 kHz, streamed through the compiled chain:
+    only running peaks are kept (memory independent of the length)."""
+    from workbench.sources.motion import MotionSignal
+    from workbench.tuning.casadi_model import CompiledChain
+
+    study = load_study(ROOT / "studies" / "pneumatic_3dof_paper.toml")
+    study = dataclasses.replace(study, input=dataclasses.replace(study.input, sample_rate_hz=1000.0))
+    one = study.load_signal()
+    reps = int(np.ceil(minutes * 60.0 / one.duration_s))
+    n = reps * (one.n_samples - 1) + 1
+    f = np.vstack([one.specific_force_mps2[:-1]] * reps + [one.specific_force_mps2[-1:]])
+    w = np.vstack([one.angular_velocity_radps[:-1]] * reps + [one.angular_velocity_radps[-1:]])
+    signal = MotionSignal(np.arange(n) * one.period_s, f, w)
+    compiled = CompiledChain(study, one.period_s)
+    rest = study.make_platform().rest_actuator_m
+
+    def stream():
+        peaks = np.zeros(9)
+        for _, part in compiled.stream(signal):
+            part = np.abs(np.hstack([part[:, 0:3] - rest, part[:, 3:9]]))
+            np.maximum(peaks, part.max(axis=0), out=peaks)
+        return peaks
+
+    t0 = time.perf_counter()
+    stream()
+    seconds = time.perf_counter() - t0
+    return _row(f"3dof_compiled_{minutes:g}min_1khz_stream", n, seconds, n, None, _peak_mb(stream),
+                f"{n} samples ({n / 3.6e6:.2f} h at 1 kHz) in {seconds:.1f} s, streamed in 4096-sample chunks "
+                "(peak memory excludes the input signal itself)")
+
+
 def bench_3dof_tracked(baseline_samples: int) -> dict:
     study = load_study(ROOT / "studies" / "pneumatic_3dof_tracked.toml")
     signal = study.load_signal()
@@ -150,7 +209,8 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="smaller baselines and fewer tuning trials")
     args = parser.parse_args()
     base_n = 600 if args.quick else 2000
-    rows = [bench_3dof(100.0, base_n), bench_3dof(1000.0, base_n), bench_3dof_tracked(base_n),
+    rows = [bench_3dof(100.0, base_n), bench_3dof(1000.0, base_n), bench_3dof_compiled(1000.0, base_n),
+            bench_long_drive(6.0 if args.quick else 60.0), bench_3dof_tracked(base_n),
             bench_ruckig(3), bench_ruckig(6), bench_cms(1.0 if args.quick else 4.0), bench_tuning(8 if args.quick else 40)]
     print(f"{'chain':28} {'samples/s':>12} {'baseline/s':>12} {'speedup':>8} {'peak MB':>8}")
     for r in rows:

@@ -64,11 +64,12 @@ def test_monza_lap_is_plausible_for_an_f1_car(monza):
 def test_halving_the_integration_step_changes_the_lap_very_little():
     track = load_track("Norisring")
     fine, coarse = simulate_lap(track, period_s=5e-4), simulate_lap(track, period_s=1e-3)
-    assert fine.lap_time_s == pytest.approx(coarse.lap_time_s, abs=2e-3)
+    # RK4 at 1 ms is converged: measured 7e-8 s, 1e-3 m/s (mostly interpolation), 9e-6 m/s^2.
+    assert fine.lap_time_s == pytest.approx(coarse.lap_time_s, abs=1e-5)
     v_fine = np.interp(coarse.s_m, fine.s_m, fine.speed_mps)
-    assert np.abs(v_fine - coarse.speed_mps).max() < 0.05
+    assert np.abs(v_fine - coarse.speed_mps).max() < 0.01
     f_fine = np.interp(coarse.motion.t_s, fine.motion.t_s, fine.motion.specific_force_mps2[:, 1])
-    assert np.sqrt(np.mean((f_fine - coarse.motion.specific_force_mps2[:, 1]) ** 2)) < 0.05
+    assert np.sqrt(np.mean((f_fine - coarse.motion.specific_force_mps2[:, 1]) ** 2)) < 1e-3
 
 
 def test_laps_are_cached_by_their_parameters(monza, monkeypatch):

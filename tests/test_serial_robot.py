@@ -140,3 +140,16 @@ def test_rotation_vector_matches_scipy_from_zero_to_pi():
         rotvec = angle * axis / np.linalg.norm(axis)
         got = _rotation_vector(Rotation.from_rotvec(rotvec).as_matrix())
         np.testing.assert_allclose(got, rotvec, atol=1e-9)
+
+
+def test_felt_cues_over_a_run_match_the_per_sample_head_state():
+    rng = np.random.default_rng(0)
+    q = ROBOT.home_q + 0.2 * rng.normal(size=(5, 6))
+    dq, ddq = rng.normal(size=(5, 6)), rng.normal(size=(5, 6))
+    pos, rot, felt = ROBOT.felt_cues(q, dq, ddq, 9.81)
+    for k in range(5):
+        st = ROBOT.head(q[k], dq[k], ddq[k])
+        np.testing.assert_allclose(pos[k], st.position_m, atol=1e-12)
+        np.testing.assert_allclose(rot[k], st.rotation, atol=1e-12)
+        np.testing.assert_allclose(felt[k], np.r_[st.felt_specific_force_mps2(9.81), st.felt_angular_velocity_radps()],
+                                   atol=1e-10)

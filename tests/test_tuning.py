@@ -153,6 +153,41 @@ def test_a_killed_run_resumes_keeping_every_finished_trial(tmp_path):
     after = {t.number: t.params for t in resumed.study.trials if t.values}
     assert all(after[n] == first[n] for n in before)  # every finished trial kept as it was
     assert len([t for t in resumed.study.trials if t.state.is_finished()]) >= len(before) + 3
+    # The trial the kill interrupted is marked failed, not left running for ever.
+    assert not [t for t in resumed.study.trials if t.state == optuna.trial.TrialState.RUNNING]
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="needs /proc to find the worker processes")
+def test_sigterm_stops_the_worker_processes_too(tmp_path):
+    study = _tune_study(tmp_path, name="terminated", trials=200)
+    out = tmp_path / "out"
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen([sys.executable, "-m", "workbench", "tune", str(study), "--out", str(out), "--jobs", "2"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    deadline = time.monotonic() + 120
+    workers = []
+    while time.monotonic() < deadline and len(workers) < 2:
+        time.sleep(0.5)
+        workers = [c for c in _children(proc.pid) if "spawn_main" in Path(f"/proc/{c}/cmdline").read_text()]
+    assert len(workers) == 2
+    time.sleep(2.0)
+    proc.send_signal(signal.SIGTERM)
+    proc.wait(timeout=30)
+    time.sleep(1.0)
+    alive = [w for w in workers if Path(f"/proc/{w}").exists() and "spawn_main" in Path(f"/proc/{w}/cmdline").read_text()]
+    assert alive == [], "workers outlived their parent"
 
 
 def test_tuned_study_runs_and_compare_reports_both(tmp_path):

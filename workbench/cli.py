@@ -148,19 +148,19 @@ def _tune(args: argparse.Namespace) -> int:
 
 
 def _compare(args: argparse.Namespace) -> int:
-    from workbench.pipeline import run_study
     from workbench.reports.compare_report import write_comparison
     from workbench.study import load_study
+    from workbench.tuning.evaluate import run_chain
 
     if len(args.studies) < 2:
         raise InputError("compare needs at least two study files")
     studies = [load_study(p) for p in args.studies]
-    for s in studies:
-        _require_3dof(s, "compare")
+    if len({type(s) for s in studies}) > 1:
+        raise InputError("compare: give studies of one platform type (3-DOF or serial robot), not both")
     names = [s.name for s in studies]
     if len(set(names)) != len(names):
         raise InputError(f"compare: study names must differ, got {', '.join(names)}")
-    results = [run_study(s) for s in studies]
+    results = [run_chain(s) for s in studies]
     out = Path(args.out) if args.out else Path("results") / ("compare-" + "-vs-".join(names))
     write_comparison(results, out)
     print(f"compared {', '.join(names)}; wrote {out}/ (report.md, comparison.json, plots)")

@@ -32,7 +32,7 @@ from workbench.cueing.cylindrical import CylindricalWashout, CylindricalWashoutP
 from workbench.errors import InputError
 from workbench.evaluation.fidelity import AxisFidelity, cue_fidelity
 from workbench.evaluation.limits import RangeCheck, check_ranges
-from workbench.evaluation.perception import PerceptionModel
+from workbench.evaluation.perception import PerceptionModel, PerceptionResult, evaluate_perception
 from workbench.platforms.serial_robot import IkParams, JointLimits, JointMotion, SerialRobot, SerialRobotGeometry, best_feasible_motion
 from workbench.rotations import rotation_zyx, world_omega_from_euler_rates
 from workbench.sources.motion import MotionSignal
@@ -101,7 +101,8 @@ class CmsResult:
 
     desired_*: the head motion the washout asks for (F_0); actual_*: what the joints make of it.
     desired_cues / felt_cues: (N, 6) specific force and angular velocity at the head (head frame)
-    for the desired and the actual motion. joints: the limit check of every joint.
+    for the desired and the actual motion. joints: the limit check of every joint. perception:
+    the vehicle's and the felt cues through the vestibular models of the study's [perception].
     """
 
     study: CmsStudy
@@ -116,6 +117,7 @@ class CmsResult:
     joints: tuple[RangeCheck, ...]
     fidelity: tuple[AxisFidelity, ...]
     vehicle_fidelity: tuple[AxisFidelity, ...]
+    perception: PerceptionResult
 
     @property
     def passed(self) -> bool:
@@ -146,6 +148,7 @@ def run_cms(study: CmsStudy, signal: MotionSignal | None = None) -> CmsResult:
     checks = check_ranges(signal.t_s, robot.joint_names, joints.q_rad, joints.dq_radps, joints.ddq_radps2,
                           joints.jerk_radps3, lo, hi, v, a, j)
     vehicle = np.hstack([signal.specific_force_mps2, signal.angular_velocity_radps])
+    perception = evaluate_perception(study.perception, vehicle, felt, cueing.channels["tilt_euler_rate_radps"], dt)
     return CmsResult(study, signal, cueing, joints, pos, actual_pos, actual_euler, desired, felt, checks,
-                     cue_fidelity(desired, felt, dt), cue_fidelity(vehicle, felt, dt))
+                     cue_fidelity(desired, felt, dt), cue_fidelity(vehicle, felt, dt), perception)
 

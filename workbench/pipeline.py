@@ -15,12 +15,7 @@ from workbench.cueing.base import CueingResult
 from workbench.errors import InputError
 from workbench.evaluation.fidelity import AxisFidelity, cue_fidelity
 from workbench.evaluation.limits import LimitCheck, check_limits
-from workbench.evaluation.perception import (
-    PerceptionMetrics,
-    perceive,
-    perception_metrics,
-    tilt_rate_above_threshold_share,
-)
+from workbench.evaluation.perception import PerceptionResult, evaluate_perception
 from workbench.platforms.base import Platform, PlatformTrajectory
 from workbench.sources.motion import MotionSignal
 from workbench.study import Study
@@ -29,18 +24,6 @@ from workbench.tracking.ruckig_tracker import RuckigTracker
 from workbench.tracking.servo import apply_servo
 
 __all__ = ["PerceptionResult", "RunResult", "TrackingResult", "run_study"]
-
-
-@dataclass(frozen=True, eq=False)
-class PerceptionResult:
-    """Perceived cues (N, 6) of the vehicle's occupant (unscaled vehicle cues) and of the rider
-    (cues felt on the platform's motion), their metrics, and the share of time the tilt rate is
-    above the canal threshold."""
-
-    vehicle: np.ndarray
-    simulator: np.ndarray
-    metrics: tuple[PerceptionMetrics, ...]
-    tilt_rate_above_threshold_share: dict[str, float]
 
 
 @dataclass(frozen=True, eq=False)
@@ -129,12 +112,8 @@ def run_study(study: Study, signal: MotionSignal | None = None) -> RunResult:
     fidelity = cue_fidelity(desired, felt, signal.period_s)
     vehicle = np.hstack([signal.specific_force_mps2, signal.angular_velocity_radps])
     vehicle_fidelity = cue_fidelity(vehicle, felt, signal.period_s)
-    model = study.perception
-    pv, ps = perceive(model, vehicle, signal.period_s), perceive(model, felt, signal.period_s)
-    perception = PerceptionResult(
-        pv, ps, perception_metrics(model, pv, ps, signal.period_s),
-        tilt_rate_above_threshold_share(model, cueing.channels["tilt_euler_rate_radps"]),
-    )
+    perception = evaluate_perception(study.perception, vehicle, felt, cueing.channels["tilt_euler_rate_radps"],
+                                     signal.period_s)
     return RunResult(study, signal, cueing, reference, trajectory, rest, names, limits, desired, felt, fidelity,
                      vehicle_fidelity, perception, tracking)
 

@@ -25,7 +25,8 @@ from workbench.cueing.filters import simulate_transfer_function
 from workbench.errors import InputError
 from workbench.evaluation.fidelity import AXES, UNITS, estimate_delay_s
 
-__all__ = ["CanalModel", "OtolithModel", "PerceptionMetrics", "PerceptionModel", "perceive", "perception_metrics"]
+__all__ = ["CanalModel", "OtolithModel", "PerceptionMetrics", "PerceptionModel", "PerceptionResult",
+           "evaluate_perception", "perceive", "perception_metrics"]
 
 
 def _positive(owner: str, **values) -> None:
@@ -171,3 +172,23 @@ def tilt_rate_above_threshold_share(model: PerceptionModel, tilt_rate_radps: np.
         "roll": float(np.mean(np.abs(tilt_rate_radps[:, 0]) > th.x)),
         "pitch": float(np.mean(np.abs(tilt_rate_radps[:, 1]) > th.y)),
     }
+
+
+@dataclass(frozen=True, eq=False)
+class PerceptionResult:
+    """Perceived cues (N, 6) of the vehicle's occupant (unscaled vehicle cues) and of the rider
+    (cues felt on the simulator's motion), their metrics, and the share of time the tilt rate is
+    above the canal threshold."""
+
+    vehicle: np.ndarray
+    simulator: np.ndarray
+    metrics: tuple[PerceptionMetrics, ...]
+    tilt_rate_above_threshold_share: dict[str, float]
+
+
+def evaluate_perception(model: PerceptionModel, vehicle_cues: np.ndarray, felt_cues: np.ndarray,
+                        tilt_rate_radps: np.ndarray, period_s: float) -> PerceptionResult:
+    """Both sets of cues (N, 6) through the perception model, compared (``perception_metrics``)."""
+    pv, ps = perceive(model, vehicle_cues, period_s), perceive(model, felt_cues, period_s)
+    return PerceptionResult(pv, ps, perception_metrics(model, pv, ps, period_s),
+                            tilt_rate_above_threshold_share(model, tilt_rate_radps))

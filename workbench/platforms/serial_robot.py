@@ -181,7 +181,7 @@ class SerialRobot:
         n = len(q)
         pos, rot, _, acc, w, *_ = self._head_fn.map(n)(np.asarray(q).T, np.asarray(dq).T, np.asarray(ddq).T)
         pos, acc, w = (np.array(x).T for x in (pos, acc, w))
-        rot = np.array(rot).reshape(3, n, 3, order="F").transpose(1, 0, 2)   # (N, 3, 3)
+        rot = np.array(rot).reshape(3, n, 3).transpose(1, 0, 2)   # blocks [R_0 R_1 ...] -> (N, 3, 3)
         f = np.einsum("nji,nj->ni", rot, acc + [0.0, 0.0, gravity_mps2])
         return pos, rot, np.hstack([f, np.einsum("nji,nj->ni", rot, w)])
 

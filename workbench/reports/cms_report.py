@@ -17,7 +17,7 @@ from workbench.cms import CmsResult  # noqa: E402
 from workbench.config import to_table  # noqa: E402
 from workbench.reports.output import atomic_directory, write_columns  # noqa: E402
 from workbench.reports.plots import cue_grid  # noqa: E402
-from workbench.reports.run_report import cue_columns  # noqa: E402
+from workbench.reports.run_report import cue_columns, perception_markdown, perception_report  # noqa: E402
 
 __all__ = ["write_cms_run"]
 
@@ -51,6 +51,7 @@ def cms_report_dict(r: CmsResult) -> dict:
         },
         "fidelity": {f.axis: f.as_dict() for f in r.fidelity},
         "vehicle_fidelity": {f.axis: f.as_dict() for f in r.vehicle_fidelity},
+        "perception": perception_report(r.perception, r.study.perception),
         "fidelity_definition": ("fidelity: cues felt at the head on the robot's motion versus the cues of the "
                                 "washout's desired head motion (RMS, correlation, lag by cross-correlation); "
                                 "vehicle_fidelity: felt versus the unscaled vehicle cues"),
@@ -78,6 +79,8 @@ def cms_timeseries(r: CmsResult) -> dict[str, np.ndarray]:
         cols[f"q{j + 1}_radps2"] = r.motion.ddq_radps2[:, j]
     cols.update(cue_columns("des", r.desired_cues))
     cols.update(cue_columns("sim", r.felt_cues))
+    cols.update(cue_columns("veh_perceived", r.perception.vehicle))
+    cols.update(cue_columns("sim_perceived", r.perception.simulator))
     return cols
 
 
@@ -114,6 +117,7 @@ def _markdown(r: CmsResult, rep: dict) -> str:
               "| axis | RMS error | correlation | lag [s] |", "|---|---|---|---|"]
     for f in r.fidelity:
         lines.append(f"| {f.axis} | {f.rms_error:.4g} | {f.correlation if f.correlation is None else round(f.correlation, 3)} | {f.delay_s} |")
+    lines += perception_markdown(rep["perception"])
     lines += ["", *[f"![{Path(p).stem}]({p})\n" for p in PLOTS]]
     return "\n".join(lines)
 

@@ -11,11 +11,12 @@ import numpy as np
 from workbench import __version__
 from workbench.config import to_table
 from workbench.evaluation.fidelity import UNITS
+from workbench.evaluation.perception import PerceptionModel, PerceptionResult
 from workbench.pipeline import RunResult
 from workbench.reports.output import atomic_directory, write_columns
 from workbench.reports.plots import plot_files, write_plots
 
-__all__ = ["cue_columns", "report_dict", "timeseries_columns", "write_run"]
+__all__ = ["cue_columns", "perception_markdown", "perception_report", "report_dict", "timeseries_columns", "write_run"]
 
 
 def write_run(result: RunResult, out_dir: str | Path) -> Path:
@@ -103,16 +104,7 @@ def report_dict(result: RunResult) -> dict:
             "centroid (platform frame) on the motion the platform makes; vehicle_fidelity: the same "
             "against the unscaled vehicle cues"
         ),
-        "perception": {
-            "axes": {m.axis: m.as_dict() for m in result.perception.metrics},
-            "tilt_rate_above_threshold_share": result.perception.tilt_rate_above_threshold_share,
-            "thresholds": dict(zip(("fx", "fy", "fz", "wx", "wy", "wz"), result.study.perception.thresholds.tolist())),
-            "definition": (
-                "vehicle occupant's perceived cues (unscaled vehicle cues through the canal and otolith "
-                "models) versus the rider's (cues felt on the platform motion through the same models); "
-                "specific force as deviation from the rest cue"
-            ),
-        },
+        "perception": perception_report(result.perception, result.study.perception),
         "tracking": _tracking_dict(result),
         "pose": {
             "peak_heave_m": float(np.max(np.abs(m.position_m[:, 2]))),
@@ -227,7 +219,7 @@ def _markdown(result: RunResult, report: dict) -> str:
         "",
         *_fidelity_table(result.fidelity),
     ]
-    lines += _perception_markdown(result, report["perception"])
+    lines += perception_markdown(report["perception"])
     if result.tracking is not None:
         lines += _tracking_markdown(result, report["tracking"])
     pose = report["pose"]
@@ -253,7 +245,21 @@ def _fidelity_table(fidelity) -> list[str]:
     return rows
 
 
-def _perception_markdown(result: RunResult, perception: dict) -> list[str]:
+def perception_report(perception: PerceptionResult, model: PerceptionModel) -> dict:
+    """The ``perception`` section of a report (shared by the 3-DOF and the robot reports)."""
+    return {
+        "axes": {m.axis: m.as_dict() for m in perception.metrics},
+        "tilt_rate_above_threshold_share": perception.tilt_rate_above_threshold_share,
+        "thresholds": dict(zip(("fx", "fy", "fz", "wx", "wy", "wz"), model.thresholds.tolist())),
+        "definition": (
+            "vehicle occupant's perceived cues (unscaled vehicle cues through the canal and otolith "
+            "models) versus the rider's (cues felt on the simulator's motion through the same models); "
+            "specific force as deviation from the rest cue"
+        ),
+    }
+
+
+def perception_markdown(perception: dict) -> list[str]:
     lines = ["", "## Perceived cues", "", perception["definition"] + ".", "",
              "| axis | RMS error | correlation | delay [s] | error above threshold | false cues | threshold |",
              "|---|---|---|---|---|---|---|"]

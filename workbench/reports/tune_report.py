@@ -229,8 +229,14 @@ def _markdown(run: TuneRun, s: dict) -> str:
     ]
     for o in s["objectives"]:
         lines.append(f"- `{o['metric']}` — {o['definition']}; weights " + ", ".join(f"{a} {w:g}" for a, w in o["weights"].items()))
-    lines += ["", "Every actuator limit is a constraint (peak / limit − 1 ≤ 0, over the run and its start and "
-              "park phases and over all inputs); only trials that respect all of them can be best.", ""]
+    if spec.is_robot:
+        lines += ["", "Every joint limit is a constraint (velocity, acceleration, jerk: peak / limit − 1 ≤ 0; "
+                  "position: −margin ≤ 0), and so is the head's lag behind the washout's path "
+                  f"(≤ {spec.max_head_error_m:g} m, ≤ {spec.max_head_error_rad:g} rad), over all inputs; "
+                  "only trials that respect all of them can be best.", ""]
+    else:
+        lines += ["", "Every actuator limit is a constraint (peak / limit − 1 ≤ 0, over the run and its start and "
+                  "park phases and over all inputs); only trials that respect all of them can be best.", ""]
     if s["best"] is None:
         c = s.get("closest_to_feasible")
         lines += ["**No feasible trial: every trial exceeded at least one limit.**", ""]

@@ -28,7 +28,7 @@ from workbench.evaluation.perception import PerceptionModel
 from workbench.sources.motion import MotionSignal
 from workbench.study import Study
 
-__all__ = ["ChainModel", "PARAMETER_PATHS", "expm"]
+__all__ = ["ChainModel", "CompiledChain", "PARAMETER_PATHS", "expm"]
 
 
 class CasadiOps:
@@ -247,6 +247,7 @@ class ChainModel:
         inputs = ca.vertcat(f0, f1n, w0, w1n, first, last)
         out = ca.vertcat(legs, felt, fs0, ws0)
         step = ca.Function("step", [state, inputs, self.p], [state_next, out])
+        self.step = step
         n = self.signal.n_samples
         f, w = self.signal.specific_force_mps2, self.signal.angular_velocity_radps
         nxt = lambda arr: np.vstack([arr[1:], arr[-1:]])
@@ -255,13 +256,16 @@ class ChainModel:
         flags[-1, 1] = 1.0
         self._inputs = ca.DM(np.hstack([f, nxt(f), w, nxt(w), flags]).T)
         # Initial state: rest filters holding the first inputs (as FirstOrderHold.run starts).
-        fs_init, ws_init = shaped(ca.DM(f[0]), ca.DM(w[0]))
+        f_first, w_first = ca.SX.sym("f_first", 3), ca.SX.sym("w_first", 3)
+        fs_init, ws_init = shaped(f_first, w_first)
         roll_t, pitch_t = tilt_at([ca.vertcat(0, 0, fs_init[0]), ca.vertcat(0, 0, fs_init[1])], fs_init)
         u_init = _euler_rates(roll_t[0], pitch_t[0], ws_init)
         a2_init = ca.mtimes(_rot(roll_t[0], pitch_t[0], 0.0), fs_init) - g_rest
-        self._x0 = ca.vertcat(0, 0, fs_init[0], 0, 0, fs_init[1],
-                              *[ca.vertcat(0, 0, u_init[j]) for j in range(3)], ca.DM.zeros(3),
-                              *[ca.vertcat(0, 0, 0, a2_init[j]) for j in range(3)])
+        x0 = ca.vertcat(0, 0, fs_init[0], 0, 0, fs_init[1],
+                        *[ca.vertcat(0, 0, u_init[j]) for j in range(3)], ca.SX.zeros(3),
+                        *[ca.vertcat(0, 0, 0, a2_init[j]) for j in range(3)])
+        self.initial_state = ca.Function("x0", [f_first, w_first, self.p], [x0])
+        self._x0 = self.initial_state(f[0], w[0], self.p)
         # The horizon is one mapaccum node over an MX parameter vector (an SX graph of N steps
         # would be N times the step's size).
         x0_fn = ca.Function("x0", [self.p], [self._x0])
@@ -406,3 +410,51 @@ class ChainModel:
         from workbench.platforms.pneumatic_3dof import Pneumatic3Dof
 
         return Pneumatic3Dof(self.study.platform).rest_actuator_m
+
+
+class CompiledChain:
+    """The model's step for the study's own (fixed) parameters, compiled to C (CasADi JIT) and run
+    over a signal in chunks that carry the state: the fast path of the 3-DOF chain.
+
+    ``run(signal)`` returns (N, 21): leg positions (3) [m], velocities (3) [m/s], accelerations
+    (3) [m/s^2], felt specific force and angular velocity (6), desired cues (6). Chunking only
+    bounds memory; the result equals the one-shot run (and the simulation, to ~1e-12).
+    Scope as ``ChainModel``: ideal tracking, no tilt-rate limit, no input limiting.
+    """
+
+    def __init__(self, study: Study, period_s: float, jit: bool = True):
+        probe = MotionSignal.at_rest(period_s, period_s, study.cueing.gravity_mps2)
+        model = ChainModel(study, probe, ())
+        step = model.step
+        if jit:
+            opts = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O3"], "verbose": False}}
+            args = step.sx_in()
+            step = ca.Function("step_c", args, step.call(args), opts)
+        self.step, self.initial_state, self.period_s = step, model.initial_state, float(period_s)
+        self._runs: dict[int, ca.Function] = {}
+
+    def stream(self, signal: MotionSignal, chunk: int = 4096):
+        """Yield (first sample index, outputs (n, 21)) chunk by chunk; memory O(chunk)."""
+        if abs(signal.period_s - self.period_s) > 1e-9 * self.period_s:
+            raise InputError(f"compiled chain: built for {self.period_s} s, signal sampled every {signal.period_s} s")
+        f, w = signal.specific_force_mps2, signal.angular_velocity_radps
+        n = signal.n_samples
+        x = self.initial_state(f[0], w[0], np.zeros(0))
+        for k0 in range(0, n, chunk):
+            k1 = min(k0 + chunk, n)
+            index = np.arange(k0, k1)
+            nxt = np.minimum(index + 1, n - 1)
+            flags = np.column_stack([index == 0, index == n - 1]).astype(float)
+            inputs = np.hstack([f[k0:k1], f[nxt], w[k0:k1], w[nxt], flags]).T
+            run = self._runs.get(k1 - k0)
+            if run is None:
+                run = self._runs[k1 - k0] = self.step.mapaccum("run", k1 - k0)
+            states, outputs = run(x, inputs, np.zeros((0, k1 - k0)))
+            x = states[:, -1]
+            yield k0, np.array(outputs).T
+
+    def run(self, signal: MotionSignal, chunk: int = 4096) -> np.ndarray:
+        out = np.empty((signal.n_samples, 21))
+        for k0, part in self.stream(signal, chunk):
+            out[k0:k0 + len(part)] = part
+        return out

@@ -42,6 +42,9 @@ class Refinement:
 
 def refine(spec: TuneSpec, study: optuna.Study, max_iter: int = 60) -> Refinement:
     """Refine the best feasible trial of ``study``; the refined set is added as a trial."""
+    if spec.is_robot:
+        raise InputError("--refine covers the 3-DOF chain: the serial robot's IK (a bounded least-squares "
+                         "problem per period, then jerk-limited braking) has no gradient to follow")
     if len(spec.objectives) != 1:
         raise InputError("--refine works on one objective; this study has two")
     objective = spec.objectives[0]

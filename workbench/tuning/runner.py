@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import multiprocessing
 import os
+import signal
 import time
 import warnings
 from collections.abc import Callable
@@ -163,6 +164,8 @@ def run_tuning(spec: TuneSpec, out_dir: Path, trials: int | None = None, jobs: i
     done0 = len(_finished(optuna.load_study(study_name=spec.name, storage=store))) \
         if spec.name in optuna.get_all_study_names(storage=store) else 0
     study = _open(spec, store, spec.seed + done0)
+    if storage is None:
+        _fail_interrupted(study)
     if not study.trials:
         baseline = spec.baseline_values()
         if all(v is not None for v in baseline.values()):
@@ -206,11 +209,14 @@ def run_tuning(spec: TuneSpec, out_dir: Path, trials: int | None = None, jobs: i
         finally:
             for k, v in saved.items():
                 os.environ.pop(k) if v is None else os.environ.__setitem__(k, v)
+        # SIGTERM (a kill, a job scheduler) must stop the workers too, as Ctrl-C does.
+        previous = signal.signal(signal.SIGTERM, _raise_interrupt)
         try:
             while any(p.is_alive() for p in procs):
                 time.sleep(0.5)
                 report()
         finally:
+            signal.signal(signal.SIGTERM, previous)
             for p in procs:
                 if p.is_alive():
                     p.terminate()
@@ -221,6 +227,18 @@ def run_tuning(spec: TuneSpec, out_dir: Path, trials: int | None = None, jobs: i
     trials_run = len(_finished(study)) - done0
     base = next((t for t in study.trials if t.user_attrs.get("baseline")), None)
     return TuneRun(spec, study, best_feasible(study), base, time.monotonic() - start, trials_run)
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def _fail_interrupted(study: optuna.Study) -> None:
+    """Trials left RUNNING in the local journal by a killed earlier run (nothing else writes to it
+    while this command runs: one `workbench tune` per output folder) are marked FAIL."""
+    for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
+        study._storage.set_trial_user_attr(t._trial_id, "interrupted", True)
+        study._storage.set_trial_state_values(t._trial_id, optuna.trial.TrialState.FAIL)
 
 
 def validate(spec: TuneSpec, trial: optuna.trial.FrozenTrial) -> TrialOutcome | None:

@@ -27,6 +27,10 @@ Layout::
     csv = "other_drive.csv"       # own [input] is always the first training input
     validation = true             # held out: reported for the best trial, not used in the search
 
+    max_head_error_m = 0.05       # serial robot only: the head may lag the washout's path by at
+    max_head_error_rad = 0.05     # most this (constraints besides the joint limits, which the
+                                  # IK holds by braking, so a trial that needs braking shows here)
+
 Paths address keys of the study document; every trial's document is validated by the same
 parser as a study file, so a parameter can only take values a study file could hold.
 """
@@ -41,6 +45,7 @@ from typing import Any
 
 from workbench.errors import InputError
 from workbench.evaluation.fidelity import AXES
+from workbench.cms import CmsStudy
 from workbench.study import Study, parse_study
 
 __all__ = ["METRICS", "Objective", "Parameter", "TuneSpec", "parse_tune"]
@@ -97,6 +102,12 @@ class TuneSpec:
     aggregate: str
     training_inputs: tuple[dict, ...]
     validation_inputs: tuple[dict, ...]
+    max_head_error_m: float = 0.05
+    max_head_error_rad: float = 0.05
+
+    @property
+    def is_robot(self) -> bool:
+        return self.document.get("platform", {}).get("type") == "serial_robot"
 
     @property
     def name(self) -> str:
@@ -117,7 +128,7 @@ class TuneSpec:
             doc["input"] = copy.deepcopy(input_table)
         return doc
 
-    def study_with(self, values: dict[str, Any], input_table: dict | None = None) -> Study:
+    def study_with(self, values: dict[str, Any], input_table: dict | None = None) -> Study | CmsStudy:
         return parse_study(self.document_with(values, input_table), self.path)
 
 
@@ -158,7 +169,8 @@ def parse_tune(document: dict, path: Path) -> TuneSpec:
     table = document.get("tune")
     if not isinstance(table, dict):
         raise InputError(f"{path}: no [tune] section; `workbench tune` needs one (see workbench/tuning/space.py)")
-    allowed = ("trials", "seed", "sampler", "timeout_s", "aggregate", "parameter", "objective", "input")
+    allowed = ("trials", "seed", "sampler", "timeout_s", "aggregate", "parameter", "objective", "input",
+               "max_head_error_m", "max_head_error_rad")
     for key in table:
         if key not in allowed:
             raise InputError(f"{where}: unknown key '{key}' (allowed: {', '.join(allowed)})")
@@ -191,10 +203,15 @@ def parse_tune(document: dict, path: Path) -> TuneSpec:
         if not isinstance(flag, bool):
             raise InputError(f"{where}.input[{i}].validation: expected true or false")
         (validation if flag else training).append(t)
+    robot = document.get("platform", {}).get("type") == "serial_robot"
+    head = {}
+    for key in ("max_head_error_m", "max_head_error_rad"):
+        if key in table:
+            if not robot:
+                raise InputError(f"{where}.{key}: only for a serial-robot study")
+            head[key] = float(_number(table, key, where, positive=True))
     spec = TuneSpec(path, document, params, objectives, sampler, trials, seed, timeout, aggregate,
-                    tuple(training), tuple(validation))
-    if document.get("platform", {}).get("type") == "serial_robot":
-        raise InputError(f"{where}: tuning does not cover the serial robot yet (3-DOF studies only)")
+                    tuple(training), tuple(validation), **head)
     _check_space(spec, where)
     return spec
 
