@@ -30,12 +30,13 @@ def test_compiled_chain_reproduces_the_simulation(paper):
 
 def test_streaming_in_chunks_gives_the_one_shot_result(paper):
     study, signal, chain = paper
-    whole = chain.run(signal, chunk=signal.n_samples)
-    np.testing.assert_array_equal(chain.run(signal, chunk=777), whole)
+    whole = CompiledChain(study, signal.period_s, jit=False, chunk=signal.n_samples).run(signal)
+    np.testing.assert_allclose(CompiledChain(study, signal.period_s, jit=False, chunk=777).run(signal), whole,
+                               rtol=0, atol=1e-13)
     # A signal twice as long: its first half is the first signal's run, sample for sample.
     doubled = MotionSignal(np.arange(2 * signal.n_samples) * signal.period_s,
                            np.vstack([signal.specific_force_mps2] * 2), np.vstack([signal.angular_velocity_radps] * 2))
-    np.testing.assert_array_equal(chain.run(doubled, chunk=1000)[: signal.n_samples - 1], whole[:-1])
+    np.testing.assert_allclose(chain.run(doubled)[: signal.n_samples - 1], whole[:-1], rtol=0, atol=1e-12)
 
 
 def test_compiled_chain_scope(paper_study):

@@ -1,16 +1,20 @@
 """Driver model: follows a reference line and a speed profile with steering and wheel slip.
 
 Lateral: feed-forward L * kappa(s + preview) + alpha_front - alpha_rear (the steady-state slip
-angles each axle needs for the preview point's lateral acceleration) plus feedback that places the
-lateral-offset dynamics at ``lateral_bandwidth_radps`` with ``lateral_damping_ratio`` (PID on
-the offset n, scaled by L / v^2 so the loop is speed independent) and a yaw-rate counter-steer; saturated at the car's
-steering lock. Longitudinal: the profile's acceleration at the preview point, plus proportional feedback
-on the speed error (no integral: it would wind up against the power limit) and a drag feed-forward, give a longitudinal force; traction goes to the rear
-wheels, braking to all four with ideal balance (each wheel the same share of its peak force),
-capped by engine power and the brake limit, applied through a first-order pedal lag. A slip controller (traction control / ABS) turns each wheel's
-force into the slip ratio of the inverse pure-slip Magic Formula, kept below the peak.
+angles each axle needs for the preview point's lateral acceleration), PID feedback on the offset
+n scaled by L / v^2 (offset dynamics at ``lateral_bandwidth_radps``, ``lateral_damping_ratio``,
+independent of speed) and a yaw-rate counter-steer; saturated at the steering lock.
 
-The driver's offset integrator and applied pedal force are extra states appended to the vehicle's (``DRIVER_STATES``).
+Longitudinal: the profile's acceleration at the preview point, proportional feedback on the
+speed error (no integral: it would wind up against the power limit) and a drag feed-forward
+give a force, capped by engine power and the brake limit and applied through a first-order
+pedal lag. Traction goes to the rear wheels, braking to all four with ideal balance (each wheel
+the same share of its peak force). A slip controller (traction control / ABS) keeps each wheel
+inside the friction ellipse its slip angle leaves and turns its force into a slip ratio by the
+inverse pure-slip Magic Formula.
+
+The offset integrator and the applied pedal force are states appended to the vehicle's
+(``DRIVER_STATES``).
 """
 
 from __future__ import annotations
@@ -33,9 +37,9 @@ DRIVER_STATES = ("offset_integral_ms", "longitudinal_force_n")
 class DriverParameters:
     lateral_bandwidth_radps: float = 4.0
     lateral_damping_ratio: float = 1.0
-    lateral_integral_share: float = 0.05    # integral gain as a share of bandwidth^3 (more weaves at the limit)
+    lateral_integral_share: float = 0.05    # integral gain / bandwidth^3 (0.3 weaves at the limit)
     speed_gain_1ps: float = 5.0
-    yaw_rate_gain_s: float = 0.05         # counter-steer per yaw-rate error [rad / (rad/s)]
+    yaw_rate_gain_s: float = 0.05           # counter-steer per yaw-rate error [rad / (rad/s)]
     pedal_time_constant_s: float = 0.04     # throttle / brake application lag
     preview_s: float = 0.08                 # covers the pedal lag
     profile_grip_share: float = 0.90        # of the friction ellipse the speed profile uses

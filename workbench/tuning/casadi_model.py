@@ -413,8 +413,8 @@ class ChainModel:
 
 
 class CompiledChain:
-    """The model's step for the study's own (fixed) parameters, compiled to C (CasADi JIT) and run
-    over a signal in chunks that carry the state: the fast path of the 3-DOF chain.
+    """The model's step for the study's own (fixed) parameters, run over a signal in chunks that
+    carry the state, each chunk's loop compiled to C (CasADi JIT): the fast path of the 3-DOF chain.
 
     ``run(signal)`` returns (N, 21): leg positions (3) [m], velocities (3) [m/s], accelerations
     (3) [m/s^2], felt specific force and angular velocity (6), desired cues (6). Chunking only
@@ -422,39 +422,34 @@ class CompiledChain:
     Scope as ``ChainModel``: ideal tracking, no tilt-rate limit, no input limiting.
     """
 
-    def __init__(self, study: Study, period_s: float, jit: bool = True):
+    def __init__(self, study: Study, period_s: float, jit: bool = True, chunk: int = 4096):
         probe = MotionSignal.at_rest(period_s, period_s, study.cueing.gravity_mps2)
         model = ChainModel(study, probe, ())
-        step = model.step
-        if jit:
+        run = model.step.mapaccum("run", chunk)
+        if jit:   # the whole chunk loop to C: no per-step call overhead
             opts = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O3"], "verbose": False}}
-            args = step.sx_in()
-            step = ca.Function("step_c", args, step.call(args), opts)
-        self.step, self.initial_state, self.period_s = step, model.initial_state, float(period_s)
-        self._runs: dict[int, ca.Function] = {}
+            args = run.mx_in()
+            run = ca.Function("run_c", args, run.call(args), opts)
+        self.initial_state, self.period_s, self.chunk, self._run = model.initial_state, float(period_s), chunk, run
 
-    def stream(self, signal: MotionSignal, chunk: int = 4096):
+    def stream(self, signal: MotionSignal):
         """Yield (first sample index, outputs (n, 21)) chunk by chunk; memory O(chunk)."""
         if abs(signal.period_s - self.period_s) > 1e-9 * self.period_s:
             raise InputError(f"compiled chain: built for {self.period_s} s, signal sampled every {signal.period_s} s")
         f, w = signal.specific_force_mps2, signal.angular_velocity_radps
-        n = signal.n_samples
+        n, chunk = signal.n_samples, self.chunk
         x = self.initial_state(f[0], w[0], np.zeros(0))
         for k0 in range(0, n, chunk):
-            k1 = min(k0 + chunk, n)
-            index = np.arange(k0, k1)
+            index = np.minimum(np.arange(k0, k0 + chunk), n - 1)   # the last chunk repeats its end
             nxt = np.minimum(index + 1, n - 1)
             flags = np.column_stack([index == 0, index == n - 1]).astype(float)
-            inputs = np.hstack([f[k0:k1], f[nxt], w[k0:k1], w[nxt], flags]).T
-            run = self._runs.get(k1 - k0)
-            if run is None:
-                run = self._runs[k1 - k0] = self.step.mapaccum("run", k1 - k0)
-            states, outputs = run(x, inputs, np.zeros((0, k1 - k0)))
+            inputs = np.hstack([f[index], f[nxt], w[index], w[nxt], flags]).T
+            states, outputs = self._run(x, inputs, np.zeros((0, chunk)))
             x = states[:, -1]
-            yield k0, np.array(outputs).T
+            yield k0, outputs.full().T[: min(chunk, n - k0)]
 
-    def run(self, signal: MotionSignal, chunk: int = 4096) -> np.ndarray:
+    def run(self, signal: MotionSignal) -> np.ndarray:
         out = np.empty((signal.n_samples, 21))
-        for k0, part in self.stream(signal, chunk):
+        for k0, part in self.stream(signal):
             out[k0:k0 + len(part)] = part
         return out
