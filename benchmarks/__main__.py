@@ -93,8 +93,9 @@ def bench_3dof_compiled(rate_hz: float, baseline_samples: int) -> dict:
                          signal.angular_velocity_radps[:baseline_samples])
     base_seconds = _best_time(lambda: run_chain(study.cueing, platform, short), repeat=1)
     return _row(f"3dof_compiled_{rate_hz:g}hz", signal.n_samples, seconds, baseline_samples, base_seconds,
-                _peak_mb(chain), f"the same chain, its chunk loop compiled to C (CasADi JIT, {compile_s:.2f} s once) and "
-                "run in 4096-sample chunks; baseline: per-sample loop")
+                _peak_mb(chain), "the same chain, its chunk loop " + (f"compiled to C (CasADi JIT, {compile_s:.2f} s once)"
+                if compiled.compiled else "in CasADi's virtual machine (no gcc found)")
+                + " and run in 4096-sample chunks; baseline: per-sample loop")
 
 
 def bench_long_drive(minutes: float) -> dict:

@@ -168,18 +168,3 @@ def combined_slip_forces_n(ops, car: CarParameters, axle: str, slip_ratio, slip_
     fx = magic_formula(ops, s, car.pacejka_b_x, car.pacejka_c_x, car.pacejka_e_x, dx) * sx / s
     fy = magic_formula(ops, s, car.pacejka_b_y, car.pacejka_c_y, car.pacejka_e_y, dy) * sy / s
     return fx, fy
-
-
-def peak_slip(b: float, c: float, e: float) -> float:
-    """Slip at which the Magic Formula peaks (C atan(phi) = pi/2), by bisection."""
-    target = math.tan(math.pi / (2 * c))
-    lo, hi = 0.0, 100.0 / b
-    for _ in range(80):
-        mid = 0.5 * (lo + hi)
-        bs = b * mid
-        if bs - e * (bs - math.atan(bs)) < target:
-            lo = mid
-        else:
-            hi = mid
-    return 0.5 * (lo + hi)
-

@@ -17,6 +17,7 @@ Scope: ideal tracking, no tilt-rate limit, no input limiting; objectives ``*.rms
 from __future__ import annotations
 
 import math
+import shutil
 from dataclasses import dataclass
 
 import casadi as ca
@@ -419,13 +420,17 @@ class CompiledChain:
     ``run(signal)`` returns (N, 21): leg positions (3) [m], velocities (3) [m/s], accelerations
     (3) [m/s^2], felt specific force and angular velocity (6), desired cues (6). Chunking only
     bounds memory; the result equals the one-shot run (and the simulation, to ~1e-12).
-    Scope as ``ChainModel``: ideal tracking, no tilt-rate limit, no input limiting.
+    Scope as ``ChainModel``: ideal tracking, no tilt-rate limit, no input limiting. ``jit=None``
+    compiles when gcc is on the PATH (about 0.6 s once) and otherwise runs CasADi's virtual machine.
     """
 
-    def __init__(self, study: Study, period_s: float, jit: bool = True, chunk: int = 4096):
+    def __init__(self, study: Study, period_s: float, jit: bool | None = None, chunk: int = 4096):
         probe = MotionSignal.at_rest(period_s, period_s, study.cueing.gravity_mps2)
         model = ChainModel(study, probe, ())
         run = model.step.mapaccum("run", chunk)
+        if jit is None:   # compile when there is a C compiler, else CasADi's virtual machine
+            jit = shutil.which("gcc") is not None
+        self.compiled = jit
         if jit:   # the whole chunk loop to C: no per-step call overhead
             opts = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O3"], "verbose": False}}
             args = run.mx_in()
