@@ -1,0 +1,24 @@
+"""The committed reference tunings (results/) still hold for the code as it is: the tuned set
+re-evaluates to the recorded objective, respects every constraint, and beats the baseline."""
+
+import json
+
+import pytest
+
+from conftest import ROOT
+from workbench.study import load_study
+from workbench.tuning import load_spec
+from workbench.tuning.evaluate import evaluate
+
+
+@pytest.mark.parametrize("name", ["pneumatic_3dof_tune", "cms_f1_lap_tune"])
+def test_committed_tuning_reproduces(name):
+    summary = json.loads((ROOT / "results" / name / "summary.json").read_text())
+    spec = load_spec(ROOT / "studies" / f"{name}.toml")
+    best, base = summary["best"], summary["baseline"]
+    outcome = evaluate(spec, best["parameters"])
+    assert outcome.objectives[0] == pytest.approx(best["objectives"][0], rel=1e-6)
+    assert outcome.feasible
+    assert best["objectives"][0] < base["objectives"][0]
+    tuned = load_study(ROOT / "results" / name / "tuned.toml")   # accepted by `workbench run` as is
+    assert tuned.name == f"{name}_tuned"
