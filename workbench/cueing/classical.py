@@ -40,6 +40,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal
 
+import casadi
 import numpy as np
 
 from workbench.cueing.base import CueingAlgorithm, CueingResult, PlatformMotion
@@ -277,13 +278,33 @@ def _rate_limited(target, rate: float, bandwidth: float, dt: float):
     return x, dx, ddx
 
 
-def _euler_rates(roll: float, pitch: float, w) -> np.ndarray:
-    """Scalar form of ``euler_rates_from_body_rates`` for the per-sample loop."""
-    sa, ca = math.sin(roll), math.cos(roll)
-    cb = math.cos(pitch)
-    tb = math.sin(pitch) / cb
-    p, q, r = float(w[0]), float(w[1]), float(w[2])
-    return np.array([p + sa * tb * q + ca * tb * r, ca * q - sa * r, (sa * q + ca * r) / cb])
+def euler_rates_sx(roll, pitch, w):
+    """``euler_rates_from_body_rates`` for CasADi expressions (seed 001 eq. 19)."""
+    sa, c = casadi.sin(roll), casadi.cos(roll)
+    cb = casadi.cos(pitch)
+    tb = casadi.sin(pitch) / cb
+    return casadi.vertcat(w[0] + sa * tb * w[1] + c * tb * w[2], c * w[1] - sa * w[2], (sa * w[1] + c * w[2]) / cb)
+
+
+def _rotational_step(phi_mat, gam_mat, two_zw, w2, dt: float) -> casadi.Function:
+    """One period of the rotational channel, (x_k, tilt_{k+1}, omega1_{k+1}) -> (x_{k+1}, u'_k).
+
+    u_{k+1} = T(phi_L[k+1] + phi_H[k+1](u_{k+1})) omega1[k+1] is solved by fixed point: the map
+    contracts by ~|omega| dt^2, so two passes after an Euler guess reach round-off. Compiled once
+    per call of the washout and run over the signal by ``mapaccum`` (no Python per sample).
+    """
+    x, tilt, w = casadi.SX.sym("x", 9), casadi.SX.sym("tilt", 2), casadi.SX.sym("w", 3)
+    phi_mat, gam_mat, two_zw, w2 = (casadi.DM(a) for a in (phi_mat, gam_mat, two_zw, w2))
+    dz, u = x[1:6:2], x[6:]
+    rate = u - two_zw * dz - w2 * x[0:6:2]
+    guess = dz + dt * rate
+    u_next = euler_rates_sx(tilt[0] + guess[0], tilt[1] + guess[1], w)
+    for _ in range(2):
+        x_next = phi_mat @ x + gam_mat @ ((u_next - u) / dt)
+        u_next = euler_rates_sx(tilt[0] + x_next[1], tilt[1] + x_next[3], w)
+    v = (u_next - u) / dt
+    x_next = phi_mat @ x + gam_mat @ v
+    return casadi.Function("rotational_step", [x, tilt, w], [casadi.vertcat(x_next[:6], u_next), v])
 
 
 class ClassicalWashout(CueingAlgorithm):
@@ -361,30 +382,17 @@ class ClassicalWashout(CueingAlgorithm):
         w2 = np.array([hp.omega_n_radps**2 for hp in hps])
         tilt_angle = tilt[0]
         n = w1.shape[0]
-        out = np.empty((n, 3))
-        out_rate = np.empty((n, 3))
+        x0 = np.zeros(9)  # (z_r, z_r', z_p, z_p', z_y, z_y', u_r, u_p, u_y)
+        x0[6:] = euler_rates_from_body_rates(tilt_angle[0], w1[0])
+        states = np.empty((n, 9))
+        states[0] = x0
         v_all = np.zeros((n, 3))  # u' on each period [k, k+1]
-        x = np.zeros(9)  # (z_r, z_r', z_p, z_p', z_y, z_y', u_r, u_p, u_y)
-        x[6:] = euler_rates_from_body_rates(tilt_angle[0], w1[0])
-        for k in range(n):
-            dz, u = x[1:6:2], x[6:]
-            rate = u - two_zw * dz - w2 * x[0:6:2]
-            out[k] = dz
-            out_rate[k] = rate
-            if k + 1 == n:
-                break
-            # Solve u_next = T(phi_L[k+1] + phi_H[k+1](u_next)) omega1[k+1] by fixed point; the
-            # map contracts by ~|omega| dt^2, so two passes after an Euler guess reach round-off.
-            roll_l, pitch_l = tilt_angle[k + 1, 0], tilt_angle[k + 1, 1]
-            wk = w1[k + 1]
-            guess = dz + dt * rate
-            u_next = _euler_rates(roll_l + guess[0], pitch_l + guess[1], wk)
-            for _ in range(2):
-                x_next = phi_mat @ x + gam_mat @ ((u_next - u) / dt)
-                u_next = _euler_rates(roll_l + x_next[1], pitch_l + x_next[3], wk)
-            v_all[k] = (u_next - u) / dt
-            x = phi_mat @ x + gam_mat @ v_all[k]
-            x[6:] = u_next
+        if n > 1:
+            step = _rotational_step(phi_mat, gam_mat, two_zw, w2, dt).mapaccum("rotational", n - 1)
+            x_all, v = step(x0, tilt_angle[1:, :2].T, w1[1:].T)
+            states[1:], v_all[:-1] = x_all.full().T, v.full().T
+        out = states[:, 1:6:2]
+        out_rate = states[:, 6:] - two_zw * out - w2 * states[:, 0:6:2]
         # phi_H'' = u' - 2 zeta w phi_H' - w^2 phi_H. u' jumps at samples (u is linear between
         # them); the sample value is the mean of its left and right limits, which converges as dt^2.
         v_mid = np.empty_like(v_all)

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from workbench.cueing.classical import tilt_jets
+from workbench.cueing.classical import euler_rates_sx, tilt_jets
 from workbench.errors import InputError
 from workbench.evaluation.perception import PerceptionModel
 from workbench.sources.motion import MotionSignal
@@ -102,13 +102,6 @@ def _rot(a, b, g):
         ca.horzcat(sg * cb, sg * sb * sa + cg * ca_, sg * sb * ca_ - cg * sa),
         ca.horzcat(-sb, cb * sa, cb * ca_),
     )
-
-
-def _euler_rates(roll, pitch, w):
-    sa, c = ca.sin(roll), ca.cos(roll)
-    cb = ca.cos(pitch)
-    tb = ca.sin(pitch) / cb
-    return ca.vertcat(w[0] + sa * tb * w[1] + c * tb * w[2], c * w[1] - sa * w[2], (sa * w[1] + c * w[2]) / cb)
 
 
 @dataclass
@@ -215,10 +208,10 @@ class ChainModel:
         w2 = ca.vertcat(*[w_ * w_ for _, w_ in val.rot])
         rate = u - two_zw * dz - w2 * ca.vertcat(*[xr[j][0] for j in range(3)])
         guess = dz + dt * rate
-        u_next = _euler_rates(roll1[0] + guess[0], pitch1[0] + guess[1], ws1)
+        u_next = euler_rates_sx(roll1[0] + guess[0], pitch1[0] + guess[1], ws1)
         for _ in range(2):
             x_next = [foh_next(self._rot_foh[j], xr[j], u_next[j], u[j]) for j in range(3)]
-            u_next = _euler_rates(roll1[0] + x_next[0][1], pitch1[0] + x_next[1][1], ws1)
+            u_next = euler_rates_sx(roll1[0] + x_next[0][1], pitch1[0] + x_next[1][1], ws1)
         v = (u_next - u) / dt
         xr_next = [foh_next(self._rot_foh[j], xr[j], u_next[j], u[j]) for j in range(3)]
         v_mid = ca.if_else(last > 0.5, vprev, ca.if_else(first > 0.5, v, 0.5 * (vprev + v)))
@@ -260,7 +253,7 @@ class ChainModel:
         f_first, w_first = ca.SX.sym("f_first", 3), ca.SX.sym("w_first", 3)
         fs_init, ws_init = shaped(f_first, w_first)
         roll_t, pitch_t = tilt_at([ca.vertcat(0, 0, fs_init[0]), ca.vertcat(0, 0, fs_init[1])], fs_init)
-        u_init = _euler_rates(roll_t[0], pitch_t[0], ws_init)
+        u_init = euler_rates_sx(roll_t[0], pitch_t[0], ws_init)
         a2_init = ca.mtimes(_rot(roll_t[0], pitch_t[0], 0.0), fs_init) - g_rest
         x0 = ca.vertcat(0, 0, fs_init[0], 0, 0, fs_init[1],
                         *[ca.vertcat(0, 0, u_init[j]) for j in range(3)], ca.SX.zeros(3),
