@@ -212,7 +212,7 @@ def main() -> None:
     base_n = 600 if args.quick else 2000
     rows = [bench_3dof(100.0, base_n), bench_3dof(1000.0, base_n), bench_3dof_compiled(1000.0, base_n),
             bench_long_drive(6.0 if args.quick else 60.0), bench_3dof_tracked(base_n),
-            bench_ruckig(3), bench_ruckig(6), bench_cms(1.0 if args.quick else 4.0), bench_tuning(8 if args.quick else 40)]
+            bench_ruckig(3), bench_ruckig(6), bench_cms(1.0 if args.quick else 4.0), bench_tuning(8 if args.quick else 150)]
     print(f"{'chain':28} {'samples/s':>12} {'baseline/s':>12} {'speedup':>8} {'peak MB':>8}")
     for r in rows:
         fmt = lambda x, f: format(x, f) if x is not None else "—"
