@@ -35,9 +35,8 @@ def test_monza_profile_is_a_plausible_flying_lap(monza):
 def test_every_constraint_holds_at_the_solution_speed(monza):
     # The linearised rows are exact at their own speed: evaluate the nonlinear rows at (u, v^2).
     track, p = monza
-    kappa = np.interp(p.s_m, np.append(track.s_m, track.length_m), np.append(track.curvature_1pm, track.curvature_1pm[0]))
-    drs = (np.abs(kappa) < CAR.drs_max_curvature_1pm).astype(float)
-    rows = _LinearisedCarConstraint(CAR, kappa, drs, None, 1.0, 16, 120.0)
+    kappa = track.at(p.s_m, "curvature_1pm")
+    rows = _LinearisedCarConstraint(CAR, kappa, CAR.drs_open(kappa), None, 1.0, 16, 120.0)
     a, h = rows._rows(p.speed_mps**2)
     value = p.accel_mps2[:-1, None] * a + h[:-1]
     assert value.max() < 1e-3   # m/s^2 (convergence tolerance of the linearisation)

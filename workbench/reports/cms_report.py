@@ -15,6 +15,7 @@ import numpy as np  # noqa: E402
 from workbench import __version__  # noqa: E402
 from workbench.cms import CmsResult  # noqa: E402
 from workbench.config import to_table  # noqa: E402
+from workbench.platforms.serial_robot import SerialRobot  # noqa: E402
 from workbench.reports.output import atomic_directory, write_columns  # noqa: E402
 from workbench.reports.plots import cue_grid  # noqa: E402
 from workbench.reports.run_report import cue_columns, perception_markdown, perception_report  # noqa: E402
@@ -42,7 +43,7 @@ def cms_report_dict(r: CmsResult) -> dict:
         "samples": int(r.signal.n_samples),
         "duration_s": r.signal.duration_s,
         "joints": [_finite(j.as_dict()) for j in r.joints],
-        "braking_share": {name: float(r.motion.braked[:, j].mean()) for j, name in enumerate(r.study.make_robot().joint_names)},
+        "braking_share": {name: float(r.motion.braked[:, j].mean()) for j, name in enumerate(SerialRobot.joint_names)},
         "task_tracking_error": {
             "peak_position_m": float(np.max(np.linalg.norm(err[:, :3], axis=1))),
             "rms_position_m": float(np.sqrt(np.mean(np.sum(err[:, :3] ** 2, axis=1)))),

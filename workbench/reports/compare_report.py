@@ -14,6 +14,7 @@ import numpy as np  # noqa: E402
 from workbench.evaluation.fidelity import AXES, UNITS  # noqa: E402
 from workbench.cms import CmsResult  # noqa: E402
 from workbench.pipeline import RunResult  # noqa: E402
+from workbench.platforms.serial_robot import SerialRobot  # noqa: E402
 from workbench.reports.cms_report import cms_report_dict  # noqa: E402
 from workbench.reports.output import atomic_directory  # noqa: E402
 from workbench.reports.plots import cue_grid  # noqa: E402
@@ -151,7 +152,7 @@ def _joint_overlay(results: list[CmsResult], path: Path) -> None:
     ref = results[0]
     lo, hi, *_ = ref.study.joint_limits.arrays()
     fig, axes = plt.subplots(6, 1, sharex=True, figsize=(9, 12), squeeze=False)
-    for j, name in enumerate(ref.study.make_robot().joint_names):
+    for j, name in enumerate(SerialRobot.joint_names):
         ax = axes[j, 0]
         for r in results:
             ax.plot(r.signal.t_s, np.degrees(r.motion.q_rad[:, j]), lw=1.0, label=r.study.name)

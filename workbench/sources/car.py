@@ -13,6 +13,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
+import numpy as np
+
 from workbench.errors import InputError
 from workbench.sources.motion import GRAVITY_MPS2
 
@@ -118,6 +120,10 @@ class CarParameters:
     def drag_coefficient_kgpm(self, drs_open=0.0):
         """F_drag = k v^2 [N]; ``drs_open`` in [0, 1]."""
         return 0.5 * self.air_density_kgpm3 * self.drag_area_m2 * (1.0 - self.drs_drag_reduction * drs_open)
+
+    def drs_open(self, curvature_1pm) -> np.ndarray:
+        """1.0 where the line is straight enough for DRS (|kappa| < drs_max_curvature_1pm), else 0.0."""
+        return (np.abs(curvature_1pm) < self.drs_max_curvature_1pm).astype(float)
 
     def axle_loads_n(self, speed_sq_m2ps2):
         """Static plus aerodynamic load on (front, rear) axle [N] at speed^2 [m^2/s^2]."""

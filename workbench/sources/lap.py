@@ -125,11 +125,10 @@ def _drive(track: Track, car: CarParameters, driver: DriverParameters, period_s:
     ds = 1.0
     s_ext = np.arange(-run_in_m - 1000.0, 2 * length + ds, ds)
     wrap = np.mod(s_ext, length)
-    grid = np.append(track.s_m, length)
-    kappa = np.interp(wrap, grid, _closed(track.curvature_1pm))
+    kappa = track.at(s_ext, "curvature_1pm")
     speed = np.interp(wrap, profile.s_m, profile.speed_mps)
     accel = np.interp(wrap, profile.s_m, profile.accel_mps2)
-    drs = (np.abs(kappa) < car.drs_max_curvature_1pm).astype(float)
+    drs = car.drs_open(kappa)
     kappa_f, speed_f, accel_f, drs_f = (_lookup(n, s_ext, v) for n, v in
                                         (("kappa", kappa), ("v_ref", speed), ("a_ref", accel), ("drs", drs)))
 
@@ -180,23 +179,12 @@ def _drive(track: Track, car: CarParameters, driver: DriverParameters, period_s:
     t = np.arange(lap.shape[0]) * h
     motion = MotionSignal(t, out[:, 0:3], out[:, 3:6])
 
-    wrapped = np.mod(lap[:, 0], length)
-    heading = np.interp(wrapped, grid, np.append(track.heading_rad, track.heading_rad[0] + _turning(track)))
-    px = np.interp(wrapped, grid, _closed(track.x_m)) - lap[:, 1] * np.sin(heading)
-    py = np.interp(wrapped, grid, _closed(track.y_m)) + lap[:, 1] * np.cos(heading)
+    heading = track.at(lap[:, 0], "heading_rad")
+    px = track.at(lap[:, 0], "x_m") - lap[:, 1] * np.sin(heading)
+    py = track.at(lap[:, 0], "y_m") + lap[:, 1] * np.cos(heading)
     speed_out = np.hypot(lap[:, 3], lap[:, 4])
     return Lap(track.name, motion, lap[:, 0], px, py, speed_out, lap[:, 1], out[:, 6],
                lap[:, 6], lap[:, 8], float(t_end - t_start), profile, driver.profile_grip_share)
-
-
-def _closed(a: np.ndarray) -> np.ndarray:
-    """Samples of one lap with the first repeated at s = length."""
-    return np.append(a, a[0])
-
-
-def _turning(track: Track) -> float:
-    """Total heading change over one lap (+-2 pi for a simple closed curve)."""
-    return 2 * math.pi * round((track.heading_rad[-1] - track.heading_rad[0]) / (2 * math.pi))
 
 
 def cache_dir() -> Path:

@@ -66,15 +66,15 @@ class _LinearisedCarConstraint(toppra.constraint.LinearConstraint):
                  max_speed_mps: float):
         super().__init__()
         self.max_speed_mps = max_speed_mps
-        self.car, self.kappa, self.drs, self.x_hat = car, curvature, drs_open, x_hat
+        self.car, self.kappa, self.x_hat = car, curvature, x_hat
+        self.k_drag = car.drag_coefficient_kgpm(drs_open)   # (N,) [kg/m]
         self.margin, self.sides = margin, sides
         self.identical = True
 
     def _rows(self, x):
         """(u-coefficients (R,), x-parts (N, R)) of the rows at speed^2 x (N,)."""
         car, m = self.car, self.car.mass_kg
-        kappa = np.abs(self.kappa)
-        k_drag = np.array([car.drag_coefficient_kgpm(d) for d in self.drs])
+        kappa, k_drag = np.abs(self.kappa), self.k_drag
         front_load, rear_load = car.axle_loads_n(x)
         wb = car.wheelbase_m
         angles = (np.arange(self.sides) + 0.5) * (math.pi / self.sides)   # no duplicate rows
@@ -150,13 +150,9 @@ def speed_profile(track: Track, car: CarParameters, spacing_m: float = 5.0, marg
     ds = length / n_lap
     n_lead, n_tail = int(math.ceil(lead_m / ds)), int(math.ceil(tail_m / ds))
     s = (np.arange(-n_lead, n_lap + n_tail + 1)) * ds
-    wrap = np.mod(s, length)
-    period = np.append(track.s_m, length)
-    kappa = np.interp(wrap, period, np.append(track.curvature_1pm, track.curvature_1pm[0]))
-    x = np.interp(wrap, period, np.append(track.x_m, track.x_m[0]))
-    y = np.interp(wrap, period, np.append(track.y_m, track.y_m[0]))
-    drs = (np.abs(kappa) < car.drs_max_curvature_1pm).astype(float)
-    path = toppra.SplineInterpolator(s - s[0], np.column_stack([x, y]))
+    kappa = track.at(s, "curvature_1pm")
+    drs = car.drs_open(kappa)
+    path = toppra.SplineInterpolator(s - s[0], np.column_stack([track.at(s, "x_m"), track.at(s, "y_m")]))
     grid = s - s[0]
 
     x_hat = _cornering_limit(_LinearisedCarConstraint(car, kappa, drs, None, margin, sides, max_speed_mps))

@@ -35,6 +35,14 @@ class Track:
     heading_rad: np.ndarray
     curvature_1pm: np.ndarray
 
+    def at(self, s_m, name: str) -> np.ndarray:
+        """Field ``name`` (x_m, y_m, heading_rad or curvature_1pm) at arc lengths ``s_m`` taken
+        round the closed lap (any real s), linear between samples."""
+        values = getattr(self, name)
+        turning = 2 * math.pi * round((self.heading_rad[-1] - self.heading_rad[0]) / (2 * math.pi))
+        end = values[0] + (turning if name == "heading_rad" else 0.0)   # heading runs on across the line
+        return np.interp(np.mod(s_m, self.length_m), np.append(self.s_m, self.length_m), np.append(values, end))
+
 
 def available_tracks() -> tuple[str, ...]:
     return tuple(sorted(p.stem for p in (DATABASE / "tracks").glob("*.csv")))

@@ -71,8 +71,8 @@ def _robot_constraints(result: CmsResult, spec: TuneSpec | None) -> dict[str, fl
         out[f"{j.name}.acceleration"] = j.peak_acceleration / (j.max_acceleration * (1 + 1e-9)) - 1.0
         out[f"{j.name}.jerk"] = j.peak_jerk / (j.max_jerk * (1 + 1e-9)) - 1.0
     err = result.motion.task_error
-    tol_m = spec.max_head_error_m if spec else 0.05
-    tol_rad = spec.max_head_error_rad if spec else 0.05
+    tol_m = (spec or TuneSpec).max_head_error_m           # the dataclass defaults without a spec
+    tol_rad = (spec or TuneSpec).max_head_error_rad
     out["head.position_error"] = float(np.linalg.norm(err[:, :3], axis=1).max() / tol_m - 1.0)
     out["head.orientation_error"] = float(np.linalg.norm(err[:, 3:], axis=1).max() / tol_rad - 1.0)
     return {k: float(v) for k, v in out.items()}
