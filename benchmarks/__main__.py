@@ -160,6 +160,8 @@ def bench_ruckig(axes: int, steps: int = 3000) -> dict:
     ref = np.repeat(rng.uniform(-0.15, 0.15, size=(steps // 50 + 1, axes)), 50, axis=0)[:steps]
     tracker = RuckigTracker((lim,) * axes, 0.01)
     seconds = _best_time(lambda: tracker.track(t, ref, np.zeros_like(ref), np.zeros_like(ref)))
+    python = RuckigTracker((lim,) * axes, 0.01, native=False)
+    python_s = _best_time(lambda: python.track(t, ref, np.zeros_like(ref), np.zeros_like(ref)), repeat=1)
 
     def plain():  # Ruckig's own online update per control cycle, no safety filter
         otg, inp, out = ruckig.Ruckig(axes, 0.01), ruckig.InputParameter(axes), ruckig.OutputParameter(axes)
@@ -171,20 +173,31 @@ def bench_ruckig(axes: int, steps: int = 3000) -> dict:
             otg.update(inp, out)
             out.pass_to_input(inp)
 
+    kind = "compiled" if tracker._native is not None else "Python (no g++ found)"
     return _row(f"ruckig_tracker_{axes}_axes", steps * axes, seconds, steps * axes, _best_time(plain), None,
-                "axis-updates/s with the position safety filter; baseline: plain Ruckig update, no range guarantee")
+                f"axis-updates/s with the position safety filter ({kind}; its Python implementation: "
+                f"{steps * axes / python_s:.3g}/s); baseline: plain Ruckig update from Python, no range guarantee")
 
 
 def bench_cms(seconds_of_input: float) -> dict:
-    from workbench.cms import run_cms
+    from unittest import mock
+
+    from benchmarks.baseline import PerSampleCylindricalWashout
+    from workbench import cms
+    from workbench.tracking import ruckig_native
 
     study = load_study(ROOT / "studies" / "cms_lateral_step.toml")
     signal = study.load_signal()
     n = int(seconds_of_input / signal.period_s) + 1
     short = type(signal)(signal.t_s[:n], signal.specific_force_mps2[:n], signal.angular_velocity_radps[:n])
-    seconds = _best_time(lambda: run_cms(study, short), repeat=1)
-    return _row("serial_robot_cylindrical_ik_250hz", n, seconds, n, None, _peak_mb(lambda: run_cms(study, short)),
-                "cylindrical washout + best-feasible IK with Ruckig joint steps + FK; no separate baseline (the chain is per-sample)")
+    seconds = _best_time(lambda: cms.run_cms(study, short), repeat=2)
+    # Baseline: the same chain with the washout's per-sample loop and the Python safety filter.
+    with mock.patch.object(cms, "CylindricalWashout", PerSampleCylindricalWashout), \
+            mock.patch.object(ruckig_native, "load", lambda: None):
+        base_seconds = _best_time(lambda: cms.run_cms(study, short), repeat=1)
+    return _row("serial_robot_cylindrical_ik_250hz", n, seconds, n, base_seconds, _peak_mb(lambda: cms.run_cms(study, short)),
+                "cylindrical washout (CasADi mapaccum) + best-feasible IK with Ruckig joint steps (compiled filter) + FK; "
+                "baseline: the washout's per-sample loop and the Python filter")
 
 
 def bench_tuning(trials: int) -> dict:

@@ -1,6 +1,6 @@
-"""Plain per-sample Python loop of the 3-DOF chain: classical washout -> inverse kinematics with
-exact derivatives -> limit peaks. The benchmark's baseline; tests/test_benchmarks.py checks that
-it gives the library's numbers to 1e-9.
+"""Plain per-sample Python loops: the 3-DOF chain (classical washout -> inverse kinematics with
+exact derivatives -> limit peaks) and the cylindrical washout's filter recursion. The
+benchmark's baselines; tests/test_benchmarks.py checks that they give the library's numbers to 1e-9.
 
 It uses the library's exact filter matrices (FirstOrderHold) and nothing vectorised over time:
 every sample is processed on its own, as a straightforward simulator would.
@@ -13,8 +13,10 @@ import math
 import numpy as np
 
 from workbench.cueing.classical import ClassicalWashoutParams
+from workbench.cueing.cylindrical import CylindricalWashout
 from workbench.cueing.filters import FirstOrderHold, block_diag_companion
 from workbench.platforms.pneumatic_3dof import Pneumatic3Dof
+from workbench.rotations import euler_rates_from_body_rates, rotation_zyx
 from workbench.sources.motion import MotionSignal
 
 
@@ -117,8 +119,6 @@ def run_chain(params: ClassicalWashoutParams, platform: Pneumatic3Dof, signal: M
     legs = np.empty((n, 3))
     legs_v = np.empty((n, 3))
     legs_a = np.empty((n, 3))
-    from workbench.rotations import rotation_zyx
-
     a2 = np.empty((n, 3))
     for k in range(n):
         a2[k] = rotation_zyx(euler[k, 0]) @ f1[k] - g_rest
@@ -140,3 +140,76 @@ def run_chain(params: ClassicalWashoutParams, platform: Pneumatic3Dof, signal: M
     rest = platform.rest_actuator_m
     peaks = (np.abs(legs - rest).max(axis=0), np.abs(legs_v).max(axis=0), np.abs(legs_a).max(axis=0))
     return legs, legs_v, legs_a, peaks
+
+
+class PerSampleCylindricalWashout(CylindricalWashout):
+    """The cylindrical washout with its filter recursion as a per-sample numpy loop (the
+    library runs it as a CasADi ``mapaccum``); tests/test_benchmarks.py holds both equal."""
+
+    def _filter_outputs(self, a_s, w1, dt):
+        p = self.params
+        g = p.gravity_mps2
+        n = len(a_s)
+        hps = (p.translational.x, p.translational.y, p.translational.z)
+        dens = [hp.denominator for hp in hps]
+        a3, b3, _ = block_diag_companion(dens)
+        cyl = FirstOrderHold(a3, b3, dt)
+        rps = (p.rotational.x, p.rotational.y, p.rotational.z)
+        a2, b2, _ = block_diag_companion([r.denominator for r in rps])
+        rot = FirstOrderHold(a2, b2, dt)
+        two_zw = np.array([2 * r.zeta * r.omega_n_radps for r in rps])
+        w2 = np.array([r.omega_n_radps**2 for r in rps])
+        coef = np.array([d[:0:-1] for d in dens])
+        start = np.array([p.start_radius_m, 0.0, p.start_height_m])
+
+        def lp_out(x):
+            return np.einsum("ij,ij->i", coef, x[:9].reshape(3, 3))
+
+        def hp_out(x, u):
+            z = x[:9].reshape(3, 3)
+            return z[:, 1], z[:, 2], u - np.einsum("ij,ij->i", coef, z)
+
+        def tilt(a_t):
+            pitch = -math.asin(min(max(a_t[0] / g, -1.0), 1.0))
+            return np.array([math.asin(min(max(a_t[1] / (g * math.cos(pitch)), -1.0), 1.0)), pitch, 0.0])
+
+        def inputs(k, x_cyl_k, x_lp_k, x_rot_k):
+            eta_hp = x_rot_k[1:6:2]
+            xi_hp, xi_dot, _ = hp_out(x_cyl_k, x_cyl_k[9:])
+            xi = start + xi_hp
+            a_lp = lp_out(x_lp_k)
+            w_in = np.array([-xi[0] * xi_dot[1] ** 2, 2 * xi_dot[0] * xi_dot[1], 0.0])
+            eta_t, a_in = np.zeros(3), np.zeros(3)
+            for _ in range(3):
+                if p.inertial_compensation:
+                    a_in = rotation_zyx(eta_t + eta_hp).T @ w_in
+                eta_t = tilt(a_lp - a_in)
+            eta_w = eta_t + eta_hp
+            w_as = rotation_zyx(eta_w) @ a_s[k]
+            u_cyl = np.array([w_as[0], w_as[1] / xi[0], w_as[2]])
+            return u_cyl, euler_rates_from_body_rates(eta_w, w1[k]), eta_t, a_lp, a_in
+
+        out = {k: np.zeros((n, 3)) for k in ("xi", "xi_dot", "xi_ddot", "eta_t", "eta_hp", "eta_hp_rate", "a_lp",
+                                             "a_in_p", "a_t")}
+        x_cyl, x_lp, x_rot = np.zeros(12), np.concatenate([np.zeros(9), a_s[0]]), np.zeros(9)
+        for k in range(n):
+            u_cyl_k, u_rot_k, eta_t, a_lp, a_in = inputs(k, x_cyl, x_lp, x_rot)
+            x_cyl[9:], x_rot[6:] = u_cyl_k, u_rot_k
+            xi_hp, xi_d, xi_dd = hp_out(x_cyl, u_cyl_k)
+            rate = u_rot_k - two_zw * x_rot[1:6:2] - w2 * x_rot[0:6:2]
+            out["xi"][k], out["xi_dot"][k], out["xi_ddot"][k] = start + xi_hp, xi_d, xi_dd
+            out["eta_t"][k], out["eta_hp"][k], out["eta_hp_rate"][k] = eta_t, x_rot[1:6:2], rate
+            out["a_lp"][k], out["a_in_p"][k], out["a_t"][k] = a_lp, a_in, a_lp - a_in
+            if k + 1 == n:
+                break
+            x_lp_next = cyl.phi @ x_lp + cyl.gamma @ ((a_s[k + 1] - a_s[k]) / dt)
+            x_lp_next[9:] = a_s[k + 1]
+            u_cyl_n, u_rot_n = u_cyl_k, u_rot_k
+            for _ in range(3):
+                xc = cyl.phi @ x_cyl + cyl.gamma @ ((u_cyl_n - u_cyl_k) / dt)
+                xr = rot.phi @ x_rot + rot.gamma @ ((u_rot_n - u_rot_k) / dt)
+                u_cyl_n, u_rot_n, *_ = inputs(k + 1, xc, x_lp_next, xr)
+            x_cyl = cyl.phi @ x_cyl + cyl.gamma @ ((u_cyl_n - u_cyl_k) / dt)
+            x_rot = rot.phi @ x_rot + rot.gamma @ ((u_rot_n - u_rot_k) / dt)
+            x_lp = x_lp_next
+        return out

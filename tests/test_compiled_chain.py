@@ -8,7 +8,7 @@ import pytest
 from workbench.errors import InputError
 from workbench.pipeline import run_study
 from workbench.sources.motion import MotionSignal
-from workbench.tuning.casadi_model import CompiledChain
+from workbench.tuning.casadi_model import ChainModel, CompiledChain
 
 
 @pytest.fixture(scope="module")
@@ -47,3 +47,18 @@ def test_compiled_chain_scope(paper_study):
     chain = CompiledChain(paper_study, 0.01, jit=False)
     with pytest.raises(InputError, match="built for 0.01 s"):
         chain.run(MotionSignal.at_rest(1.0, 0.02))
+
+
+def test_model_newton_solve_converges_over_the_tilt_range(paper_study):
+    """The model's fixed Newton steps give the platform's leg lengths (converged to 1e-14) for
+    heave +-5 cm and roll/pitch up to 0.35 rad, well past the platform's range."""
+    import casadi as ca
+
+    model = ChainModel(paper_study, MotionSignal.at_rest(0.01, 0.01, paper_study.cueing.gravity_mps2), ())
+    q = ca.SX.sym("q", 9)   # heave, roll, pitch, their rates and accelerations
+    legs, _ = model._platform(*ca.vertsplit(q), paper_study.cueing.gravity_mps2)
+    fn = ca.Function("legs", [q], [legs[:3]])
+    rng = np.random.default_rng(3)
+    poses = np.column_stack([rng.uniform(-0.05, 0.05, 200), rng.uniform(-0.35, 0.35, (200, 2))])
+    got = np.asarray(fn(np.hstack([poses, np.zeros((200, 6))]).T)).T
+    np.testing.assert_allclose(got, paper_study.make_platform().legs(poses), rtol=0, atol=1e-13)

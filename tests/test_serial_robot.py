@@ -2,6 +2,8 @@
 
 import math
 
+import shutil
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -115,31 +117,44 @@ def test_joint_limits_hold_on_infeasible_references(seed):
     assert np.abs(motion.q_rad - ROBOT.home_q).max() > 0.3
 
 
-def test_box_least_squares_matches_scipy_on_random_problems():
+@pytest.mark.parametrize("compiled", [False, pytest.param(True, marks=pytest.mark.skipif(
+    shutil.which("g++") is None, reason="no g++ here"))])
+def test_box_least_squares_matches_scipy_on_random_problems(compiled):
     from scipy.optimize import lsq_linear
 
-    from workbench.platforms.serial_robot import _box_least_squares
+    from workbench.platforms.box_qp import BoxSolver, box_least_squares_py
 
     rng = np.random.default_rng(7)
+    h, g, lo, hi = np.zeros((6, 6)), np.zeros(6), np.zeros(6), np.zeros(6)
+    solve = BoxSolver(h, g, lo, hi, compiled=compiled)
+    active = 0
     for _ in range(500):
         a, b = rng.normal(size=(12, 6)), 3 * rng.normal(size=12)
-        lo, hi = -rng.uniform(0, 1, 6), rng.uniform(0, 1, 6)
-        x = _box_least_squares(a.T @ a, a.T @ b, lo, hi)
+        h[:], g[:] = a.T @ a, a.T @ b
+        lo[:], hi[:] = -rng.uniform(0, 1, 6), rng.uniform(0, 1, 6)
+        x = solve()
         assert x is not None
         np.testing.assert_allclose(x, lsq_linear(a, b, bounds=(lo, hi), method="bvls").x, atol=1e-10)
+        np.testing.assert_allclose(x, box_least_squares_py(h, g, lo, hi), rtol=0, atol=1e-12)
+        active += np.any((x == lo) | (x == hi))
+    assert active > 400   # most problems have active bounds
 
 
 def test_rotation_vector_matches_scipy_from_zero_to_pi():
+    import casadi as ca
     from scipy.spatial.transform import Rotation
 
     from workbench.platforms.serial_robot import _rotation_vector
 
+    r = ca.SX.sym("r", 3, 3)
+    log = ca.Function("log", [r], [_rotation_vector(r)])
     rng = np.random.default_rng(3)
-    for angle in (0.0, 1e-9, 1e-4, 1e-3, 0.1, 1.0, 3.0, 3.14, np.pi - 1e-6):
-        axis = rng.normal(size=3)
-        rotvec = angle * axis / np.linalg.norm(axis)
-        got = _rotation_vector(Rotation.from_rotvec(rotvec).as_matrix())
-        np.testing.assert_allclose(got, rotvec, atol=1e-9)
+    for angle in (0.0, 1e-9, 1e-4, 1e-3, 0.1, 1.0, 3.0, 3.01, 3.1, 3.14, np.pi - 1e-6):
+        for _ in range(4):
+            axis = rng.normal(size=3)
+            rotvec = angle * axis / np.linalg.norm(axis)
+            got = np.asarray(log(Rotation.from_rotvec(rotvec).as_matrix())).ravel()
+            np.testing.assert_allclose(got, rotvec, atol=1e-9)
 
 
 def test_felt_cues_over_a_run_match_the_per_sample_head_state():

@@ -9,12 +9,15 @@ from hypothesis import given, settings, strategies as st
 from conftest import PAPER_STUDY
 from workbench.pipeline import run_study
 from workbench.study import load_study
-from workbench.tracking import AxisLimits, IdealTracker, RuckigTracker, TrackedMotion
+from workbench.tracking import AxisLimits, IdealTracker, RuckigTracker, TrackedMotion, ruckig_native
+from workbench.tracking.ruckig_tracker import _position_range, stop_excursion_bound
 from workbench.tracking.servo import ServoLag, apply_servo
 
 LIM = AxisLimits(-0.1, 0.1, 0.2, 2.0, 20.0)
 DT = 0.01
 TOL = 1e-9  # relative tolerance of the limit checks on sampled output (floating point only)
+# Both implementations of the safety filter: Python, and compiled against Ruckig's C++ library.
+NATIVE = [False, pytest.param(True, marks=pytest.mark.skipif(ruckig_native.load() is None, reason="no g++ here"))]
 
 
 def _assert_within(out: TrackedMotion, lim: AxisLimits = LIM):
@@ -54,13 +57,46 @@ def _random_reference(rng, n, kind):
     return t, p[:, None], v[:, None], a[:, None]
 
 
+@pytest.mark.parametrize("native", NATIVE)
 @pytest.mark.parametrize("kind", ["steps", "noise", "far", "chirp"])
 @pytest.mark.parametrize("seed", range(5))
-def test_limits_hold_on_adversarial_references(kind, seed):
+def test_limits_hold_on_adversarial_references(kind, seed, native):
     rng = np.random.default_rng(seed)
     t, p, v, a = _random_reference(rng, 1500, kind)
-    out = RuckigTracker((LIM,), DT, preview_s=DT * rng.integers(1, 6)).track(t, p, v, a)
+    out = RuckigTracker((LIM,), DT, preview_s=DT * rng.integers(1, 6), native=native).track(t, p, v, a)
     _assert_within(out)
+
+
+@pytest.mark.skipif(ruckig_native.load() is None, reason="no g++ here")
+@pytest.mark.parametrize("kind", ["steps", "noise", "far", "chirp"])
+def test_compiled_filter_computes_the_python_filter_states(kind):
+    rng = np.random.default_rng(11)
+    t, p, v, a = _random_reference(rng, 1500, kind)
+    p, v, a = (np.hstack([x, -0.5 * x]) for x in (p, v, a))
+    lims = (LIM, AxisLimits(-0.05, 0.2, 0.3, 3.0, 40.0))
+    runs = [RuckigTracker(lims, DT, preview_s=3 * DT, native=n).track(t, p, v, a) for n in (False, True)]
+    assert runs[0].braking.any()   # the filter's braking branch is exercised
+    np.testing.assert_array_equal(runs[0].braking, runs[1].braking)
+    for name in ("position_m", "velocity_mps", "acceleration_mps2"):
+        np.testing.assert_allclose(getattr(runs[1], name), getattr(runs[0], name), rtol=0, atol=1e-12)
+    # One period of all axes at once (the robot's IK loop) equals the per-axis step.
+    py, cc = (RuckigTracker(lims, DT, native=n) for n in (False, True))
+    for k in range(0, 1400, 7):
+        state = runs[0].position_m[k], runs[0].velocity_mps[k], runs[0].acceleration_mps2[k]
+        ref = p[k + 1], v[k + 1], a[k + 1]
+        for x, y in zip(py.step_all(*state, *ref), cc.step_all(*state, *ref)):
+            np.testing.assert_allclose(y, x, rtol=0, atol=1e-12)
+
+
+@settings(max_examples=300, deadline=None)
+@given(v=st.floats(-0.2, 0.2), a=st.floats(-2.0, 2.0), p=st.floats(-0.1, 0.1))
+def test_stop_excursion_bound_contains_the_planned_stop(v, a, p):
+    """The shortcut that proves a state safe without planning its stop is never optimistic."""
+    tracker = RuckigTracker((LIM,), DT, native=False)
+    traj = tracker._stop(0, p, v, a)
+    lo, hi = (p, p) if traj is None else _position_range(traj, p)
+    reach = stop_excursion_bound(v, a, LIM)
+    assert p - reach <= lo + 1e-15 and hi - 1e-15 <= p + reach
 
 
 @settings(max_examples=40, deadline=None)
@@ -69,12 +105,13 @@ def test_limits_hold_on_adversarial_references(kind, seed):
     vel=st.floats(-50, 50),
     preview=st.integers(1, 8),
     start=st.floats(-0.1, 0.1),
+    native=st.booleans() if ruckig_native.load() is not None else st.just(False),
 )
-def test_property_limits_hold_for_any_finite_reference(refs, vel, preview, start):
+def test_property_limits_hold_for_any_finite_reference(refs, vel, preview, start, native):
     p = np.repeat(np.array(refs), 7)[:, None]
     t = np.arange(p.shape[0]) * DT
     v = np.full_like(p, vel)
-    out = RuckigTracker((LIM,), DT, preview_s=preview * DT).track(t, p, v, -v, start_position_m=[start])
+    out = RuckigTracker((LIM,), DT, preview_s=preview * DT, native=native).track(t, p, v, -v, start_position_m=[start])
     _assert_within(out)
 
 

@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["euler_rates_from_body_rates", "rotation_zyx", "world_omega_from_euler_rates"]
+__all__ = ["euler_rates_from_body_rates", "euler_rates_sx", "rotation_zyx", "rotation_zyx_sx",
+           "world_omega_from_euler_rates"]
 
 
 def rotation_zyx(euler_rad: np.ndarray) -> np.ndarray:
@@ -52,3 +53,26 @@ def world_omega_from_euler_rates(euler_rad: np.ndarray, euler_rate_radps: np.nda
     sg, cg = np.sin(e[..., 2]), np.cos(e[..., 2])
     da, db, dg = d[..., 0], d[..., 1], d[..., 2]
     return np.stack([-sg * db + cg * cb * da, cg * db + sg * cb * da, dg - sb * da], axis=-1)
+
+
+def rotation_zyx_sx(roll, pitch, yaw):
+    """``rotation_zyx`` of one sample for CasADi expressions: a 3x3 matrix."""
+    import casadi
+
+    sa, ca, sb = casadi.sin(roll), casadi.cos(roll), casadi.sin(pitch)
+    cb, sg, cg = casadi.cos(pitch), casadi.sin(yaw), casadi.cos(yaw)
+    return casadi.vertcat(
+        casadi.horzcat(cg * cb, cg * sb * sa - sg * ca, cg * sb * ca + sg * sa),
+        casadi.horzcat(sg * cb, sg * sb * sa + cg * ca, sg * sb * ca - cg * sa),
+        casadi.horzcat(-sb, cb * sa, cb * ca),
+    )
+
+
+def euler_rates_sx(roll, pitch, w):
+    """``euler_rates_from_body_rates`` of one sample for CasADi expressions (seed 001 eq. 19)."""
+    import casadi
+
+    sa, c = casadi.sin(roll), casadi.cos(roll)
+    cb = casadi.cos(pitch)
+    tb = casadi.sin(pitch) / cb
+    return casadi.vertcat(w[0] + sa * tb * w[1] + c * tb * w[2], c * w[1] - sa * w[2], (sa * w[1] + c * w[2]) / cb)

@@ -46,7 +46,7 @@ import numpy as np
 from workbench.cueing.base import CueingAlgorithm, CueingResult, PlatformMotion
 from workbench.cueing.filters import FirstOrderHold, HighPass2, HighPass3, LowPass2, block_diag_companion
 from workbench.errors import InputError
-from workbench.rotations import euler_rates_from_body_rates, rotation_zyx
+from workbench.rotations import euler_rates_from_body_rates, euler_rates_sx, rotation_zyx
 from workbench.sources.motion import GRAVITY_MPS2, MotionSignal
 
 __all__ = [
@@ -276,14 +276,6 @@ def _rate_limited(target, rate: float, bandwidth: float, dt: float):
             k4 = f(xi + dt * k3, t1)
             xi += dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
     return x, dx, ddx
-
-
-def euler_rates_sx(roll, pitch, w):
-    """``euler_rates_from_body_rates`` for CasADi expressions (seed 001 eq. 19)."""
-    sa, c = casadi.sin(roll), casadi.cos(roll)
-    cb = casadi.cos(pitch)
-    tb = casadi.sin(pitch) / cb
-    return casadi.vertcat(w[0] + sa * tb * w[1] + c * tb * w[2], c * w[1] - sa * w[2], (sa * w[1] + c * w[2]) / cb)
 
 
 def _rotational_step(phi_mat, gam_mat, two_zw, w2, dt: float) -> casadi.Function:

@@ -21,8 +21,9 @@ Per sample::
 
 The seed prints the Coriolis term as 2 R theta'; it is 2 R' alpha'. The HP_A states are advanced
 exactly for inputs linear between samples; the loop through C(xi), W_R_P(eta) and the
-compensation is solved implicitly per sample by fixed-point passes. Tilt-angle rates and
-accelerations are central differences (second order in the sample period).
+compensation is solved implicitly per sample by fixed-point passes; one period is a CasADi
+function that ``mapaccum`` runs over the signal. Tilt-angle rates and accelerations are central
+differences (second order in the sample period).
 """
 
 from __future__ import annotations
@@ -30,13 +31,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import casadi
 import numpy as np
 
 from workbench.cueing.base import CueingAlgorithm, CueingResult, PlatformMotion
 from workbench.cueing.classical import AngularVelocityShaping, Axes, RotationalChannel, check_scale_and_limit
 from workbench.cueing.filters import FirstOrderHold, HighPass3, block_diag_companion
 from workbench.errors import InputError
-from workbench.rotations import euler_rates_from_body_rates, rotation_zyx
+from workbench.rotations import euler_rates_sx, rotation_zyx, rotation_zyx_sx
 from workbench.sources.motion import GRAVITY_MPS2, MotionSignal
 
 __all__ = ["CylindricalChannels", "CylindricalWashout", "CylindricalWashoutParams"]
@@ -88,6 +90,91 @@ def _tilt(a_t: np.ndarray, g: float) -> np.ndarray:
     return np.array([math.asin(uy), pitch, 0.0])
 
 
+_OUTPUTS = ("xi", "xi_dot", "xi_ddot", "eta_t", "eta_hp", "eta_hp_rate", "a_lp", "a_in_p", "a_t")
+
+
+def _cylindrical_step(p: CylindricalWashoutParams, dt: float) -> casadi.Function:
+    """One period of the washout, (state_k, (a_S[k], a_S[k+1], omega1[k], omega1[k+1])) ->
+    (state_k+1, outputs at k: the 9 triples of ``_OUTPUTS``), as a CasADi function that
+    ``mapaccum`` runs over the signal (no Python per sample).
+
+    State (33): HP_A / s^2 per cylindrical component (12: companion states, then the held
+    input xi''), LP per P axis (12, same layout, input a_S), rotational HP (9, input eta').
+    The inputs at k depend on the states at k through C(xi), W_R_P(eta_W) and the compensation
+    (three passes for eta_T); the inputs at k+1 on the states at k+1 (three fixed-point passes).
+    """
+    g = p.gravity_mps2
+    hps = (p.translational.x, p.translational.y, p.translational.z)
+    dens = [hp.denominator for hp in hps]
+    a3, b3, _ = block_diag_companion(dens)
+    hp_a = FirstOrderHold(a3, b3, dt)      # HP_A / s^2 per component, input xi''; LP per axis, input a_S
+    rps = (p.rotational.x, p.rotational.y, p.rotational.z)
+    a2, b2, _ = block_diag_companion([r.denominator for r in rps])
+    rot = FirstOrderHold(a2, b2, dt)
+    phi3, gam3, phi2, gam2 = (casadi.DM(m) for m in (hp_a.phi, hp_a.gamma, rot.phi, rot.gamma))
+    two_zw = casadi.DM([2 * r.zeta * r.omega_n_radps for r in rps])
+    w2 = casadi.DM([r.omega_n_radps**2 for r in rps])
+    coef = [d[:0:-1] for d in dens]   # (a0, a1, a2) per component
+    start = casadi.DM([p.start_radius_m, 0.0, p.start_height_m])
+
+    def companion(x):   # (z, z', z'') per component, from a 12-state
+        return [x[3 * i:3 * i + 3] for i in range(3)]
+
+    def lp_out(x):   # LP output a2 z'' + a1 z' + a0 z
+        return casadi.vertcat(*[casadi.dot(casadi.DM(c), z) for c, z in zip(coef, companion(x))])
+
+    def hp_out(x, u):   # (xi_HP, xi'_HP, xi''_HP)
+        zs = companion(x)
+        return (casadi.vertcat(*[z[1] for z in zs]), casadi.vertcat(*[z[2] for z in zs]),
+                u - casadi.vertcat(*[casadi.dot(casadi.DM(c), z) for c, z in zip(coef, zs)]))
+
+    def tilt(a_t):   # (roll, pitch, 0) orienting gravity so that F_P's x, y see -a_T (§II-B)
+        pitch = -casadi.asin(casadi.fmin(casadi.fmax(a_t[0] / g, -1.0), 1.0))
+        roll = casadi.asin(casadi.fmin(casadi.fmax(a_t[1] / (g * casadi.cos(pitch)), -1.0), 1.0))
+        return casadi.vertcat(roll, pitch, 0.0)
+
+    def inputs(x_cyl, x_lp, x_rot, a_s, w1):
+        """Inputs (xi'', eta') and outputs at one sample from its states."""
+        eta_hp = x_rot[1:6:2]
+        xi_hp, xi_dot, _ = hp_out(x_cyl, x_cyl[9:])
+        xi = start + xi_hp
+        a_lp = lp_out(x_lp)
+        w_in = casadi.vertcat(-xi[0] * xi_dot[1] ** 2, 2 * xi_dot[0] * xi_dot[1], 0.0)
+        eta_t = casadi.DM.zeros(3)
+        a_in = casadi.DM.zeros(3)
+        for _ in range(3):   # eta_T depends on P_R_W(eta_W) through the compensation term
+            if p.inertial_compensation:
+                a_in = rotation_zyx_sx(*casadi.vertsplit(eta_t + eta_hp)).T @ w_in
+            eta_t = tilt(a_lp - a_in)
+        eta_w = eta_t + eta_hp
+        w_as = rotation_zyx_sx(*casadi.vertsplit(eta_w)) @ a_s
+        u_cyl = casadi.vertcat(w_as[0], w_as[1] / xi[0], w_as[2])
+        return u_cyl, euler_rates_sx(eta_w[0], eta_w[1], w1), eta_t, a_lp, a_in
+
+    def held(x, u, n):   # the state with its held-input slots set to u
+        return casadi.vertcat(x[:n], u)
+
+    state, io = casadi.SX.sym("x", 33), casadi.SX.sym("u", 12)
+    x_cyl, x_lp, x_rot = state[:12], state[12:24], state[24:]
+    a_k, a_n, w_k, w_n = io[:3], io[3:6], io[6:9], io[9:]
+    u_cyl, u_rot, eta_t, a_lp, a_in = inputs(x_cyl, x_lp, x_rot, a_k, w_k)
+    x_cyl, x_rot = held(x_cyl, u_cyl, 9), held(x_rot, u_rot, 6)
+    xi_hp, xi_d, xi_dd = hp_out(x_cyl, u_cyl)
+    rate = u_rot - two_zw * x_rot[1:6:2] - w2 * x_rot[0:6:2]
+    outputs = casadi.vertcat(start + xi_hp, xi_d, xi_dd, eta_t, x_rot[1:6:2], rate, a_lp, a_in, a_lp - a_in)
+    # Advance: the inputs at k+1 depend on the states at k+1 (fixed point).
+    x_lp_next = held(phi3 @ x_lp + gam3 @ ((a_n - a_k) / dt), a_n, 9)
+    u_cyl_n, u_rot_n = u_cyl, u_rot
+    for _ in range(3):
+        xc = phi3 @ x_cyl + gam3 @ ((u_cyl_n - u_cyl) / dt)
+        xr = phi2 @ x_rot + gam2 @ ((u_rot_n - u_rot) / dt)
+        u_cyl_n, u_rot_n, *_ = inputs(xc, x_lp_next, xr, a_n, w_n)
+    x_cyl_next = phi3 @ x_cyl + gam3 @ ((u_cyl_n - u_cyl) / dt)
+    x_rot_next = phi2 @ x_rot + gam2 @ ((u_rot_n - u_rot) / dt)
+    return casadi.Function("cylindrical_step", [state, io],
+                           [casadi.vertcat(x_cyl_next, x_lp_next, x_rot_next), outputs])
+
+
 class CylindricalWashout(CueingAlgorithm):
     """Seed 000's motion cueing. ``run`` gives the desired head motion relative to its start.
 
@@ -98,6 +185,19 @@ class CylindricalWashout(CueingAlgorithm):
 
     def __init__(self, params: CylindricalWashoutParams | None = None):
         self.params = params or CylindricalWashoutParams()
+
+    def _filter_outputs(self, a_s: np.ndarray, w1: np.ndarray, dt: float) -> dict[str, np.ndarray]:
+        """The filters' recursion over the shaped inputs a_S, omega1 (N, 3): each of ``_OUTPUTS``
+        as (N, 3), by ``_cylindrical_step`` in CasADi's ``mapaccum``."""
+        n = len(a_s)
+        # State at sample 0: every filter at rest holding its first input (the held-input slots
+        # of the HP_A / s^2 and rotational states are set by the step itself).
+        x0 = np.concatenate([np.zeros(12), np.zeros(9), a_s[0], np.zeros(9)])
+        nxt = lambda arr: np.vstack([arr[1:], arr[-1:]])   # the last sample's successor is unused
+        _, outputs = _cylindrical_step(self.params, dt).mapaccum("cylindrical", n)(
+            x0, np.hstack([a_s, nxt(a_s), w1, nxt(w1)]).T)
+        outputs = np.asarray(outputs).T
+        return {name: outputs[:, 3 * i:3 * i + 3] for i, name in enumerate(_OUTPUTS)}
 
     def run(self, signal: MotionSignal) -> CueingResult:
         p = self.params
@@ -110,81 +210,7 @@ class CylindricalWashout(CueingAlgorithm):
         lim_w = p.angular_velocity.limit_radps.as_array()
         w1 = np.clip(p.angular_velocity.scale.as_array() * signal.angular_velocity_radps, -lim_w, lim_w)
 
-        hps = (p.translational.x, p.translational.y, p.translational.z)
-        dens = [hp.denominator for hp in hps]
-        a3, b3, _ = block_diag_companion(dens)
-        cyl = FirstOrderHold(a3, b3, dt)          # HP_A / s^2 per component, input xi''
-        lp = FirstOrderHold(a3, b3, dt)           # LP = 1 - HP_A per P axis, input a_S (same states)
-        rps = (p.rotational.x, p.rotational.y, p.rotational.z)
-        a2, b2, _ = block_diag_companion([r.denominator for r in rps])
-        rot = FirstOrderHold(a2, b2, dt)
-        two_zw = np.array([2 * r.zeta * r.omega_n_radps for r in rps])
-        w2 = np.array([r.omega_n_radps**2 for r in rps])
-        coef = np.array([d[:0:-1] for d in dens])  # (a0, a1, a2) per component
-
-        def lp_out(x):  # LP output from its companion state: a2 z'' + a1 z' + a0 z
-            z = x[:9].reshape(3, 3)
-            return np.einsum("ij,ij->i", coef, z)
-
-        def hp_out(x, u):  # (xi_HP, xi'_HP, xi''_HP) from the HP_A / s^2 state
-            z = x[:9].reshape(3, 3)
-            return z[:, 1], z[:, 2], u - np.einsum("ij,ij->i", coef, z)
-
-        def compensation(xi0, xi_dot):
-            radius, alpha_dot, radius_dot = xi0[0], xi_dot[1], xi_dot[0]
-            return np.array([-radius * alpha_dot**2, 2 * radius_dot * alpha_dot, 0.0])
-
-        start = np.array([p.start_radius_m, 0.0, p.start_height_m])
-        out = {k: np.zeros((n, 3)) for k in ("xi", "xi_dot", "xi_ddot", "eta_t", "eta_hp", "eta_hp_rate", "a_lp",
-                                             "a_in_p", "a_t")}
-        # State at sample 0: every filter at rest holding its first input.
-        x_cyl = np.zeros(12)
-        x_lp = np.concatenate([np.zeros(9), a_s[0]])
-        x_rot = np.zeros(9)
-
-        def inputs(k, x_cyl_k, x_lp_k, x_rot_k):
-            """Given the states at sample k, the implicit inputs and outputs at k."""
-            dz = x_rot_k[1:6:2]
-            eta_hp = dz
-            xi_hp, xi_dot, _ = hp_out(x_cyl_k, x_cyl_k[9:])
-            xi = start + xi_hp
-            a_lp = lp_out(x_lp_k)
-            eta_t = np.zeros(3)
-            for _ in range(3):  # eta_T depends on P_R_W(eta_W) through the compensation term
-                eta_w = eta_t + eta_hp
-                r_wp = rotation_zyx(eta_w)
-                a_in = r_wp.T @ compensation(xi, xi_dot) if p.inertial_compensation else np.zeros(3)
-                eta_t = _tilt(a_lp - a_in, g)
-            eta_w = eta_t + eta_hp
-            w_as = rotation_zyx(eta_w) @ a_s[k]
-            u_cyl = np.array([w_as[0], w_as[1] / xi[0], w_as[2]])
-            u_rot = euler_rates_from_body_rates(eta_w, w1[k])
-            return u_cyl, u_rot, eta_t, a_lp, a_in, xi, xi_dot
-
-        u_cyl, u_rot, *_ = inputs(0, x_cyl, x_lp, x_rot)
-        x_cyl[9:], x_rot[6:] = u_cyl, u_rot
-        for k in range(n):
-            u_cyl_k, u_rot_k, eta_t, a_lp, a_in, xi, xi_dot = inputs(k, x_cyl, x_lp, x_rot)
-            x_cyl[9:], x_rot[6:] = u_cyl_k, u_rot_k
-            xi_hp, xi_d, xi_dd = hp_out(x_cyl, u_cyl_k)
-            rate = u_rot_k - two_zw * x_rot[1:6:2] - w2 * x_rot[0:6:2]
-            out["xi"][k], out["xi_dot"][k], out["xi_ddot"][k] = start + xi_hp, xi_d, xi_dd
-            out["eta_t"][k], out["eta_hp"][k], out["eta_hp_rate"][k] = eta_t, x_rot[1:6:2], rate
-            out["a_lp"][k], out["a_in_p"][k], out["a_t"][k] = a_lp, a_in, a_lp - a_in
-            if k + 1 == n:
-                break
-            # Advance all filters: the inputs at k+1 depend on the states at k+1 (fixed point).
-            x_lp_next = lp.phi @ x_lp + lp.gamma @ ((a_s[k + 1] - a_s[k]) / dt)
-            x_lp_next[9:] = a_s[k + 1]
-            u_cyl_n, u_rot_n = u_cyl_k, u_rot_k
-            for _ in range(3):
-                xc = cyl.phi @ x_cyl + cyl.gamma @ ((u_cyl_n - u_cyl_k) / dt)
-                xr = rot.phi @ x_rot + rot.gamma @ ((u_rot_n - u_rot_k) / dt)
-                u_cyl_n, u_rot_n, *_ = inputs(k + 1, xc, x_lp_next, xr)
-            x_cyl = cyl.phi @ x_cyl + cyl.gamma @ ((u_cyl_n - u_cyl_k) / dt)
-            x_rot = rot.phi @ x_rot + rot.gamma @ ((u_rot_n - u_rot_k) / dt)
-            x_lp = x_lp_next
-
+        out = self._filter_outputs(a_s, w1, dt)
         eta_t = out["eta_t"]
         eta_t_rate = np.gradient(eta_t, dt, axis=0)
         eta_t_acc = np.gradient(eta_t_rate, dt, axis=0)

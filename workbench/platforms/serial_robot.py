@@ -30,7 +30,8 @@ import casadi as ca
 import numpy as np
 
 from workbench.errors import InputError
-from workbench.rotations import rotation_zyx
+from workbench.rotations import rotation_zyx, rotation_zyx_sx
+from workbench.platforms.box_qp import BoxSolver
 from workbench.tracking.base import AxisLimits
 from workbench.tracking.ruckig_tracker import RuckigTracker
 
@@ -125,6 +126,24 @@ def _rot(axis: np.ndarray, angle):
     return ca.SX.eye(3) + ca.sin(angle) * k + (1 - ca.cos(angle)) * (k @ k)
 
 
+class _InPlaceCall:
+    """A CasADi function evaluated on fixed numpy buffers (``Function.buffer``), with no
+    conversion per call: fill ``inputs``, call, read ``outputs`` (arrays of each result's shape)."""
+
+    def __init__(self, fn: ca.Function):
+        shaped = lambda rows, cols: np.zeros(rows) if cols == 1 else np.zeros((rows, cols), order="F")
+        self.inputs = [shaped(*fn.size_in(i)) for i in range(fn.n_in())]
+        self.outputs = [shaped(*fn.size_out(i)) for i in range(fn.n_out())]
+        self._buffer, self._evaluate = fn.buffer()
+        for i, x in enumerate(self.inputs):   # x.T: CasADi's column-major layout as a C-ordered view
+            self._buffer.set_arg(i, memoryview(x.T))
+        for i, x in enumerate(self.outputs):
+            self._buffer.set_res(i, memoryview(x.T))
+
+    def __call__(self) -> None:
+        self._evaluate()
+
+
 class SerialRobot:
     """Kinematics of the 6R arm with its cabin; joint vectors are (6,) [rad]."""
 
@@ -144,6 +163,7 @@ class SerialRobot:
         self._head_rot = rotation_zyx(np.array(g.head_rotation_rad))
         self._head_off = np.array(g.head_offset_m)
         self._head_fn = self._kinematics()
+        self._head_call = _InPlaceCall(self._head_fn)
         self.home_q = self._find_home()
 
     # -- forward kinematics -----------------------------------------------------------------
@@ -170,10 +190,11 @@ class SerialRobot:
 
     def head(self, q, dq=None, ddq=None) -> HeadState:
         """Head pose, twist and acceleration for joints q (and rates dq, accelerations ddq)."""
-        zero = np.zeros(6)
-        out = self._head_fn(q, zero if dq is None else dq, zero if ddq is None else ddq)
-        pos, rot, v, a, w, dw, jac, bias = (np.array(x) for x in out)
-        return HeadState(pos.ravel(), rot, v.ravel(), a.ravel(), w.ravel(), dw.ravel(), jac, bias.ravel())
+        call = self._head_call
+        for buffer, x in zip(call.inputs, (q, dq, ddq)):
+            buffer[:] = 0.0 if x is None else x
+        call()
+        return HeadState(*(x.copy() for x in call.outputs))
 
     def felt_cues(self, q, dq, ddq, gravity_mps2: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """For (N, 6) joint trajectories: head positions (N, 3) and rotations (N, 3, 3) in F_0, and
@@ -207,8 +228,8 @@ class IkParams:
     """Differential inverse kinematics at a fixed control period.
 
     Each period the joint accelerations minimise ||W (J q'' + J' q' - a_cmd)||^2 + damping ||q''||^2
-    (a bounded least-squares problem, i.e. a QP with box constraints, solved by
-    scipy.optimize.lsq_linear), with a_cmd = a_ref + kd (v_ref - v) + kp (x_ref - x) for the head's
+    (a bounded least-squares problem, i.e. a QP with box constraints, solved exactly by an
+    active-set iteration, scipy's BVLS where that does not settle), with a_cmd = a_ref + kd (v_ref - v) + kp (x_ref - x) for the head's
     position and orientation. The boxes keep every joint inside its acceleration limit, its
     velocity limit at the end of the period, and a position from which it can still brake to a
     stop inside its range (stopping distance v^2 / (2 a_max) + v (dt + a_max / j_max)). Jerk limits are honoured
@@ -245,7 +266,8 @@ class JointMotion:
 
 
 def _braking_bounds(q, v, lo, hi, a_max, j_max, dt):
-    """Bounds (x_lo, x_hi) on q'' that keep a stop inside [lo, hi] possible after one period.
+    """Bounds (x_lo, x_hi) on q'' that keep a stop inside [lo, hi] possible after one period
+    (CasADi expressions, per joint).
 
     Stopping distance from velocity v1 > 0 at full deceleration a: taken as
     S(v1) = v1^2 / (2 a) + c v1 with c = dt + a / j (one period for the last, partial step and the
@@ -254,51 +276,66 @@ def _braking_bounds(q, v, lo, hi, a_max, j_max, dt):
     Braking keeps it true: one period at -a lowers the left side by c a dt, so a safe state
     always has a safe successor.
     """
-    c = dt + a_max / j_max + 0.5 * dt
+    c = ca.DM(dt + a_max / j_max + 0.5 * dt)
+    a_max = ca.DM(a_max)
 
     def v1_max(gap):  # largest v1 with v1^2/(2a) + c v1 - gap <= 0, where gap = hi - q - v dt / 2
         disc = c * c + 2.0 * gap / a_max
-        return np.where(disc < 0, -np.inf, a_max * (-c + np.sqrt(np.clip(disc, 0.0, None))))
+        return ca.if_else(disc < 0, -ca.inf, a_max * (-c + ca.sqrt(ca.fmax(disc, 0.0))))
 
-    x_hi = (v1_max(hi - q - 0.5 * v * dt) - v) / dt
-    x_lo = -(v1_max(q + 0.5 * v * dt - lo) + v) / dt
+    x_hi = (v1_max(ca.DM(hi) - q - 0.5 * v * dt) - v) / dt
+    x_lo = -(v1_max(q + 0.5 * v * dt - ca.DM(lo)) + v) / dt
     return x_lo, x_hi
 
 
-def _box_least_squares(h: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, iterations: int = 12):
-    """argmin 0.5 x'Hx - g'x over lo <= x <= hi for positive definite H, by an active-set
-    iteration; returns None unless the KKT conditions hold (then the answer is exact)."""
-    x = np.clip(np.linalg.solve(h, g), lo, hi)
-    for _ in range(iterations):
-        grad = h @ x - g
-        fixed = ((x <= lo) & (grad > 0)) | ((x >= hi) & (grad < 0))
-        free = ~fixed
-        x_new = x.copy()
-        if free.any():
-            x_new[free] = np.linalg.solve(h[np.ix_(free, free)], g[free] - h[np.ix_(free, fixed)] @ x[fixed])
-        inside = np.all(x_new >= lo) and np.all(x_new <= hi)
-        x = np.clip(x_new, lo, hi)
-        if inside:
-            grad = h @ x - g
-            scale = 1e-9 * (np.abs(g).max() + 1.0)
-            if (np.all(np.abs(grad[free]) <= scale) and np.all(grad[x <= lo] >= -scale)
-                    and np.all(grad[x >= hi] <= scale)):
-                return x
-    return None
+def _rotation_vector(r):
+    """Axis * angle [rad] of a rotation matrix (log map), CasADi expressions, any angle to pi.
 
-
-def _rotation_vector(r: np.ndarray) -> np.ndarray:
-    """Axis * angle [rad] of a rotation matrix (log map); scipy's from_matrix near angle pi."""
+    Below ~172 deg from the antisymmetric part (a series near 0); nearer pi from the quaternion
+    (Shepperd: the largest of its vector components first, scalar part >= 0)."""
     cos = 0.5 * (r[0, 0] + r[1, 1] + r[2, 2] - 1.0)
-    axis = 0.5 * np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])   # sin(angle) * unit axis
-    if cos > -0.99:
-        sin = float(np.linalg.norm(axis))
-        angle = math.atan2(sin, cos)
-        factor = 1.0 + angle * angle / 6.0 + 7.0 * angle**4 / 360.0 if angle < 1e-3 else angle / sin
-        return factor * axis
-    from scipy.spatial.transform import Rotation
+    axis = 0.5 * ca.vertcat(r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1])   # sin(angle) * unit axis
+    sin = ca.norm_2(axis)
+    angle = ca.atan2(sin, cos)
+    small = ca.if_else(angle < 1e-3, 1.0 + angle * angle / 6.0 + 7.0 * angle**4 / 360.0, angle / sin) * axis
+    d0, d1, d2 = r[0, 0], r[1, 1], r[2, 2]
+    qx = 0.5 * ca.sqrt(ca.fmax(1 + d0 - d1 - d2, 0.0))
+    qy = 0.5 * ca.sqrt(ca.fmax(1 - d0 + d1 - d2, 0.0))
+    qz = 0.5 * ca.sqrt(ca.fmax(1 - d0 - d1 + d2, 0.0))
+    quat_x = ca.vertcat(qx, (r[0, 1] + r[1, 0]) / (4 * qx), (r[0, 2] + r[2, 0]) / (4 * qx), (r[2, 1] - r[1, 2]) / (4 * qx))
+    quat_y = ca.vertcat((r[0, 1] + r[1, 0]) / (4 * qy), qy, (r[1, 2] + r[2, 1]) / (4 * qy), (r[0, 2] - r[2, 0]) / (4 * qy))
+    quat_z = ca.vertcat((r[0, 2] + r[2, 0]) / (4 * qz), (r[1, 2] + r[2, 1]) / (4 * qz), qz, (r[1, 0] - r[0, 1]) / (4 * qz))
+    quat = ca.if_else(ca.logic_and(d0 >= d1, d0 >= d2), quat_x, ca.if_else(d1 >= d2, quat_y, quat_z))
+    quat = ca.if_else(quat[3] < 0, -quat, quat)
+    vec = quat[:3]
+    near_pi = 2.0 * ca.atan2(ca.norm_2(vec), quat[3]) * vec / ca.norm_2(vec)
+    return ca.if_else(cos > -0.99, small, near_pi)
 
-    return Rotation.from_matrix(r).as_rotvec()
+
+def _ik_period(robot: SerialRobot, p: IkParams) -> ca.Function:
+    """One period's problem of ``best_feasible_motion``, as one CasADi function:
+    (q, q', q''_prev (6 each), reference (18: head position, ZYX Euler angles, velocity, angular
+    velocity, acceleration, angular acceleration, F_0)) -> (H (6, 6), g (6), x_lo, x_hi (6),
+    task error (6: position, rotation vector), A (12, 6), b (12)): the bounded least squares
+    min ||A q'' - b||^2 = 0.5 q''H q'' - g'q'' + const over x_lo <= q'' <= x_hi."""
+    dt = p.period_s
+    lo, hi, v_max, a_max, j_max = robot.limits.arrays()
+    q, dq, ddq_prev, ref = ca.SX.sym("q", 6), ca.SX.sym("dq", 6), ca.SX.sym("ddq_prev", 6), ca.SX.sym("ref", 18)
+    pos, rot, vel, _, omega, _, jac, bias = robot._head_fn(q, dq, ca.SX.zeros(6))
+    e_pos = ref[0:3] - pos
+    e_rot = _rotation_vector(rotation_zyx_sx(ref[3], ref[4], ref[5]) @ rot.T)
+    cmd = ca.vertcat(ref[12:15] + p.kd_1ps * (ref[6:9] - vel) + p.kp_1ps2 * e_pos,
+                     ref[15:18] + p.kd_1ps * (ref[9:12] - omega) + p.kp_1ps2 * e_rot)
+    b_lo, b_hi = _braking_bounds(q, dq, lo, hi, a_max, j_max, dt)
+    step_jerk = ca.DM(j_max * dt * (1 - 1e-6))  # strictly inside, so the target below is exactly reachable
+    x_lo = ca.fmax(ca.fmax(ca.DM(-a_max), (ca.DM(-v_max) - dq) / dt), ca.fmax(b_lo, ddq_prev - step_jerk))
+    x_hi = ca.fmin(ca.fmin(ca.DM(a_max), (ca.DM(v_max) - dq) / dt), ca.fmin(b_hi, ddq_prev + step_jerk))
+    x_lo, x_hi = ca.fmin(x_lo, x_hi), ca.fmax(x_lo, x_hi + 1e-15)  # the step after the solve keeps it safe
+    w = ca.DM(np.diag([p.position_weight] * 3 + [p.orientation_weight_m] * 3))
+    a_mat = ca.vertcat(w @ jac, math.sqrt(p.damping) * ca.DM.eye(6))
+    b_vec = ca.vertcat(w @ (cmd - bias), ca.DM.zeros(6))
+    return ca.Function("ik_period", [q, dq, ddq_prev, ref],
+                       [a_mat.T @ a_mat, a_mat.T @ b_vec, x_lo, x_hi, ca.vertcat(e_pos, e_rot), a_mat, b_vec])
 
 
 def best_feasible_motion(robot: SerialRobot, t_s, head_position_m, head_euler_rad, head_velocity_mps,
@@ -315,43 +352,30 @@ def best_feasible_motion(robot: SerialRobot, t_s, head_position_m, head_euler_ra
     q = (robot.home_q if q0 is None else np.asarray(q0, dtype=float)).copy()
     dq = np.zeros(6)
     ddq_prev = np.zeros(6)
-    w = np.diag([p.position_weight] * 3 + [p.orientation_weight_m] * 3)
-    damp = math.sqrt(p.damping) * np.eye(6)
     out_q, out_dq, out_ddq = np.empty((n, 6)), np.empty((n, 6)), np.empty((n, 6))
     err = np.empty((n, 6))
     braked = np.zeros((n, 6), dtype=bool)
     joints = RuckigTracker(tuple(AxisLimits(*x) for x in zip(lo, hi, v_max, a_max, j_max)), dt)
-    r_ref = rotation_zyx(np.asarray(head_euler_rad, dtype=float))
+    refs = np.hstack([np.asarray(x, dtype=float) for x in (head_position_m, head_euler_rad, head_velocity_mps,
+                                                            head_angular_velocity_radps, head_acceleration_mps2,
+                                                            head_angular_acceleration_radps2)])
+    period = _InPlaceCall(_ik_period(robot, p))
+    q_in, dq_in, ddq_in, ref_in = period.inputs
+    h, g, x_lo, x_hi, task_error, a_mat, b_vec = period.outputs
+    solve = BoxSolver(h, g, x_lo, x_hi)
     for k in range(n):
-        st = robot.head(q, dq)
-        e_pos = head_position_m[k] - st.position_m
-        e_rot = _rotation_vector(r_ref[k] @ st.rotation.T)
-        err[k] = np.concatenate([e_pos, e_rot])
-        cmd = np.concatenate([
-            head_acceleration_mps2[k] + p.kd_1ps * (head_velocity_mps[k] - st.velocity_mps) + p.kp_1ps2 * e_pos,
-            head_angular_acceleration_radps2[k] + p.kd_1ps * (head_angular_velocity_radps[k] - st.angular_velocity_radps)
-            + p.kp_1ps2 * e_rot,
-        ])
-        b_lo, b_hi = _braking_bounds(q, dq, lo, hi, a_max, j_max, dt)
-        step_jerk = j_max * dt * (1 - 1e-6)  # strictly inside, so the target below is exactly reachable
-        x_lo = np.maximum.reduce([-a_max, (-v_max - dq) / dt, b_lo, ddq_prev - step_jerk])
-        x_hi = np.minimum.reduce([a_max, (v_max - dq) / dt, b_hi, ddq_prev + step_jerk])
-        x_lo, x_hi = np.minimum(x_lo, x_hi), np.maximum(x_lo, x_hi + 1e-15)  # the step below keeps it safe
-        a_mat = np.vstack([w @ st.jacobian, damp])
-        b_vec = np.concatenate([w @ (cmd - st.bias), np.zeros(6)])
-        wish = _box_least_squares(a_mat.T @ a_mat, a_mat.T @ b_vec, x_lo, x_hi)
+        q_in[:], dq_in[:], ddq_in[:], ref_in[:] = q, dq, ddq_prev, refs[k]
+        period()
+        err[k] = task_error
+        wish = solve()
         if wish is None:   # the active-set iteration did not settle: the general solver
             wish = np.clip(lsq_linear(a_mat, b_vec, bounds=(x_lo, x_hi), method="bvls").x, x_lo, x_hi)
         out_q[k], out_dq[k], out_ddq[k] = q, dq, ddq_prev
-        q_new, dq_new, ddq_new = np.empty(6), np.empty(6), np.empty(6)
         # The wish as a state one period ahead, reached with constant jerk (inside its box).
         jerk = (wish - ddq_prev) / dt
         target_v = dq + 0.5 * (ddq_prev + wish) * dt
         target_q = q + dq * dt + 0.5 * ddq_prev * dt * dt + jerk * dt**3 / 6
-        for i in range(6):
-            q_new[i], dq_new[i], ddq_new[i], braked[k, i] = joints.step(
-                i, q[i], dq[i], ddq_prev[i], target_q[i], target_v[i], wish[i])
-        q, dq, ddq_prev = q_new, dq_new, ddq_new
+        q, dq, ddq_prev, braked[k] = joints.step_all(q, dq, ddq_prev, target_q, target_v, wish)
     jerk = np.zeros((n, 6))
     jerk[1:] = np.diff(out_ddq, axis=0) / dt
     return JointMotion(np.asarray(t_s, dtype=float), out_q, out_dq, out_ddq, jerk, err, braked)

@@ -22,6 +22,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from workbench.cache import cache_dir
 from workbench.errors import InputError
 from workbench.sources.car import CARS, CarParameters
 from workbench.sources.driver import DRIVER_STATES, DriverParameters, driver_commands
@@ -187,15 +188,9 @@ def _drive(track: Track, car: CarParameters, driver: DriverParameters, period_s:
                lap[:, 6], lap[:, 8], float(t_end - t_start), profile, driver.profile_grip_share)
 
 
-def cache_dir() -> Path:
-    """``$WORKBENCH_CACHE`` or ``~/.cache/workbench``, subfolder ``laps``."""
-    root = os.environ.get("WORKBENCH_CACHE") or Path.home() / ".cache" / "workbench"
-    return Path(root) / "laps"
-
-
 def cached_lap(track: Track, car: CarParameters = CARS["f1_2019"],
                driver: DriverParameters = DriverParameters(), period_s: float = 1e-3) -> Lap:
-    """``simulate_lap``, read from or written to the lap cache (``cache_dir()``).
+    """``simulate_lap``, read from or written to the lap cache (``cache_dir('laps')``).
 
     The key hashes the track geometry, car, driver, period and ``MODEL_VERSION``; entries are
     written to a temporary file and renamed, so a damaged entry cannot be read back as a lap.
@@ -204,7 +199,7 @@ def cached_lap(track: Track, car: CarParameters = CARS["f1_2019"],
                "geometry": hashlib.sha256(track.x_m.tobytes() + track.y_m.tobytes()).hexdigest(),
                "car": dataclasses.asdict(car), "driver": dataclasses.asdict(driver), "period_s": period_s}
     key = hashlib.sha256(json.dumps(key_doc, sort_keys=True).encode()).hexdigest()[:20]
-    path = cache_dir() / f"{track.name}-{key}.npz"
+    path = cache_dir("laps") / f"{track.name}-{key}.npz"
     if path.is_file():
         try:
             return _load(path, track.name)

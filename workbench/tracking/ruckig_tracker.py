@@ -15,6 +15,11 @@ tracking candidate is accepted only if its own stop is safe and it does not alre
 acceleration that must push the velocity past its limit under the jerk limit; otherwise the
 axis follows its stop from the current (safe) state, and the rest of a stop is again a safe
 stop. So by induction every sample, and the motion between samples, stays inside the range.
+
+Most states are far from the range's ends: a closed-form bound of the stop's excursion
+(``stop_excursion_bound``) proves them safe without planning the stop. The filter also exists
+compiled (``ruckig_native``, the same algorithm in C++ over Ruckig's library), used when it can
+be built; both give the same states (tests/test_tracking.py).
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ import numpy as np
 import ruckig
 
 from workbench.errors import InputError
+from workbench.tracking import ruckig_native
 from workbench.tracking.base import AxisLimits, TrackedMotion, Tracker, mean_jerk
 
 __all__ = ["RuckigTracker"]
@@ -67,6 +73,21 @@ def _roundoff(x: float, lo: float, hi: float) -> float:
     return x
 
 
+def stop_excursion_bound(v: float, a: float, lim: AxisLimits) -> float:
+    """Upper bound [m] of |p(t) - p(0)| over the time-optimal stop (to v = a = 0) from (v, a).
+
+    Along that stop |v(t)| <= |v| + a^2 / (2 j): the acceleration is first brought to zero
+    with full jerk (any overshoot through zero is at most a^2 / (2 j)). Its duration is at most
+    that of a feasible, slower stop: level the acceleration (|a| / j), then stop from at most
+    that speed w with a jerk-limited trapezoid (w / a_max + a_max / j, or 2 sqrt(w / j) when
+    a_max is not reached). Peak speed times duration, with 25 % margin.
+    """
+    peak_v = abs(v) + a * a / (2.0 * lim.max_jerk_mps3)
+    j, a_max = lim.max_jerk_mps3, lim.max_acceleration_mps2
+    t_stop = peak_v / a_max + a_max / j if peak_v > a_max * a_max / j else 2.0 * math.sqrt(peak_v / j)
+    return 1.25 * peak_v * (abs(a) / j + t_stop)
+
+
 def _velocity_zeros(v: float, a: float, j: float) -> tuple[float, ...]:
     """Times tau > 0 where v + a tau + j tau^2 / 2 = 0 (closed form; the hot path of the filter)."""
     if j == 0.0:
@@ -81,7 +102,10 @@ def _velocity_zeros(v: float, a: float, j: float) -> tuple[float, ...]:
 class RuckigTracker(Tracker):
     """Ruckig tracking of n axes with the limits of each, every ``period_s``."""
 
-    def __init__(self, limits: tuple[AxisLimits, ...], period_s: float, preview_s: float | None = None):
+    def __init__(self, limits: tuple[AxisLimits, ...], period_s: float, preview_s: float | None = None,
+                 native: bool | None = None):
+        """``native``: run the compiled filter (True: required, None: when it can be built,
+        False: the Python implementation)."""
         if not (math.isfinite(period_s) and period_s > 0):
             raise InputError(f"tracking period must be > 0 s, got {period_s!r}")
         preview_s = period_s if preview_s is None else preview_s
@@ -94,6 +118,12 @@ class RuckigTracker(Tracker):
         self._traj = ruckig.Trajectory(1)
         self._stop_traj = ruckig.Trajectory(1)
         self._inputs = [self._make_input(lim) for lim in self.limits]
+        lib = ruckig_native.load() if native is not False else None
+        if native and lib is None:
+            raise RuntimeError("the compiled Ruckig filter cannot be built here (needs g++ and the ruckig wheel's headers)")
+        table = [(l.min_position_m, l.max_position_m, l.max_velocity_mps, l.max_acceleration_mps2, l.max_jerk_mps3)
+                 for l in self.limits]
+        self._native = None if lib is None else ruckig_native.NativeFilter(lib, table, self.period_s, self.preview_s)
 
     @staticmethod
     def _make_input(lim: AxisLimits):
@@ -126,6 +156,9 @@ class RuckigTracker(Tracker):
         pushing = a * v > 0 or v == 0.0
         if abs(v) + (a * a / (2.0 * lim.max_jerk_mps3) if pushing else 0.0) > lim.max_velocity_mps * (1 + 1e-12):
             return False
+        reach = stop_excursion_bound(v, a, lim)
+        if p - reach >= lim.min_position_m and p + reach <= lim.max_position_m:
+            return True
         traj = self._stop(j, p, v, a)
         lo, hi = (p, p) if traj is None else _position_range(traj, p)
         return lo >= lim.min_position_m - _RANGE_TOL_M and hi <= lim.max_position_m + _RANGE_TOL_M
@@ -180,6 +213,16 @@ class RuckigTracker(Tracker):
                 _roundoff(nxt[1], -lim.max_velocity_mps, lim.max_velocity_mps),
                 _roundoff(nxt[2], -lim.max_acceleration_mps2, lim.max_acceleration_mps2), braked)
 
+    def step_all(self, p, v, a, p_ref, v_ref, a_ref):
+        """``step`` for every axis at once, arrays (n,): next (p, v, a) and braked."""
+        if self._native is not None:
+            got = self._native.step(p, v, a, p_ref, v_ref, a_ref)
+            if got is None:
+                raise RuntimeError(f"ruckig could not stop an axis from {list(zip(p, v, a))}")
+            return got
+        rows = [self.step(j, *args) for j, args in enumerate(zip(p, v, a, p_ref, v_ref, a_ref))]
+        return tuple(np.array(col) for col in zip(*rows))
+
     # -- Tracker interface ------------------------------------------------------------------
 
     def track(self, t_s, position_m, velocity_mps, acceleration_mps2, start_position_m=None) -> TrackedMotion:
@@ -197,6 +240,10 @@ class RuckigTracker(Tracker):
             p, v, a = min(max(p0, lim.min_position_m), lim.max_position_m), 0.0, 0.0
             # Reference state one preview ahead of every sample (linear interpolation, held at the end).
             tgt_p, tgt_v, tgt_a = (np.interp(tp, t, ref[:, j]) for ref in (ref_p, ref_v, ref_a))
+            if self._native is not None:
+                states, braking[:, j] = self._native.track_axis(j, np.array([p, v, a]), np.column_stack([tgt_p, tgt_v, tgt_a]))
+                out_p[:, j], out_v[:, j], out_a[:, j] = states.T
+                continue
             for k in range(n):
                 out_p[k, j], out_v[k, j], out_a[k, j] = p, v, a
                 if k + 1 == n:

@@ -23,9 +23,10 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from workbench.cueing.classical import euler_rates_sx, tilt_jets
+from workbench.cueing.classical import tilt_jets
 from workbench.errors import InputError
 from workbench.evaluation.perception import PerceptionModel
+from workbench.rotations import euler_rates_sx, rotation_zyx_sx
 from workbench.sources.motion import MotionSignal
 from workbench.study import Study
 
@@ -95,15 +96,6 @@ PARAMETER_PATHS = tuple(
 )
 
 
-def _rot(a, b, g):
-    sa, ca_, sb, cb, sg, cg = ca.sin(a), ca.cos(a), ca.sin(b), ca.cos(b), ca.sin(g), ca.cos(g)
-    return ca.vertcat(
-        ca.horzcat(cg * cb, cg * sb * sa - sg * ca_, cg * sb * ca_ + sg * sa),
-        ca.horzcat(sg * cb, sg * sb * sa + cg * ca_, sg * sb * ca_ - cg * sa),
-        ca.horzcat(-sb, cb * sa, cb * ca_),
-    )
-
-
 @dataclass
 class _Values:
     """The cueing parameters, each a CasADi symbol expression or a number."""
@@ -118,7 +110,9 @@ class _Values:
 class ChainModel:
     """Symbolic run of ``study`` on ``signal``; parameter p[i] sets every path of ``groups[i]``."""
 
-    NEWTON_STEPS = 8
+    # Newton steps from d = 0 for the platform's dependent coordinates: the residual is 1e-16
+    # after 2 steps for tilts up to 0.35 rad (tests/test_compiled_chain.py), 4 leave a margin.
+    NEWTON_STEPS = 4
 
     def __init__(self, study: Study, signal: MotionSignal, groups):
         groups = tuple((g,) if isinstance(g, str) else tuple(g) for g in groups)
@@ -222,8 +216,8 @@ class ChainModel:
         euler_acc = ca.vertcat(roll0[2] + acc_h[0], pitch0[2] + acc_h[1], acc_h[2])
         euler1 = ca.vertcat(roll1[0] + xr_next[0][1], pitch1[0] + xr_next[1][1], xr_next[2][1])
 
-        a2_0 = ca.mtimes(_rot(euler[0], euler[1], euler[2]), fs0) - g_rest
-        a2_1 = ca.mtimes(_rot(euler1[0], euler1[1], euler1[2]), fs1) - g_rest
+        a2_0 = ca.mtimes(rotation_zyx_sx(euler[0], euler[1], euler[2]), fs0) - g_rest
+        a2_1 = ca.mtimes(rotation_zyx_sx(euler1[0], euler1[1], euler1[2]), fs1) - g_rest
         pos, vel, acc = [], [], []
         xa_next = []
         for j in range(3):
@@ -254,7 +248,7 @@ class ChainModel:
         fs_init, ws_init = shaped(f_first, w_first)
         roll_t, pitch_t = tilt_at([ca.vertcat(0, 0, fs_init[0]), ca.vertcat(0, 0, fs_init[1])], fs_init)
         u_init = euler_rates_sx(roll_t[0], pitch_t[0], ws_init)
-        a2_init = ca.mtimes(_rot(roll_t[0], pitch_t[0], 0.0), fs_init) - g_rest
+        a2_init = ca.mtimes(rotation_zyx_sx(roll_t[0], pitch_t[0], 0.0), fs_init) - g_rest
         x0 = ca.vertcat(0, 0, fs_init[0], 0, 0, fs_init[1],
                         *[ca.vertcat(0, 0, u_init[j]) for j in range(3)], ca.SX.zeros(3),
                         *[ca.vertcat(0, 0, 0, a2_init[j]) for j in range(3)])
@@ -279,7 +273,7 @@ class ChainModel:
         ez = ca.DM([0.0, 0.0, 1.0])
 
         def joints(gamma):
-            r = _rot(a, b, gamma)
+            r = rotation_zyx_sx(a, b, gamma)
             return [ca.mtimes(r, ca.DM(B[i])) for i in range(3)]
 
         def matrix(r):
@@ -322,7 +316,7 @@ class ChainModel:
             lengths.append(length)
             rates.append(rate)
             accs.append(ca.dot(s, dds) / length + (ca.dot(ds, ds) - rate**2) / length)
-        rt = _rot(a, b, gamma).T
+        rt = rotation_zyx_sx(a, b, gamma).T
         felt = ca.vertcat(ca.mtimes(rt, acc + ca.DM([0.0, 0.0, g])), ca.mtimes(rt, omega))
         return ca.vertcat(*lengths, *rates, *accs), felt
 
@@ -415,39 +409,73 @@ class CompiledChain:
     bounds memory; the result equals the one-shot run (and the simulation, to ~1e-12).
     Scope as ``ChainModel``: ideal tracking, no tilt-rate limit, no input limiting. ``jit=None``
     compiles when gcc is on the PATH (about 0.6 s once) and otherwise runs CasADi's virtual machine.
+
+    The chunk function reads and writes numpy buffers in place (CasADi's ``Function.buffer``):
+    a (chunk, 14) C-ordered input array is CasADi's column-major (14, chunk) matrix, one sample
+    per column, and likewise the (chunk, 21) outputs, so nothing is converted per chunk.
     """
+
+    N_INPUTS, N_OUTPUTS = 14, 21
 
     def __init__(self, study: Study, period_s: float, jit: bool | None = None, chunk: int = 4096):
         probe = MotionSignal.at_rest(period_s, period_s, study.cueing.gravity_mps2)
         model = ChainModel(study, probe, ())
-        run = model.step.mapaccum("run", chunk)
+        x = ca.MX.sym("x", model.step.size1_in(0))
+        u = ca.MX.sym("u", self.N_INPUTS, chunk)
+        states, outputs = model.step.mapaccum("run", chunk)(x, u, ca.DM.zeros(0, chunk))
         if jit is None:   # compile when there is a C compiler, else CasADi's virtual machine
             jit = shutil.which("gcc") is not None
-        self.compiled = jit
-        if jit:   # the whole chunk loop to C: no per-step call overhead
-            opts = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O3"], "verbose": False}}
-            args = run.mx_in()
-            run = ca.Function("run_c", args, run.call(args), opts)
-        self.initial_state, self.period_s, self.chunk, self._run = model.initial_state, float(period_s), chunk, run
+        # Compiled, the whole chunk loop is C: no per-step call overhead.
+        opts = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O3"], "verbose": False}} if jit else {}
+        run = ca.Function("run_chunk", [x, u], [states[:, -1], outputs], opts)
+        self.compiled, self.period_s, self.chunk = jit, float(period_s), chunk
+        self.initial_state = model.initial_state
+        self._x, self._x_next = np.zeros(x.numel()), np.zeros(x.numel())
+        self._u, self._y = np.zeros((chunk, self.N_INPUTS)), np.zeros((chunk, self.N_OUTPUTS))
+        self._buffer, self._evaluate = run.buffer()
+        self._buffer.set_arg(0, memoryview(self._x))
+        self._buffer.set_arg(1, memoryview(self._u))
+        self._buffer.set_res(0, memoryview(self._x_next))
 
-    def stream(self, signal: MotionSignal):
-        """Yield (first sample index, outputs (n, 21)) chunk by chunk; memory O(chunk)."""
+    def _chunks(self, signal: MotionSignal, out: np.ndarray | None = None):
+        """Run chunk by chunk, yielding (first index, outputs view); into ``out`` (N, 21) where given."""
         if abs(signal.period_s - self.period_s) > 1e-9 * self.period_s:
             raise InputError(f"compiled chain: built for {self.period_s} s, signal sampled every {signal.period_s} s")
         f, w = signal.specific_force_mps2, signal.angular_velocity_radps
-        n, chunk = signal.n_samples, self.chunk
-        x = self.initial_state(f[0], w[0], np.zeros(0))
+        n, chunk, u = signal.n_samples, self.chunk, self._u
+        self._x[:] = np.asarray(self.initial_state(f[0], w[0], np.zeros(0))).ravel()
         for k0 in range(0, n, chunk):
-            index = np.minimum(np.arange(k0, k0 + chunk), n - 1)   # the last chunk repeats its end
-            nxt = np.minimum(index + 1, n - 1)
-            flags = np.column_stack([index == 0, index == n - 1]).astype(float)
-            inputs = np.hstack([f[index], f[nxt], w[index], w[nxt], flags]).T
-            states, outputs = self._run(x, inputs, np.zeros((0, chunk)))
-            x = states[:, -1]
-            yield k0, outputs.full().T[: min(chunk, n - k0)]
+            m = min(chunk, n - k0)
+            # Columns: f[k], f[k+1], w[k], w[k+1] (the last sample is its own successor), first, last;
+            # a short last chunk repeats its last sample to fill the chunk.
+            for col, arr in ((0, f), (6, w)):
+                u[:m, col:col + 3] = arr[k0:k0 + m]
+                u[:m - 1, col + 3:col + 6] = arr[k0 + 1:k0 + m]
+                u[m - 1, col + 3:col + 6] = arr[min(k0 + m, n - 1)]
+            u[m:] = u[m - 1]
+            u[:, 12] = 0.0
+            u[:, 13] = 0.0
+            if k0 == 0:
+                u[0, 12] = 1.0
+            if k0 + m == n:
+                u[m - 1:, 13] = 1.0
+            direct = out is not None and m == chunk
+            y = out[k0:k0 + chunk] if direct else self._y
+            self._buffer.set_res(1, memoryview(y))
+            self._evaluate()
+            self._x[:] = self._x_next
+            if out is not None and not direct:
+                out[k0:k0 + m] = y[:m]
+            yield k0, y[:m]
+
+    def stream(self, signal: MotionSignal):
+        """Yield (first sample index, outputs (n, 21)) chunk by chunk; memory O(chunk). Each yielded
+        array is a fresh copy."""
+        for k0, part in self._chunks(signal):
+            yield k0, part.copy()
 
     def run(self, signal: MotionSignal) -> np.ndarray:
-        out = np.empty((signal.n_samples, 21))
-        for k0, part in self.stream(signal):
-            out[k0:k0 + len(part)] = part
+        out = np.empty((signal.n_samples, self.N_OUTPUTS))
+        for _ in self._chunks(signal, out):
+            pass
         return out

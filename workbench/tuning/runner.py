@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import multiprocessing
+import multiprocessing.connection
 import os
 import signal
 import time
@@ -133,10 +134,20 @@ def best_feasible(study: optuna.Study) -> optuna.trial.FrozenTrial | None:
     return min(front, key=lambda t: (sum((t.values[k] - lo[k]) / span[k] for k in range(2)), t.number))
 
 
-def _worker(spec_path: str, out_dir: str, url: str | None, n_trials: int, seed: int, timeout_s: float | None) -> None:
+def _run_tickets(study: optuna.Study, objective, tickets, deadline: float | None, callbacks=()) -> None:
+    """Run one trial per ticket taken from the shared counter until none are left (or the
+    deadline, a ``time.time()`` instant, has passed)."""
+    while deadline is None or time.time() < deadline:
+        with tickets.get_lock():
+            if tickets.value <= 0:
+                return
+            tickets.value -= 1
+        study.optimize(objective, n_trials=1, catch=(InputError,), callbacks=callbacks)
+
+
+def _worker(spec_path: str, out_dir: str, url: str | None, tickets, seed: int, deadline: float | None) -> None:
     spec = load_spec(spec_path)
-    study = _open(spec, open_storage(Path(out_dir), url), seed)
-    study.optimize(_objective(spec), n_trials=n_trials, timeout=timeout_s, catch=(InputError,))
+    _run_tickets(_open(spec, open_storage(Path(out_dir), url), seed), _objective(spec), tickets, deadline)
 
 
 @dataclass(frozen=True)
@@ -191,18 +202,23 @@ def run_tuning(spec: TuneSpec, out_dir: Path, trials: int | None = None, jobs: i
                 best_text = f"feasible knee point: trial {best.number}"
             progress(len(finished), total, f"{best_text}, {rate:.2f} trials/s, ETA {eta:.0f} s")
 
+    # Work is shared by tickets, one per trial still to run: each worker takes the next ticket
+    # when its last trial is done, so a worker that starts late or runs slow trials simply runs
+    # fewer of them, and the total is exact.
+    ctx = multiprocessing.get_context("spawn")
+    tickets = ctx.Value("i", todo)
+    deadline = None if spec.timeout_s is None else time.time() + spec.timeout_s
+    procs = []
     if todo and jobs == 1:
-        study.optimize(_objective(spec), n_trials=todo, timeout=spec.timeout_s, catch=(InputError,), callbacks=[report])
+        _run_tickets(study, _objective(spec), tickets, deadline, [report])
     elif todo:
-        ctx = multiprocessing.get_context("spawn")
-        shares = [todo // jobs + (1 if k < todo % jobs else 0) for k in range(jobs)]
         # One BLAS thread per worker: the workers are the parallelism (spawned children read
         # the environment at start-up).
         saved = {k: os.environ.get(k) for k in _THREAD_VARS}
         os.environ.update({k: "1" for k in _THREAD_VARS})
-        procs = [ctx.Process(target=_worker, args=(str(spec.path), str(out_dir), storage, n,
-                                                   spec.seed + done0 + 7919 * (k + 1), spec.timeout_s))
-                 for k, n in enumerate(shares) if n]
+        procs = [ctx.Process(target=_worker, args=(str(spec.path), str(out_dir), storage, tickets,
+                                                   spec.seed + done0 + 7919 * (k + 1), deadline))
+                 for k in range(min(jobs, todo))]
         try:
             for p in procs:
                 p.start()
@@ -213,7 +229,7 @@ def run_tuning(spec: TuneSpec, out_dir: Path, trials: int | None = None, jobs: i
         previous = signal.signal(signal.SIGTERM, _raise_interrupt)
         try:
             while any(p.is_alive() for p in procs):
-                time.sleep(0.5)
+                multiprocessing.connection.wait([p.sentinel for p in procs if p.is_alive()], timeout=0.5)
                 report()
         finally:
             signal.signal(signal.SIGTERM, previous)
@@ -221,9 +237,9 @@ def run_tuning(spec: TuneSpec, out_dir: Path, trials: int | None = None, jobs: i
                 if p.is_alive():
                     p.terminate()
                 p.join()
-        if any(p.exitcode != 0 for p in procs):
-            raise RuntimeError("a tuning worker failed; see its message above")
-        report()
+    if any(p.exitcode != 0 for p in procs):
+        raise RuntimeError("a tuning worker failed; see its message above")
+    report()
     trials_run = len(_finished(study)) - done0
     base = next((t for t in study.trials if t.user_attrs.get("baseline")), None)
     return TuneRun(spec, study, best_feasible(study), base, time.monotonic() - start, trials_run)

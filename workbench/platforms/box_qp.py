@@ -1,0 +1,76 @@
+"""Box-constrained least squares, argmin 0.5 x'Hx - g'x over lo <= x <= hi (H positive
+definite): the serial robot's per-period IK problem.
+
+An exact active-set iteration, in Python (``box_least_squares_py``) and the same steps in C++
+(``box_qp.cpp``, built on first use by ``workbench.native``); ``BoxSolver`` runs the
+compiled one where it can be built. tests/test_serial_robot.py holds both equal to each other
+and to scipy's BVLS.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+from pathlib import Path
+
+import numpy as np
+
+from workbench import native
+
+__all__ = ["BoxSolver", "box_least_squares_py"]
+
+
+def box_least_squares_py(h: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, iterations: int = 12):
+    """The minimiser (n,), or None unless the KKT conditions hold (then the answer is exact)."""
+    x = np.linalg.solve(h, g)
+    if np.all(x >= lo) and np.all(x <= hi):   # the unconstrained minimum is inside: no bound is active
+        return x
+    x = np.clip(x, lo, hi)
+    for _ in range(iterations):
+        grad = h @ x - g
+        fixed = ((x <= lo) & (grad > 0)) | ((x >= hi) & (grad < 0))
+        free = ~fixed
+        x_new = x.copy()
+        if free.any():
+            x_new[free] = np.linalg.solve(h[np.ix_(free, free)], g[free] - h[np.ix_(free, fixed)] @ x[fixed])
+        inside = np.all(x_new >= lo) and np.all(x_new <= hi)
+        x = np.clip(x_new, lo, hi)
+        if inside:
+            grad = h @ x - g
+            scale = 1e-9 * (np.abs(g).max() + 1.0)
+            if (np.all(np.abs(grad[free]) <= scale) and np.all(grad[x <= lo] >= -scale)
+                    and np.all(grad[x >= hi] <= scale)):
+                return x
+    return None
+
+
+@functools.cache
+def _library():
+    lib = native.build(Path(__file__).with_name("box_qp.cpp"))
+    if lib is not None:
+        lib.wb_box_least_squares.argtypes = [ctypes.c_int] + [ctypes.c_void_p] * 4 + [ctypes.c_int, ctypes.c_void_p]
+    return lib
+
+
+class BoxSolver:
+    """The problem held in fixed arrays h (n, n), g, lo, hi (n,), solved for their contents at
+    each call (compiled where possible, else ``box_least_squares_py``): x (n,) or None."""
+
+    def __init__(self, h: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, iterations: int = 12,
+                 compiled: bool | None = None):
+        for a in (h, g, lo, hi):
+            if a.dtype != np.float64 or not (a.flags.c_contiguous or a.flags.f_contiguous):
+                raise ValueError("BoxSolver needs contiguous float64 arrays")
+        if not np.array_equal(h, h.T):
+            raise ValueError("BoxSolver needs a symmetric h (its memory order is not checked)")
+        self._arrays, self._iterations = (h, g, lo, hi), iterations
+        self._lib = _library() if compiled is not False else None
+        if compiled and self._lib is None:
+            raise RuntimeError("the compiled box least squares cannot be built here (needs g++)")
+        self._x = np.empty(len(g))
+        self._args = (len(g), h.ctypes.data, g.ctypes.data, lo.ctypes.data, hi.ctypes.data, iterations, self._x.ctypes.data)
+
+    def __call__(self) -> np.ndarray | None:
+        if self._lib is None:
+            return box_least_squares_py(*self._arrays, self._iterations)
+        return self._x.copy() if self._lib.wb_box_least_squares(*self._args) else None
