@@ -97,8 +97,12 @@ def _assert_joint_limits(m):
     assert np.all(np.abs(m.jerk_radps3) <= j * (1 + TOL))
 
 
+COMPILED = [False, pytest.param(True, marks=pytest.mark.skipif(shutil.which("g++") is None, reason="no g++ here"))]
+
+
+@pytest.mark.parametrize("compiled", COMPILED)
 @pytest.mark.parametrize("seed", range(4))
-def test_joint_limits_hold_on_infeasible_references(seed):
+def test_joint_limits_hold_on_infeasible_references(seed, compiled):
     """Seeded random head references with large steps (metres, radians): the robot follows as
     best it can and never leaves a joint limit."""
     rng = np.random.default_rng(seed)
@@ -111,14 +115,52 @@ def test_joint_limits_hold_on_infeasible_references(seed):
     euler = rng.uniform(-1.5, 1.5, size=(n_steps, 3))[idx]
     zero = np.zeros_like(pos)
     vel = rng.normal(scale=3.0, size=pos.shape)
-    motion = best_feasible_motion(ROBOT, t, pos, euler, vel, zero, zero, zero, IkParams(period_s=dt))
+    motion = best_feasible_motion(ROBOT, t, pos, euler, vel, zero, zero, zero, IkParams(period_s=dt), compiled=compiled)
     _assert_joint_limits(motion)
     # It did try: the joints moved substantially towards the targets.
     assert np.abs(motion.q_rad - ROBOT.home_q).max() > 0.3
 
 
-@pytest.mark.parametrize("compiled", [False, pytest.param(True, marks=pytest.mark.skipif(
-    shutil.which("g++") is None, reason="no g++ here"))])
+@pytest.mark.skipif(shutil.which("g++") is None, reason="no g++ here")
+def test_compiled_ik_loop_computes_the_python_loop_motion():
+    """Infeasible references (braking, active bounds, jerk yielding): the compiled loop gives
+    the Python loop's motion; resumed in mid-run with a given wish (as after a period whose
+    active set did not settle), it continues the same motion."""
+    rng = np.random.default_rng(5)
+    dt = 0.004
+    t = np.arange(0, 3, dt)
+    home = ROBOT.head(ROBOT.home_q).position_m
+    idx = np.minimum((t / t[-1] * 4).astype(int), 3)
+    pos, euler = home + rng.uniform(-1.5, 1.5, size=(4, 3))[idx], rng.uniform(-1.0, 1.0, size=(4, 3))[idx]
+    zero = np.zeros_like(pos)
+    runs = [best_feasible_motion(ROBOT, t, pos, euler, zero, zero, zero, zero, IkParams(period_s=dt), compiled=c)
+            for c in (False, True)]
+    assert runs[0].braked.any()
+    np.testing.assert_array_equal(runs[1].braked, runs[0].braked)
+    for name in ("q_rad", "dq_radps", "ddq_radps2", "task_error"):
+        np.testing.assert_allclose(getattr(runs[1], name), getattr(runs[0], name), rtol=0, atol=1e-12)
+
+    from workbench.platforms import ik_native
+    from workbench.platforms.box_qp import BoxSolver
+    from workbench.platforms.serial_robot import _ik_period, _InPlaceCall
+
+    fn = _ik_period(ROBOT, IkParams(period_s=dt))
+    k0, full = 300, runs[1]
+    state = np.concatenate([full.q_rad[k0], full.dq_radps[k0], full.ddq_radps2[k0]])
+    refs = np.hstack([pos, euler, zero, zero, zero, zero])
+    period = _InPlaceCall(fn)
+    for buffer, x in zip(period.inputs, (state[:6], state[6:12], state[12:], refs[k0])):
+        buffer[:] = x
+    period()
+    wish = BoxSolver(*period.outputs[:4])()
+    out = [np.zeros((len(t), 6)) for _ in range(4)] + [np.zeros((len(t), 6), dtype=np.uint8)]
+    loop = ik_native.CompiledIk(ik_native.load(fn), np.column_stack(ROBOT.limits.arrays()), dt)
+    assert loop.run(k0, state, refs, wish, out) == len(t)
+    np.testing.assert_array_equal(out[0][k0:], full.q_rad[k0:])
+    np.testing.assert_array_equal(out[4][k0:].astype(bool), full.braked[k0:])
+
+
+@pytest.mark.parametrize("compiled", COMPILED)
 def test_box_least_squares_matches_scipy_on_random_problems(compiled):
     from scipy.optimize import lsq_linear
 

@@ -22,14 +22,16 @@ from workbench.cache import cache_dir
 __all__ = ["build"]
 
 
-def build(source: Path, args: tuple[str, ...] = (), key: bytes = b"") -> ctypes.CDLL | None:
-    """The shared library of ``source`` (compiled with ``args`` after it), or None."""
+def build(source: Path, args: tuple[str, ...] = (), key: bytes = b"", name: str | None = None) -> ctypes.CDLL | None:
+    """The shared library of ``source`` (compiled with ``args`` after it), or None. ``key``
+    must hold whatever else the build reads (included headers, generated code); the library
+    is cached as ``name`` (default: the source's stem) plus the hash."""
     compiler = shutil.which("g++")
     if compiler is None:
         return None
     version = subprocess.run([compiler, "--version"], capture_output=True, text=True).stdout
     digest = hashlib.sha256(source.read_bytes() + repr(args).encode() + version.encode() + key).hexdigest()[:16]
-    path = cache_dir("native") / f"{source.stem}-{digest}.so"
+    path = cache_dir("native") / f"{name or source.stem}-{digest}.so"
     if not path.is_file():
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(suffix=".so", dir=path.parent)

@@ -48,6 +48,7 @@ from workbench.cueing.filters import FirstOrderHold, HighPass2, HighPass3, LowPa
 from workbench.errors import InputError
 from workbench.rotations import euler_rates_from_body_rates, euler_rates_sx, rotation_zyx
 from workbench.sources.motion import GRAVITY_MPS2, MotionSignal
+from workbench.steps import run_steps
 
 __all__ = [
     "AngularVelocityShaping",
@@ -283,7 +284,7 @@ def _rotational_step(phi_mat, gam_mat, two_zw, w2, dt: float) -> casadi.Function
 
     u_{k+1} = T(phi_L[k+1] + phi_H[k+1](u_{k+1})) omega1[k+1] is solved by fixed point: the map
     contracts by ~|omega| dt^2, so two passes after an Euler guess reach round-off. Compiled once
-    per call of the washout and run over the signal by ``mapaccum`` (no Python per sample).
+    per call of the washout and iterated over the signal in CasADi (``run_steps``, no Python per sample).
     """
     x, tilt, w = casadi.SX.sym("x", 9), casadi.SX.sym("tilt", 2), casadi.SX.sym("w", 3)
     phi_mat, gam_mat, two_zw, w2 = (casadi.DM(a) for a in (phi_mat, gam_mat, two_zw, w2))
@@ -380,9 +381,9 @@ class ClassicalWashout(CueingAlgorithm):
         states[0] = x0
         v_all = np.zeros((n, 3))  # u' on each period [k, k+1]
         if n > 1:
-            step = _rotational_step(phi_mat, gam_mat, two_zw, w2, dt).mapaccum("rotational", n - 1)
-            x_all, v = step(x0, tilt_angle[1:, :2].T, w1[1:].T)
-            states[1:], v_all[:-1] = x_all.full().T, v.full().T
+            x_all, v = run_steps(_rotational_step(phi_mat, gam_mat, two_zw, w2, dt), x0,
+                                 (tilt_angle[1:, :2].T, w1[1:].T), n - 1)
+            states[1:], v_all[:-1] = x_all.T, v.T
         out = states[:, 1:6:2]
         out_rate = states[:, 6:] - two_zw * out - w2 * states[:, 0:6:2]
         # phi_H'' = u' - 2 zeta w phi_H' - w^2 phi_H. u' jumps at samples (u is linear between

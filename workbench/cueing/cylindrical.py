@@ -22,7 +22,7 @@ Per sample::
 The seed prints the Coriolis term as 2 R theta'; it is 2 R' alpha'. The HP_A states are advanced
 exactly for inputs linear between samples; the loop through C(xi), W_R_P(eta) and the
 compensation is solved implicitly per sample by fixed-point passes; one period is a CasADi
-function that ``mapaccum`` runs over the signal. Tilt-angle rates and accelerations are central
+function iterated over the signal (``run_steps``). Tilt-angle rates and accelerations are central
 differences (second order in the sample period).
 """
 
@@ -40,6 +40,7 @@ from workbench.cueing.filters import FirstOrderHold, HighPass3, block_diag_compa
 from workbench.errors import InputError
 from workbench.rotations import euler_rates_sx, rotation_zyx, rotation_zyx_sx
 from workbench.sources.motion import GRAVITY_MPS2, MotionSignal
+from workbench.steps import run_steps
 
 __all__ = ["CylindricalChannels", "CylindricalWashout", "CylindricalWashoutParams"]
 
@@ -96,7 +97,7 @@ _OUTPUTS = ("xi", "xi_dot", "xi_ddot", "eta_t", "eta_hp", "eta_hp_rate", "a_lp",
 def _cylindrical_step(p: CylindricalWashoutParams, dt: float) -> casadi.Function:
     """One period of the washout, (state_k, (a_S[k], a_S[k+1], omega1[k], omega1[k+1])) ->
     (state_k+1, outputs at k: the 9 triples of ``_OUTPUTS``), as a CasADi function that
-    ``mapaccum`` runs over the signal (no Python per sample).
+    ``run_steps`` iterates over the signal (no Python per sample).
 
     State (33): HP_A / s^2 per cylindrical component (12: companion states, then the held
     input xi''), LP per P axis (12, same layout, input a_S), rotational HP (9, input eta').
@@ -188,15 +189,14 @@ class CylindricalWashout(CueingAlgorithm):
 
     def _filter_outputs(self, a_s: np.ndarray, w1: np.ndarray, dt: float) -> dict[str, np.ndarray]:
         """The filters' recursion over the shaped inputs a_S, omega1 (N, 3): each of ``_OUTPUTS``
-        as (N, 3), by ``_cylindrical_step`` in CasADi's ``mapaccum``."""
+        as (N, 3), by ``_cylindrical_step`` iterated in CasADi (``run_steps``)."""
         n = len(a_s)
         # State at sample 0: every filter at rest holding its first input (the held-input slots
         # of the HP_A / s^2 and rotational states are set by the step itself).
         x0 = np.concatenate([np.zeros(12), np.zeros(9), a_s[0], np.zeros(9)])
         nxt = lambda arr: np.vstack([arr[1:], arr[-1:]])   # the last sample's successor is unused
-        _, outputs = _cylindrical_step(self.params, dt).mapaccum("cylindrical", n)(
-            x0, np.hstack([a_s, nxt(a_s), w1, nxt(w1)]).T)
-        outputs = np.asarray(outputs).T
+        _, outputs = run_steps(_cylindrical_step(self.params, dt), x0, (np.hstack([a_s, nxt(a_s), w1, nxt(w1)]).T,), n)
+        outputs = outputs.T
         return {name: outputs[:, 3 * i:3 * i + 3] for i, name in enumerate(_OUTPUTS)}
 
     def run(self, signal: MotionSignal) -> CueingResult:

@@ -46,7 +46,8 @@ def box_least_squares_py(h: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.nd
 
 @functools.cache
 def _library():
-    lib = native.build(Path(__file__).with_name("box_qp.cpp"))
+    source = Path(__file__).with_name("box_qp.cpp")
+    lib = native.build(source, key=source.with_suffix(".hpp").read_bytes())
     if lib is not None:
         lib.wb_box_least_squares.argtypes = [ctypes.c_int] + [ctypes.c_void_p] * 4 + [ctypes.c_int, ctypes.c_void_p]
     return lib

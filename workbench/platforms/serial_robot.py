@@ -31,6 +31,7 @@ import numpy as np
 
 from workbench.errors import InputError
 from workbench.rotations import rotation_zyx, rotation_zyx_sx
+from workbench.platforms import ik_native
 from workbench.platforms.box_qp import BoxSolver
 from workbench.tracking.base import AxisLimits
 from workbench.tracking.ruckig_tracker import RuckigTracker
@@ -340,9 +341,12 @@ def _ik_period(robot: SerialRobot, p: IkParams) -> ca.Function:
 
 def best_feasible_motion(robot: SerialRobot, t_s, head_position_m, head_euler_rad, head_velocity_mps,
                          head_angular_velocity_radps, head_acceleration_mps2, head_angular_acceleration_radps2,
-                         params: IkParams | None = None, q0=None) -> JointMotion:
+                         params: IkParams | None = None, q0=None, compiled: bool | None = None) -> JointMotion:
     """Joint motion tracking a head reference (all arrays (N, 3) in F_0, sampled every
-    ``params.period_s``) as closely as the joint limits allow, from rest at ``q0`` (default home)."""
+    ``params.period_s``) as closely as the joint limits allow, from rest at ``q0`` (default home).
+
+    ``compiled``: run the loop compiled (``ik_native``; True: required, None: when it can be
+    built, False: the Python loop below, which computes the same motion)."""
     from scipy.optimize import lsq_linear
 
     p = params or IkParams()
@@ -359,9 +363,25 @@ def best_feasible_motion(robot: SerialRobot, t_s, head_position_m, head_euler_ra
     refs = np.hstack([np.asarray(x, dtype=float) for x in (head_position_m, head_euler_rad, head_velocity_mps,
                                                             head_angular_velocity_radps, head_acceleration_mps2,
                                                             head_angular_acceleration_radps2)])
-    period = _InPlaceCall(_ik_period(robot, p))
+    period_fn = _ik_period(robot, p)
+    lib = ik_native.load(period_fn) if compiled is not False else None
+    if compiled and lib is None:
+        raise RuntimeError("the compiled IK loop cannot be built here (needs g++ and the ruckig wheel's headers)")
+    period = _InPlaceCall(period_fn)
     q_in, dq_in, ddq_in, ref_in = period.inputs
     h, g, x_lo, x_hi, task_error, a_mat, b_vec = period.outputs
+    if lib is not None:
+        loop = ik_native.CompiledIk(lib, np.column_stack([lo, hi, v_max, a_max, j_max]), dt)
+        state, flags = np.concatenate([q, dq, ddq_prev]), np.zeros((n, 6), dtype=np.uint8)
+        k, wish = 0, None
+        while (k := loop.run(k, state, refs, wish, (out_q, out_dq, out_ddq, err, flags))) != n:
+            if k < 0:
+                raise RuntimeError(f"ruckig could not stop a joint in period {-1 - k}")
+            # Period k's active-set iteration did not settle: the general solver, as below.
+            q_in[:], dq_in[:], ddq_in[:], ref_in[:] = state[:6], state[6:12], state[12:], refs[k]
+            period()
+            wish = np.clip(lsq_linear(a_mat, b_vec, bounds=(x_lo, x_hi), method="bvls").x, x_lo, x_hi)
+        return _joint_motion(t_s, out_q, out_dq, out_ddq, err, flags.astype(bool), dt)
     solve = BoxSolver(h, g, x_lo, x_hi)
     for k in range(n):
         q_in[:], dq_in[:], ddq_in[:], ref_in[:] = q, dq, ddq_prev, refs[k]
@@ -376,6 +396,10 @@ def best_feasible_motion(robot: SerialRobot, t_s, head_position_m, head_euler_ra
         target_v = dq + 0.5 * (ddq_prev + wish) * dt
         target_q = q + dq * dt + 0.5 * ddq_prev * dt * dt + jerk * dt**3 / 6
         q, dq, ddq_prev, braked[k] = joints.step_all(q, dq, ddq_prev, target_q, target_v, wish)
-    jerk = np.zeros((n, 6))
-    jerk[1:] = np.diff(out_ddq, axis=0) / dt
-    return JointMotion(np.asarray(t_s, dtype=float), out_q, out_dq, out_ddq, jerk, err, braked)
+    return _joint_motion(t_s, out_q, out_dq, out_ddq, err, braked, dt)
+
+
+def _joint_motion(t_s, q, dq, ddq, err, braked, dt) -> JointMotion:
+    jerk = np.zeros_like(ddq)
+    jerk[1:] = np.diff(ddq, axis=0) / dt
+    return JointMotion(np.asarray(t_s, dtype=float), q, dq, ddq, jerk, err, braked)

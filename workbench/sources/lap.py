@@ -1,7 +1,7 @@
 """A flying lap: toppra speed profile -> driver + double-track car in closed loop -> head motion.
 
 ``simulate_lap`` integrates the closed loop with classical RK4 at ``period_s`` (default 1 ms)
-in one compiled CasADi ``mapaccum``, starting ``run_in_m`` before the line on the profile's
+iterated in CasADi (``run_steps``), starting ``run_in_m`` before the line on the profile's
 speed so the lap itself starts settled, and returns a ``Lap``: the rider's MotionSignal
 (specific force with gravity and body attitude, angular velocity, sprung-mass frame at the
 head) and the lap's time, arc length, position and speed, one sample per period from the line
@@ -30,6 +30,7 @@ from workbench.sources.motion import MotionSignal
 from workbench.sources.speed_profile import SpeedProfile, speed_profile
 from workbench.sources.tracks import Track, available_tracks, load_track
 from workbench.sources.vehicle import STATES, chassis_dynamics, head_motion
+from workbench.steps import run_steps
 
 __all__ = ["Lap", "LapSpec", "cached_lap", "rk4_step", "simulate_lap"]
 
@@ -158,7 +159,7 @@ def _drive(track: Track, car: CarParameters, driver: DriverParameters, period_s:
     x0[5] = v0 * float(np.interp(-run_in_m, s_ext, kappa))
     x0[11] = car.mass_kg * float(np.interp(-run_in_m, s_ext, accel)) + car.drag_coefficient_kgpm() * v0**2
     n_steps = int(math.ceil(1.2 * (profile.lap_time_s + run_in_m / max(v0, 10.0)) / h))
-    states = np.array(step.mapaccum("run", n_steps)(x0)).T
+    states = run_steps(step, x0, (), n_steps)[0].T
     states = np.vstack([x0, states])
 
     if not np.all(np.isfinite(states)):

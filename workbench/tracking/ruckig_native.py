@@ -32,8 +32,8 @@ def load() -> ctypes.CDLL | None:
     include, library = site / "include", site / "lib64" / "libruckig.a"
     if not (include / "ruckig" / "ruckig.hpp").is_file() or not library.is_file():
         return None
-    lib = native.build(_SOURCE, (f"-I{include}", str(library)),
-                       key=metadata.version("ruckig").encode() + library.read_bytes()[:4096])
+    lib = native.build(_SOURCE, (f"-I{include}", str(library)), key=_SOURCE.with_suffix(".hpp").read_bytes()
+                       + metadata.version("ruckig").encode() + library.read_bytes()[:4096])
     if lib is None:
         return None
     lib.wb_filter_new.restype = ctypes.c_void_p
