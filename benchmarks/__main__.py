@@ -179,25 +179,31 @@ def bench_ruckig(axes: int, steps: int = 3000) -> dict:
                 f"{steps * axes / python_s:.3g}/s); baseline: plain Ruckig update from Python, no range guarantee")
 
 
-def bench_cms(seconds_of_input: float) -> dict:
+def bench_cms(baseline_seconds_of_input: float) -> dict:
+    """The robot chain on its reference input, the Monza lap at 250 Hz; the baseline (on the lap's
+    first seconds) runs the same chain with every loop in Python: the washout's per-sample loop,
+    the Python IK loop, box least squares and safety filter (tests hold each equal to its twin)."""
     from unittest import mock
 
     from benchmarks.baseline import PerSampleCylindricalWashout
     from workbench import cms
+    from workbench.platforms import box_qp, ik_native
     from workbench.tracking import ruckig_native
 
-    study = load_study(ROOT / "studies" / "cms_lateral_step.toml")
+    study = load_study(ROOT / "studies" / "cms_f1_lap.toml")
     signal = study.load_signal()
-    n = int(seconds_of_input / signal.period_s) + 1
+    cms.run_cms(study, signal)   # builds (or loads) the compiled parts once
+    seconds = _best_time(lambda: cms.run_cms(study, signal), repeat=2)
+    n = int(baseline_seconds_of_input / signal.period_s) + 1
     short = type(signal)(signal.t_s[:n], signal.specific_force_mps2[:n], signal.angular_velocity_radps[:n])
-    seconds = _best_time(lambda: cms.run_cms(study, short), repeat=2)
-    # Baseline: the same chain with the washout's per-sample loop and the Python safety filter.
     with mock.patch.object(cms, "CylindricalWashout", PerSampleCylindricalWashout), \
-            mock.patch.object(ruckig_native, "load", lambda: None):
+            mock.patch.object(ruckig_native, "load", lambda: None), mock.patch.object(ik_native, "load", lambda fn: None), \
+            mock.patch.object(box_qp, "_library", lambda: None):
         base_seconds = _best_time(lambda: cms.run_cms(study, short), repeat=1)
-    return _row("serial_robot_cylindrical_ik_250hz", n, seconds, n, base_seconds, _peak_mb(lambda: cms.run_cms(study, short)),
-                "cylindrical washout (CasADi mapaccum) + best-feasible IK with Ruckig joint steps (compiled filter) + FK; "
-                "baseline: the washout's per-sample loop and the Python filter")
+    return _row("serial_robot_cylindrical_ik_250hz", signal.n_samples, seconds, n, base_seconds,
+                _peak_mb(lambda: cms.run_cms(study, signal)),
+                f"Monza lap, {signal.n_samples} periods: cylindrical washout (CasADi) + best-feasible IK (compiled loop: "
+                "generated period code, box QP, Ruckig filter) + FK + perception; baseline: every loop in Python")
 
 
 def bench_tuning(trials: int) -> dict:
@@ -225,7 +231,7 @@ def main() -> None:
     base_n = 600 if args.quick else 2000
     rows = [bench_3dof(100.0, base_n), bench_3dof(1000.0, base_n), bench_3dof_compiled(1000.0, base_n),
             bench_long_drive(6.0 if args.quick else 60.0), bench_3dof_tracked(base_n),
-            bench_ruckig(3), bench_ruckig(6), bench_cms(1.0 if args.quick else 4.0), bench_tuning(8 if args.quick else 150)]
+            bench_ruckig(3), bench_ruckig(6), bench_cms(2.0 if args.quick else 8.0), bench_tuning(8 if args.quick else 150)]
     print(f"{'chain':28} {'samples/s':>12} {'baseline/s':>12} {'speedup':>8} {'peak MB':>8}")
     for r in rows:
         fmt = lambda x, f: format(x, f) if x is not None else "—"

@@ -30,9 +30,9 @@ import casadi as ca
 import numpy as np
 
 from workbench.errors import InputError
-from workbench.rotations import rotation_zyx, rotation_zyx_sx
 from workbench.platforms import ik_native
 from workbench.platforms.box_qp import BoxSolver
+from workbench.rotations import rotation_zyx, rotation_zyx_sx
 from workbench.tracking.base import AxisLimits
 from workbench.tracking.ruckig_tracker import RuckigTracker
 
@@ -230,12 +230,13 @@ class IkParams:
 
     Each period the joint accelerations minimise ||W (J q'' + J' q' - a_cmd)||^2 + damping ||q''||^2
     (a bounded least-squares problem, i.e. a QP with box constraints, solved exactly by an
-    active-set iteration, scipy's BVLS where that does not settle), with a_cmd = a_ref + kd (v_ref - v) + kp (x_ref - x) for the head's
-    position and orientation. The boxes keep every joint inside its acceleration limit, its
-    velocity limit at the end of the period, and a position from which it can still brake to a
-    stop inside its range (stopping distance v^2 / (2 a_max) + v (dt + a_max / j_max)). Jerk limits are honoured
-    whenever that is compatible with the safety boxes; position, velocity and acceleration limits
-    always win (the number of periods where jerk had to yield is reported).
+    active-set iteration, scipy's BVLS where that does not settle), with
+    a_cmd = a_ref + kd (v_ref - v) + kp (x_ref - x) for the head's position and orientation. The
+    boxes keep every joint inside its acceleration limit, its velocity limit at the end of the
+    period, and a position from which it can still brake to a stop inside its range (stopping
+    distance v^2 / (2 a_max) + v (dt + a_max / j_max)). Jerk limits are honoured whenever that
+    is compatible with the safety boxes; position, velocity and acceleration limits always win
+    (the number of periods where jerk had to yield is reported).
     """
 
     period_s: float = 0.004
@@ -359,7 +360,6 @@ def best_feasible_motion(robot: SerialRobot, t_s, head_position_m, head_euler_ra
     out_q, out_dq, out_ddq = np.empty((n, 6)), np.empty((n, 6)), np.empty((n, 6))
     err = np.empty((n, 6))
     braked = np.zeros((n, 6), dtype=bool)
-    joints = RuckigTracker(tuple(AxisLimits(*x) for x in zip(lo, hi, v_max, a_max, j_max)), dt)
     refs = np.hstack([np.asarray(x, dtype=float) for x in (head_position_m, head_euler_rad, head_velocity_mps,
                                                             head_angular_velocity_radps, head_acceleration_mps2,
                                                             head_angular_acceleration_radps2)])
@@ -383,6 +383,7 @@ def best_feasible_motion(robot: SerialRobot, t_s, head_position_m, head_euler_ra
             wish = np.clip(lsq_linear(a_mat, b_vec, bounds=(x_lo, x_hi), method="bvls").x, x_lo, x_hi)
         return _joint_motion(t_s, out_q, out_dq, out_ddq, err, flags.astype(bool), dt)
     solve = BoxSolver(h, g, x_lo, x_hi)
+    joints = RuckigTracker(tuple(AxisLimits(*x) for x in zip(lo, hi, v_max, a_max, j_max)), dt)
     for k in range(n):
         q_in[:], dq_in[:], ddq_in[:], ref_in[:] = q, dq, ddq_prev, refs[k]
         period()
