@@ -2,7 +2,7 @@
 
 Prints a table and writes benchmarks/results.json: a list of rows with chain, samples_per_s,
 baseline_samples_per_s, speedup, peak_memory_mb (and a note). Times are the best of a few
-repetitions on one core (the tuning row uses the requested number of worker processes).
+repetitions on one core (the tuning rows run one and two worker processes).
 """
 
 from __future__ import annotations
@@ -206,22 +206,25 @@ def bench_cms(baseline_seconds_of_input: float) -> dict:
                 "generated period code, box QP, Ruckig filter) + FK + perception; baseline: every loop in Python")
 
 
-def bench_tuning(trials: int) -> dict:
+def bench_tuning(study: str, trials: int, repeat: int = 2) -> dict:
+    """Trials per second on ``studies/<study>.toml``, best of ``repeat`` runs of each, --jobs 1
+    and --jobs 2 alternating."""
     from workbench.tuning import load_spec, run_tuning
 
-    spec = load_spec(ROOT / "studies" / "pneumatic_3dof_tune.toml")
-    rates = {}
-    for jobs in (1, 2):
-        out = Path(tempfile.mkdtemp(prefix="bench-tune-"))
-        try:
-            t0 = time.perf_counter()
-            run_tuning(spec, out, trials=trials, jobs=jobs)
-            rates[jobs] = trials / (time.perf_counter() - t0)
-        finally:
-            shutil.rmtree(out, ignore_errors=True)
-    row = _row("tune_default_3dof_study", rates[2], 1.0, rates[1], 1.0, None,
-               f"trials/s with --jobs 2 (samples_per_s) against --jobs 1 (baseline); {1 / rates[1]:.2f} s per trial")
-    return row
+    spec = load_spec(ROOT / "studies" / f"{study}.toml")
+    rates = {1: 0.0, 2: 0.0}
+    for _ in range(repeat):
+        for jobs in (1, 2):
+            out = Path(tempfile.mkdtemp(prefix="bench-tune-"))
+            try:
+                t0 = time.perf_counter()
+                run_tuning(spec, out, trials=trials, jobs=jobs)
+                rates[jobs] = max(rates[jobs], trials / (time.perf_counter() - t0))
+            finally:
+                shutil.rmtree(out, ignore_errors=True)
+    return _row(f"tune_{study}", rates[2], 1.0, rates[1], 1.0, None,
+                f"trials/s with --jobs 2 (samples_per_s) against --jobs 1 (baseline), {trials} trials, best of {repeat}; "
+                f"{1 / rates[1]:.2f} s per trial")
 
 
 def main() -> None:
@@ -231,11 +234,13 @@ def main() -> None:
     base_n = 600 if args.quick else 2000
     rows = [bench_3dof(100.0, base_n), bench_3dof(1000.0, base_n), bench_3dof_compiled(1000.0, base_n),
             bench_long_drive(6.0 if args.quick else 60.0), bench_3dof_tracked(base_n),
-            bench_ruckig(3), bench_ruckig(6), bench_cms(2.0 if args.quick else 8.0), bench_tuning(8 if args.quick else 150)]
-    print(f"{'chain':28} {'samples/s':>12} {'baseline/s':>12} {'speedup':>8} {'peak MB':>8}")
+            bench_ruckig(3), bench_ruckig(6), bench_cms(2.0 if args.quick else 8.0),
+            bench_tuning("pneumatic_3dof_tune", 8 if args.quick else 150),
+            bench_tuning("cms_f1_lap_tune", 4 if args.quick else 24, repeat=1)]
+    print(f"{'chain':34} {'samples/s':>12} {'baseline/s':>12} {'speedup':>8} {'peak MB':>8}")
     for r in rows:
         fmt = lambda x, f: format(x, f) if x is not None else "—"
-        print(f"{r['chain']:28} {fmt(r['samples_per_s'], '12.4g')} {fmt(r['baseline_samples_per_s'], '12.4g')} "
+        print(f"{r['chain']:34} {fmt(r['samples_per_s'], '12.4g')} {fmt(r['baseline_samples_per_s'], '12.4g')} "
               f"{fmt(r['speedup'], '8.2f')} {fmt(r['peak_memory_mb'], '8.1f')}")
     path = Path(__file__).resolve().parent / "results.json"
     path.write_text(json.dumps(rows, indent=2) + "\n")
