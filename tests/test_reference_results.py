@@ -2,6 +2,7 @@
 re-evaluates to the recorded objective, respects every constraint, and beats the baseline."""
 
 import json
+import shutil
 
 import pytest
 
@@ -11,7 +12,9 @@ from workbench.tuning import load_spec
 from workbench.tuning.evaluate import evaluate
 
 
-@pytest.mark.parametrize("name", ["pneumatic_3dof_tune", "cms_f1_lap_tune"])
+@pytest.mark.parametrize("name", ["pneumatic_3dof_tune", pytest.param("cms_f1_lap_tune", marks=pytest.mark.skipif(
+    shutil.which("g++") is None, reason="recorded with the compiled IK loop; its Python twin differs by round-off, "
+    "which the robot's IK amplifies"))])
 def test_committed_tuning_reproduces(name):
     summary = json.loads((ROOT / "results" / name / "summary.json").read_text())
     spec = load_spec(ROOT / "studies" / f"{name}.toml")

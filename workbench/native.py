@@ -19,7 +19,7 @@ from pathlib import Path
 
 from workbench.cache import cache_dir
 
-__all__ = ["build"]
+__all__ = ["build", "write_source"]
 
 
 def build(source: Path, args: tuple[str, ...] = (), key: bytes = b"", name: str | None = None) -> ctypes.CDLL | None:
@@ -32,16 +32,33 @@ def build(source: Path, args: tuple[str, ...] = (), key: bytes = b"", name: str 
     version = subprocess.run([compiler, "--version"], capture_output=True, text=True).stdout
     digest = hashlib.sha256(source.read_bytes() + repr(args).encode() + version.encode() + key).hexdigest()[:16]
     path = cache_dir("native") / f"{name or source.stem}-{digest}.so"
-    if not path.is_file():
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(suffix=".so", dir=path.parent)
-        os.close(fd)
-        cmd = [compiler, "-O2", "-std=c++17", "-shared", "-fPIC", str(source), *args, "-o", tmp]
-        if subprocess.run(cmd, capture_output=True).returncode != 0:
-            os.unlink(tmp)
-            return None
-        os.replace(tmp, path)
     try:
+        if not path.is_file():
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(suffix=".so", dir=path.parent)
+            os.close(fd)
+            cmd = [compiler, "-O2", "-std=c++17", "-shared", "-fPIC", str(source), *args, "-o", tmp]
+            if subprocess.run(cmd, capture_output=True).returncode != 0:
+                os.unlink(tmp)
+                return None
+            os.replace(tmp, path)
         return ctypes.CDLL(str(path))
-    except OSError:   # e.g. a library this machine cannot load
+    except OSError:   # an unwritable cache, a library this machine cannot load
         return None
+
+
+def write_source(text: str, filename: str) -> Path | None:
+    """``text`` as ``filename`` in a cache folder named by its hash (for generated code that a
+    build includes), written atomically; None if the cache cannot be written."""
+    folder = cache_dir("native") / f"src-{hashlib.sha256(text.encode()).hexdigest()[:16]}"
+    target = folder / filename
+    try:
+        if not target.is_file():
+            folder.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(dir=folder)
+            with os.fdopen(fd, "w") as f:
+                f.write(text)
+            os.replace(tmp, target)
+    except OSError:
+        return None
+    return folder

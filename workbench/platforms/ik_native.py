@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import ctypes
 import functools
-import hashlib
 from importlib import metadata
 from pathlib import Path
 
@@ -18,7 +17,6 @@ import numpy as np
 import ruckig
 
 from workbench import native
-from workbench.cache import cache_dir
 
 __all__ = ["CompiledIk", "load"]
 
@@ -32,13 +30,9 @@ def _build(generated: str) -> ctypes.CDLL | None:
     include, library = site / "include", site / "lib64" / "libruckig.a"
     if not (include / "ruckig" / "ruckig.hpp").is_file() or not library.is_file():
         return None
-    folder = cache_dir("native") / f"ik_period-{hashlib.sha256(generated.encode()).hexdigest()[:16]}"
-    folder.mkdir(parents=True, exist_ok=True)
-    target = folder / "ik_period_generated.c"
-    if not target.is_file() or target.read_text() != generated:
-        tmp = target.with_suffix(f".tmp{id(generated)}")
-        tmp.write_text(generated)
-        tmp.replace(target)
+    folder = native.write_source(generated, "ik_period_generated.c")
+    if folder is None:
+        return None
     headers = b"".join(p.read_bytes() for p in (_SOURCE.with_name("box_qp.hpp"), _TRACKING / "ruckig_filter.hpp"))
     lib = native.build(_SOURCE, (f"-I{folder}", f"-I{_TRACKING}", f"-I{include}", str(library)),
                        key=headers + metadata.version("ruckig").encode() + library.read_bytes()[:4096], name="ik_loop")
