@@ -35,3 +35,18 @@ def test_world_omega_matches_differentiated_rotation():
     skew = rdot @ rotation_zyx(e0).T
     w = np.array([skew[2, 1], skew[0, 2], skew[1, 0]])
     np.testing.assert_allclose(world_omega_from_euler_rates(e0, de), w, atol=1e-8)
+
+
+def test_casadi_twins_equal_the_numpy_functions():
+    import casadi as ca
+
+    from workbench.rotations import euler_rates_sx, rotation_zyx_sx
+
+    e, w = ca.SX.sym("e", 3), ca.SX.sym("w", 3)
+    rot = ca.Function("rot", [e], [rotation_zyx_sx(e[0], e[1], e[2])])
+    rates = ca.Function("rates", [e, w], [euler_rates_sx(e[0], e[1], w)])
+    rng = np.random.default_rng(2)
+    for euler, omega in zip(rng.uniform(-1.2, 1.2, (50, 3)), rng.normal(size=(50, 3))):
+        np.testing.assert_allclose(np.asarray(rot(euler)), rotation_zyx(euler), rtol=0, atol=1e-15)
+        np.testing.assert_allclose(np.asarray(rates(euler, omega)).ravel(), euler_rates_from_body_rates(euler, omega),
+                                   rtol=0, atol=1e-14)
