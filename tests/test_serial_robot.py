@@ -142,13 +142,14 @@ def test_compiled_ik_loop_computes_the_python_loop_motion():
 
     from workbench.platforms import ik_native
     from workbench.platforms.box_qp import BoxSolver
-    from workbench.platforms.serial_robot import _ik_period, _InPlaceCall
+    from workbench.platforms.serial_robot import _ik_period
+    from workbench.steps import InPlaceCall
 
     fn = _ik_period(ROBOT, IkParams(period_s=dt))
     k0, full = 300, runs[1]
     state = np.concatenate([full.q_rad[k0], full.dq_radps[k0], full.ddq_radps2[k0]])
     refs = np.hstack([pos, euler, zero, zero, zero, zero])
-    period = _InPlaceCall(fn)
+    period = InPlaceCall(fn)
     for buffer, x in zip(period.inputs, (state[:6], state[6:12], state[12:], refs[k0])):
         buffer[:] = x
     period()

@@ -33,6 +33,7 @@ from workbench.errors import InputError
 from workbench.platforms import ik_native
 from workbench.platforms.box_qp import BoxSolver
 from workbench.rotations import rotation_zyx, rotation_zyx_sx
+from workbench.steps import InPlaceCall
 from workbench.tracking.base import AxisLimits
 from workbench.tracking.ruckig_tracker import RuckigTracker
 
@@ -127,24 +128,6 @@ def _rot(axis: np.ndarray, angle):
     return ca.SX.eye(3) + ca.sin(angle) * k + (1 - ca.cos(angle)) * (k @ k)
 
 
-class _InPlaceCall:
-    """A CasADi function evaluated on fixed numpy buffers (``Function.buffer``), with no
-    conversion per call: fill ``inputs``, call, read ``outputs`` (arrays of each result's shape)."""
-
-    def __init__(self, fn: ca.Function):
-        shaped = lambda rows, cols: np.zeros(rows) if cols == 1 else np.zeros((rows, cols), order="F")
-        self.inputs = [shaped(*fn.size_in(i)) for i in range(fn.n_in())]
-        self.outputs = [shaped(*fn.size_out(i)) for i in range(fn.n_out())]
-        self._buffer, self._evaluate = fn.buffer()
-        for i, x in enumerate(self.inputs):   # x.T: CasADi's column-major layout as a C-ordered view
-            self._buffer.set_arg(i, memoryview(x.T))
-        for i, x in enumerate(self.outputs):
-            self._buffer.set_res(i, memoryview(x.T))
-
-    def __call__(self) -> None:
-        self._evaluate()
-
-
 class SerialRobot:
     """Kinematics of the 6R arm with its cabin; joint vectors are (6,) [rad]."""
 
@@ -164,7 +147,7 @@ class SerialRobot:
         self._head_rot = rotation_zyx(np.array(g.head_rotation_rad))
         self._head_off = np.array(g.head_offset_m)
         self._head_fn = self._kinematics()
-        self._head_call = _InPlaceCall(self._head_fn)
+        self._head_call = InPlaceCall(self._head_fn)
         self.home_q = self._find_home()
 
     # -- forward kinematics -----------------------------------------------------------------
@@ -367,7 +350,7 @@ def best_feasible_motion(robot: SerialRobot, t_s, head_position_m, head_euler_ra
     lib = ik_native.load(period_fn) if compiled is not False else None
     if compiled and lib is None:
         raise RuntimeError("the compiled IK loop cannot be built here (needs g++ and the ruckig wheel's headers)")
-    period = _InPlaceCall(period_fn)
+    period = InPlaceCall(period_fn)
     q_in, dq_in, ddq_in, ref_in = period.inputs
     h, g, x_lo, x_hi, task_error, a_mat, b_vec = period.outputs
     if lib is not None:

@@ -28,6 +28,7 @@ from workbench.errors import InputError
 from workbench.evaluation.perception import PerceptionModel
 from workbench.rotations import euler_rates_sx, rotation_zyx_sx
 from workbench.sources.motion import MotionSignal
+from workbench.steps import InPlaceCall
 from workbench.study import Study
 
 __all__ = ["ChainModel", "CompiledChain", "PARAMETER_PATHS", "expm"]
@@ -410,9 +411,9 @@ class CompiledChain:
     Scope as ``ChainModel``: ideal tracking, no tilt-rate limit, no input limiting. ``jit=None``
     compiles when gcc is on the PATH (about 0.6 s once) and otherwise runs CasADi's virtual machine.
 
-    The chunk function reads and writes numpy buffers in place (CasADi's ``Function.buffer``):
-    a (chunk, 14) C-ordered input array is CasADi's column-major (14, chunk) matrix, one sample
-    per column, and likewise the (chunk, 21) outputs, so nothing is converted per chunk.
+    The chunk function reads and writes numpy buffers in place (``steps.InPlaceCall``): CasADi's
+    column-major (14, chunk) input matrix is a C-ordered (chunk, 14) array, one sample per row,
+    and likewise the (chunk, 21) outputs, so nothing is converted per chunk.
     """
 
     N_INPUTS, N_OUTPUTS = 14, 21
@@ -430,20 +431,17 @@ class CompiledChain:
         run = ca.Function("run_chunk", [x, u], [states[:, -1], outputs], opts)
         self.compiled, self.period_s, self.chunk = jit, float(period_s), chunk
         self.initial_state = model.initial_state
-        self._x, self._x_next = np.zeros(x.numel()), np.zeros(x.numel())
-        self._u, self._y = np.zeros((chunk, self.N_INPUTS)), np.zeros((chunk, self.N_OUTPUTS))
-        self._buffer, self._evaluate = run.buffer()
-        self._buffer.set_arg(0, memoryview(self._x))
-        self._buffer.set_arg(1, memoryview(self._u))
-        self._buffer.set_res(0, memoryview(self._x_next))
+        self._run = InPlaceCall(run)
 
     def _chunks(self, signal: MotionSignal, out: np.ndarray | None = None):
         """Run chunk by chunk, yielding (first index, outputs view); into ``out`` (N, 21) where given."""
         if abs(signal.period_s - self.period_s) > 1e-9 * self.period_s:
             raise InputError(f"compiled chain: built for {self.period_s} s, signal sampled every {signal.period_s} s")
         f, w = signal.specific_force_mps2, signal.angular_velocity_radps
-        n, chunk, u = signal.n_samples, self.chunk, self._u
-        self._x[:] = np.asarray(self.initial_state(f[0], w[0], np.zeros(0))).ravel()
+        n, chunk, run = signal.n_samples, self.chunk, self._run
+        (x, inputs), (x_next, outputs) = run.inputs, run.outputs
+        u = inputs.T   # (chunk, 14): one sample per row
+        x[:] = np.asarray(self.initial_state(f[0], w[0], np.zeros(0))).ravel()
         for k0 in range(0, n, chunk):
             m = min(chunk, n - k0)
             # Columns: f[k], f[k+1], w[k], w[k+1] (the last sample is its own successor), first, last;
@@ -460,10 +458,10 @@ class CompiledChain:
             if k0 + m == n:
                 u[m - 1:, 13] = 1.0
             direct = out is not None and m == chunk
-            y = out[k0:k0 + chunk] if direct else self._y
-            self._buffer.set_res(1, memoryview(y))
-            self._evaluate()
-            self._x[:] = self._x_next
+            y = out[k0:k0 + chunk] if direct else outputs.T   # (chunk, 21)
+            run.bind_output(1, y.T)
+            run()
+            x[:] = x_next
             if out is not None and not direct:
                 out[k0:k0 + m] = y[:m]
             yield k0, y[:m]
