@@ -278,3 +278,16 @@ ramp_s = 1.0
 
     summary = write_tuning(run, tmp_path / "out")
     assert "validation" in summary["best"] and len(summary["best"]["per_input_objectives"]) == 2
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_timeout_stops_starting_trials_and_keeps_the_finished_ones(tmp_path, jobs):
+    study = tmp_path / "timed.toml"
+    study.write_text(_tune_study(tmp_path, name="timed", trials=100000).read_text()
+                     .replace("[tune]\n", "[tune]\ntimeout_s = 3.0\n"))
+    t0 = time.monotonic()
+    run = run_tuning(load_spec(study), tmp_path / "out", jobs=jobs)
+    elapsed = time.monotonic() - t0
+    assert 1 <= run.trials_run < 100000
+    assert elapsed < 3.0 + 30.0   # one trial in flight per worker, plus the workers' start-up
+    assert all(t.state != optuna.trial.TrialState.RUNNING for t in run.study.trials)
