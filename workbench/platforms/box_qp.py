@@ -55,15 +55,15 @@ def _library():
 
 class BoxSolver:
     """The problem held in fixed arrays h (n, n), g, lo, hi (n,), solved for their contents at
-    each call (compiled where possible, else ``box_least_squares_py``): x (n,) or None."""
+    each call (compiled where possible, else ``box_least_squares_py``): x (n,) or None.
+
+    h must hold a symmetric matrix: the compiled solver reads it row-major whatever its order."""
 
     def __init__(self, h: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, iterations: int = 12,
                  compiled: bool | None = None):
         for a in (h, g, lo, hi):
             if a.dtype != np.float64 or not (a.flags.c_contiguous or a.flags.f_contiguous):
                 raise ValueError("BoxSolver needs contiguous float64 arrays")
-        if not np.array_equal(h, h.T):
-            raise ValueError("BoxSolver needs a symmetric h (its memory order is not checked)")
         self._arrays, self._iterations = (h, g, lo, hi), iterations
         self._lib = _library() if compiled is not False else None
         if compiled and self._lib is None:
