@@ -39,11 +39,14 @@ def _asin(u, du, ddu):
 def _rates(roll, pitch, w):
     sa, ca, cb = math.sin(roll), math.cos(roll), math.cos(pitch)
     tb = math.sin(pitch) / cb
-    return np.array([w[0] + sa * tb * w[1] + ca * tb * w[2], ca * w[1] - sa * w[2], (sa * w[1] + ca * w[2]) / cb])
+    return np.array([w[0] + sa * tb * w[1] + ca * tb * w[2], ca * w[1] - sa * w[2],
+                     (sa * w[1] + ca * w[2]) / cb])
 
 
 def run_chain(params: ClassicalWashoutParams, platform: Pneumatic3Dof, signal: MotionSignal):
-    """Leg lengths, rates and accelerations (N, 3) each, sample by sample (exact tilt mode only)."""
+    """Leg lengths, rates and accelerations (N, 3) each, sample by sample (exact tilt mode only),
+    and their peaks (|stroke from rest|, |rate|, |acceleration|, (3,) each). ``platform``: the
+    kinematics (``ParallelPlatform.kinematics`` of a 3-DOF study's platform)."""
     p, dt, g = params, signal.period_s, params.gravity_mps2
     n = signal.n_samples
     kf, kw = p.specific_force.scale.as_array(), p.angular_velocity.scale.as_array()
@@ -189,8 +192,8 @@ class PerSampleCylindricalWashout(CylindricalWashout):
             u_cyl = np.array([w_as[0], w_as[1] / xi[0], w_as[2]])
             return u_cyl, euler_rates_from_body_rates(eta_w, w1[k]), eta_t, a_lp, a_in
 
-        out = {k: np.zeros((n, 3)) for k in ("xi", "xi_dot", "xi_ddot", "eta_t", "eta_hp", "eta_hp_rate", "a_lp",
-                                             "a_in_p", "a_t")}
+        out = {k: np.zeros((n, 3)) for k in ("xi", "xi_dot", "xi_ddot", "eta_t", "eta_hp", "eta_hp_rate",
+                                             "a_lp", "a_in_p", "a_t")}
         x_cyl, x_lp, x_rot = np.zeros(12), np.concatenate([np.zeros(9), a_s[0]]), np.zeros(9)
         for k in range(n):
             u_cyl_k, u_rot_k, eta_t, a_lp, a_in = inputs(k, x_cyl, x_lp, x_rot)

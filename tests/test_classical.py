@@ -5,8 +5,9 @@ import math
 
 import numpy as np
 import pytest
-
 from conftest import with_input
+
+from workbench.chain import run_study
 from workbench.cueing.classical import (
     Axes,
     ClassicalWashout,
@@ -16,7 +17,6 @@ from workbench.cueing.classical import (
 )
 from workbench.cueing.filters import LowPass2
 from workbench.errors import InputError
-from workbench.pipeline import run_study
 from workbench.sources.motion import MotionSignal
 
 G = 9.81
@@ -60,7 +60,7 @@ def test_sustained_step_washes_out_while_tilt_converges_to_asin(axis, f_dev):
 
 def test_scaling_acts_on_the_deviation_from_the_rest_cue():
     out = ClassicalWashout(_params(scale=0.5)).run(_step_signal((3.0, 0.0, 0.0)))
-    np.testing.assert_allclose(out.scaled_specific_force_mps2[-1], [1.5, 0.0, G])
+    np.testing.assert_allclose(out.desired_cues[-1, :3], [1.5, 0.0, G])
     assert out.motion.euler_rad[-1, 1] == pytest.approx(-math.asin(1.5 / G), abs=1e-6)
 
 
@@ -81,7 +81,8 @@ def test_small_angle_tilt_is_linear_in_specific_force():
 def test_tilt_angle_limit_is_smooth_and_never_exceeded():
     lim = math.radians(8)
     slow = LowPass2(1.0, 2.0)  # slow enough that 100 Hz resolves the passage through the knee
-    res = ClassicalWashout(_params(max_angle_rad=lim, x=slow, y=slow)).run(_step_signal((4.0, 4.0, 0.0), duration_s=20))
+    res = ClassicalWashout(_params(max_angle_rad=lim, x=slow, y=slow)).run(
+        _step_signal((4.0, 4.0, 0.0), duration_s=20))
     tilt = res.channels["tilt_euler_rad"]
     assert np.abs(tilt).max() <= lim
     assert np.abs(tilt[-1, :2]).min() > 0.99 * lim  # saturated, approaching the limit
@@ -123,14 +124,15 @@ def test_results_converge_with_the_sample_period(paper_study):
     leg rate 1e-3 m/s (0.5 % of 0.2 m/s), leg acceleration 1e-2 m/s^2 (0.5 % of 2 m/s^2).
     """
     drive = dataclasses.replace(paper_study.input.drive, maneuvers=paper_study.input.drive.maneuvers[:8])
-    runs = {hz: run_study(with_input(paper_study, drive=drive, sample_rate_hz=float(hz))) for hz in (100, 200, 1000)}
-    ref = runs[1000].trajectory
+    runs = {hz: run_study(with_input(paper_study, drive=drive, sample_rate_hz=float(hz)))
+            for hz in (100, 200, 1000)}
+    ref = runs[1000].realisation.motion
     gaps = {}
     for hz in (100, 200):
-        tr, step = runs[hz].trajectory, 1000 // hz
+        tr, step = runs[hz].realisation.motion, 1000 // hz
         np.testing.assert_allclose(tr.t_s, ref.t_s[::step], atol=1e-12)
         gaps[hz] = [np.abs(getattr(tr, f) - getattr(ref, f)[::step]).max()
-                    for f in ("actuator_m", "actuator_mps", "actuator_mps2")]
+                    for f in ("position", "velocity", "acceleration")]
     assert gaps[100][0] < 1e-4 and gaps[100][1] < 1e-3 and gaps[100][2] < 1e-2
     ratios = np.array(gaps[100]) / np.array(gaps[200])
     # Second order: gap(dt) ~ dt^2 - dt_ref^2, so (0.01^2 - 0.001^2) / (0.005^2 - 0.001^2) = 4.1.

@@ -8,7 +8,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import DATA, PAPER_STUDY, ROOT
 
 BAD_STUDIES = sorted((DATA / "bad_studies").glob("*.toml"))
@@ -17,8 +16,10 @@ BAD_CSVS = sorted((DATA / "bad_csv").glob("*.csv"))
 
 def _cli(*args, cwd=None):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    return subprocess.run([sys.executable, "-m", "workbench", *map(str, args)], capture_output=True, text=True,
-                          cwd=cwd, env=env, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "workbench", *map(str, args)],
+        capture_output=True, text=True, cwd=cwd, env=env, timeout=300,
+    )
 
 
 def _expectation(path: Path) -> str:
@@ -86,20 +87,22 @@ def test_default_study_runs_and_passes(paper_run):
     proc, out = paper_run
     assert proc.returncode == 0, proc.stderr
     assert "PASS" in proc.stdout
-    for name in ("report.md", "report.json", "timeseries.csv", "pose.png", "actuators.png", "cues.png"):
-        assert (out / name).stat().st_size > 0, name
     report = json.loads((out / "report.json").read_text())
-    assert report["pass"] is True
+    for name in ("report.md", "report.json", "timeseries.csv", *report["plots"]):
+        assert (out / name).stat().st_size > 0, name
+    assert {"pose.png", "actuators.png", "cues.png"} <= set(report["plots"])
+    assert (report["pass"] is True and report["platform"] == "pneumatic_3dof"
+            and report["cueing"] == "classical")
     assert report["duration_s"] >= 60.0
-    assert [a["name"] for a in report["actuators"]] == ["A1", "A2", "A3"]
-    for a in report["actuators"]:
-        for key in ("peak_stroke_m", "peak_velocity_mps", "peak_acceleration_mps2", "stroke_limit_m",
-                    "velocity_limit_mps", "acceleration_limit_mps2", "stroke_margin_pct", "velocity_margin_pct",
-                    "acceleration_margin_pct", "stroke_violation_s", "velocity_violation_s",
-                    "acceleration_violation_s", "first_violation_s"):
-            assert key in a, key
-        assert a["first_violation_s"] is None and min(a["stroke_margin_pct"], a["velocity_margin_pct"],
-                                                       a["acceleration_margin_pct"]) > 0
+    assert [a["name"] for a in report["axes"]] == ["A1", "A2", "A3"] and report["axis_kind"] == "actuator"
+    for a in report["axes"]:
+        assert a["unit"] == "m" and a["limits"]["max_position"] - a["rest"] == pytest.approx(0.1)
+        for group in ("peaks", "margin_pct", "violation_s", "first_violation_s"):
+            assert set(a[group]) == {"position", "velocity", "acceleration", "jerk"} - (
+                {"position"} if group == "peaks" else set()), group
+        assert a["first_violation"] is None
+        assert min(a["margin_pct"][k] for k in ("position", "velocity", "acceleration")) > 0
+    assert report["code_path"] == {"tracking": "ideal (no actuator dynamics)"}
     assert set(report["fidelity"]) == {"fx", "fy", "fz", "wx", "wy", "wz"}
     assert all("rms_error" in v and "correlation" in v for v in report["fidelity"].values())
     assert "PASS" in (out / "report.md").read_text()
@@ -109,23 +112,28 @@ def test_timeseries_columns_and_consistency(paper_run):
     _, out = paper_run
     path = out / "timeseries.csv"
     header = path.read_text().splitlines()[0].split(",")
-    required = ["t_s", "fx_mps2", "fy_mps2", "fz_mps2", "wx_radps", "wy_radps", "wz_radps", "heave_m", "roll_rad",
-                "pitch_rad"] + [f"l{i}_{u}" for i in (1, 2, 3) for u in ("m", "mps", "mps2")] + [
-        "fx_sim_mps2", "fy_sim_mps2", "fz_sim_mps2", "wx_sim_radps", "wy_sim_radps", "wz_sim_radps"]
+    required = [
+        "t_s", "fx_mps2", "fy_mps2", "fz_mps2", "wx_radps", "wy_radps", "wz_radps", "z_cmd_m", "roll_cmd_rad",
+        "pitch_cmd_rad", "x_m", "y_m", "yaw_rad",
+    ] + [f"l{i}_{u}" for i in (1, 2, 3) for u in ("m", "mps", "mps2")] + [
+        "fx_des_mps2", "fx_sim_mps2", "fy_sim_mps2", "fz_sim_mps2",
+        "wx_sim_radps", "wy_sim_radps", "wz_sim_radps",
+    ]
     for col in required:
         assert col in header, col
     data = np.loadtxt(path, delimiter=",", skiprows=1)
     report = json.loads((out / "report.json").read_text())
     col = {c: data[:, i] for i, c in enumerate(header)}
-    rest = report["actuators"][0]["rest_length_m"]
-    assert np.abs(col["l1_m"] - rest).max() == pytest.approx(report["actuators"][0]["peak_stroke_m"], rel=1e-6)
-    assert np.abs(col["l2_mps"]).max() == pytest.approx(report["actuators"][1]["peak_velocity_mps"], rel=1e-6)
+    rest = report["axes"][0]["rest"]
+    assert np.abs(col["l1_m"] - rest).max() == pytest.approx(report["axes"][0]["peak_excursion"], rel=1e-6)
+    assert np.abs(col["l2_mps"]).max() == pytest.approx(report["axes"][1]["peaks"]["velocity"], rel=1e-6)
 
 
 def test_violating_study_fails_and_says_where(tmp_path):
     # Full-scale cues and no tilt limit: 0.7 g braking asks for 44 deg of pitch.
     study = _variant(tmp_path, "violent", {
-        "scale = { x = 0.5, y = 0.5, z = 0.5 }\n\n[cueing.angular_velocity]": "scale = { x = 1.0, y = 1.0, z = 1.0 }\n\n[cueing.angular_velocity]",
+        "scale = { x = 0.5, y = 0.5, z = 0.5 }\n\n[cueing.angular_velocity]":
+            "scale = { x = 1.0, y = 1.0, z = 1.0 }\n\n[cueing.angular_velocity]",
         "max_angle_rad = 0.1396          # 8 deg, smooth limit\n": "",
     })
     out = tmp_path / "out"
@@ -134,28 +142,31 @@ def test_violating_study_fails_and_says_where(tmp_path):
     assert "FAIL" in proc.stdout and "exceeded from t =" in proc.stdout
     report = json.loads((out / "report.json").read_text())
     assert report["pass"] is False
-    worst = min(report["actuators"], key=lambda a: a["stroke_margin_pct"])
-    assert worst["stroke_margin_pct"] < 0 and worst["stroke_violation_s"] > 0
-    assert worst["stroke_first_violation_s"] is not None
+    worst = min(report["axes"], key=lambda a: a["margin_pct"]["position"])
+    assert worst["margin_pct"]["position"] < 0 and worst["violation_s"]["position"] > 0
+    assert worst["first_violation_s"]["position"] is not None
     assert "FAIL" in (out / "report.md").read_text()
 
 
 def test_calm_study_passes(tmp_path):
     study = _variant(tmp_path, "calm", {
-        "scale = { x = 0.5, y = 0.5, z = 0.5 }\n\n[cueing.angular_velocity]": "scale = { x = 0.2, y = 0.2, z = 0.2 }\n\n[cueing.angular_velocity]",
+        "scale = { x = 0.5, y = 0.5, z = 0.5 }\n\n[cueing.angular_velocity]":
+            "scale = { x = 0.2, y = 0.2, z = 0.2 }\n\n[cueing.angular_velocity]",
     })
     proc = _cli("run", study, "--out", tmp_path / "out")
     assert proc.returncode == 0 and "PASS" in proc.stdout
     report = json.loads((tmp_path / "out" / "report.json").read_text())
     assert report["pass"] is True
-    assert all(a["velocity_margin_pct"] > 50 for a in report["actuators"])
+    assert all(a["margin_pct"]["velocity"] > 50 for a in report["axes"])
 
 
 def test_rerun_replaces_the_output_folder_whole(tmp_path):
     out = tmp_path / "out"
     out.mkdir()
     (out / "stale.txt").write_text("old")
-    study = _variant(tmp_path, "short", {'kind = "cruise"\nduration_s = 6.0': 'kind = "cruise"\nduration_s = 1.0'})
+    study = _variant(tmp_path, "short", {
+        'kind = "cruise"\nduration_s = 6.0': 'kind = "cruise"\nduration_s = 1.0',
+    })
     assert _cli("run", study, "--out", out).returncode == 0
     assert not (out / "stale.txt").exists() and (out / "report.json").exists()
 
@@ -180,25 +191,30 @@ def test_omct_command_writes_its_table(tmp_path):
 
 
 def test_cms_study_runs_end_to_end(tmp_path):
-    text = (ROOT / "studies" / "cms_lateral_step.toml").read_text().replace("duration_s = 20.0", "duration_s = 3.0")
+    text = (ROOT / "studies" / "cms_lateral_step.toml").read_text().replace(
+        "duration_s = 20.0", "duration_s = 3.0")
     study = tmp_path / "cms_short.toml"
     study.write_text(text)
     out = tmp_path / "out"
     proc = _cli("run", study, "--out", out)
     assert proc.returncode in (0, 1), proc.stderr
     report = json.loads((out / "report.json").read_text())
-    assert [j["name"] for j in report["joints"]] == ["A1", "A2", "A3", "A4", "A5", "A6"]
-    assert report["pass"] == all(j["pass"] for j in report["joints"])
+    assert [j["name"] for j in report["axes"]] == ["A1", "A2", "A3", "A4", "A5", "A6"]
+    assert report["axis_kind"] == "joint" and all(j["unit"] == "rad" for j in report["axes"])
+    assert report["pass"] == all(j["pass"] for j in report["axes"])
+    assert set(report["deviations"]) == {"head.position_error", "head.orientation_error"}
+    assert "compiled" in report["code_path"]["ik"] or "Python" in report["code_path"]["ik"]
     header = (out / "timeseries.csv").read_text().splitlines()[0].split(",")
-    for col in ["t_s", "fx_mps2", "x_des_m", "y_des_m", "z_des_m", "x_m", "y_m", "z_m", "R_m", "alpha_rad", "roll_rad",
-                "pitch_rad", "yaw_rad"] + [f"q{i}_{u}" for i in range(1, 7) for u in ("rad", "radps", "radps2")] + [
-            "fx_sim_mps2", "wz_sim_radps"]:
+    for col in [
+        "t_s", "fx_mps2", "x_cmd_m", "y_cmd_m", "z_cmd_m", "x_m", "y_m", "z_m", "R_m", "alpha_rad",
+        "roll_rad", "pitch_rad", "yaw_rad",
+    ] + [f"q{i}_{u}" for i in range(1, 7) for u in ("rad", "radps", "radps2")] + [
+        "fx_sim_mps2", "wz_sim_radps",
+    ]:
         assert col in header, col
-    assert "lag" in (out / "report.md").read_text()
-    for plot in ("trajectory.png", "joints.png", "cues.png"):
+    assert "head.position_error" in (out / "report.md").read_text()
+    for plot in ("path.png", "joints.png", "cues.png", "pose.png"):
         assert (out / plot).stat().st_size > 0
     data = np.loadtxt(out / "timeseries.csv", delimiter=",", skiprows=1)
     col = {c: data[:, i] for i, c in enumerate(header)}
     assert np.hypot(col["x_m"][0], col["y_m"][0]) == pytest.approx(2.5, abs=1e-9)  # home: R = 2.5 m
-    bad = _cli("omct", study, "--out", tmp_path / "o")
-    assert bad.returncode == 2 and "serial robot" in bad.stderr

@@ -5,8 +5,9 @@ import dataclasses
 import numpy as np
 import pytest
 
+from workbench.chain import run_study
 from workbench.errors import InputError
-from workbench.pipeline import run_study
+from workbench.platforms.pneumatic_3dof import Pneumatic3Dof
 from workbench.sources.motion import MotionSignal
 from workbench.tuning.casadi_model import ChainModel, CompiledChain
 
@@ -21,9 +22,9 @@ def test_compiled_chain_reproduces_the_simulation(paper):
     study, signal, chain = paper
     out = chain.run(signal)
     r = run_study(study, signal)
-    np.testing.assert_allclose(out[:, 0:3], r.trajectory.actuator_m, atol=1e-9)
-    np.testing.assert_allclose(out[:, 3:6], r.trajectory.actuator_mps, atol=1e-9)
-    np.testing.assert_allclose(out[:, 6:9], r.trajectory.actuator_mps2, atol=1e-8)
+    np.testing.assert_allclose(out[:, 0:3], r.realisation.motion.position, atol=1e-9)
+    np.testing.assert_allclose(out[:, 3:6], r.realisation.motion.velocity, atol=1e-9)
+    np.testing.assert_allclose(out[:, 6:9], r.realisation.motion.acceleration, atol=1e-8)
     np.testing.assert_allclose(out[:, 9:15], r.felt_cues, atol=1e-9)
     np.testing.assert_allclose(out[:, 15:21], r.desired_cues, atol=1e-12)
 
@@ -35,7 +36,8 @@ def test_streaming_in_chunks_gives_the_one_shot_result(paper):
                                rtol=0, atol=1e-13)
     # A signal twice as long: its first half is the first signal's run, sample for sample.
     doubled = MotionSignal(np.arange(2 * signal.n_samples) * signal.period_s,
-                           np.vstack([signal.specific_force_mps2] * 2), np.vstack([signal.angular_velocity_radps] * 2))
+                           np.vstack([signal.specific_force_mps2] * 2),
+                           np.vstack([signal.angular_velocity_radps] * 2))
     np.testing.assert_allclose(chain.run(doubled)[: signal.n_samples - 1], whole[:-1], rtol=0, atol=1e-12)
 
 
@@ -61,4 +63,5 @@ def test_model_newton_solve_converges_over_the_tilt_range(paper_study):
     rng = np.random.default_rng(3)
     poses = np.column_stack([rng.uniform(-0.05, 0.05, 200), rng.uniform(-0.35, 0.35, (200, 2))])
     got = np.asarray(fn(np.hstack([poses, np.zeros((200, 6))]).T)).T
-    np.testing.assert_allclose(got, paper_study.make_platform().legs(poses), rtol=0, atol=1e-13)
+    np.testing.assert_allclose(got, Pneumatic3Dof(paper_study.platform.geometry).legs(poses),
+                               rtol=0, atol=1e-13)

@@ -18,7 +18,8 @@ def _lateral_step(compensation: bool):
     hp = HighPass3(1.0, 0.5, 1.2)
     t = np.arange(0, 20 + DT / 2, DT)
     signal = MotionSignal(t, np.tile([0.0, 4.0, G], (t.size, 1)), np.zeros((t.size, 3)))
-    params = CylindricalWashoutParams(translational=CylindricalChannels(hp, hp, hp), inertial_compensation=compensation)
+    params = CylindricalWashoutParams(translational=CylindricalChannels(hp, hp, hp),
+                                      inertial_compensation=compensation)
     res = CylindricalWashout(params).run(signal)
     m = res.motion
     felt = np.einsum("nji,nj->ni", rotation_zyx(m.euler_rad), m.acceleration_mps2 + [0.0, 0.0, G])

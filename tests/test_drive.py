@@ -10,7 +10,8 @@ from workbench.sources.drive import DriveSpec, Maneuver, synthesize_drive
 
 
 def test_turn_gives_left_specific_force_yaw_rate_and_right_roll():
-    spec = DriveSpec(20.0, (Maneuver("cruise", 1.0), Maneuver("turn_left", 6.0, 4.0, 1.0), Maneuver("cruise", 1.0)),
+    spec = DriveSpec(20.0,
+                     (Maneuver("cruise", 1.0), Maneuver("turn_left", 6.0, 4.0, 1.0), Maneuver("cruise", 1.0)),
                      roll_gradient_rad_per_mps2=0.0, pitch_gradient_rad_per_mps2=0.0)
     s = synthesize_drive(spec, 0.01)
     mid = np.searchsorted(s.t_s, 4.0)

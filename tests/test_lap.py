@@ -25,7 +25,7 @@ def monza():
 
 
 def test_monza_lap_is_plausible_for_an_f1_car(monza):
-    """Real figures (REFERENCE.md §4) and seed 000 Fig. 9(a), with the reasons for each range.
+    """Real figures (docs/reference.md §4) and seed 000 Fig. 9(a), with the reasons for each range.
 
     - Lap time: pole laps are 1:19-1:21; the driver model keeps 10 % of the grip in hand
       (``profile_grip_share``) to stay on the line, which costs about 3 s: 79-87 s.
@@ -94,14 +94,15 @@ def test_a_study_names_a_lap_as_its_input(monza):
     assert signal.period_s == pytest.approx(0.004)
     assert signal.duration_s == pytest.approx(monza.lap_time_s, abs=0.005)
     k = 1000  # 4 s: every 4th 1 kHz sample
-    np.testing.assert_allclose(signal.specific_force_mps2[k], monza.motion.specific_force_mps2[4 * k], atol=1e-9)
+    np.testing.assert_allclose(signal.specific_force_mps2[k], monza.motion.specific_force_mps2[4 * k],
+                               atol=1e-9)
     assert LapSpec("Monza").lap().lap_time_s == monza.lap_time_s
 
 
 def _cli(*args):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    return subprocess.run([sys.executable, "-m", "workbench", *map(str, args)], capture_output=True, text=True,
-                          env=env, timeout=300)
+    return subprocess.run([sys.executable, "-m", "workbench", *map(str, args)], capture_output=True,
+                          text=True, env=env, timeout=300)
 
 
 def test_lap_command_writes_telemetry_and_plots(monza, tmp_path):
@@ -139,7 +140,8 @@ def test_lap_command_rejects_bad_arguments(args, expect, tmp_path):
 @pytest.mark.parametrize("name", ["Austin", "BrandsHatch", "Budapest", "Catalunya", "Hockenheim", "IMS",
                                   "Melbourne", "MexicoCity", "Montreal", "MoscowRaceway", "Norisring",
                                   "Nuerburgring", "Oschersleben", "Sakhir", "SaoPaulo", "Sepang", "Shanghai",
-                                  "Silverstone", "Sochi", "Spa", "Spielberg", "Suzuka", "YasMarina", "Zandvoort"])
+                                  "Silverstone", "Sochi", "Spa", "Spielberg", "Suzuka", "YasMarina",
+                                  "Zandvoort"])
 def test_every_database_track_can_be_lapped(name):
     lap = simulate_lap(load_track(name))
     assert np.abs(lap.lateral_offset_m).max() < 5.0

@@ -24,15 +24,19 @@ def test_rest_signal_reads_plus_g():
 @pytest.mark.parametrize(
     "field, mutate, expect",
     [
-        ("specific_force_mps2", lambda t, f, w: (t, f[:, :2], w), "specific_force_mps2: expected shape (5, 3)"),
-        ("angular_velocity_radps", lambda t, f, w: (t, f, w[:4]), "angular_velocity_radps: expected shape (5, 3)"),
+        ("specific_force_mps2", lambda t, f, w: (t, f[:, :2], w),
+         "specific_force_mps2: expected shape (5, 3)"),
+        ("angular_velocity_radps", lambda t, f, w: (t, f, w[:4]),
+         "angular_velocity_radps: expected shape (5, 3)"),
         ("t_s", lambda t, f, w: (t[:1], f[:1], w[:1]), "t_s: expected shape (N,) with N >= 2"),
         ("specific_force_mps2", lambda t, f, w: (t, np.where(np.arange(5)[:, None] == 3, np.nan, f), w),
          "specific_force_mps2: non-finite value at sample 3"),
         ("angular_velocity_radps", lambda t, f, w: (t, f, np.where(np.arange(5)[:, None] == 2, np.inf, w)),
          "angular_velocity_radps: non-finite value at sample 2"),
-        ("t_s", lambda t, f, w: (np.array([0, 0.1, 0.2, 0.2, 0.4]), f, w), "t_s: time does not increase at sample 3"),
-        ("t_s", lambda t, f, w: (np.array([0, 0.1, 0.05, 0.3, 0.4]), f, w), "t_s: time does not increase at sample 2"),
+        ("t_s", lambda t, f, w: (np.array([0, 0.1, 0.2, 0.2, 0.4]), f, w),
+         "t_s: time does not increase at sample 3"),
+        ("t_s", lambda t, f, w: (np.array([0, 0.1, 0.05, 0.3, 0.4]), f, w),
+         "t_s: time does not increase at sample 2"),
     ],
 )
 def test_construction_rejects_bad_values_naming_field_and_sample(field, mutate, expect):

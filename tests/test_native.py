@@ -1,5 +1,5 @@
-"""Building workbench's C++ sources: cached by content, and None (the Python twins run) where
-a library cannot be built."""
+"""Building workbench's C++ sources: cached by content; where a library cannot be built, a
+warning with the reason and None (the Python twins run); WORKBENCH_NATIVE chooses."""
 
 import shutil
 from pathlib import Path
@@ -7,6 +7,11 @@ from pathlib import Path
 import pytest
 
 from workbench import native
+
+
+@pytest.fixture(autouse=True)
+def _fresh_warnings():
+    native._warn_once.cache_clear()   # each test sees its own warnings
 
 SOURCE = Path(native.__file__).parent / "platforms" / "box_qp.cpp"
 needs_gxx = pytest.mark.skipif(shutil.which("g++") is None, reason="no g++ here")
@@ -27,18 +32,38 @@ def test_a_failed_build_gives_none_and_leaves_nothing(tmp_path, monkeypatch):
     monkeypatch.setenv("WORKBENCH_CACHE", str(tmp_path / "cache"))
     broken = tmp_path / "broken.cpp"
     broken.write_text("this is not C++\n")
-    assert native.build(broken) is None
+    with pytest.warns(RuntimeWarning, match="building broken.cpp failed:\n.*error"):
+        assert native.build(broken) is None
     assert list((tmp_path / "cache" / "native").iterdir()) == []
+    monkeypatch.setenv("WORKBENCH_NATIVE", "require")
+    with pytest.raises(native.NativeUnavailable,
+                       match="WORKBENCH_NATIVE=require: building broken.cpp failed"):
+        native.build(broken)
 
 
 def test_no_compiler_or_an_unwritable_cache_gives_none(tmp_path, monkeypatch):
     blocker = tmp_path / "a-file"
     blocker.write_text("")
     monkeypatch.setenv("WORKBENCH_CACHE", str(blocker))   # nothing can be created below a file
-    assert native.build(SOURCE, key=b"unwritable") is None
-    assert native.write_source("int x;\n", "x.c") is None
+    with pytest.warns(RuntimeWarning, match="cannot"):
+        assert native.build(SOURCE, key=b"unwritable") is None
+        assert native.write_source("int x;\n", "x.c") is None
     monkeypatch.setattr(shutil, "which", lambda name: None)
+    with pytest.warns(RuntimeWarning, match="no C\\+\\+ compiler"):
+        assert native.build(SOURCE) is None
+
+
+def test_native_off_builds_nothing_and_a_bad_mode_is_named(monkeypatch):
+    monkeypatch.setenv("WORKBENCH_NATIVE", "off")
     assert native.build(SOURCE) is None
+    monkeypatch.setenv("WORKBENCH_NATIVE", "sometimes")
+    with pytest.raises(native.NativeUnavailable, match="WORKBENCH_NATIVE must be one of auto, off, require"):
+        native.build(SOURCE)
+
+
+def test_the_ruckig_wheel_ships_what_the_compiled_parts_build_against():
+    include, library = native.ruckig_build_args()
+    assert (Path(include[2:]) / "ruckig" / "ruckig.hpp").is_file() and Path(library).name == "libruckig.a"
 
 
 def test_without_compiled_parts_the_robot_chain_gives_the_same_run(monkeypatch):
@@ -47,21 +72,25 @@ def test_without_compiled_parts_the_robot_chain_gives_the_same_run(monkeypatch):
     the compiled one by its own elimination (equal to ~1e-15 per problem, tests/test_serial_robot.py),
     and the IK's discrete decisions (active bounds, braking) amplify such differences."""
     import numpy as np
-
     from conftest import ROOT
-    from workbench.cms import run_cms
+
+    from workbench.chain import run_study
     from workbench.platforms import box_qp, ik_native
     from workbench.study import load_study
     from workbench.tracking import ruckig_native
 
     study = load_study(ROOT / "studies" / "cms_lateral_step.toml")
     signal = study.load_signal()
-    short = type(signal)(signal.t_s[:500], signal.specific_force_mps2[:500], signal.angular_velocity_radps[:500])
-    compiled = run_cms(study, short)
+    short = type(signal)(signal.t_s[:500], signal.specific_force_mps2[:500],
+                         signal.angular_velocity_radps[:500])
+    compiled = run_study(study, short)
     for module, name in ((ruckig_native, "load"), (box_qp, "_library")):
         monkeypatch.setattr(module, name, lambda *args: None)
     monkeypatch.setattr(ik_native, "load", lambda fn: None)
-    python = run_cms(study, short)
-    np.testing.assert_allclose(python.motion.q_rad[:30], compiled.motion.q_rad[:30], rtol=0, atol=1e-12)
-    np.testing.assert_allclose(python.motion.q_rad, compiled.motion.q_rad, rtol=0, atol=0.02)
+    python = run_study(study, short)
+    q_python, q_compiled = python.realisation.motion.position, compiled.realisation.motion.position
+    np.testing.assert_allclose(q_python[:30], q_compiled[:30], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(q_python, q_compiled, rtol=0, atol=0.02)
     assert python.passed and compiled.passed
+    assert ("compiled" in compiled.realisation.code_path["ik"]
+            and "Python" in python.realisation.code_path["ik"])

@@ -4,15 +4,16 @@ import math
 
 import numpy as np
 import pytest
+from conftest import PAPER_STUDY, ROOT
 
-from conftest import PAPER_STUDY
 from workbench.omct import OMCT_FREQUENCIES_RADPS, OMCT_TESTS, analytic_omct, fundamental, run_omct
 from workbench.study import load_study
 
 
 def test_frequencies_are_the_twelve_of_the_standard():
     np.testing.assert_allclose(OMCT_FREQUENCIES_RADPS, [10 ** (k / 5) for k in range(-5, 7)])
-    assert OMCT_FREQUENCIES_RADPS[0] == pytest.approx(0.1) and OMCT_FREQUENCIES_RADPS[-1] == pytest.approx(15.849, abs=1e-3)
+    assert (OMCT_FREQUENCIES_RADPS[0] == pytest.approx(0.1)
+            and OMCT_FREQUENCIES_RADPS[-1] == pytest.approx(15.849, abs=1e-3))
     assert [t.number for t in OMCT_TESTS] == list(range(1, 11))
 
 
@@ -56,3 +57,16 @@ def test_tilt_and_translational_tests_match_the_linear_washout(paper):
 def test_yaw_is_not_reproduced_by_the_3dof_platform(paper):
     (point,) = run_omct(paper, frequencies=(1.0,), tests=[OMCT_TESTS[2]])
     assert point.gain < 1e-9 and math.isnan(point.phase_deg)
+
+
+def test_the_serial_robot_reproduces_yaw_and_surge():
+    """Through the robot's chain (cylindrical washout, IK at 250 Hz): yaw and surge, which the
+    3-DOF platform drops, reach the rider. Yaw at 1 rad/s is the rotational high-pass
+    s^2 / (s^2 + 2 s + 1) of the study (zeta 1, w_n 1 rad/s) at its corner: gain 1/2, phase +90
+    deg. Surge is the radial high-pass plus its complement through tilt coordination, so the
+    whole (linearised) channel passes 1 at 0 deg."""
+    study = load_study(ROOT / "studies" / "cms_lateral_step.toml")
+    yaw, surge = run_omct(study, frequencies=(1.0,), tests=[OMCT_TESTS[2], OMCT_TESTS[3]])
+    assert yaw.gain == pytest.approx(0.5, abs=0.01) and yaw.phase_deg == pytest.approx(90.0, abs=1.0)
+    assert surge.gain == pytest.approx(1.0, abs=0.01) and surge.phase_deg == pytest.approx(0.0, abs=1.0)
+    assert analytic_omct(study) == ()   # the cylindrical washout has no linearised twin here

@@ -1,4 +1,4 @@
-"""Vestibular models (REFERENCE.md §2) and perception metrics."""
+"""Vestibular models (docs/reference.md §2) and perception metrics."""
 
 import math
 
@@ -7,7 +7,13 @@ import pytest
 from scipy import signal as sps
 
 from workbench.cueing.filters import simulate_transfer_function
-from workbench.evaluation.perception import CanalModel, OtolithModel, PerceptionModel, perceive, perception_metrics
+from workbench.evaluation.perception import (
+    CanalModel,
+    OtolithModel,
+    PerceptionModel,
+    perceive,
+    perception_metrics,
+)
 from workbench.omct import fundamental
 
 DT = 0.01
@@ -22,7 +28,8 @@ def _sine_gain(model, omega, n_periods=20, settle_s=150.0):
     return abs(fundamental(t, y, omega, settle_s, length) / fundamental(t, u, omega, settle_s, length))
 
 
-@pytest.mark.parametrize("model", [CanalModel(t_l_s=6.1), CanalModel(t_l_s=10.2), OtolithModel()], ids=["canal-roll", "canal-yaw", "otolith"])
+@pytest.mark.parametrize("model", [CanalModel(t_l_s=6.1), CanalModel(t_l_s=10.2), OtolithModel()],
+                         ids=["canal-roll", "canal-yaw", "otolith"])
 @pytest.mark.parametrize("omega", [0.05, 1.0, 10.0])
 def test_simulated_sine_gain_equals_the_transfer_function(model, omega):
     # Tolerance 0.2 %: at 10 rad/s and 100 Hz, linear interpolation of the sampled sine alone
@@ -45,8 +52,11 @@ def test_steady_state_gains():
     # High-frequency limits: canal ~ 1/(T_S s) -> 0, otolith ~ K T_A / (T_L T_S s) -> 0.
     c, o = CanalModel(), OtolithModel()
     w = 1e4
-    assert abs(np.polyval(*[c.transfer_function()[0]], 1j * w) / np.polyval(c.transfer_function()[1], 1j * w)) == pytest.approx(1 / (c.t_s_s * w), rel=1e-2)
-    assert abs(np.polyval(o.transfer_function()[0], 1j * w) / np.polyval(o.transfer_function()[1], 1j * w)) == pytest.approx(o.gain * o.t_a_s / (o.t_l_s * o.t_s_s * w), rel=1e-2)
+    assert abs(np.polyval(*[c.transfer_function()[0]], 1j * w)
+               / np.polyval(c.transfer_function()[1], 1j * w)) == pytest.approx(1 / (c.t_s_s * w), rel=1e-2)
+    assert abs(np.polyval(o.transfer_function()[0], 1j * w)
+               / np.polyval(o.transfer_function()[1], 1j * w)) == pytest.approx(
+        o.gain * o.t_a_s / (o.t_l_s * o.t_s_s * w), rel=1e-2)
 
 
 def test_sustained_rotation_decays_with_the_canal_time_constant():
@@ -98,7 +108,7 @@ def test_identical_cues_have_no_error_and_no_false_cue():
 def test_tilt_rate_limit_keeps_tilt_below_the_canal_threshold(paper_study):
     import dataclasses
 
-    from workbench.pipeline import run_study
+    from workbench.chain import run_study
 
     drive = dataclasses.replace(paper_study.input.drive, maneuvers=paper_study.input.drive.maneuvers[:4])
     base = dataclasses.replace(paper_study, input=dataclasses.replace(paper_study.input, drive=drive))

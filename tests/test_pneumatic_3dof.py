@@ -14,7 +14,8 @@ P = Pneumatic3Dof()
 def _grid(n=7):
     """Seeded grid of poses: heave +-5 cm, roll and pitch +-12 deg, plus random jitter."""
     rng = np.random.default_rng(42)
-    h, r, p = np.meshgrid(np.linspace(-0.05, 0.05, n), np.linspace(-0.21, 0.21, n), np.linspace(-0.21, 0.21, n))
+    h, r, p = np.meshgrid(np.linspace(-0.05, 0.05, n), np.linspace(-0.21, 0.21, n),
+                          np.linspace(-0.21, 0.21, n))
     x = np.column_stack([h.ravel(), r.ravel(), p.ravel()])
     return x + rng.uniform(-0.005, 0.005, size=x.shape)
 
@@ -34,8 +35,10 @@ def test_ik_output_satisfies_the_joint_plane_constraints_eqs_3_to_5():
     px, py = p[:, 0], p[:, 1]
     k = 0.25 / 0.6
     np.testing.assert_allclose(py + 0.5 * uy, 0, atol=1e-13)  # eq. 3
-    np.testing.assert_allclose(py - 0.5 * uy + 0.15 * vy, -k * (px - 0.5 * ux + 0.15 * vx), atol=1e-13)  # eq. 4
-    np.testing.assert_allclose(py - 0.5 * uy - 0.15 * vy, k * (px - 0.5 * ux - 0.15 * vx), atol=1e-13)  # eq. 5
+    np.testing.assert_allclose(py - 0.5 * uy + 0.15 * vy, -k * (px - 0.5 * ux + 0.15 * vx),  # eq. 4
+                               atol=1e-13)
+    np.testing.assert_allclose(py - 0.5 * uy - 0.15 * vy, k * (px - 0.5 * ux - 0.15 * vx),  # eq. 5
+                               atol=1e-13)
 
 
 def test_printed_closed_forms_eqs_7_to_9_and_leg_formulas_eqs_11_to_13_hold():
@@ -46,8 +49,10 @@ def test_printed_closed_forms_eqs_7_to_9_and_leg_formulas_eqs_11_to_13_hold():
     a, b, g = e[:, 0], e[:, 1], e[:, 2]
     sa, ca, sb, cb, sg, cg = np.sin(a), np.cos(a), np.sin(b), np.cos(b), np.sin(g), np.cos(g)
     px, py, pz = p.T
-    np.testing.assert_allclose(py, 0.5 * sg * cb - 0.0625 * cg * sb * sa + 0.0625 * sg * ca, atol=1e-13)  # eq. 7
-    np.testing.assert_allclose(px, 0.5 * cg * cb - 0.36 * cg * ca - 0.36 * sg * sb * sa, atol=1e-13)  # eq. 8
+    np.testing.assert_allclose(py, 0.5 * sg * cb - 0.0625 * cg * sb * sa + 0.0625 * sg * ca,  # eq. 7
+                               atol=1e-13)
+    np.testing.assert_allclose(px, 0.5 * cg * cb - 0.36 * cg * ca - 0.36 * sg * sb * sa,  # eq. 8
+                               atol=1e-13)
     np.testing.assert_allclose(g, np.arcsin(-2 * py / cb), atol=1e-12)  # eq. 9
     l1 = np.sqrt((px + 0.5 * cg * cb - 0.6) ** 2 + (py + 0.5 * sg * cb) ** 2 + (pz - 0.5 * sb) ** 2)
     l2 = np.sqrt((px - 0.5 * cg * cb + 0.15 * cg * sb * sa - 0.15 * sg * ca + 0.6) ** 2
@@ -124,5 +129,6 @@ def test_leg_jacobian_matches_finite_differences():
 
 def test_pitch_forward_shortens_the_front_leg():
     # Positive pitch about y (left) lowers the nose: the front leg A1 shortens, rear legs lengthen.
-    l = P.legs(np.array([[0.0, 0.0, math.radians(5)]]))[0]
-    assert l[0] < P.rest_actuator_m[0] and l[1] > P.rest_actuator_m[1] and l[2] > P.rest_actuator_m[2]
+    legs = P.legs(np.array([[0.0, 0.0, math.radians(5)]]))[0]
+    assert (legs[0] < P.rest_actuator_m[0] and legs[1] > P.rest_actuator_m[1]
+            and legs[2] > P.rest_actuator_m[2])

@@ -5,16 +5,20 @@ import json
 import shutil
 
 import pytest
-
 from conftest import ROOT
+
 from workbench.study import load_study
 from workbench.tuning import load_spec
 from workbench.tuning.evaluate import evaluate
 
 
-@pytest.mark.parametrize("name", ["pneumatic_3dof_tune", pytest.param("cms_f1_lap_tune", marks=pytest.mark.skipif(
-    shutil.which("g++") is None, reason="recorded with the compiled IK loop; its Python twin differs by round-off, "
-    "which the robot's IK amplifies"))])
+@pytest.mark.parametrize("name", [
+    "pneumatic_3dof_tune",
+    pytest.param("cms_f1_lap_tune", marks=pytest.mark.skipif(
+        shutil.which("g++") is None,
+        reason="recorded with the compiled IK loop; its Python twin differs by round-off, "
+        "which the robot's IK amplifies")),
+])
 def test_committed_tuning_reproduces(name):
     summary = json.loads((ROOT / "results" / name / "summary.json").read_text())
     spec = load_spec(ROOT / "studies" / f"{name}.toml")

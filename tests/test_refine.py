@@ -5,11 +5,11 @@ import json
 import casadi as ca
 import numpy as np
 import pytest
-from scipy.linalg import expm as scipy_expm
-
 from conftest import PAPER_STUDY
+from scipy.linalg import expm as scipy_expm
 from test_tuning import _cli, _tune_study
-from workbench.pipeline import run_study
+
+from workbench.chain import run_study
 from workbench.study import load_study, parse_study, read_study_document
 from workbench.tuning import load_spec, metric_values, run_tuning
 from workbench.tuning.casadi_model import ChainModel, expm
@@ -60,16 +60,18 @@ def _with(study, values):
 
 @pytest.mark.parametrize("seed", range(4))
 def test_casadi_model_agrees_with_the_simulation(short_paper, seed):
-    """Legs, their rates and accelerations, and the felt cues to 1e-6 on random parameters."""
+    """Legs, their rates and accelerations, and the felt cues on random parameters (measured
+    agreement: about 1e-12; held at 1e-9)."""
     study, sig = short_paper
     values = np.random.default_rng(seed).uniform(LOW, HIGH)
     varied = _with(study, values)
     model = ChainModel(varied, sig, GROUPS)
     out = np.array(model.run(values))
     r = run_study(varied, sig)
-    legs = np.vstack([r.trajectory.actuator_m.T, r.trajectory.actuator_mps.T, r.trajectory.actuator_mps2.T])
-    assert np.abs(out[:9] - legs).max() < 1e-6
-    assert np.abs(out[9:15] - r.felt_cues.T).max() < 1e-6
+    m = r.realisation.motion
+    legs = np.vstack([m.position.T, m.velocity.T, m.acceleration.T])
+    assert np.abs(out[:9] - legs).max() < 1e-9
+    assert np.abs(out[9:15] - r.felt_cues.T).max() < 1e-9
     # The model's objectives are the simulation's metrics.
     for metric in ("vehicle.rms_error", "perception.rms_error", "fidelity.rms_error"):
         weights = {"fx": 1.0, "fy": 2.0, "fz": 0.5, "wx": 3.0, "wy": 3.0}
@@ -79,11 +81,12 @@ def test_casadi_model_agrees_with_the_simulation(short_paper, seed):
     # The smooth limit aggregates bound the true peaks from above, within ln(N) / beta.
     agg = np.array(ca.Function("g", [model.pm], [model.limit_aggregates()])(values)).ravel()
     peaks = []
-    for j, lim in enumerate(varied.limits):
-        a = r.limits.actuators[j]
-        peaks += [a.peak_stroke_m / lim.stroke_m, a.peak_velocity_mps / lim.velocity_mps,
-                  a.peak_acceleration_mps2 / lim.acceleration_mps2]
-    assert np.all(agg >= np.array(peaks) - 1e-9) and np.all(agg <= np.array(peaks) + np.log(sig.n_samples) / 1000 + 1e-6)
+    for a in r.limits.axes:
+        lim = a.axis.limits
+        peaks += [a.peak_excursion / lim.half_range, a.peaks["velocity"] / lim.max_velocity,
+                  a.peaks["acceleration"] / lim.max_acceleration]
+    assert (np.all(agg >= np.array(peaks) - 1e-9)
+            and np.all(agg <= np.array(peaks) + np.log(sig.n_samples) / 1000 + 1e-6))
 
 
 def test_refinement_never_worsens_the_objective_and_keeps_every_limit(tmp_path):

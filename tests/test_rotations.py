@@ -48,5 +48,5 @@ def test_casadi_twins_equal_the_numpy_functions():
     rng = np.random.default_rng(2)
     for euler, omega in zip(rng.uniform(-1.2, 1.2, (50, 3)), rng.normal(size=(50, 3))):
         np.testing.assert_allclose(np.asarray(rot(euler)), rotation_zyx(euler), rtol=0, atol=1e-15)
-        np.testing.assert_allclose(np.asarray(rates(euler, omega)).ravel(), euler_rates_from_body_rates(euler, omega),
-                                   rtol=0, atol=1e-14)
+        np.testing.assert_allclose(np.asarray(rates(euler, omega)).ravel(),
+                                   euler_rates_from_body_rates(euler, omega), rtol=0, atol=1e-14)

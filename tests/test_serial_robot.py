@@ -1,17 +1,18 @@
 """KR 500-class robot with cabin: forward kinematics, home pose, best-feasible-motion IK."""
 
 import math
-
 import shutil
 
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from workbench.evaluation.limits import mean_jerk
 from workbench.platforms.serial_robot import IkParams, SerialRobot, best_feasible_motion
 from workbench.rotations import rotation_zyx
 
 ROBOT = SerialRobot()
+LIMITS = tuple(np.array(col) for col in zip(*(lim.row() for lim in ROBOT.axis_limits)))  # q_min .. j_max
 TOL = 1e-9
 
 
@@ -21,7 +22,8 @@ def test_forward_kinematics_at_poses_checked_by_hand():
     head0 = flange + np.array(g.head_offset_m)
     np.testing.assert_allclose(ROBOT.head(np.zeros(6)).position_m, head0, atol=1e-12)
     # A1 = +90 deg turns the whole arm to +y.
-    np.testing.assert_allclose(ROBOT.head(np.radians([90, 0, 0, 0, 0, 0])).position_m, [0.0, head0[0], head0[2]], atol=1e-12)
+    np.testing.assert_allclose(ROBOT.head(np.radians([90, 0, 0, 0, 0, 0])).position_m,
+                               [0.0, head0[0], head0[2]], atol=1e-12)
     # A2 = -90 deg raises the upper arm vertical and the forearm (still in line) with it: the elbow
     # offset a3 now points backwards, the flange's x axis up and its z axis backwards.
     st = ROBOT.head(np.radians([0, -90, 0, 0, 0, 0]))
@@ -29,7 +31,8 @@ def test_forward_kinematics_at_poses_checked_by_hand():
     mount = rotation_zyx(np.array(g.head_rotation_rad))  # head in the flange frame
     np.testing.assert_allclose(st.rotation @ mount.T @ [1, 0, 0], [0, 0, 1], atol=1e-12)  # flange x points up
     np.testing.assert_allclose(st.position_m, [g.a1_m - g.a3_m - off[2], 0.0,
-                                               g.axis2_height_m + g.a2_m + g.d4_m + g.d6_m + off[0]], atol=1e-12)
+                                               g.axis2_height_m + g.a2_m + g.d4_m + g.d6_m + off[0]],
+                               atol=1e-12)
     # A2 = -90, A3 = +90: upper arm vertical, forearm horizontal forward again.
     st = ROBOT.head(np.radians([0, -90, 90, 0, 0, 0]))
     np.testing.assert_allclose(st.rotation, mount, atol=1e-12)  # flange frame = F_0
@@ -41,7 +44,7 @@ def test_home_pose_puts_the_head_at_2_5_m_inside_every_limit():
     st = ROBOT.head(ROBOT.home_q)
     assert math.hypot(st.position_m[0], st.position_m[1]) == pytest.approx(2.5, abs=1e-12)
     np.testing.assert_allclose(st.rotation, np.eye(3), atol=1e-12)  # level, facing +x
-    lo, hi, *_ = ROBOT.limits.arrays()
+    lo, hi, *_ = LIMITS
     assert np.all(ROBOT.home_q > lo) and np.all(ROBOT.home_q < hi)
     np.testing.assert_allclose(st.felt_specific_force_mps2(9.81), [0, 0, 9.81], atol=1e-12)
 
@@ -51,14 +54,14 @@ def test_head_velocity_and_acceleration_match_finite_differences():
     for _ in range(5):
         q, dq, ddq = ROBOT.home_q + rng.uniform(-0.4, 0.4, 6), rng.normal(size=6), rng.normal(size=6)
         st = ROBOT.head(q, dq, ddq)
-        path = lambda t: q + dq * t + 0.5 * ddq * t * t
+        path = lambda t, q=q, dq=dq, ddq=ddq: q + dq * t + 0.5 * ddq * t * t
         h = 1e-4
-        pos = lambda t: ROBOT.head(path(t)).position_m
+        pos = lambda t, path=path: ROBOT.head(path(t)).position_m
         np.testing.assert_allclose((pos(h) - pos(-h)) / (2 * h), st.velocity_mps, atol=1e-7)
         np.testing.assert_allclose((pos(h) - 2 * pos(0) + pos(-h)) / h**2, st.acceleration_mps2, atol=1e-5)
-        w = lambda t: ROBOT.head(path(t), dq + ddq * t).angular_velocity_radps
+        w = lambda t, path=path, dq=dq, ddq=ddq: ROBOT.head(path(t), dq + ddq * t).angular_velocity_radps
         np.testing.assert_allclose((w(h) - w(-h)) / (2 * h), st.angular_acceleration_radps2, atol=1e-6)
-        rot = lambda t: ROBOT.head(path(t)).rotation
+        rot = lambda t, path=path: ROBOT.head(path(t)).rotation
         skew = (rot(h) - rot(-h)) / (2 * h) @ rot(0).T
         np.testing.assert_allclose([skew[2, 1], skew[0, 2], skew[1, 0]], st.angular_velocity_radps, atol=1e-7)
 
@@ -67,8 +70,8 @@ def _reference_from_joints(t, q, dq, ddq):
     states = [ROBOT.head(q[k], dq[k], ddq[k]) for k in range(len(t))]
     euler = np.array([Rotation.from_matrix(s.rotation).as_euler("ZYX")[::-1] for s in states])
     get = lambda name: np.array([getattr(s, name) for s in states])
-    return (get("position_m"), euler, get("velocity_mps"), get("angular_velocity_radps"), get("acceleration_mps2"),
-            get("angular_acceleration_radps2"))
+    return (get("position_m"), euler, get("velocity_mps"), get("angular_velocity_radps"),
+            get("acceleration_mps2"), get("angular_acceleration_radps2"))
 
 
 def test_ik_reproduces_a_feasible_reference():
@@ -89,15 +92,17 @@ def test_ik_reproduces_a_feasible_reference():
 
 
 def _assert_joint_limits(m):
-    lo, hi, v, a, j = ROBOT.limits.arrays()
+    lo, hi, v, a, j = LIMITS
     assert np.isfinite(m.q_rad).all()
     assert np.all(m.q_rad >= lo - TOL) and np.all(m.q_rad <= hi + TOL)
     assert np.all(np.abs(m.dq_radps) <= v * (1 + TOL))
     assert np.all(np.abs(m.ddq_radps2) <= a * (1 + TOL))
-    assert np.all(np.abs(m.jerk_radps3) <= j * (1 + TOL))
+    dt = m.t_s[1] - m.t_s[0]
+    assert np.all(np.abs(mean_jerk(m.ddq_radps2, dt)) <= j * (1 + TOL))
 
 
-COMPILED = [False, pytest.param(True, marks=pytest.mark.skipif(shutil.which("g++") is None, reason="no g++ here"))]
+COMPILED = [False, pytest.param(True, marks=pytest.mark.skipif(shutil.which("g++") is None,
+                                                               reason="no g++ here"))]
 
 
 @pytest.mark.parametrize("compiled", COMPILED)
@@ -115,7 +120,8 @@ def test_joint_limits_hold_on_infeasible_references(seed, compiled):
     euler = rng.uniform(-1.5, 1.5, size=(n_steps, 3))[idx]
     zero = np.zeros_like(pos)
     vel = rng.normal(scale=3.0, size=pos.shape)
-    motion = best_feasible_motion(ROBOT, t, pos, euler, vel, zero, zero, zero, IkParams(period_s=dt), compiled=compiled)
+    motion = best_feasible_motion(ROBOT, t, pos, euler, vel, zero, zero, zero, IkParams(period_s=dt),
+                                  compiled=compiled)
     _assert_joint_limits(motion)
     # It did try: the joints moved substantially towards the targets.
     assert np.abs(motion.q_rad - ROBOT.home_q).max() > 0.3
@@ -133,7 +139,8 @@ def test_compiled_ik_loop_computes_the_python_loop_motion():
     idx = np.minimum((t / t[-1] * 4).astype(int), 3)
     pos, euler = home + rng.uniform(-1.5, 1.5, size=(4, 3))[idx], rng.uniform(-1.0, 1.0, size=(4, 3))[idx]
     zero = np.zeros_like(pos)
-    runs = [best_feasible_motion(ROBOT, t, pos, euler, zero, zero, zero, zero, IkParams(period_s=dt), compiled=c)
+    runs = [best_feasible_motion(ROBOT, t, pos, euler, zero, zero, zero, zero, IkParams(period_s=dt),
+                                 compiled=c)
             for c in (False, True)]
     assert runs[0].braked.any()
     np.testing.assert_array_equal(runs[1].braked, runs[0].braked)
@@ -155,7 +162,7 @@ def test_compiled_ik_loop_computes_the_python_loop_motion():
     period()
     wish = BoxSolver(*period.outputs[:4])()
     out = [np.zeros((len(t), 6)) for _ in range(4)] + [np.zeros((len(t), 6), dtype=np.uint8)]
-    loop = ik_native.CompiledIk(ik_native.load(fn), np.column_stack(ROBOT.limits.arrays()), dt)
+    loop = ik_native.CompiledIk(ik_native.load(fn), np.column_stack(LIMITS), dt)
     assert loop.run(k0, state, refs, wish, out) == len(t)
     np.testing.assert_array_equal(out[0][k0:], full.q_rad[k0:])
     np.testing.assert_array_equal(out[4][k0:].astype(bool), full.braked[k0:])
@@ -209,5 +216,6 @@ def test_felt_cues_over_a_run_match_the_per_sample_head_state():
         st = ROBOT.head(q[k], dq[k], ddq[k])
         np.testing.assert_allclose(pos[k], st.position_m, atol=1e-12)
         np.testing.assert_allclose(rot[k], st.rotation, atol=1e-12)
-        np.testing.assert_allclose(felt[k], np.r_[st.felt_specific_force_mps2(9.81), st.felt_angular_velocity_radps()],
+        np.testing.assert_allclose(felt[k],
+                                   np.r_[st.felt_specific_force_mps2(9.81), st.felt_angular_velocity_radps()],
                                    atol=1e-10)

@@ -18,7 +18,7 @@ def monza():
 
 
 def test_monza_profile_is_a_plausible_flying_lap(monza):
-    # REFERENCE.md §4: pole laps 1:19-1:21, top speed 340-360 km/h, braking peaks 5-5.6 g,
+    # docs/reference.md §4: pole laps 1:19-1:21, top speed 340-360 km/h, braking peaks 5-5.6 g,
     # ~3 g in the fast corners. The profile uses the full grip (margin 1), so it is the fastest
     # this car model can go: a little under a real pole (no tyre temperature or driver limits).
     track, p = monza
@@ -61,7 +61,7 @@ def test_top_speed_on_a_long_straight_is_where_power_meets_drag(tmp_path):
     p = speed_profile(load_track_csv(path), CAR, lead_m=8000.0)
     v_top = (CAR.drive_power_w / CAR.drag_coefficient_kgpm(1.0)) ** (1 / 3)
     assert p.speed_mps.max() == pytest.approx(v_top, rel=2e-3)
-    assert 340 < v_top * 3.6 < 355   # REFERENCE.md §4: 340-360 km/h
+    assert 340 < v_top * 3.6 < 355   # docs/reference.md §4: 340-360 km/h
 
 
 def test_less_grip_means_a_slower_lap(monza):

@@ -3,10 +3,9 @@
 
 import numpy as np
 import pytest
-
 from conftest import STUDIES
-from workbench.cms import CmsStudy, run_cms
-from workbench.pipeline import run_study
+
+from workbench.chain import run_study
 from workbench.study import load_study
 
 ALL = sorted(STUDIES.glob("*.toml"))
@@ -22,10 +21,6 @@ def test_study_loads_and_runs_short(path):
     signal = study.load_signal()
     n = min(signal.n_samples, int(round(5.0 / signal.period_s)) + 1)  # first 5 s
     short = type(signal)(signal.t_s[:n], signal.specific_force_mps2[:n], signal.angular_velocity_radps[:n])
-    if isinstance(study, CmsStudy):
-        result = run_cms(study, short)
-        assert np.isfinite(result.motion.q_rad).all() and len(result.joints) == 6
-    else:
-        result = run_study(study, short)
-        assert np.isfinite(result.trajectory.actuator_m).all()
-        assert len(result.limits.actuators) == len(result.actuator_names)
+    result = run_study(study, short)
+    assert np.isfinite(result.realisation.motion.position).all() and np.isfinite(result.felt_cues).all()
+    assert len(result.limits.axes) == len(result.platform.axes)

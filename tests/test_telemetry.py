@@ -5,11 +5,16 @@ import math
 
 import numpy as np
 import pytest
-
 from conftest import PAPER_STUDY, STUDIES
+
 from workbench.errors import InputError
 from workbench.sources.drive import synthesize_drive
-from workbench.sources.telemetry import STANDARD_GRAVITY_MPS2, TelemetryColumns, TelemetrySpec, import_telemetry
+from workbench.sources.telemetry import (
+    STANDARD_GRAVITY_MPS2,
+    TelemetryColumns,
+    TelemetrySpec,
+    import_telemetry,
+)
 from workbench.study import load_study
 
 EXAMPLE = STUDIES / "telemetry_example.toml"
@@ -38,7 +43,8 @@ def test_example_file_round_trips_to_the_drive_it_was_made_from():
 
 def test_z_down_y_right_at_rest_reads_plus_g_and_turn_signs_flip(tmp_path):
     _write(tmp_path, "t,ax,ay,az,p,q,r\n0,0.1,0.2,-1,1,2,3\n0.5,0.1,0.2,-1,1,2,3\n")
-    spec = TelemetrySpec("t.csv", COLS, time_column="t", acceleration_unit="g", angular_unit="degps", frame="z_down_y_right")
+    spec = TelemetrySpec("t.csv", COLS, time_column="t", acceleration_unit="g", angular_unit="degps",
+                         frame="z_down_y_right")
     s = import_telemetry(spec, tmp_path)
     g0 = STANDARD_GRAVITY_MPS2
     np.testing.assert_allclose(s.specific_force_mps2[0], [0.1 * g0, -0.2 * g0, g0])
@@ -47,7 +53,8 @@ def test_z_down_y_right_at_rest_reads_plus_g_and_turn_signs_flip(tmp_path):
 
 def test_kinematic_acceleration_gets_gravity_and_missing_axes_default(tmp_path):
     path = _write(tmp_path, "ax,ay\n1,2\n3,4\n5,6\n")
-    spec = TelemetrySpec(path.name, TelemetryColumns("ax", "ay"), file_sample_rate_hz=10.0, includes_gravity=False)
+    spec = TelemetrySpec(path.name, TelemetryColumns("ax", "ay"), file_sample_rate_hz=10.0,
+                         includes_gravity=False)
     s = import_telemetry(spec, tmp_path)
     np.testing.assert_allclose(s.t_s, [0.0, 0.1, 0.2])
     np.testing.assert_allclose(s.specific_force_mps2[:, 2], 9.81)
@@ -90,7 +97,8 @@ def test_time_source_must_be_given_once():
 
 def test_unknown_unit_in_a_study_names_the_key(tmp_path):
     text = EXAMPLE.read_text().replace('acceleration_unit = "g"', 'acceleration_unit = "ft/s2"')
-    text = text.replace('file = "data/example_telemetry.csv"', f'file = "{STUDIES / "data" / "example_telemetry.csv"}"')
+    text = text.replace('file = "data/example_telemetry.csv"',
+                        f'file = "{STUDIES / "data" / "example_telemetry.csv"}"')
     path = tmp_path / "s.toml"
     path.write_text(text)
     with pytest.raises(InputError, match=r"input.telemetry.acceleration_unit: expected one of 'mps2', 'g'"):

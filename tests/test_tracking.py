@@ -4,12 +4,14 @@
 import numpy as np
 import pytest
 import ruckig
-from hypothesis import given, settings, strategies as st
-
 from conftest import PAPER_STUDY
-from workbench.pipeline import run_study
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from workbench.chain import run_study
+from workbench.evaluation.limits import AxisLimits
 from workbench.study import load_study
-from workbench.tracking import AxisLimits, IdealTracker, RuckigTracker, TrackedMotion, ruckig_native
+from workbench.tracking import IdealTracker, RuckigTracker, TrackedMotion, ruckig_native
 from workbench.tracking.ruckig_tracker import _position_range, stop_excursion_bound
 from workbench.tracking.servo import ServoLag, apply_servo
 
@@ -17,18 +19,19 @@ LIM = AxisLimits(-0.1, 0.1, 0.2, 2.0, 20.0)
 DT = 0.01
 TOL = 1e-9  # relative tolerance of the limit checks on sampled output (floating point only)
 # Both implementations of the safety filter: Python, and compiled against Ruckig's C++ library.
-NATIVE = [False, pytest.param(True, marks=pytest.mark.skipif(ruckig_native.load() is None, reason="no g++ here"))]
+NATIVE = [False, pytest.param(True, marks=pytest.mark.skipif(ruckig_native.load() is None,
+                                                             reason="no g++ here"))]
 
 
 def _assert_within(out: TrackedMotion, lim: AxisLimits = LIM):
     for arr in (out.position_m, out.velocity_mps, out.acceleration_mps2, out.jerk_mps3):
         assert np.isfinite(arr).all()
-    span = lim.max_position_m - lim.min_position_m
-    assert out.position_m.min() >= lim.min_position_m - TOL * span
-    assert out.position_m.max() <= lim.max_position_m + TOL * span
-    assert np.abs(out.velocity_mps).max() <= lim.max_velocity_mps * (1 + TOL)
-    assert np.abs(out.acceleration_mps2).max() <= lim.max_acceleration_mps2 * (1 + TOL)
-    assert np.abs(out.jerk_mps3).max() <= lim.max_jerk_mps3 * (1 + TOL)
+    span = lim.max_position - lim.min_position
+    assert out.position_m.min() >= lim.min_position - TOL * span
+    assert out.position_m.max() <= lim.max_position + TOL * span
+    assert np.abs(out.velocity_mps).max() <= lim.max_velocity * (1 + TOL)
+    assert np.abs(out.acceleration_mps2).max() <= lim.max_acceleration * (1 + TOL)
+    assert np.abs(out.jerk_mps3).max() <= lim.max_jerk * (1 + TOL)
 
 
 def test_ruckig_community_edition_does_not_enforce_position_limits():
@@ -111,7 +114,8 @@ def test_property_limits_hold_for_any_finite_reference(refs, vel, preview, start
     p = np.repeat(np.array(refs), 7)[:, None]
     t = np.arange(p.shape[0]) * DT
     v = np.full_like(p, vel)
-    out = RuckigTracker((LIM,), DT, preview_s=preview * DT, native=native).track(t, p, v, -v, start_position_m=[start])
+    out = RuckigTracker((LIM,), DT, preview_s=preview * DT, native=native).track(
+        t, p, v, -v, start_position_m=[start])
     _assert_within(out)
 
 
@@ -169,7 +173,8 @@ def test_move_and_stop_start_and_end_at_rest():
     _assert_within(s)
 
 
-@pytest.mark.parametrize("lag", [ServoLag("first_order", time_constant_s=0.1), ServoLag("second_order", omega_n_radps=10.0, zeta=1.0)])
+@pytest.mark.parametrize("lag", [ServoLag("first_order", time_constant_s=0.1),
+                                 ServoLag("second_order", omega_n_radps=10.0, zeta=1.0)])
 def test_servo_lag_of_a_ramp_settles_on_it_with_the_expected_delay(lag):
     t = np.arange(1000) * DT
     u = np.clip(t - 1.0, 0, None)[:, None] * 0.01
@@ -181,13 +186,15 @@ def test_servo_lag_of_a_ramp_settles_on_it_with_the_expected_delay(lag):
     assert u[-1, 0] - out.position_m[-1, 0] == pytest.approx(0.01 * delay, rel=1e-3)
     assert out.velocity_mps[-1, 0] == pytest.approx(0.01, rel=1e-3)
     later = t > 1.2  # away from the kink of the ramp at t = 1 s
-    np.testing.assert_allclose(np.gradient(out.position_m[:, 0], DT)[later], out.velocity_mps[later, 0], atol=1e-5)
+    np.testing.assert_allclose(np.gradient(out.position_m[:, 0], DT)[later], out.velocity_mps[later, 0],
+                               atol=1e-5)
 
 
 @pytest.fixture(scope="module")
 def tracked_calm_run():
     """The default study, calm (scale 0.2), with Ruckig tracking and no servo lag."""
-    text = PAPER_STUDY.read_text().replace("scale = { x = 0.5, y = 0.5, z = 0.5 }", "scale = { x = 0.2, y = 0.2, z = 0.2 }")
+    text = PAPER_STUDY.read_text().replace("scale = { x = 0.5, y = 0.5, z = 0.5 }",
+                                           "scale = { x = 0.2, y = 0.2, z = 0.2 }")
     text += '\n[tracking]\ntracker = "ruckig"\njerk_mps3 = 20.0\n'
     import tempfile
     from pathlib import Path
@@ -199,7 +206,7 @@ def tracked_calm_run():
 
 
 def test_felt_cues_of_a_calm_reference_equal_the_commanded(tracked_calm_run):
-    cues = {f.axis: f for f in tracked_calm_run.tracking.cues}
+    cues = {f.axis: f for f in tracked_calm_run.commanded_fidelity}
     # Tolerances: 1 % of the 1.96 m/s^2 peak scaled surge cue for specific force, and 2e-3 rad/s
     # (0.1 deg/s, below the 3 deg/s canal threshold) for angular velocity.
     for axis in ("fx", "fy", "fz"):
@@ -207,16 +214,17 @@ def test_felt_cues_of_a_calm_reference_equal_the_commanded(tracked_calm_run):
     for axis in ("wx", "wy", "wz"):
         assert cues[axis].rms_error < 2e-3, (axis, cues[axis])
     assert cues["fx"].correlation > 0.999 and cues["fx"].delay_s == pytest.approx(0.0, abs=0.011)
-    assert tracked_calm_run.passed and tracked_calm_run.tracking.reference_limits.passed
+    assert tracked_calm_run.passed and tracked_calm_run.reference_limits.passed
 
 
 def test_start_and_park_phases_begin_and_end_at_rest(tracked_calm_run):
-    rest = tracked_calm_run.rest_actuator_m
-    for name, phase in tracked_calm_run.tracking.phases.items():
-        assert np.all(phase.velocity_mps[[0, -1]] == 0) or name == "park"
-        assert np.all(phase.velocity_mps[-1] == 0) and np.all(phase.acceleration_mps2[-1] == 0)
-    np.testing.assert_allclose(tracked_calm_run.tracking.phases["park"].position_m[-1], rest, atol=1e-12)
-    np.testing.assert_allclose(tracked_calm_run.tracking.phases["start"].position_m[0], rest, atol=1e-12)
+    rest = [a.rest for a in tracked_calm_run.platform.axes]
+    phases = tracked_calm_run.realisation.phases
+    for name, phase in phases.items():
+        assert np.all(phase.velocity[[0, -1]] == 0) or name == "park"
+        assert np.all(phase.velocity[-1] == 0) and np.all(phase.acceleration[-1] == 0)
+    np.testing.assert_allclose(phases["park"].position[-1], rest, atol=1e-12)
+    np.testing.assert_allclose(phases["start"].position[0], rest, atol=1e-12)
 
 
 def test_start_phase_moves_from_a_distinct_park_position(tmp_path):
@@ -226,10 +234,10 @@ def test_start_phase_moves_from_a_distinct_park_position(tmp_path):
     path = tmp_path / "parked.toml"
     path.write_text(text)
     res = run_study(load_study(path))
-    start, park = res.tracking.phases["start"], res.tracking.phases["park"]
-    np.testing.assert_allclose(start.position_m[0], [0.70, 0.75, 0.75], atol=1e-12)
-    np.testing.assert_allclose(start.position_m[-1], res.tracking.tracked.position_m[0], atol=1e-12)
-    assert start.t_s[-1] == pytest.approx(res.trajectory.t_s[0]) and start.t_s[0] < 0
-    np.testing.assert_allclose(park.position_m[-1], [0.70, 0.75, 0.75], atol=1e-12)
-    assert all(np.all(p.velocity_mps[[0, -1]] == 0) for p in (start,))
-    assert res.tracking.phase_limits["start"].passed and res.tracking.phase_limits["park"].passed
+    start, park = res.realisation.phases["start"], res.realisation.phases["park"]
+    np.testing.assert_allclose(start.position[0], [0.70, 0.75, 0.75], atol=1e-12)
+    np.testing.assert_allclose(start.position[-1], res.realisation.motion.position[0], atol=1e-12)
+    assert start.t_s[-1] == pytest.approx(res.t_s[0]) and start.t_s[0] < 0
+    np.testing.assert_allclose(park.position[-1], [0.70, 0.75, 0.75], atol=1e-12)
+    assert np.all(start.velocity[[0, -1]] == 0)
+    assert res.phase_limits["start"].passed and res.phase_limits["park"].passed

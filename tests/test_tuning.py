@@ -10,8 +10,8 @@ from pathlib import Path
 
 import optuna
 import pytest
-
 from conftest import DATA, ROOT
+
 from workbench.errors import InputError
 from workbench.tuning import load_spec, run_tuning
 from workbench.tuning.runner import is_feasible, open_storage
@@ -61,10 +61,13 @@ weights = {{ fx = 1.0, fy = 1.0 }}
 
 
 def _tune_study(tmp_path: Path, name="quick", trials=8, sampler="tpe", limits="", extra="") -> Path:
-    text = (f'name = "{name}"\n' + SHORT_DRIVE + '[cueing]\n[cueing.specific_force]\nscale = {{ x = 0.5, y = 0.5, z = 0.5 }}\n'
+    text = (f'name = "{name}"\n' + SHORT_DRIVE
+            + '[cueing]\n[cueing.specific_force]\nscale = {{ x = 0.5, y = 0.5, z = 0.5 }}\n'
             .replace("{{", "{").replace("}}", "}")
-            + '[cueing.tilt]\nmax_angle_rad = 0.15\nx = { zeta = 1.0, omega_n_radps = 3.0 }\ny = { zeta = 1.0, omega_n_radps = 3.0 }\n'
-            + '[platform]\ntype = "pneumatic_3dof"\n' + limits + TUNE.format(trials=trials, sampler=sampler) + extra)
+            + '[cueing.tilt]\nmax_angle_rad = 0.15\n'
+              'x = { zeta = 1.0, omega_n_radps = 3.0 }\ny = { zeta = 1.0, omega_n_radps = 3.0 }\n'
+            + '[platform]\ntype = "pneumatic_3dof"\n' + limits + TUNE.format(trials=trials, sampler=sampler)
+            + extra)
     path = tmp_path / f"{name}.toml"
     path.write_text(text)
     return path
@@ -72,8 +75,10 @@ def _tune_study(tmp_path: Path, name="quick", trials=8, sampler="tpe", limits=""
 
 def _cli(*args, cwd=None):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    return subprocess.run([sys.executable, "-m", "workbench", *map(str, args)], capture_output=True, text=True,
-                          cwd=cwd, env=env, timeout=600)
+    return subprocess.run(
+        [sys.executable, "-m", "workbench", *map(str, args)],
+        capture_output=True, text=True, cwd=cwd, env=env, timeout=600,
+    )
 
 
 @pytest.mark.parametrize("case", BAD_TUNE, ids=[p.stem for p in BAD_TUNE])
@@ -95,7 +100,8 @@ def test_same_seed_gives_the_same_trials(tmp_path):
     b = run_tuning(spec, tmp_path / "b")
     pa = [t.params for t in a.study.trials]
     assert pa == [t.params for t in b.study.trials] and len(pa) == 6
-    assert a.study.trials[0].user_attrs["baseline"] and a.study.trials[0].params["cueing.tilt.x.omega_n_radps"] == 3.0
+    assert (a.study.trials[0].user_attrs["baseline"]
+            and a.study.trials[0].params["cueing.tilt.x.omega_n_radps"] == 3.0)
 
 
 def test_best_is_always_feasible_and_constraints_are_recorded(tmp_path):
@@ -174,8 +180,10 @@ def test_sigterm_stops_the_worker_processes_too(tmp_path):
     study = _tune_study(tmp_path, name="terminated", trials=200)
     out = tmp_path / "out"
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    proc = subprocess.Popen([sys.executable, "-m", "workbench", "tune", str(study), "--out", str(out), "--jobs", "2"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "workbench", "tune", str(study), "--out", str(out), "--jobs", "2"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
+    )
     deadline = time.monotonic() + 120
     workers = []
     while time.monotonic() < deadline and len(workers) < 2:
@@ -186,7 +194,8 @@ def test_sigterm_stops_the_worker_processes_too(tmp_path):
     proc.send_signal(signal.SIGTERM)
     proc.wait(timeout=30)
     time.sleep(1.0)
-    alive = [w for w in workers if Path(f"/proc/{w}").exists() and "spawn_main" in Path(f"/proc/{w}/cmdline").read_text()]
+    alive = [w for w in workers
+             if Path(f"/proc/{w}").exists() and "spawn_main" in Path(f"/proc/{w}/cmdline").read_text()]
     assert alive == [], "workers outlived their parent"
 
 
@@ -199,7 +208,8 @@ def test_tuned_study_runs_and_compare_reports_both(tmp_path):
     assert summary["best"]["feasible"] and summary["baseline"]["trial"] == 0
     assert summary["best"]["objectives"][0] <= summary["baseline"]["objectives"][0]
     header = (out / "trials.csv").read_text().splitlines()[0]
-    assert header.startswith("number,state,baseline,feasible,objective_0") and "constraint_A2.velocity" in header
+    assert (header.startswith("number,state,baseline,feasible,objective_0")
+            and "constraint_A2.velocity" in header)
     for name in ("report.md", "tuned.toml", "history.png", "margins.png"):
         assert (out / name).exists(), name
     run = _cli("run", out / "tuned.toml", "--out", tmp_path / "tuned_run")
@@ -208,7 +218,8 @@ def test_tuned_study_runs_and_compare_reports_both(tmp_path):
     assert cmp.returncode == 0, cmp.stderr
     comparison = json.loads((tmp_path / "cmp" / "comparison.json").read_text())
     assert comparison["studies"] == ["shipped", "shipped_tuned"]
-    assert "cueing.tilt.x.omega_n_radps" in comparison["differing_parameters"] or summary["best"]["trial"] == 0
+    assert ("cueing.tilt.x.omega_n_radps" in comparison["differing_parameters"]
+            or summary["best"]["trial"] == 0)
     assert "Parameters that differ" in (tmp_path / "cmp" / "report.md").read_text()
 
 

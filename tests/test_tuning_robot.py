@@ -6,17 +6,18 @@ import sys
 
 import numpy as np
 import pytest
-
 from conftest import ROOT
-from workbench.cms import run_cms
+
+from workbench.chain import run_study
 from workbench.errors import InputError
 from workbench.reports.tune_report import write_tuning
 from workbench.study import load_study
 from workbench.tuning import load_spec, run_tuning
-from workbench.tuning.evaluate import evaluate, run_chain
+from workbench.tuning.evaluate import evaluate
 from workbench.tuning.refine import refine
 
-STEP = (ROOT / "studies" / "cms_lateral_step.toml").read_text().replace("duration_s = 20.0", "duration_s = 4.0")
+STEP = (ROOT / "studies" / "cms_lateral_step.toml").read_text().replace(
+    "duration_s = 20.0", "duration_s = 4.0")
 
 TUNE = '''
 [tune]
@@ -43,13 +44,13 @@ def _write(tmp_path, name, text):
 
 def test_robot_constraints_are_joint_limits_and_head_lag(tmp_path):
     spec = load_spec(_write(tmp_path, "robot_tune", STEP + TUNE.format(tol=0.05)))
-    assert spec.is_robot and spec.max_head_error_m == 0.05
+    assert spec.tolerances == {"max_head_error_m": 0.05, "max_head_error_rad": 0.5}
     values = {"cueing.acceleration.scale.y": 1.0}
     outcome = evaluate(spec, values)
     joints = [f"A{i}.{k}" for i in range(1, 7) for k in ("position", "velocity", "acceleration", "jerk")]
     assert set(outcome.constraints) == set(joints) | {"head.position_error", "head.orientation_error"}
-    result = run_chain(spec.study_with(values))
-    err = np.linalg.norm(result.motion.task_error[:, :3], axis=1).max()
+    result = run_study(spec.study_with(values))
+    err = result.realisation.deviations["head.position_error"].series.max()
     assert outcome.constraints["head.position_error"] == pytest.approx(err / 0.05 - 1)
     # The IK holds every joint limit by braking: position and rates are never beyond.
     assert all(outcome.constraints[k] <= 1e-9 for k in joints if not k.endswith("jerk"))
@@ -64,33 +65,38 @@ def test_robot_tuning_writes_a_tuned_study_that_runs(tmp_path):
     write_tuning(run, tmp_path / "out")
     tuned = load_study(tmp_path / "out" / "tuned.toml")
     assert tuned.cueing.acceleration.scale.y == pytest.approx(run.best.params["cueing.acceleration.scale.y"])
-    result = run_cms(tuned)
+    result = run_study(tuned)
     assert np.isfinite(result.felt_cues).all()
     report = (tmp_path / "out" / "report.md").read_text()
-    assert "Every joint limit is a constraint" in report and "head" in report
-    with pytest.raises(InputError, match="--refine covers the 3-DOF chain"):
+    assert "Every limit of every axis is a constraint" in report and "max_head_error_m = 2" in report
+    with pytest.raises(InputError,
+                       match="--refine: the CasADi model covers the classical washout on the pneumatic"):
         refine(load_spec(path), run.study)
 
 
 def test_head_lag_tolerance_is_for_robot_studies_only(tmp_path):
     text = (ROOT / "studies" / "pneumatic_3dof_tune.toml").read_text().replace(
         "[tune]\n", "[tune]\nmax_head_error_m = 0.1\n", 1)
-    with pytest.raises(InputError, match="max_head_error_m: only for a serial-robot study"):
+    with pytest.raises(InputError, match="unknown key 'max_head_error_m' for a pneumatic_3dof study"):
         load_spec(_write(tmp_path, "dof3", text))
 
 
 def test_compare_two_robot_studies(tmp_path):
     a = _write(tmp_path, "paper", STEP)
-    b = _write(tmp_path, "softer", STEP.replace("inertial_compensation = true", "inertial_compensation = false"))
+    b = _write(tmp_path, "softer",
+               STEP.replace("inertial_compensation = true", "inertial_compensation = false"))
     out = tmp_path / "cmp"
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    proc = subprocess.run([sys.executable, "-m", "workbench", "compare", a, b, "--out", out], capture_output=True,
-                          text=True, env=env, timeout=300)
+    proc = subprocess.run([sys.executable, "-m", "workbench", "compare", a, b, "--out", out],
+                          capture_output=True, text=True, env=env, timeout=300)
     assert proc.returncode == 0, proc.stderr
     report = (out / "report.md").read_text()
-    assert "## Joint peaks and margins" in report and "head lag peak" in report
+    assert "## Joint peaks and margins" in report and "head.position_error peak" in report
     assert "`cueing.inertial_compensation`" in report
     assert (out / "joints.png").is_file() and (out / "cues.png").is_file()
-    mixed = subprocess.run([sys.executable, "-m", "workbench", "compare", a, ROOT / "studies" / "pneumatic_3dof_paper.toml",
-                            "--out", tmp_path / "mixed"], capture_output=True, text=True, env=env, timeout=300)
-    assert mixed.returncode == 2 and "one platform type" in mixed.stderr
+    mixed = subprocess.run(
+        [sys.executable, "-m", "workbench", "compare", a, ROOT / "studies" / "pneumatic_3dof_paper.toml",
+         "--out", tmp_path / "mixed"],
+        capture_output=True, text=True, env=env, timeout=300,
+    )
+    assert mixed.returncode == 2 and "different platforms" in mixed.stderr and "serial_robot" in mixed.stderr

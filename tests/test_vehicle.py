@@ -88,7 +88,8 @@ def circle_lap(tmp_path_factory):
     radius = 80.0
     a = np.linspace(0, 2 * math.pi, 400, endpoint=False)
     path = tmp_path_factory.mktemp("ring") / "Ring.csv"
-    path.write_text("x_m,y_m\n" + "\n".join(f"{radius * math.cos(t):.6f},{radius * math.sin(t):.6f}" for t in a))
+    path.write_text("x_m,y_m\n"
+                    + "\n".join(f"{radius * math.cos(t):.6f},{radius * math.sin(t):.6f}" for t in a))
     return radius, simulate_lap(load_track_csv(path), run_in_m=300.0)
 
 
@@ -108,7 +109,8 @@ def test_steady_cornering_reproduces_v2_over_r(circle_lap):
     np.testing.assert_allclose(w[:, 2], v / (radius - n), rtol=5e-3)   # yaw rate v / R
     # Steady roll: K phi = m h a_y + m g h sin(phi).
     m, h = CAR.mass_kg, CAR.cog_height_m
-    np.testing.assert_allclose(roll, m * h * a_y / (CAR.roll_stiffness_nmprad - m * GRAVITY_MPS2 * h), rtol=1e-2)
+    np.testing.assert_allclose(roll, m * h * a_y / (CAR.roll_stiffness_nmprad - m * GRAVITY_MPS2 * h),
+                               rtol=1e-2)
     # The profile on a circle is the steady cornering limit: well above 2 g for an F1 car at R = 80 m.
     assert 2.0 * GRAVITY_MPS2 < a_y.mean() < 5.0 * GRAVITY_MPS2
 

@@ -16,6 +16,7 @@ on stderr, nothing written), 130 interrupted (``tune``: every finished trial is 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -25,52 +26,34 @@ __all__ = ["main"]
 
 
 def _run(args: argparse.Namespace) -> int:
-    from workbench.cms import CmsStudy
-    from workbench.pipeline import run_study
+    from workbench.chain import run_study
     from workbench.reports import write_run
     from workbench.study import load_study
 
     study = load_study(args.study)
     out = Path(args.out) if args.out else Path("results") / study.name
     if (out / "tune.log").exists():
-        raise InputError(f"{out} holds the tuning study of {study.name} (tune.log); give --out to write the run elsewhere")
-    if isinstance(study, CmsStudy):
-        return _run_cms(study, out)
+        raise InputError(f"{out} holds the tuning study of {study.name} (tune.log); "
+                         "give --out to write the run elsewhere")
     result = run_study(study)
     write_run(result, out)
     verdict = "PASS" if result.passed else "FAIL"
-    print(f"{study.name}: {verdict} ({result.trajectory.t_s.size} samples, {result.signal.duration_s:.1f} s)")
-    for a in result.limits.actuators:
-        print(
-            f"  {a.name}: stroke {a.peak_stroke_m:.4f}/{a.limits.stroke_m:g} m, "
-            f"velocity {a.peak_velocity_mps:.4f}/{a.limits.velocity_mps:g} m/s, "
-            f"acceleration {a.peak_acceleration_mps2:.4f}/{a.limits.acceleration_mps2:g} m/s^2"
-            + ("" if a.passed else f"  <- exceeded from t = {a.first_violation_s:.2f} s")
-        )
+    kind = result.platform.axis_kind
+    print(f"{study.name}: {verdict} ({result.t_s.size} samples, {result.signal.duration_s:.1f} s, "
+          f"{study.cueing.algorithm} cueing on {study.platform.type})")
+    for check in result.limits.axes:
+        lim, unit = check.axis.limits, check.axis.unit
+        shown = (lambda x: f"{math.degrees(x):.3f}") if unit == "rad" else (lambda x: f"{x:.4f}")
+        u = "deg" if unit == "rad" else unit
+        print(f"  {check.name}: position {shown(check.lowest)} .. {shown(check.highest)} in "
+              f"{shown(lim.min_position)} .. {shown(lim.max_position)} {u}, "
+              f"velocity {shown(check.peaks['velocity'])}/{shown(lim.max_velocity)} {u}/s, "
+              f"acceleration {shown(check.peaks['acceleration'])}/{shown(lim.max_acceleration)} {u}/s^2"
+              + ("" if check.passed else f"  <- exceeded from t = {check.first_violation:.2f} s"))
+    for name, check in result.phase_limits.items():
+        if not check.passed:
+            print(f"  {name} phase: a {kind} limit is exceeded")
     print(f"wrote {out}/ (report.md, report.json, timeseries.csv, plots)")
-    return 0 if result.passed else 1
-
-
-def _require_3dof(study, command: str) -> None:
-    from workbench.cms import CmsStudy
-
-    if isinstance(study, CmsStudy):
-        raise InputError(f"{study.path}: `workbench {command}` does not cover the serial robot yet (3-DOF studies only)")
-
-
-def _run_cms(study, out: Path) -> int:
-    from workbench.cms import run_cms
-    from workbench.reports.cms_report import write_cms_run
-
-    result = run_cms(study)
-    write_cms_run(result, out)
-    print(f"{study.name}: {'PASS' if result.passed else 'FAIL'} ({result.signal.n_samples} control periods, "
-          f"{result.signal.duration_s:.1f} s)")
-    for j in result.joints:
-        print(f"  {j.name}: position margin {j.position_margin_pct:.1f} %, velocity {j.peak_velocity:.3f}/{j.max_velocity:.3f} rad/s, "
-              f"acceleration {j.peak_acceleration:.3f}/{j.max_acceleration:.3f} rad/s^2")
-    lag = {f.axis: f.delay_s for f in result.fidelity}
-    print(f"  felt vs desired lag: fx {lag['fx']:.3f} s, fy {lag['fy']:.3f} s; wrote {out}/")
     return 0 if result.passed else 1
 
 
@@ -85,7 +68,6 @@ def _omct(args: argparse.Namespace) -> int:
     from workbench.study import load_study
 
     study = load_study(args.study)
-    _require_3dof(study, "omct")
     tests = OMCT_TESTS
     if args.tests:
         try:
@@ -112,10 +94,11 @@ def _tune(args: argparse.Namespace) -> int:
     status = 0
     for spec in specs:
         out = Path(args.out) if args.out else Path("results") / spec.name
-        print(f"{spec.name}: tuning ({spec.sampler}, {args.trials or spec.trials} trials, {args.jobs} job(s)) -> {out}/",
-              file=sys.stderr)
+        print(f"{spec.name}: tuning ({spec.sampler}, {args.trials or spec.trials} trials, "
+              f"{args.jobs} job(s)) -> {out}/", file=sys.stderr)
         try:
-            run = run_tuning(spec, out, trials=args.trials, jobs=args.jobs, storage=args.storage, progress=_progress)
+            run = run_tuning(spec, out, trials=args.trials, jobs=args.jobs, storage=args.storage,
+                             progress=_progress)
         except KeyboardInterrupt:
             print(f"workbench: interrupted; finished trials are kept in {out}/tune.log (or --storage): "
                   "run the same command to resume", file=sys.stderr)
@@ -127,40 +110,48 @@ def _tune(args: argparse.Namespace) -> int:
             from workbench.tuning.refine import refine
             from workbench.tuning.runner import best_feasible
 
-            print(f"{spec.name}: refining trial {run.best.number} with IPOPT on the CasADi model ...", file=sys.stderr)
+            print(f"{spec.name}: refining trial {run.best.number} with IPOPT on the CasADi model ...",
+                  file=sys.stderr)
             refinement = refine(spec, run.study)
             run = dataclasses.replace(run, best=best_feasible(run.study))
-            print(f"{spec.name}: refinement {refinement.ipopt_status} after {refinement.iterations} iterations: objective "
-                  f"{refinement.start_objective:.6g} -> {refinement.refined_objective:.6g} "
-                  f"({'accepted' if refinement.accepted else 'not better or not feasible: kept the trial'})", file=sys.stderr)
+            print(f"{spec.name}: refinement {refinement.ipopt_status} after {refinement.iterations} "
+                  f"iterations: objective {refinement.start_objective:.6g} -> "
+                  f"{refinement.refined_objective:.6g} "
+                  f"({'accepted' if refinement.accepted else 'not better or not feasible: kept the trial'})",
+                  file=sys.stderr)
         summary = write_tuning(run, out, refinement)
         if run.best is None:
             c = summary.get("closest_to_feasible")
-            closest = f"; closest: {c['limit']} exceeded by {c['exceeded_by_pct']:.1f} % (trial {c['trial']})" if c else ""
+            closest = (f"; closest: {c['limit']} exceeded by {c['exceeded_by_pct']:.1f} % "
+                       f"(trial {c['trial']})" if c else "")
             print(f"{spec.name}: NO FEASIBLE TRIAL in {summary['trials_complete']} trials{closest}")
             status = 1
         else:
             best = summary["best"]
-            gain = f", {summary['improvement_pct']:.1f} % better than the study file" if summary.get("improvement_pct") is not None else ""
+            gain = (f", {summary['improvement_pct']:.1f} % better than the study file"
+                    if summary.get("improvement_pct") is not None else "")
             print(f"{spec.name}: best feasible trial {best['trial']}: objective "
                   + ", ".join(f"{v:.6g}" for v in best["objectives"]) + gain + f"; wrote {out}/tuned.toml")
     return status
 
 
 def _compare(args: argparse.Namespace) -> int:
+    from workbench.chain import run_study
     from workbench.reports.compare_report import write_comparison
     from workbench.study import load_study
-    from workbench.tuning.evaluate import run_chain
 
     if len(args.studies) < 2:
         raise InputError("compare needs at least two study files")
     studies = [load_study(p) for p in args.studies]
-    if len({type(s) for s in studies}) > 1:
-        raise InputError("compare: give studies of one platform type (3-DOF or serial robot), not both")
+    kinds = {s.platform.type for s in studies}
+    if len(kinds) > 1:
+        raise InputError("compare: the studies are of different platforms ("
+                         + ", ".join(f"{s.name}: {s.platform.type}" for s in studies)
+                         + "); their axes and limits cannot be compared side by side")
     names = [s.name for s in studies]
     if len(set(names)) != len(names):
         raise InputError(f"compare: study names must differ, got {', '.join(names)}")
-    results = [run_chain(s) for s in studies]
+    results = [run_study(s) for s in studies]
     out = Path(args.out) if args.out else Path("results") / ("compare-" + "-vs-".join(names))
     write_comparison(results, out)
     print(f"compared {', '.join(names)}; wrote {out}/ (report.md, comparison.json, plots)")
@@ -176,15 +167,18 @@ def _lap(args: argparse.Namespace) -> int:
     if args.car not in CARS:
         raise InputError(f"--car: unknown car {args.car!r}; available: {', '.join(CARS)}")
     if args.rate_hz is not None and not (args.rate_hz > 0 and args.rate_hz <= 1000):
-        raise InputError(f"--rate-hz: must be in (0, 1000] (the lap is simulated at 1 kHz), got {args.rate_hz!r}")
+        raise InputError(f"--rate-hz: must be in (0, 1000] (the lap is simulated at 1 kHz), "
+                         f"got {args.rate_hz!r}")
     track = load_track_csv(args.track) if args.track.endswith(".csv") else load_track(args.track)
     if sys.stderr.isatty():
-        print(f"{track.name}: {track.length_m:.0f} m, simulating with {args.car} ...", file=sys.stderr, flush=True)
+        print(f"{track.name}: {track.length_m:.0f} m, simulating with {args.car} ...",
+              file=sys.stderr, flush=True)
     lap = cached_lap(track, CARS[args.car])
     out = Path(args.out) if args.out else Path("results") / f"lap-{track.name}-{args.car}"
     s = write_lap(lap, out, args.rate_hz)
     g = 9.81
-    print(f"{track.name} with {args.car}: lap {s['lap_time_s']:.2f} s, top speed {s['top_speed_kph']:.0f} km/h, "
+    print(f"{track.name} with {args.car}: lap {s['lap_time_s']:.2f} s, "
+          f"top speed {s['top_speed_kph']:.0f} km/h, "
           f"minimum {s['min_speed_kph']:.0f} km/h")
     print(f"  peak traction {s['peak_traction_mps2']:.1f} m/s^2 ({s['peak_traction_mps2'] / g:.2f} g), "
           f"braking {s['peak_braking_mps2']:.1f} m/s^2 ({s['peak_braking_mps2'] / g:.2f} g), "
@@ -200,7 +194,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("study", help="study file (TOML)")
     run.add_argument("--out", help="output folder (default: results/<study name>/)")
     run.set_defaults(func=_run)
-    om = sub.add_parser("omct", help="objective motion cueing test (10 tests x 12 frequencies) of a study's chain")
+    om = sub.add_parser("omct",
+                        help="objective motion cueing test (10 tests x 12 frequencies) of a study's chain")
     om.add_argument("study", help="study file (TOML)")
     om.add_argument("--out", help="output folder (default: results/<study name>-omct/)")
     om.add_argument("--tests", help="comma-separated test numbers to run (default: all 10)")
@@ -213,13 +208,15 @@ def _parser() -> argparse.ArgumentParser:
                                       "e.g. postgresql://user:pw@host/db for workers on several machines")
     tu.add_argument("--out", help="output folder (one study only; default: results/<study name>/)")
     tu.add_argument("--refine", action="store_true",
-                    help="refine the best trial with IPOPT on the CasADi model of the chain (rms_error objectives)")
+                    help="refine the best trial with IPOPT on the CasADi model of the chain "
+                         "(rms_error objectives)")
     tu.set_defaults(func=_tune)
     co = sub.add_parser("compare", help="run several studies and report them side by side")
     co.add_argument("studies", nargs="+", help="two or more study files")
     co.add_argument("--out", help="output folder (default: results/compare-<A>-vs-<B>/)")
     co.set_defaults(func=_compare)
-    lp = sub.add_parser("lap", help="simulate a flying lap: toppra speed profile, driver and double-track car")
+    lp = sub.add_parser("lap",
+                        help="simulate a flying lap: toppra speed profile, driver and double-track car")
     lp.add_argument("track", help="track name of the database (e.g. Monza) or a track CSV (x_m, y_m, ...)")
     lp.add_argument("--car", default="f1_2019", help="car (default f1_2019)")
     lp.add_argument("--out", help="output folder (default: results/lap-<track>-<car>/)")
@@ -229,10 +226,12 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from workbench.native import NativeUnavailable
+
     args = _parser().parse_args(argv)
     try:
         return args.func(args)
-    except InputError as exc:
+    except (InputError, NativeUnavailable) as exc:
         print(f"workbench: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

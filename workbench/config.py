@@ -19,7 +19,25 @@ from collections.abc import Mapping
 
 from workbench.errors import InputError
 
-__all__ = ["build", "to_table"]
+__all__ = ["build", "check_positive", "positive", "to_table"]
+
+
+def positive(value, where: str) -> float:
+    """``value`` as a float if it is a positive finite number, else InputError naming ``where``."""
+    number = not isinstance(value, bool) and isinstance(value, (int, float))
+    if not (number and math.isfinite(value) and value > 0):
+        raise InputError(f"{where} must be a positive finite number, got {value!r}")
+    return float(value)
+
+
+def check_positive(obj, *names: str) -> None:
+    """The field rule of the parameter dataclasses: each named field of ``obj`` (a number, or a
+    tuple of numbers) is positive and finite; InputError naming the field (``build`` puts the
+    file and key path before it)."""
+    for name in names:
+        value = getattr(obj, name)
+        for v in value if isinstance(value, tuple) else (value,):
+            positive(v, name)
 
 
 def build(cls, table, where: str):

@@ -3,34 +3,78 @@
 Built with g++ (found on the PATH) into the cache (``cache_dir('native')``), keyed by the source,
 the build arguments, the compiler's version and ``key``; written to a temporary file and renamed,
 so a concurrent or interrupted build never leaves half a library. ``build`` returns None where
-that is not possible (no g++, a failed build); every caller then runs its Python twin, which
-computes the same numbers (the tests hold each pair equal).
+that is not possible; every caller then runs its Python twin, which computes the same numbers
+(the tests hold each pair equal). A build that fails warns once, with the compiler's message.
+
+``WORKBENCH_NATIVE`` chooses: ``auto`` (default: compiled where it can be built), ``off`` (the
+Python twins only), ``require`` (a part that cannot be built is an error).
 """
 
 from __future__ import annotations
 
 import ctypes
+import functools
 import hashlib
 import os
 import shutil
 import subprocess
 import tempfile
+import warnings
 from pathlib import Path
 
 from workbench.cache import cache_dir
 
-__all__ = ["build", "write_source"]
+__all__ = ["NativeUnavailable", "build", "mode", "ruckig_build_args", "write_source"]
+
+MODES = ("auto", "off", "require")
 
 
-def build(source: Path, args: tuple[str, ...] = (), key: bytes = b"", name: str | None = None) -> ctypes.CDLL | None:
-    """The shared library of ``source`` (compiled with ``args`` after it), or None. ``key``
-    must hold whatever else the build reads (included headers, generated code); the library
-    is cached as ``name`` (default: the source's stem) plus the hash."""
+class NativeUnavailable(RuntimeError):
+    """A compiled part cannot be had here although ``WORKBENCH_NATIVE=require`` asks for it."""
+
+
+def mode() -> str:
+    """``WORKBENCH_NATIVE`` (auto, off or require)."""
+    value = os.environ.get("WORKBENCH_NATIVE", "auto").strip().lower() or "auto"
+    if value not in MODES:
+        raise NativeUnavailable(f"WORKBENCH_NATIVE must be one of {', '.join(MODES)}, got {value!r}")
+    return value
+
+
+def _unavailable(what: str) -> None:
+    """A part cannot be built: an error under ``require``, else a warning once per reason."""
+    if mode() == "require":
+        raise NativeUnavailable(f"WORKBENCH_NATIVE=require: {what}")
+    _warn_once(what)
+
+
+@functools.cache
+def _warn_once(what: str) -> None:
+    warnings.warn(f"workbench: {what}; running the (slower) Python implementation", RuntimeWarning,
+                  stacklevel=4)
+
+
+def _compiler() -> tuple[str, str] | None:
     compiler = shutil.which("g++")
     if compiler is None:
         return None
-    version = subprocess.run([compiler, "--version"], capture_output=True, text=True).stdout
-    digest = hashlib.sha256(source.read_bytes() + repr(args).encode() + version.encode() + key).hexdigest()[:16]
+    return compiler, subprocess.run([compiler, "--version"], capture_output=True, text=True).stdout
+
+
+def build(source: Path, args: tuple[str, ...] = (), key: bytes = b"",
+          name: str | None = None) -> ctypes.CDLL | None:
+    """The shared library of ``source`` (compiled with ``args`` after it), or None. ``key``
+    must hold whatever else the build reads (included headers, generated code); the library
+    is cached as ``name`` (default: the source's stem) plus the hash."""
+    if mode() == "off":
+        return None
+    found = _compiler()
+    if found is None:
+        _unavailable("no C++ compiler (g++) on the PATH")
+        return None
+    compiler, version = found
+    digest = hashlib.sha256(source.read_bytes() + repr(args).encode() + version.encode()
+                            + key).hexdigest()[:16]
     path = cache_dir("native") / f"{name or source.stem}-{digest}.so"
     try:
         if not path.is_file():
@@ -38,13 +82,40 @@ def build(source: Path, args: tuple[str, ...] = (), key: bytes = b"", name: str 
             fd, tmp = tempfile.mkstemp(suffix=".so", dir=path.parent)
             os.close(fd)
             cmd = [compiler, "-O2", "-std=c++17", "-shared", "-fPIC", str(source), *args, "-o", tmp]
-            if subprocess.run(cmd, capture_output=True).returncode != 0:
+            proc = subprocess.run(cmd, capture_output=True, text=True)
+            if proc.returncode != 0:
                 os.unlink(tmp)
+                _unavailable(f"building {source.name} failed:\n{proc.stderr.strip()[-2000:]}")
                 return None
             os.replace(tmp, path)
         return ctypes.CDLL(str(path))
-    except OSError:   # an unwritable cache, a library this machine cannot load
+    except OSError as exc:   # an unwritable cache, a library this machine cannot load
+        _unavailable(f"cannot build or load {source.name} in {path.parent} ({exc})")
         return None
+
+
+@functools.cache
+def ruckig_build_args() -> tuple[str, ...] | None:
+    """Compiler arguments for code using Ruckig's C++ library from the ruckig wheel: its headers
+    and static library, found in the wheel's own file list (their folders differ between wheel
+    versions), or None if it ships none."""
+    from importlib import metadata
+
+    files = metadata.files("ruckig") or []
+    headers = [f.locate() for f in files if f.name == "ruckig.hpp" and f.parent.name == "ruckig"]
+    libraries = [f.locate() for f in files if f.name == "libruckig.a"]
+    if not headers or not libraries:
+        _unavailable("the installed ruckig wheel ships no C++ headers or static library")
+        return None
+    return (f"-I{Path(headers[0]).resolve().parent.parent}", str(Path(libraries[0]).resolve()))
+
+
+def ruckig_key() -> bytes:
+    """What a build against Ruckig's library must be keyed by (version and library)."""
+    from importlib import metadata
+
+    args = ruckig_build_args() or ()
+    return metadata.version("ruckig").encode() + (Path(args[-1]).read_bytes()[:4096] if args else b"")
 
 
 def write_source(text: str, filename: str) -> Path | None:
@@ -59,6 +130,7 @@ def write_source(text: str, filename: str) -> Path | None:
             with os.fdopen(fd, "w") as f:
                 f.write(text)
             os.replace(tmp, target)
-    except OSError:
+    except OSError as exc:
+        _unavailable(f"cannot write generated code into {folder} ({exc})")
         return None
     return folder

@@ -1,4 +1,4 @@
-"""Objective Motion Cueing Test (ICAO Doc 9625 Attachment F, structure in REFERENCE.md §3).
+"""Objective Motion Cueing Test (ICAO Doc 9625 Attachment F, structure in docs/reference.md §3).
 
 Each of the 10 tests drives the whole chain of a study (cueing, kinematics, tracking, forward
 kinematics: what the rider feels) with a sinusoid on one vehicle cue at each of 12 frequencies
@@ -11,7 +11,8 @@ Signals and units (choices, documented because the official amplitudes are not a
 - translational inputs are vehicle specific force (0, 0, g) + A_f sin(w t) e_axis; A_f = 0.1 m/s^2.
 - outputs are the cues felt at the platform centroid: angular velocity [rad/s] or specific force
   deviation [m/s^2]. Gains are output/input amplitude in those units ((m/s^2)/(rad/s) for tests
-  7-8, (rad/s)/(m/s^2) for 9-10); phase is output minus input [deg], wrapped to (-180, 180], NaN where there is no response.
+  7-8, (rad/s)/(m/s^2) for 9-10); phase is output minus input [deg], wrapped to (-180, 180], NaN
+  where there is no response.
 Both amplitudes keep the default chains linear (tilts below 0.3 deg, leg motion in millimetres).
 
 Gain and phase come from the fundamental: Fourier projection of input and output over whole
@@ -27,9 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from workbench.cueing.classical import ClassicalWashoutParams
+from workbench.chain import run_study
 from workbench.evaluation.fidelity import AXES
-from workbench.pipeline import run_study
 from workbench.sources.maneuvers import sinusoid
 from workbench.sources.motion import MotionSignal
 from workbench.study import Study
@@ -73,17 +73,10 @@ class OmctPoint:
     phase_deg: float
 
 
-def _slowest_decay_radps(params: ClassicalWashoutParams) -> float:
-    dens = [params.translational.x.denominator, params.translational.y.denominator, params.translational.z.denominator,
-            params.rotational.x.denominator, params.rotational.y.denominator, params.rotational.z.denominator,
-            params.tilt.x.denominator, params.tilt.y.denominator]
-    return min(float(np.min(-np.roots(d).real)) for d in dens)
-
-
-def _window(omega: float, params: ClassicalWashoutParams) -> tuple[float, float]:
+def _window(omega: float, study: Study) -> tuple[float, float]:
     """(settle time, window length = whole periods) [s]."""
     period = 2 * math.pi / omega
-    settle = 12.0 / _slowest_decay_radps(params)
+    settle = 12.0 / study.cueing.slowest_decay_radps()
     n_periods = max(2, math.ceil(10.0 / period))
     return settle, n_periods * period
 
@@ -104,19 +97,24 @@ def fundamental(t: np.ndarray, y: np.ndarray, omega: float, t0: float, length: f
 
 def run_omct(study: Study, frequencies=OMCT_FREQUENCIES_RADPS, tests=OMCT_TESTS,
              progress: Callable[[int, int, str], None] | None = None) -> tuple[OmctPoint, ...]:
-    """Gain and phase of every test at every frequency through the study's whole chain."""
-    period = 1.0 / study.input.sample_rate_hz if study.input.sample_rate_hz else study.load_signal().period_s
+    """Gain and phase of every test at every frequency through the study's whole chain (at the
+    platform's control period if it has one, else at the study's sample rate)."""
+    platform = study.platform.build()
+    period = platform.control_period_s
+    if period is None:
+        rate = study.input.sample_rate_hz
+        period = 1.0 / rate if rate else study.load_signal().period_s
     g = study.cueing.gravity_mps2
     points = []
     total = len(tests) * len(frequencies)
     for test in tests:
         for omega in frequencies:
-            settle, length = _window(omega, study.cueing)
+            settle, length = _window(omega, study)
             signal = _sine_signal(test, omega, settle + length, period, g)
-            result = run_study(study, signal)
-            t = result.trajectory.t_s
-            u = fundamental(t, np.hstack([signal.specific_force_mps2, signal.angular_velocity_radps])[:, AXES.index(test.input)],
-                            omega, settle, length)
+            result = run_study(study, signal, platform)
+            t = result.t_s
+            vehicle = np.hstack([signal.specific_force_mps2, signal.angular_velocity_radps])
+            u = fundamental(t, vehicle[:, AXES.index(test.input)], omega, settle, length)
             y = fundamental(t, result.felt_cues[:, AXES.index(test.output)], omega, settle, length)
             ratio = y / u
             phase = _wrap_deg(math.degrees(np.angle(ratio))) if abs(ratio) > NO_RESPONSE else math.nan
@@ -131,49 +129,18 @@ def _wrap_deg(x: float) -> float:
     return 180.0 if y == -180.0 else y
 
 
-def _freqresp(num, den, omega: float) -> complex:
-    s = 1j * omega
-    return complex(np.polyval(num, s) / np.polyval(den, s))
-
-
-def analytic_omct(study: Study, frequencies=OMCT_FREQUENCIES_RADPS, tests=OMCT_TESTS,
-                  realised: tuple[str, ...] = ("z", "roll", "pitch")) -> tuple[OmctPoint, ...]:
-    """Linearised OMCT of the classical washout on a platform realising ``realised`` DOFs.
-
-    Small-angle, no-limiting, ideal-tracking model built from the same filter objects the
-    simulation runs: with k_f, k_w the scale factors,
-      surge/sway/heave -> itself:  k_f (HP3 if that translation is realised) + k_f LP2 (x, y tilt)
-      pitch/roll/yaw -> itself:    k_w HP2 if that rotation is realised
-      pitch -> surge:  -g k_w HP2 / s     roll -> sway:  g k_w HP2 / s   (gravity tilt)
-      surge -> pitch:  -(k_f / g) s LP2   sway -> roll:  (k_f / g) s LP2 (tilt rate)
-    """
-    p = study.cueing
-    g = p.gravity_mps2
-    kf = p.specific_force.scale.as_array()
-    kw = p.angular_velocity.scale.as_array()
-    trans = {"fx": (p.translational.x, "x"), "fy": (p.translational.y, "y"), "fz": (p.translational.z, "z")}
-    rot = {"wx": (p.rotational.x, "roll", 0), "wy": (p.rotational.y, "pitch", 1), "wz": (p.rotational.z, "yaw", 2)}
-    tilt = {"fx": p.tilt.x, "fy": p.tilt.y}
+def analytic_omct(study: Study, frequencies=OMCT_FREQUENCIES_RADPS,
+                  tests=OMCT_TESTS) -> tuple[OmctPoint, ...]:
+    """The linearised twin of the OMCT (small angles, no limiting, ideal axes) where the study's
+    cueing algorithm has one (``linear_response``), on the DOFs its platform realises; else ()."""
+    linear = getattr(study.cueing, "linear_response", None)
+    if linear is None:
+        return ()
+    realised = study.platform.build().realised_dofs
     out = []
     for test in tests:
         for omega in frequencies:
-            s = 1j * omega
-            i, o = test.input, test.output
-            if i == o and i in trans:
-                hp, dof = trans[i]
-                j = "xyz".index(dof)
-                h = kf[j] * ((_freqresp(*hp.transfer_function(), omega) if dof in realised else 0)
-                             + (_freqresp(*tilt[i].transfer_function(), omega) if i in tilt else 0))
-            elif i == o:
-                hp, dof, j = rot[i]
-                h = kw[j] * _freqresp(*hp.transfer_function(), omega) if dof in realised else 0j
-            elif i in rot:  # rotation -> specific force through the tilted gravity vector
-                hp, dof, j = rot[i]
-                sign = -1.0 if i == "wy" else 1.0
-                h = sign * g * kw[j] * _freqresp(*hp.transfer_function(), omega) / s if dof in realised else 0j
-            else:  # specific force -> tilt rate
-                sign = -1.0 if i == "fx" else 1.0
-                j = "xyz".index(i[1])
-                h = sign * kf[j] / g * s * _freqresp(*tilt[i].transfer_function(), omega)
-            out.append(OmctPoint(test, omega, float(abs(h)), _wrap_deg(math.degrees(np.angle(h))) if h != 0 else math.nan))
+            h = linear(test.input, test.output, omega, realised)
+            phase = _wrap_deg(math.degrees(np.angle(h))) if h != 0 else math.nan
+            out.append(OmctPoint(test, omega, float(abs(h)), phase))
     return tuple(out)

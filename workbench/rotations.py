@@ -75,4 +75,5 @@ def euler_rates_sx(roll, pitch, w):
     sa, c = casadi.sin(roll), casadi.cos(roll)
     cb = casadi.cos(pitch)
     tb = casadi.sin(pitch) / cb
-    return casadi.vertcat(w[0] + sa * tb * w[1] + c * tb * w[2], c * w[1] - sa * w[2], (sa * w[1] + c * w[2]) / cb)
+    return casadi.vertcat(w[0] + sa * tb * w[1] + c * tb * w[2], c * w[1] - sa * w[2],
+                          (sa * w[1] + c * w[2]) / cb)

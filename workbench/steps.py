@@ -16,7 +16,8 @@ __all__ = ["InPlaceCall", "run_steps"]
 CHUNK = 4096
 
 
-def run_steps(step: ca.Function, x0, inputs: tuple[np.ndarray, ...], n: int, chunk: int = CHUNK) -> list[np.ndarray]:
+def run_steps(step: ca.Function, x0, inputs: tuple[np.ndarray, ...], n: int,
+              chunk: int = CHUNK) -> list[np.ndarray]:
     """Iterate ``step(x_k, u1_k, u2_k, ...) -> (x_k+1, y1_k, ...)`` for n steps from ``x0``,
     inputs (n_ui, n) column by column; returns [X (n_x, n), Y1 (n_y1, n), ...], X holding the
     states after each step, as ``step.mapaccum(n)`` does."""

@@ -31,7 +31,8 @@ class PlatformMotion:
 
     def __post_init__(self) -> None:
         n = self.t_s.shape[0]
-        for name in ("position_m", "velocity_mps", "acceleration_mps2", "euler_rad", "euler_rate_radps", "euler_acc_radps2"):
+        for name in ("position_m", "velocity_mps", "acceleration_mps2", "euler_rad", "euler_rate_radps",
+                     "euler_acc_radps2"):
             arr = getattr(self, name)
             if arr.shape != (n, 3):
                 raise ValueError(f"PlatformMotion.{name}: expected shape ({n}, 3), got {arr.shape}")
@@ -42,23 +43,29 @@ class CueingResult:
     """Output of a cueing algorithm.
 
     motion: the desired platform motion.
-    scaled_specific_force_mps2, scaled_angular_velocity_radps: (N, 3) the cues the algorithm
-        tries to reproduce (vehicle cues after scaling and limiting), vehicle frame.
-    channels: named (N,) or (N, k) intermediate signals for plots and diagnostics.
+    desired_cues: (N, 6) the cues the algorithm means the rider to feel (specific force [m/s^2],
+        angular velocity [rad/s]), against which the felt cues' fidelity is judged.
+    channels: named (N,) or (N, k) intermediate signals for plots and diagnostics; every
+        algorithm gives "tilt_euler_rate_radps" (N, 3), the tilt coordination's Euler rates.
+    columns: named (N,) signals for the run's timeseries.csv.
     """
 
     motion: PlatformMotion
-    scaled_specific_force_mps2: np.ndarray
-    scaled_angular_velocity_radps: np.ndarray
+    desired_cues: np.ndarray
     channels: dict[str, np.ndarray] = field(default_factory=dict)
+    columns: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 class CueingAlgorithm(ABC):
     """Turns vehicle motion into a desired platform motion.
 
-    Contract (tests/test_cueing_contract.py): output shapes match the input, everything is finite,
-    and a vehicle at rest gives a platform at rest in its neutral pose.
+    Contract (tests/test_contracts.py, over every registered algorithm): output shapes match
+    the input, everything is finite, and a vehicle at rest gives a platform at rest in its
+    neutral pose.
     """
+
+    params: object
+    """The algorithm's parameters, resolved (as the report lists them)."""
 
     @abstractmethod
     def run(self, signal: MotionSignal) -> CueingResult:

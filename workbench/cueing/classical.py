@@ -43,6 +43,7 @@ from typing import Literal
 import casadi
 import numpy as np
 
+from workbench.config import check_positive
 from workbench.cueing.base import CueingAlgorithm, CueingResult, PlatformMotion
 from workbench.cueing.filters import FirstOrderHold, HighPass2, HighPass3, LowPass2, block_diag_companion
 from workbench.errors import InputError
@@ -147,14 +148,12 @@ class TiltCoordination:
     rate_limit_bandwidth_radps: float = 20.0
 
     def __post_init__(self) -> None:
-        if not self.max_angle_rad > 0 or (math.isfinite(self.max_angle_rad) and self.max_angle_rad >= math.pi / 2):
+        angle = self.max_angle_rad
+        if not angle > 0 or (math.isfinite(angle) and angle >= math.pi / 2):
             raise InputError(f"tilt.max_angle_rad must be in (0, pi/2) or inf, got {self.max_angle_rad!r}")
         if not self.max_rate_radps > 0:
             raise InputError(f"tilt.max_rate_radps must be > 0 (inf for none), got {self.max_rate_radps!r}")
-        if not (math.isfinite(self.rate_limit_bandwidth_radps) and self.rate_limit_bandwidth_radps > 0):
-            raise InputError(
-                f"tilt.rate_limit_bandwidth_radps must be a positive number, got {self.rate_limit_bandwidth_radps!r}"
-            )
+        check_positive(self, "rate_limit_bandwidth_radps")
 
 
 @dataclass(frozen=True)
@@ -168,9 +167,63 @@ class ClassicalWashoutParams:
     tilt: TiltCoordination = field(default_factory=TiltCoordination)
     rotational: RotationalChannel = field(default_factory=RotationalChannel)
 
+    algorithm = "classical"
+
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.gravity_mps2) and self.gravity_mps2 > 0):
-            raise InputError(f"gravity_mps2 must be a positive number, got {self.gravity_mps2!r}")
+        check_positive(self, "gravity_mps2")
+
+    def build(self, platform=None) -> ClassicalWashout:
+        """The washout for any platform (its command is relative to the neutral pose)."""
+        return ClassicalWashout(self)
+
+    def slowest_decay_radps(self) -> float:
+        """The slowest decay rate of the washout's filters [1/s] (how long transients last)."""
+        dens = [f.denominator for f in (self.translational.x, self.translational.y, self.translational.z,
+                                         self.rotational.x, self.rotational.y, self.rotational.z,
+                                         self.tilt.x, self.tilt.y)]
+        return min(float(np.min(-np.roots(d).real)) for d in dens)
+
+    def linear_response(self, cue_in: str, cue_out: str, omega_radps: float,
+                        realised: tuple[str, ...]) -> complex:
+        """Frequency response of the linearised washout (small angles, no limiting, ideal axes)
+        from vehicle cue ``cue_in`` to felt cue ``cue_out`` (fx .. wz) at ``omega_radps`` on a
+        platform realising the DOFs ``realised`` (of x, y, z, roll, pitch, yaw). With k_f, k_w
+        the scale factors:
+          surge/sway/heave -> itself:  k_f (HP3 if that translation is realised) + k_f LP2 (x, y tilt)
+          pitch/roll/yaw -> itself:    k_w HP2 if that rotation is realised
+          pitch -> surge:  -g k_w HP2 / s     roll -> sway:  g k_w HP2 / s   (gravity tilt)
+          surge -> pitch:  -(k_f / g) s LP2   sway -> roll:  (k_f / g) s LP2 (tilt rate)
+        Other pairs: 0."""
+        g = self.gravity_mps2
+        kf, kw = self.specific_force.scale.as_array(), self.angular_velocity.scale.as_array()
+        trans = {"fx": (self.translational.x, "x"), "fy": (self.translational.y, "y"),
+                 "fz": (self.translational.z, "z")}
+        rot = {"wx": (self.rotational.x, "roll", 0), "wy": (self.rotational.y, "pitch", 1),
+               "wz": (self.rotational.z, "yaw", 2)}
+        tilt = {"fx": self.tilt.x, "fy": self.tilt.y}
+        s = 1j * omega_radps
+        h = lambda f: _freqresp(*f.transfer_function(), omega_radps)
+        if cue_in == cue_out and cue_in in trans:
+            hp, dof = trans[cue_in]
+            j = "xyz".index(dof)
+            return kf[j] * ((h(hp) if dof in realised else 0) + (h(tilt[cue_in]) if cue_in in tilt else 0))
+        if cue_in == cue_out:
+            hp, dof, j = rot[cue_in]
+            return kw[j] * h(hp) if dof in realised else 0j
+        pairs = {("wy", "fx"): -1.0, ("wx", "fy"): 1.0, ("fx", "wy"): -1.0, ("fy", "wx"): 1.0}
+        if (cue_in, cue_out) not in pairs:
+            return 0j
+        sign = pairs[(cue_in, cue_out)]
+        if cue_in in rot:   # rotation -> specific force through the tilted gravity vector
+            hp, dof, j = rot[cue_in]
+            return sign * g * kw[j] * h(hp) / s if dof in realised else 0j
+        j = "xyz".index(cue_in[1])   # specific force -> tilt rate
+        return sign * kf[j] / g * s * h(tilt[cue_in])
+
+
+def _freqresp(num, den, omega: float) -> complex:
+    s = 1j * omega
+    return complex(np.polyval(num, s) / np.polyval(den, s))
 
 
 # --- small helpers: a "jet" is (value, first derivative, second derivative) of (N,) arrays ---
@@ -340,7 +393,8 @@ class ClassicalWashout(CueingAlgorithm):
             "high_pass_euler_rad": phi_h[0],
             "base_frame_acceleration_mps2": a2,
         }
-        return CueingResult(motion, f1, w1, channels)
+        columns = {"tilt_roll_rad": tilt[0][:, 0], "tilt_pitch_rad": tilt[0][:, 1]}
+        return CueingResult(motion, np.hstack([f1, w1]), channels, columns)
 
     # -- channels ---------------------------------------------------------------------------
 

@@ -28,17 +28,19 @@ differences (second order in the sample period).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
 import casadi
 import numpy as np
 
+from workbench.config import check_positive
 from workbench.cueing.base import CueingAlgorithm, CueingResult, PlatformMotion
 from workbench.cueing.classical import AngularVelocityShaping, Axes, RotationalChannel, check_scale_and_limit
 from workbench.cueing.filters import FirstOrderHold, HighPass3, block_diag_companion
 from workbench.errors import InputError
-from workbench.rotations import euler_rates_sx, rotation_zyx, rotation_zyx_sx
+from workbench.rotations import euler_rates_sx, rotation_zyx, rotation_zyx_sx, world_omega_from_euler_rates
 from workbench.sources.motion import GRAVITY_MPS2, MotionSignal
 from workbench.steps import run_steps
 
@@ -67,28 +69,50 @@ class CylindricalChannels:
 
 @dataclass(frozen=True)
 class CylindricalWashoutParams:
-    """Parameters of the cylindrical washout (defaults: seed 000 §IV-B, lap tuning)."""
+    """Parameters of the cylindrical washout (defaults: seed 000 §IV-B, lap tuning).
+
+    start_radius_m, start_height_m: the head's neutral position in cylindrical coordinates
+    [m]; None: the platform's neutral position (``build``).
+    """
 
     gravity_mps2: float = GRAVITY_MPS2
-    start_radius_m: float = 2.5
-    start_height_m: float = 0.0
+    start_radius_m: float | None = None
+    start_height_m: float | None = None
     acceleration: AccelerationShaping = field(default_factory=AccelerationShaping)
     angular_velocity: AngularVelocityShaping = field(default_factory=AngularVelocityShaping)
     translational: CylindricalChannels = field(default_factory=CylindricalChannels)
     rotational: RotationalChannel = field(default_factory=RotationalChannel)
     inertial_compensation: bool = True
 
+    algorithm = "cylindrical"
+
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.start_radius_m) and self.start_radius_m > 0):
-            raise InputError(f"start_radius_m must be > 0, got {self.start_radius_m!r}")
+        check_positive(self, "gravity_mps2", *(() if self.start_radius_m is None else ("start_radius_m",)))
 
+    def resolved(self, neutral_position_m=(2.5, 0.0, 0.0)) -> CylindricalWashoutParams:
+        """The parameters with the start position taken from ``neutral_position_m`` (3,) in F_0
+        where not given (InputError if the neutral position is on the base's vertical axis)."""
+        radius = self.start_radius_m
+        if radius is None:
+            radius = float(math.hypot(neutral_position_m[0], neutral_position_m[1]))
+            if not radius > 1e-6:
+                raise InputError("cueing: the cylindrical washout needs the rider off the base's vertical "
+                                 "axis (the platform's neutral position has radius 0); give "
+                                 "cueing.start_radius_m")
+        height = float(neutral_position_m[2]) if self.start_height_m is None else self.start_height_m
+        return dataclasses.replace(self, start_radius_m=radius, start_height_m=height)
 
-def _tilt(a_t: np.ndarray, g: float) -> np.ndarray:
-    """(roll, pitch, 0) orienting gravity so that its x, y components in F_P equal -a_T (§II-B)."""
-    ux = np.clip(a_t[0] / g, -1.0, 1.0)
-    pitch = -math.asin(ux)
-    uy = np.clip(a_t[1] / (g * math.cos(pitch)), -1.0, 1.0)
-    return np.array([math.asin(uy), pitch, 0.0])
+    def build(self, platform=None) -> CylindricalWashout:
+        """The washout about ``platform``'s neutral position (default R = 2.5 m, z = 0)."""
+        if platform is None:
+            return CylindricalWashout(self.resolved())
+        return CylindricalWashout(self.resolved(platform.neutral_position_m))
+
+    def slowest_decay_radps(self) -> float:
+        """The slowest decay rate of the washout's filters [1/s] (how long transients last)."""
+        dens = [f.denominator for f in (self.translational.x, self.translational.y, self.translational.z,
+                                         self.rotational.x, self.rotational.y, self.rotational.z)]
+        return min(float(np.min(-np.roots(d).real)) for d in dens)
 
 
 _OUTPUTS = ("xi", "xi_dot", "xi_ddot", "eta_t", "eta_hp", "eta_hp_rate", "a_lp", "a_in_p", "a_t")
@@ -185,7 +209,7 @@ class CylindricalWashout(CueingAlgorithm):
     """
 
     def __init__(self, params: CylindricalWashoutParams | None = None):
-        self.params = params or CylindricalWashoutParams()
+        self.params = (params or CylindricalWashoutParams()).resolved()
 
     def _filter_outputs(self, a_s: np.ndarray, w1: np.ndarray, dt: float) -> dict[str, np.ndarray]:
         """The filters' recursion over the shaped inputs a_S, omega1 (N, 3): each of ``_OUTPUTS``
@@ -195,7 +219,8 @@ class CylindricalWashout(CueingAlgorithm):
         # of the HP_A / s^2 and rotational states are set by the step itself).
         x0 = np.concatenate([np.zeros(12), np.zeros(9), a_s[0], np.zeros(9)])
         nxt = lambda arr: np.vstack([arr[1:], arr[-1:]])   # the last sample's successor is unused
-        _, outputs = run_steps(_cylindrical_step(self.params, dt), x0, (np.hstack([a_s, nxt(a_s), w1, nxt(w1)]).T,), n)
+        inputs = np.hstack([a_s, nxt(a_s), w1, nxt(w1)]).T
+        _, outputs = run_steps(_cylindrical_step(self.params, dt), x0, (inputs,), n)
         outputs = outputs.T
         return {name: outputs[:, 3 * i:3 * i + 3] for i, name in enumerate(_OUTPUTS)}
 
@@ -239,4 +264,7 @@ class CylindricalWashout(CueingAlgorithm):
             "high_pass_acceleration_mps2": a_hp_p, "inertial_mps2": out["a_in_p"],
             "tilt_acceleration_mps2": out["a_t"],
         }
-        return CueingResult(motion, a_s, w1, channels)
+        # The cues of the desired head motion, head frame: what the rider should feel.
+        desired = np.hstack([np.einsum("nji,nj->ni", r_0p, acc + [0.0, 0.0, g]),
+                             np.einsum("nji,nj->ni", r_0p, world_omega_from_euler_rates(euler, euler_rate))])
+        return CueingResult(motion, desired, channels, {"R_m": xi[:, 0], "alpha_rad": xi[:, 1]})

@@ -14,13 +14,12 @@ finite angular accelerations after the rotational high-pass.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg import expm
 
-from workbench.errors import InputError
+from workbench.config import check_positive
 
 __all__ = [
     "FirstOrderHold",
@@ -33,12 +32,6 @@ __all__ = [
 ]
 
 
-def _check_positive(owner: str, **values: float) -> None:
-    for name, v in values.items():
-        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-            raise InputError(f"{owner}.{name} must be a positive finite number, got {v!r}")
-
-
 @dataclass(frozen=True)
 class HighPass2:
     """Second-order high-pass s^2 / (s^2 + 2 zeta omega_n s + omega_n^2)."""
@@ -47,7 +40,7 @@ class HighPass2:
     omega_n_radps: float = 1.0
 
     def __post_init__(self) -> None:
-        _check_positive("HighPass2", zeta=self.zeta, omega_n_radps=self.omega_n_radps)
+        check_positive(self, "zeta", "omega_n_radps")
 
     @property
     def denominator(self) -> np.ndarray:
@@ -68,9 +61,7 @@ class HighPass3:
     omega_b_radps: float = 1.0
 
     def __post_init__(self) -> None:
-        _check_positive(
-            "HighPass3", zeta=self.zeta, omega_n_radps=self.omega_n_radps, omega_b_radps=self.omega_b_radps
-        )
+        check_positive(self, "zeta", "omega_n_radps", "omega_b_radps")
 
     @property
     def denominator(self) -> np.ndarray:
@@ -88,7 +79,7 @@ class LowPass2:
     omega_n_radps: float = 1.0
 
     def __post_init__(self) -> None:
-        _check_positive("LowPass2", zeta=self.zeta, omega_n_radps=self.omega_n_radps)
+        check_positive(self, "zeta", "omega_n_radps")
 
     @property
     def denominator(self) -> np.ndarray:
@@ -186,7 +177,8 @@ class FirstOrderHold:
         return cache[steps]
 
 
-def simulate_transfer_function(numerator, denominator, u: np.ndarray, period_s: float, settled: bool = True) -> np.ndarray:
+def simulate_transfer_function(numerator, denominator, u: np.ndarray, period_s: float,
+                               settled: bool = True) -> np.ndarray:
     """Response of a proper transfer function to samples u (N,), input linear between samples.
 
     settled=True starts in steady state for the constant input u[0] (y = G(0) u[0] at t = 0),

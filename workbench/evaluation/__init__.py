@@ -1,6 +1,7 @@
-"""Judging a trajectory: actuator limits and cue fidelity."""
+"""Judging a run: axis limits, cue fidelity, vestibular perception."""
 
 from workbench.evaluation.fidelity import AXES, AxisFidelity, cue_fidelity
-from workbench.evaluation.limits import ActuatorCheck, ActuatorLimits, LimitCheck, check_limits
+from workbench.evaluation.limits import Axis, AxisCheck, AxisLimits, LimitCheck, check_axes
 
-__all__ = ["AXES", "ActuatorCheck", "ActuatorLimits", "AxisFidelity", "LimitCheck", "check_limits", "cue_fidelity"]
+__all__ = ["AXES", "Axis", "AxisCheck", "AxisFidelity", "AxisLimits", "LimitCheck", "check_axes",
+           "cue_fidelity"]

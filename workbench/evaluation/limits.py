@@ -1,8 +1,15 @@
-"""Actuator limits and the check of a trajectory against them.
+"""One limits model for every actuated axis (a leg [m], a joint [rad]) and its check.
 
-The check is made on every sample of the trajectory; the report states the sample period. An
-axis passes only if none of its samples exceeds a limit; the trajectory passes only if every
-axis passes.
+Every platform describes its axes as ``Axis`` (name, unit, neutral position, ``AxisLimits``);
+the tracker, the C++ tables, the reports and the tuning constraints all read the same type, and
+``check_axes`` is the one check. The check is made on every sample; an axis passes only if none
+of its samples is beyond a limit, the run only if every axis passes. A sample counts as beyond
+when it exceeds the limit by more than ``ROUND_OFF`` of it (of the half range for position):
+motion planned right up to a limit meets it to floating-point round-off, far below any physical
+meaning. A non-finite sample is always beyond.
+
+Jerk is the mean jerk over each sample period, (a[k+1] - a[k]) / dt on sample k (0 on the last),
+for every platform (``mean_jerk``).
 """
 
 from __future__ import annotations
@@ -12,223 +19,196 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from workbench.config import check_positive
 from workbench.errors import InputError
 
-__all__ = ["ActuatorCheck", "ActuatorLimits", "LimitCheck", "RangeCheck", "check_limits", "check_ranges"]
+__all__ = ["KINDS", "ROUND_OFF", "Axis", "AxisCheck", "AxisLimits", "LimitCheck", "check_axes", "mean_jerk"]
+
+ROUND_OFF = 1e-9
+KINDS = ("position", "velocity", "acceleration", "jerk")
 
 
 @dataclass(frozen=True)
-class ActuatorLimits:
-    """Symmetric limits of one actuator: stroke from its rest position, rate and acceleration.
+class AxisLimits:
+    """Limits of one axis in its unit u (m or rad): position range [u], symmetric velocity
+    [u/s], acceleration [u/s^2] and jerk [u/s^3] limits; ``max_jerk`` None: jerk not limited."""
 
-    Defaults are seed 001 Table 1 (0.1 m, 0.2 m/s, 2 m/s^2).
-    """
-
-    stroke_m: float = 0.1
-    velocity_mps: float = 0.2
-    acceleration_mps2: float = 2.0
-
-    def __post_init__(self) -> None:
-        for name in ("stroke_m", "velocity_mps", "acceleration_mps2"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise InputError(f"limits.{name} must be a positive finite number, got {v!r}")
-
-
-@dataclass(frozen=True)
-class ActuatorCheck:
-    """Peaks of one actuator against its limits.
-
-    margin_pct = 100 (1 - peak / limit), negative when the limit is exceeded; violation_s is the
-    time spent beyond each limit (samples beyond it times the period); first_violation_s is the
-    earliest sample time beyond any of the three limits, or None.
-    """
-
-    name: str
-    rest_m: float
-    limits: ActuatorLimits
-    peak_stroke_m: float
-    peak_velocity_mps: float
-    peak_acceleration_mps2: float
-    stroke_violation_s: float
-    velocity_violation_s: float
-    acceleration_violation_s: float
-    stroke_first_violation_s: float | None
-    velocity_first_violation_s: float | None
-    acceleration_first_violation_s: float | None
-
-    @property
-    def stroke_margin_pct(self) -> float:
-        return 100.0 * (1.0 - self.peak_stroke_m / self.limits.stroke_m)
-
-    @property
-    def velocity_margin_pct(self) -> float:
-        return 100.0 * (1.0 - self.peak_velocity_mps / self.limits.velocity_mps)
-
-    @property
-    def acceleration_margin_pct(self) -> float:
-        return 100.0 * (1.0 - self.peak_acceleration_mps2 / self.limits.acceleration_mps2)
-
-    @property
-    def first_violation_s(self) -> float | None:
-        times = [
-            t
-            for t in (self.stroke_first_violation_s, self.velocity_first_violation_s, self.acceleration_first_violation_s)
-            if t is not None
-        ]
-        return min(times) if times else None
-
-    @property
-    def passed(self) -> bool:
-        return self.first_violation_s is None
-
-    def as_dict(self) -> dict:
-        return {
-            "name": self.name,
-            "pass": self.passed,
-            "rest_length_m": self.rest_m,
-            "peak_stroke_m": self.peak_stroke_m,
-            "peak_velocity_mps": self.peak_velocity_mps,
-            "peak_acceleration_mps2": self.peak_acceleration_mps2,
-            "stroke_limit_m": self.limits.stroke_m,
-            "velocity_limit_mps": self.limits.velocity_mps,
-            "acceleration_limit_mps2": self.limits.acceleration_mps2,
-            "stroke_margin_pct": self.stroke_margin_pct,
-            "velocity_margin_pct": self.velocity_margin_pct,
-            "acceleration_margin_pct": self.acceleration_margin_pct,
-            "stroke_violation_s": self.stroke_violation_s,
-            "velocity_violation_s": self.velocity_violation_s,
-            "acceleration_violation_s": self.acceleration_violation_s,
-            "stroke_first_violation_s": self.stroke_first_violation_s,
-            "velocity_first_violation_s": self.velocity_first_violation_s,
-            "acceleration_first_violation_s": self.acceleration_first_violation_s,
-            "first_violation_s": self.first_violation_s,
-        }
-
-
-@dataclass(frozen=True)
-class LimitCheck:
-    """Result of ``check_limits``: one ``ActuatorCheck`` per actuator."""
-
-    period_s: float
-    actuators: tuple[ActuatorCheck, ...]
-
-    @property
-    def passed(self) -> bool:
-        return all(a.passed for a in self.actuators)
-
-
-def check_limits(
-    t_s: np.ndarray,
-    names: tuple[str, ...],
-    rest_m: np.ndarray,
-    position_m: np.ndarray,
-    velocity_mps: np.ndarray,
-    acceleration_mps2: np.ndarray,
-    limits: tuple[ActuatorLimits, ...],
-) -> LimitCheck:
-    """Check (N, n) actuator position, rate and acceleration samples against per-actuator limits.
-
-    A sample beyond a limit, or a non-finite sample, counts as a violation.
-    """
-    t = np.asarray(t_s, dtype=float)
-    period = float((t[-1] - t[0]) / (t.size - 1)) if t.size > 1 else 0.0
-    checks = []
-    for j, (name, lim) in enumerate(zip(names, limits)):
-        series = (
-            (np.abs(position_m[:, j] - rest_m[j]), lim.stroke_m),
-            (np.abs(velocity_mps[:, j]), lim.velocity_mps),
-            (np.abs(acceleration_mps2[:, j]), lim.acceleration_mps2),
-        )
-        peaks, seconds, first = [], [], []
-        for values, limit in series:
-            beyond = ~(values <= limit)  # NaN counts as beyond
-            peaks.append(float(np.nanmax(values)) if np.isfinite(values).any() else math.inf)
-            if not np.isfinite(values).all():
-                peaks[-1] = math.inf
-            seconds.append(float(np.count_nonzero(beyond) * period))
-            first.append(float(t[np.argmax(beyond)]) if beyond.any() else None)
-        checks.append(ActuatorCheck(name, float(rest_m[j]), lim, *peaks, *seconds, *first))
-    return LimitCheck(period, tuple(checks))
-
-
-@dataclass(frozen=True)
-class RangeCheck:
-    """One axis (e.g. a robot joint) against a position range and rate limits.
-
-    position_margin_pct = 100 * (closest distance to a range end) / (half the range), negative
-    when outside; rate margins as for actuators. Violation times and first violations per limit.
-    """
-
-    name: str
     min_position: float
     max_position: float
     max_velocity: float
     max_acceleration: float
-    max_jerk: float
-    peak_low: float
-    peak_high: float
-    peak_velocity: float
-    peak_acceleration: float
-    peak_jerk: float
-    violation_s: dict
-    first_violation_s: dict
+    max_jerk: float | None = None
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.min_position) and math.isfinite(self.max_position)):
+            raise InputError(f"position range must be finite, got [{self.min_position}, {self.max_position}]")
+        if not self.min_position < self.max_position:
+            raise InputError(f"empty position range [{self.min_position}, {self.max_position}]")
+        jerk = () if self.max_jerk is None else ("max_jerk",)
+        check_positive(self, "max_velocity", "max_acceleration", *jerk)
+
+    @classmethod
+    def about(cls, rest: float, stroke: float, velocity: float, acceleration: float,
+              jerk: float | None = None) -> AxisLimits:
+        """Symmetric range ``rest`` +- ``stroke`` (an actuator's stroke from its rest position)."""
+        return cls(rest - stroke, rest + stroke, velocity, acceleration, jerk)
 
     @property
-    def position_margin_pct(self) -> float:
-        half = 0.5 * (self.max_position - self.min_position)
-        return 100.0 * min(self.max_position - self.peak_high, self.peak_low - self.min_position) / half
+    def half_range(self) -> float:
+        return 0.5 * (self.max_position - self.min_position)
+
+    def limit(self, kind: str) -> float | None:
+        """The rate limit of ``kind`` (velocity, acceleration, jerk), or the half range (position)."""
+        return self.half_range if kind == "position" else getattr(self, f"max_{kind}")
+
+    def row(self) -> tuple[float, float, float, float, float]:
+        """(p_min, p_max, v_max, a_max, j_max) as the C++ loops take them (j_max inf: none)."""
+        jerk = math.inf if self.max_jerk is None else self.max_jerk
+        return (self.min_position, self.max_position, self.max_velocity, self.max_acceleration, jerk)
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One actuated axis of a platform: ``name`` (e.g. "A1"), ``symbol`` for timeseries columns
+    (e.g. "l1", "q1"), ``unit`` ("m" or "rad"), neutral position ``rest`` [unit] and limits."""
+
+    name: str
+    symbol: str
+    unit: str
+    rest: float
+    limits: AxisLimits
+
+
+@dataclass(frozen=True)
+class AxisCheck:
+    """One axis' motion against its limits.
+
+    lowest, highest: position extremes [unit] (-inf / inf if a sample is not finite); peaks: the
+    largest |velocity|, |acceleration|, |jerk| (inf if not finite); violation_s: time beyond each
+    limit (samples beyond times the period); first_violation_s: the first sample time beyond
+    each limit, or None. Jerk entries are None where jerk is not limited.
+    """
+
+    axis: Axis
+    lowest: float
+    highest: float
+    peaks: dict[str, float]
+    violation_s: dict[str, float | None]
+    first_violation_s: dict[str, float | None]
+
+    @property
+    def name(self) -> str:
+        return self.axis.name
+
+    @property
+    def peak_excursion(self) -> float:
+        """Largest distance from the neutral position [unit] (an actuator's peak stroke)."""
+        return max(self.highest - self.axis.rest, self.axis.rest - self.lowest)
+
+    def excess(self, kind: str) -> float | None:
+        """How far beyond its limit the axis went, as a fraction of the limit (<= 0: inside):
+        position: max(highest - max, min - lowest) / half range; rates: peak / limit - 1; both less
+        the round-off allowance. None for a jerk that is not limited. The tuning's constraints."""
+        lim = self.axis.limits
+        if kind == "position":
+            beyond = max(self.highest - lim.max_position, lim.min_position - self.lowest)
+            return beyond / lim.half_range - ROUND_OFF
+        limit = lim.limit(kind)
+        return None if limit is None else self.peaks[kind] / (limit * (1 + ROUND_OFF)) - 1.0
+
+    def margin_pct(self, kind: str) -> float | None:
+        """100 x (1 - peak / limit) for rates; for position the distance of the closest range end
+        from the reached positions as a share of the half range. Negative when violated."""
+        lim = self.axis.limits
+        if kind == "position":
+            closest = min(lim.max_position - self.highest, self.lowest - lim.min_position)
+            return 100.0 * closest / lim.half_range
+        limit = lim.limit(kind)
+        return None if limit is None else 100.0 * (1.0 - self.peaks[kind] / limit)
+
+    @property
+    def first_violation(self) -> float | None:
+        times = [t for t in self.first_violation_s.values() if t is not None]
+        return min(times) if times else None
 
     @property
     def passed(self) -> bool:
-        return all(v is None for v in self.first_violation_s.values())
+        return self.first_violation is None
 
-    def as_dict(self, unit: str = "rad") -> dict:
-        return {
+    def as_dict(self) -> dict:
+        """The axis in report.json (non-finite numbers as None)."""
+        lim = self.axis.limits
+        return _finite({
             "name": self.name,
+            "unit": self.axis.unit,
             "pass": self.passed,
-            f"min_position_{unit}": self.min_position,
-            f"max_position_{unit}": self.max_position,
-            f"lowest_position_{unit}": self.peak_low,
-            f"highest_position_{unit}": self.peak_high,
-            f"peak_velocity_{unit}ps": self.peak_velocity,
-            f"peak_acceleration_{unit}ps2": self.peak_acceleration,
-            f"peak_jerk_{unit}ps3": self.peak_jerk,
-            f"velocity_limit_{unit}ps": self.max_velocity,
-            f"acceleration_limit_{unit}ps2": self.max_acceleration,
-            f"jerk_limit_{unit}ps3": self.max_jerk,
-            "position_margin_pct": self.position_margin_pct,
-            "velocity_margin_pct": 100.0 * (1 - self.peak_velocity / self.max_velocity),
-            "acceleration_margin_pct": 100.0 * (1 - self.peak_acceleration / self.max_acceleration),
-            "jerk_margin_pct": 100.0 * (1 - self.peak_jerk / self.max_jerk),
-            "violation_s": self.violation_s,
-            "first_violation_s": self.first_violation_s,
-        }
+            "rest": self.axis.rest,
+            "limits": {"min_position": lim.min_position, "max_position": lim.max_position,
+                       "velocity": lim.max_velocity, "acceleration": lim.max_acceleration,
+                       "jerk": lim.max_jerk},
+            "lowest": self.lowest,
+            "highest": self.highest,
+            "peak_excursion": self.peak_excursion,
+            "peaks": dict(self.peaks),
+            "margin_pct": {k: self.margin_pct(k) for k in KINDS},
+            "violation_s": dict(self.violation_s),
+            "first_violation_s": dict(self.first_violation_s),
+            "first_violation": self.first_violation,
+        })
 
 
-def check_ranges(t_s, names, position, velocity, acceleration, jerk, lo, hi, v_max, a_max, j_max) -> tuple[RangeCheck, ...]:
-    """Check (N, n) samples of n axes against ranges [lo, hi] and symmetric rate limits.
+def _finite(x):
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    return None if isinstance(x, float) and not math.isfinite(x) else x
 
-    Jerk is the mean jerk over each period; it is reported (and counted) like the others.
-    """
+
+@dataclass(frozen=True)
+class LimitCheck:
+    """``check_axes``' result: the sample period [s] and one ``AxisCheck`` per axis."""
+
+    period_s: float
+    axes: tuple[AxisCheck, ...]
+
+    @property
+    def passed(self) -> bool:
+        return all(a.passed for a in self.axes)
+
+
+def mean_jerk(acceleration: np.ndarray, period_s: float) -> np.ndarray:
+    """(N, n) accelerations -> (N, n) mean jerk over each period, (a[k+1] - a[k]) / dt; 0 on the
+    last sample."""
+    jerk = np.zeros_like(acceleration)
+    jerk[:-1] = np.diff(acceleration, axis=0) / period_s
+    return jerk
+
+
+def check_axes(t_s: np.ndarray, axes: tuple[Axis, ...], position: np.ndarray, velocity: np.ndarray,
+               acceleration: np.ndarray) -> LimitCheck:
+    """Check (N, n) samples of n axes (positions, velocities, accelerations; jerk from them by
+    ``mean_jerk``) against every axis' limits, on every sample at times ``t_s`` (N,)."""
     t = np.asarray(t_s, dtype=float)
     period = float((t[-1] - t[0]) / (t.size - 1)) if t.size > 1 else 0.0
-    out = []
-    for j, name in enumerate(names):
+    acceleration = np.asarray(acceleration, dtype=float)
+    jerk = mean_jerk(acceleration, period) if period > 0 else np.zeros_like(acceleration)
+    checks = []
+    for j, axis in enumerate(axes):
+        lim = axis.limits
         p = position[:, j]
-        series = {
-            "position": ~((p >= lo[j]) & (p <= hi[j])),
-            "velocity": ~(np.abs(velocity[:, j]) <= v_max[j]),
-            "acceleration": ~(np.abs(acceleration[:, j]) <= a_max[j]),
-            # Mean jerk is a difference quotient of accelerations clipped to their bounds: allow
-            # its round-off (1e-9 relative), far below any physical meaning.
-            "jerk": ~(np.abs(jerk[:, j]) <= j_max[j] * (1 + 1e-9)),
-        }
-        seconds = {k: float(np.count_nonzero(b) * period) for k, b in series.items()}
-        first = {k: (float(t[np.argmax(b)]) if b.any() else None) for k, b in series.items()}
-        finite = lambda x: float(np.max(np.abs(x))) if np.isfinite(x).all() else math.inf
-        out.append(RangeCheck(name, float(lo[j]), float(hi[j]), float(v_max[j]), float(a_max[j]), float(j_max[j]),
-                              float(np.min(p)) if np.isfinite(p).all() else -math.inf,
-                              float(np.max(p)) if np.isfinite(p).all() else math.inf,
-                              finite(velocity[:, j]), finite(acceleration[:, j]), finite(jerk[:, j]), seconds, first))
-    return tuple(out)
+        finite_p = np.isfinite(p).all()
+        tol = ROUND_OFF * lim.half_range
+        beyond = {"position": ~((p >= lim.min_position - tol) & (p <= lim.max_position + tol))}
+        peaks = {}
+        rates = (("velocity", velocity[:, j]), ("acceleration", acceleration[:, j]), ("jerk", jerk[:, j]))
+        for kind, values in rates:
+            size = np.abs(values)
+            peaks[kind] = float(np.max(size)) if np.isfinite(size).all() else math.inf
+            limit = lim.limit(kind)
+            if limit is not None:
+                beyond[kind] = ~(size <= limit * (1 + ROUND_OFF))   # NaN counts as beyond
+        seconds = {k: float(np.count_nonzero(beyond[k]) * period) if k in beyond else None for k in KINDS}
+        first = {k: float(t[np.argmax(beyond[k])]) if k in beyond and beyond[k].any() else None
+                 for k in KINDS}
+        checks.append(AxisCheck(axis, float(np.min(p)) if finite_p else -math.inf,
+                                float(np.max(p)) if finite_p else math.inf, peaks, seconds, first))
+    return LimitCheck(period, tuple(checks))

@@ -1,6 +1,6 @@
 """Vestibular perception models and perception-based fidelity metrics.
 
-Models (REFERENCE.md §2):
+Models (docs/reference.md §2):
 - semicircular canals, angular velocity -> perceived angular velocity,
   T_A T_L s^2 / ((T_A s + 1)(T_L s + 1)(T_S s + 1)), T_L = 6.1 s roll, 5.3 s pitch, 10.2 s yaw,
   T_S = 0.1 s, T_A = 30 s (the form used after Reid & Nahon);
@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from workbench.config import check_positive
 from workbench.cueing.classical import Axes
 from workbench.cueing.filters import simulate_transfer_function
 from workbench.errors import InputError
@@ -27,12 +28,6 @@ from workbench.evaluation.fidelity import AXES, UNITS, estimate_delay_s
 
 __all__ = ["CanalModel", "OtolithModel", "PerceptionMetrics", "PerceptionModel", "PerceptionResult",
            "evaluate_perception", "perceive", "perception_metrics"]
-
-
-def _positive(owner: str, **values) -> None:
-    for name, v in values.items():
-        if not (math.isfinite(v) and v > 0):
-            raise InputError(f"{owner}.{name} must be a positive finite number, got {v!r}")
 
 
 @dataclass(frozen=True)
@@ -44,7 +39,7 @@ class CanalModel:
     t_a_s: float = 30.0
 
     def __post_init__(self) -> None:
-        _positive("canal", t_l_s=self.t_l_s, t_s_s=self.t_s_s, t_a_s=self.t_a_s)
+        check_positive(self, "t_l_s", "t_s_s", "t_a_s")
 
     def transfer_function(self) -> tuple[np.ndarray, np.ndarray]:
         den = np.polymul(np.polymul([self.t_a_s, 1.0], [self.t_l_s, 1.0]), [self.t_s_s, 1.0])
@@ -61,7 +56,7 @@ class OtolithModel:
     t_s_s: float = 0.66
 
     def __post_init__(self) -> None:
-        _positive("otolith", gain=self.gain, t_a_s=self.t_a_s, t_l_s=self.t_l_s, t_s_s=self.t_s_s)
+        check_positive(self, "gain", "t_a_s", "t_l_s", "t_s_s")
 
     def transfer_function(self) -> tuple[np.ndarray, np.ndarray]:
         return self.gain * np.array([self.t_a_s, 1.0]), np.polymul([self.t_l_s, 1.0], [self.t_s_s, 1.0])
@@ -103,13 +98,15 @@ class PerceptionModel:
     @property
     def thresholds(self) -> np.ndarray:
         """(6,) thresholds in ``AXES`` order [m/s^2, rad/s]."""
-        return np.concatenate([self.threshold_specific_force_mps2.as_array(), self.threshold_angular_velocity_radps.as_array()])
+        return np.concatenate([self.threshold_specific_force_mps2.as_array(),
+                               self.threshold_angular_velocity_radps.as_array()])
 
 
 def perceive(model: PerceptionModel, cues: np.ndarray, period_s: float) -> np.ndarray:
     """(N, 6) cues (fx, fy, fz [m/s^2], wx, wy, wz [rad/s]) -> (N, 6) perceived cues."""
     return np.column_stack(
-        [simulate_transfer_function(num, den, cues[:, j], period_s) for j, (num, den) in enumerate(model.sensors())]
+        [simulate_transfer_function(num, den, cues[:, j], period_s)
+         for j, (num, den) in enumerate(model.sensors())]
     )
 
 

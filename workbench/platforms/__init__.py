@@ -1,6 +1,5 @@
-"""Motion platforms: desired motion -> actuator motion (inverse kinematics with derivatives)."""
+"""Motion platforms: a cueing command -> the motion of the platform's axes and what the rider feels."""
 
-from workbench.platforms.base import Platform, PlatformTrajectory
-from workbench.platforms.pneumatic_3dof import Pneumatic3Dof, Pneumatic3DofGeometry
+from workbench.platforms.base import AxisMotion, Platform, Realisation
 
-__all__ = ["Platform", "PlatformTrajectory", "Pneumatic3Dof", "Pneumatic3DofGeometry"]
+__all__ = ["AxisMotion", "Platform", "Realisation"]

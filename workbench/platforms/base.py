@@ -1,79 +1,124 @@
-"""What every motion platform offers: actuator-space inverse kinematics with exact derivatives."""
+"""What every motion platform offers the chain, and what it returns.
+
+A ``Platform`` realises a cueing algorithm's motion command (``PlatformMotion``, relative to the
+neutral pose) as motion of its actuated axes (legs, joints), with everything that stands between
+wish and motion inside it (inverse kinematics, tracking, a robot's closed-loop IK and its joint
+safety step), and says what the rider feels on that motion. ``workbench.chain`` does the rest
+(limits, fidelity, perception) the same way for every platform.
+
+Contract (tests/test_contracts.py runs it over every registered platform): a neutral command
+leaves every axis at rest in its neutral position and the rider feeling (0, 0, g); output shapes
+and units as documented here; everything finite; a small command stays inside every limit.
+"""
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from workbench.cueing.base import PlatformMotion
-from workbench.rotations import rotation_zyx
+from workbench.evaluation.limits import Axis
 
-__all__ = ["Platform", "PlatformTrajectory"]
+__all__ = ["AxisMotion", "Deviation", "Platform", "Pose", "Realisation", "felt_cues"]
 
 
 @dataclass(frozen=True, eq=False)
-class PlatformTrajectory:
-    """The motion a platform actually makes to follow a cueing command.
-
-    t_s: (N,) [s]. Pose of the moving frame B at its reference point in the base frame A:
-    position_m, velocity_mps, acceleration_mps2 (N, 3); euler_rad (N, 3) roll, pitch, yaw (ZYX);
-    angular_velocity_radps, angular_acceleration_radps2 (N, 3) in frame A.
-    Actuators: actuator_m, actuator_mps, actuator_mps2 (N, n_actuators), e.g. leg lengths.
-    """
+class AxisMotion:
+    """Sampled motion of a platform's n axes: t_s (N,) [s]; position, velocity, acceleration
+    (N, n) in each axis' unit u (m or rad) per s^0, s^1, s^2."""
 
     t_s: np.ndarray
+    position: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class Pose:
+    """Pose of the rider's reference point in the base frame: position_m (N, 3); euler_rad (N, 3)
+    roll, pitch, yaw with R = Rz(yaw) Ry(pitch) Rx(roll) mapping rider-frame vectors to the base."""
+
     position_m: np.ndarray
-    velocity_mps: np.ndarray
-    acceleration_mps2: np.ndarray
     euler_rad: np.ndarray
-    angular_velocity_radps: np.ndarray
-    angular_acceleration_radps2: np.ndarray
-    actuator_m: np.ndarray
-    actuator_mps: np.ndarray
-    actuator_mps2: np.ndarray
 
-    def felt_specific_force_mps2(self, gravity_mps2: float) -> np.ndarray:
-        """Specific force at the reference point in frame B: R^T (a - (0, 0, -g)), (N, 3)."""
-        r = rotation_zyx(self.euler_rad)
-        return np.einsum("nji,nj->ni", r, self.acceleration_mps2 + np.array([0.0, 0.0, gravity_mps2]))
 
-    def felt_angular_velocity_radps(self) -> np.ndarray:
-        """Angular velocity of frame B expressed in frame B: R^T omega, (N, 3)."""
-        return np.einsum("nji,nj->ni", rotation_zyx(self.euler_rad), self.angular_velocity_radps)
+@dataclass(frozen=True, eq=False)
+class Deviation:
+    """How far the motion made is from the motion commanded, per sample: ``series`` (N,) in
+    ``unit``; ``tolerance``: the [tune] key that bounds its peak (None: reported only)."""
+
+    series: np.ndarray
+    unit: str
+    tolerance: str | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class Realisation:
+    """What a platform made of a motion command.
+
+    motion: the axes' motion over the run, the one checked against the limits.
+    felt_cues: (N, 6) specific force [m/s^2] and angular velocity [rad/s] at the rider's
+        reference point on that motion, rider frame.
+    pose, commanded_pose: the pose made and the pose commanded (neutral + command).
+    phases: motions before and after the run (e.g. from and back to park), checked too.
+    reference: the axes' own wish (inverse kinematics of the command) where a tracker stands
+        between wish and motion; checked for information (how feasible the wish was).
+    commanded_cues: (N, 6) cues of the commanded motion on ideal axes, where they differ from
+        the felt ones by more than kinematics (a tracker).
+    deviations: named gaps between motion made and commanded (the robot's head lag, a leg's gap
+        behind its reference).
+    braking: (N, n) samples in which a safety filter overrode an axis to stay in range.
+    notes: sentences for the report (e.g. degrees of freedom the platform drops).
+    code_path: which implementation ran each part (compiled or Python), for the report.
+    """
+
+    motion: AxisMotion
+    felt_cues: np.ndarray
+    pose: Pose
+    commanded_pose: Pose
+    phases: dict[str, AxisMotion] = field(default_factory=dict)
+    reference: AxisMotion | None = None
+    commanded_cues: np.ndarray | None = None
+    deviations: dict[str, Deviation] = field(default_factory=dict)
+    braking: np.ndarray | None = None
+    notes: tuple[str, ...] = ()
+    code_path: dict[str, str] = field(default_factory=dict)
+
+
+def felt_cues(rotation: np.ndarray, acceleration_mps2: np.ndarray, angular_velocity_radps: np.ndarray,
+              gravity_mps2: float) -> np.ndarray:
+    """(N, 6) cues in the rider frame from its rotation (N, 3, 3) (rider -> base) and its linear
+    acceleration and angular velocity (N, 3) in the base frame: f = R^T (a - (0, 0, -g)), R^T omega."""
+    f = np.einsum("nji,nj->ni", rotation, acceleration_mps2 + np.array([0.0, 0.0, gravity_mps2]))
+    return np.hstack([f, np.einsum("nji,nj->ni", rotation, angular_velocity_radps)])
+
+
+def commanded_pose(neutral_position_m: np.ndarray, motion: PlatformMotion) -> Pose:
+    """The pose a command asks for: the neutral position plus the command's displacement."""
+    return Pose(neutral_position_m + motion.position_m, motion.euler_rad)
 
 
 class Platform(ABC):
-    """A motion platform: realises a cueing command in actuator space.
+    """A motion platform in the chain.
 
-    Contract (tests/test_platform_contract.py): at the neutral command every actuator sits at its
-    rest position with zero rate; output is finite; forward kinematics inverts inverse
-    kinematics; actuator rates and accelerations agree with finite differences.
+    axes: every actuated axis with its unit, neutral position and limits. axis_kind: what an axis
+    is called in reports ("actuator", "joint"). control_period_s: the fixed period the platform
+    runs at (the chain resamples the input to it), or None to run at the input's period.
     """
 
-    actuator_names: tuple[str, ...]
+    axes: tuple[Axis, ...]
+    axis_kind: str = "actuator"
+    control_period_s: float | None = None
+    realised_dofs: tuple[str, ...] = ("x", "y", "z", "roll", "pitch", "yaw")
+    """The commanded degrees of freedom the platform realises (the others it drops)."""
 
     @property
     @abstractmethod
-    def rest_actuator_m(self) -> np.ndarray:
-        """(n_actuators,) actuator positions in the neutral pose [m]."""
+    def neutral_position_m(self) -> np.ndarray:
+        """(3,) the rider's reference point in the neutral pose, base frame [m]."""
 
     @abstractmethod
-    def realise(self, motion: PlatformMotion) -> PlatformTrajectory:
-        """Inverse kinematics of the degrees of freedom this platform has, with exact derivatives.
-
-        Components of ``motion`` the platform cannot produce independently are dropped; the
-        trajectory carries the pose the mechanism really takes (including dependent motion).
-        """
-
-    @abstractmethod
-    def forward_kinematics(self, actuator_m: np.ndarray) -> np.ndarray:
-        """(N, n_actuators) actuator positions -> (N, n_dof) independent coordinates."""
-
-    @abstractmethod
-    def follow(
-        self, t_s: np.ndarray, actuator_m: np.ndarray, actuator_mps: np.ndarray, actuator_mps2: np.ndarray
-    ) -> PlatformTrajectory:
-        """Forward kinematics of motion: the trajectory the platform makes when its actuators
-        move as given (pose by forward kinematics, twist and its derivative exactly)."""
+    def realise(self, motion: PlatformMotion, gravity_mps2: float) -> Realisation:
+        """Realise the command ``motion`` (relative to the neutral pose; sampled uniformly)."""

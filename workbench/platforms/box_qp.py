@@ -49,7 +49,8 @@ def _library():
     source = Path(__file__).with_name("box_qp.cpp")
     lib = native.build(source, key=source.with_suffix(".hpp").read_bytes())
     if lib is not None:
-        lib.wb_box_least_squares.argtypes = [ctypes.c_int] + [ctypes.c_void_p] * 4 + [ctypes.c_int, ctypes.c_void_p]
+        lib.wb_box_least_squares.argtypes = ([ctypes.c_int] + [ctypes.c_void_p] * 4
+                                             + [ctypes.c_int, ctypes.c_void_p])
     return lib
 
 
@@ -69,7 +70,8 @@ class BoxSolver:
         if compiled and self._lib is None:
             raise RuntimeError("the compiled box least squares cannot be built here (needs g++)")
         self._x = np.empty(len(g))
-        self._args = (len(g), h.ctypes.data, g.ctypes.data, lo.ctypes.data, hi.ctypes.data, iterations, self._x.ctypes.data)
+        self._args = (len(g), h.ctypes.data, g.ctypes.data, lo.ctypes.data, hi.ctypes.data, iterations,
+                      self._x.ctypes.data)
 
     def __call__(self) -> np.ndarray | None:
         if self._lib is None:

@@ -9,12 +9,10 @@ from __future__ import annotations
 
 import ctypes
 import functools
-from importlib import metadata
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
-import ruckig
 
 from workbench import native
 
@@ -26,16 +24,14 @@ _TRACKING = Path(__file__).resolve().parents[1] / "tracking"
 
 @functools.lru_cache(maxsize=8)
 def _build(generated: str) -> ctypes.CDLL | None:
-    site = Path(ruckig.__file__).resolve().parent
-    include, library = site / "include", site / "lib64" / "libruckig.a"
-    if not (include / "ruckig" / "ruckig.hpp").is_file() or not library.is_file():
-        return None
-    folder = native.write_source(generated, "ik_period_generated.c")
+    args = native.ruckig_build_args()
+    folder = None if args is None else native.write_source(generated, "ik_period_generated.c")
     if folder is None:
         return None
-    headers = b"".join(p.read_bytes() for p in (_SOURCE.with_name("box_qp.hpp"), _TRACKING / "ruckig_filter.hpp"))
-    lib = native.build(_SOURCE, (f"-I{folder}", f"-I{_TRACKING}", f"-I{include}", str(library)),
-                       key=headers + metadata.version("ruckig").encode() + library.read_bytes()[:4096], name="ik_loop")
+    headers = b"".join(p.read_bytes()
+                       for p in (_SOURCE.with_name("box_qp.hpp"), _TRACKING / "ruckig_filter.hpp"))
+    lib = native.build(_SOURCE, (f"-I{folder}", f"-I{_TRACKING}", *args), key=headers + native.ruckig_key(),
+                       name="ik_loop")
     if lib is not None:
         lib.wb_ik_new.restype = ctypes.c_void_p
         lib.wb_ik_new.argtypes = [ctypes.c_void_p, ctypes.c_double]
@@ -57,7 +53,8 @@ class CompiledIk:
 
     def __init__(self, lib: ctypes.CDLL, limits: np.ndarray, period_s: float):
         self._lib = lib
-        self._handle = ctypes.c_void_p(lib.wb_ik_new(np.ascontiguousarray(limits, dtype=np.float64).ctypes.data, period_s))
+        self._handle = ctypes.c_void_p(
+            lib.wb_ik_new(np.ascontiguousarray(limits, dtype=np.float64).ctypes.data, period_s))
 
     def __del__(self):
         if getattr(self, "_handle", None):
@@ -70,5 +67,7 @@ class CompiledIk:
         for a in (state, refs, q, dq, ddq, err, braked):
             assert a.flags.c_contiguous
         return self._lib.wb_ik_run(self._handle, k0, len(refs), state.ctypes.data, refs.ctypes.data,
-                                   None if wish0 is None else np.ascontiguousarray(wish0, dtype=np.float64).ctypes.data,
-                                   q.ctypes.data, dq.ctypes.data, ddq.ctypes.data, err.ctypes.data, braked.ctypes.data)
+                                   None if wish0 is None
+                                   else np.ascontiguousarray(wish0, dtype=np.float64).ctypes.data,
+                                   q.ctypes.data, dq.ctypes.data, ddq.ctypes.data, err.ctypes.data,
+                                   braked.ctypes.data)

@@ -22,17 +22,20 @@ pitch_rad, stacked as (N, 3).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
+from workbench.config import build, check_positive, to_table
 from workbench.cueing.base import PlatformMotion
 from workbench.errors import InputError
-from workbench.platforms.base import Platform, PlatformTrajectory
+from workbench.evaluation.limits import AxisLimits
+from workbench.platforms.parallel import LegKinematics, ParallelPlatform, PlatformTrajectory
 from workbench.rotations import rotation_zyx
+from workbench.tracking.spec import TrackingSpec, parse_actuator_limits, parse_tracking
 
-__all__ = ["Pneumatic3Dof", "Pneumatic3DofGeometry"]
+__all__ = ["Pneumatic3Dof", "Pneumatic3DofGeometry", "Pneumatic3DofSpec"]
 
 Vec3 = tuple[float, float, float]
 _EZ = np.array([0.0, 0.0, 1.0])
@@ -52,15 +55,18 @@ class Pneumatic3DofGeometry:
         if a.shape != (3, 3) or b.shape != (3, 3) or not (np.isfinite(a).all() and np.isfinite(b).all()):
             raise InputError("platform joints must be three finite [x, y, z] points each")
         if np.any(np.hypot(a[:, 0], a[:, 1]) < 1e-6):
-            raise InputError("platform.base_joints_m: a base joint on the z axis leaves its leg plane undefined")
-        if not (math.isfinite(self.rest_heave_m) and self.rest_heave_m > 0):
-            raise InputError(f"platform.rest_heave_m must be > 0, got {self.rest_heave_m!r}")
+            raise InputError("platform.base_joints_m: a base joint on the z axis leaves its leg plane "
+                             "undefined")
+        check_positive(self, "rest_heave_m")
 
 
-class Pneumatic3Dof(Platform):
+class Pneumatic3Dof(LegKinematics):
     """Heave/roll/pitch parallel platform; actuators are the three leg lengths."""
 
     actuator_names = ("A1", "A2", "A3")
+    realised_dofs = ("z", "roll", "pitch")
+    notes = ("The 3-DOF platform drops the washout's surge, sway and yaw commands; the mechanism's dependent "
+             "surge, sway and yaw are in the pose.",)
 
     def __init__(self, geometry: Pneumatic3DofGeometry | None = None):
         self.geometry = geometry or Pneumatic3DofGeometry()
@@ -75,6 +81,11 @@ class Pneumatic3Dof(Platform):
     @property
     def rest_actuator_m(self) -> np.ndarray:
         return self._rest.copy()
+
+    @property
+    def neutral_position_m(self) -> np.ndarray:
+        """The centroid P at zero heave, roll and pitch (its dependent p_x, p_y need not be 0)."""
+        return self.pose(np.zeros((1, 3)))[0][0]
 
     # -- position level ---------------------------------------------------------------------
 
@@ -128,7 +139,8 @@ class Pneumatic3Dof(Platform):
 
     # -- velocity and acceleration level ----------------------------------------------------
 
-    def trajectory(self, t_s: np.ndarray, x: np.ndarray, dx: np.ndarray, ddx: np.ndarray) -> PlatformTrajectory:
+    def trajectory(self, t_s: np.ndarray, x: np.ndarray, dx: np.ndarray,
+                   ddx: np.ndarray) -> PlatformTrajectory:
         """Exact pose, twist and leg motion for independent coordinates and their derivatives.
 
         x, dx, ddx: (N, 3) (heave [m], roll, pitch [rad]) and first and second time derivatives.
@@ -179,18 +191,20 @@ class Pneumatic3Dof(Platform):
         rate = np.einsum("nkj,nkj->nk", unit, ds)
         acc = np.einsum("nkj,nkj->nk", unit, dds) + (np.einsum("nkj,nkj->nk", ds, ds) - rate**2) / length
         euler = np.column_stack([alpha, beta, gamma])
-        return PlatformTrajectory(np.asarray(t_s, dtype=float), p, v, a, euler, omega, omega_dot, length, rate, acc)
+        t = np.asarray(t_s, dtype=float)
+        return PlatformTrajectory(t, p, v, a, euler, omega, omega_dot, length, rate, acc)
 
     def leg_jacobian(self, x: np.ndarray) -> np.ndarray:
         """dl/dx, (N, 3 legs, 3 independent coordinates), from the exact velocity map."""
         x = np.atleast_2d(np.asarray(x, dtype=float))
         t = np.zeros(x.shape[0])
-        cols = [self.trajectory(t, x, np.tile(e, (x.shape[0], 1)), np.zeros_like(x)).actuator_mps for e in np.eye(3)]
+        cols = [self.trajectory(t, x, np.tile(e, (x.shape[0], 1)), np.zeros_like(x)).actuator_mps
+                for e in np.eye(3)]
         return np.stack(cols, axis=2)
 
-    # -- Platform interface -----------------------------------------------------------------
+    # -- LegKinematics interface ------------------------------------------------------------
 
-    def realise(self, motion: PlatformMotion) -> PlatformTrajectory:
+    def inverse_kinematics(self, motion: PlatformMotion) -> PlatformTrajectory:
         """Heave, roll and pitch of the command; its surge, sway and yaw are not independent DOFs here."""
         idx = lambda arr_pos, arr_ang: np.column_stack([arr_pos[:, 2], arr_ang[:, 0], arr_ang[:, 1]])
         return self.trajectory(
@@ -207,7 +221,8 @@ class Pneumatic3Dof(Platform):
         dx = np.linalg.solve(jac, np.asarray(actuator_mps, dtype=float)[..., None])[..., 0]
         zero = np.zeros_like(x)
         velocity_term = self.trajectory(t_s, x, dx, zero).actuator_mps2
-        ddx = np.linalg.solve(jac, (np.asarray(actuator_mps2, dtype=float) - velocity_term)[..., None])[..., 0]
+        rhs = np.asarray(actuator_mps2, dtype=float) - velocity_term
+        ddx = np.linalg.solve(jac, rhs[..., None])[..., 0]
         return self.trajectory(t_s, x, dx, ddx)
 
     def forward_kinematics(self, actuator_m: np.ndarray, tol_m: float = 1e-12) -> np.ndarray:
@@ -221,4 +236,43 @@ class Pneumatic3Dof(Platform):
             step = np.linalg.solve(self.leg_jacobian(x), res[..., None])[..., 0]
             x -= np.clip(step, -0.2, 0.2)  # damp far-off starts; Newton is quadratic near the solution
         k = int(np.argmax(np.max(np.abs(res), axis=1)))
-        raise InputError(f"3-DOF forward kinematics: leg lengths {target[k].tolist()} are not reachable (sample {k})")
+        raise InputError(f"3-DOF forward kinematics: leg lengths {target[k].tolist()} are not reachable "
+                         f"(sample {k})")
+
+
+@dataclass(frozen=True)
+class Pneumatic3DofSpec:
+    """``[platform] type = "pneumatic_3dof"`` with its ``[limits]`` and ``[tracking]``: the
+    geometry, each leg's limits about its rest length (defaults seed 001 Table 1) and how the
+    legs follow their references."""
+
+    geometry: Pneumatic3DofGeometry
+    limits: tuple[AxisLimits, ...]
+    tracking: TrackingSpec
+
+    type = "pneumatic_3dof"
+    sections = ("limits", "tracking")
+    """Top-level study sections this platform reads besides [platform]."""
+    default_cueing = "classical"
+    tolerances: ClassVar[dict[str, float]] = {}
+    """[tune] keys of tolerances on this platform's deviations, with their defaults."""
+
+    @classmethod
+    def parse(cls, platform: dict, sections: dict, where: str) -> Pneumatic3DofSpec:
+        """Validate ``[platform]`` (without ``type``) and ``sections`` ({"limits": ..., "tracking": ...})."""
+        geometry = build(Pneumatic3DofGeometry, platform, f"{where}: platform")
+        try:
+            rest = Pneumatic3Dof(geometry).rest_actuator_m
+        except InputError as exc:
+            raise InputError(f"{where}: platform: {exc}") from None
+        limits = parse_actuator_limits(sections.get("limits", {}), rest, f"{where}: limits")
+        tracking = parse_tracking(sections.get("tracking", {}), rest, limits, f"{where}: tracking")
+        return cls(geometry, limits, tracking)
+
+    def build(self) -> ParallelPlatform:
+        return ParallelPlatform(Pneumatic3Dof(self.geometry), self.limits, self.tracking)
+
+    def as_table(self) -> dict:
+        """The parameters as report.json lists them."""
+        return {"type": self.type, **to_table(self.geometry),
+                "limits": [to_table(lim) for lim in self.limits], "tracking": to_table(self.tracking)}

@@ -1,6 +1,6 @@
 """KR 500-class 6-axis serial robot carrying a cabin (the MPI CyberMotion Simulator, seed 000).
 
-Kinematic model (product of exponentials, REFERENCE.md §1 lengths): in the zero pose the arm is
+Kinematic model (product of exponentials, docs/reference.md §1 lengths): in the zero pose the arm is
 stretched horizontally along +x of the base frame F_0 (z up):
   A1 about +z through the origin; A2 about +y through (a1, 0, h2); A3 about +y through
   (a1 + a2, 0, h2); A4 about +x through the forearm (z = h2 + a3); A5 about +y at the wrist
@@ -23,18 +23,23 @@ the specific force and angular velocity felt at the head follow from joint motio
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import casadi as ca
 import numpy as np
 
+from workbench.config import build, check_positive, to_table
+from workbench.cueing.base import PlatformMotion
 from workbench.errors import InputError
+from workbench.evaluation.limits import Axis, AxisLimits
 from workbench.platforms import ik_native
+from workbench.platforms.base import AxisMotion, Deviation, Platform, Pose, Realisation, commanded_pose
 from workbench.platforms.box_qp import BoxSolver
-from workbench.rotations import rotation_zyx, rotation_zyx_sx
+from workbench.rotations import rotation_zyx, rotation_zyx_sx, world_omega_from_euler_rates
 from workbench.steps import InPlaceCall
-from workbench.tracking.base import AxisLimits
 from workbench.tracking.ruckig_tracker import RuckigTracker
 
 __all__ = ["HeadState", "IkParams", "JointLimits", "JointMotion", "SerialRobot", "SerialRobotGeometry",
@@ -46,7 +51,7 @@ Vec6 = tuple[float, float, float, float, float, float]
 
 @dataclass(frozen=True)
 class SerialRobotGeometry:
-    """Link lengths [m] (REFERENCE.md §1) and the flange-to-head transform of the cabin."""
+    """Link lengths [m] (docs/reference.md §1) and the flange-to-head transform of the cabin."""
 
     axis2_height_m: float = 1.045
     a1_m: float = 0.500
@@ -59,13 +64,10 @@ class SerialRobotGeometry:
     home_head_height_m: float = 1.3              # head height above the floor in the home pose
 
     def __post_init__(self) -> None:
-        for name in ("axis2_height_m", "a1_m", "a2_m", "d4_m", "d6_m"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise InputError(f"robot.{name} must be a positive length, got {v!r}")
+        check_positive(self, "axis2_height_m", "a1_m", "a2_m", "d4_m", "d6_m")
 
 
-# Joint limits (REFERENCE.md §1): position ranges of the CMS MPC code where given, else the data
+# Joint limits (docs/reference.md §1): position ranges of the CMS MPC code where given, else the data
 # sheet; velocity and acceleration of the MPC code; jerk not published: 8x the acceleration
 # limit per second (unverified, configurable).
 _POS_LO = (-math.radians(185), -2.1447, -0.7540, -3.0159, -0.8727, -3.0159)
@@ -88,14 +90,14 @@ class JointLimits:
         lo, hi = np.array(self.min_position_rad), np.array(self.max_position_rad)
         if not np.all(lo < hi):
             raise InputError("robot joint limits: every min_position_rad must be below max_position_rad")
-        for name in ("max_velocity_radps", "max_acceleration_radps2", "max_jerk_radps3"):
-            v = np.array(getattr(self, name))
-            if not (np.all(np.isfinite(v)) and np.all(v > 0)):
-                raise InputError(f"robot joint limits: {name} must be positive")
+        check_positive(self, "max_velocity_radps", "max_acceleration_radps2",
+                       "max_jerk_radps3")
 
-    def arrays(self):
-        return tuple(np.array(getattr(self, n)) for n in (
-            "min_position_rad", "max_position_rad", "max_velocity_radps", "max_acceleration_radps2", "max_jerk_radps3"))
+    def axis_limits(self) -> tuple[AxisLimits, ...]:
+        """Joint j's limits as ``AxisLimits`` [rad, rad/s, rad/s^2, rad/s^3]."""
+        return tuple(AxisLimits(*row) for row in zip(self.min_position_rad, self.max_position_rad,
+                                                     self.max_velocity_radps, self.max_acceleration_radps2,
+                                                     self.max_jerk_radps3))
 
 
 @dataclass(frozen=True, eq=False)
@@ -136,13 +138,15 @@ class SerialRobot:
     def __init__(self, geometry: SerialRobotGeometry | None = None, limits: JointLimits | None = None):
         self.geometry = g = geometry or SerialRobotGeometry()
         self.limits = limits or JointLimits()
+        self.axis_limits = self.limits.axis_limits()
         h, x2 = g.axis2_height_m, g.a1_m
         x3 = x2 + g.a2_m
         xw = x3 + g.d4_m
         zf = h + g.a3_m
         ex, ey, ez = np.eye(3)
         self._axes = np.array([ez, ey, ey, ex, ey, ex])
-        self._points = np.array([[0, 0, 0], [x2, 0, h], [x3, 0, h], [x3, 0, zf], [xw, 0, zf], [xw, 0, zf]], dtype=float)
+        self._points = np.array([[0, 0, 0], [x2, 0, h], [x3, 0, h], [x3, 0, zf], [xw, 0, zf], [xw, 0, zf]],
+                                dtype=float)
         self._flange0 = np.array([xw + g.d6_m, 0.0, zf])
         self._head_rot = rotation_zyx(np.array(g.head_rotation_rad))
         self._head_off = np.array(g.head_offset_m)
@@ -165,12 +169,13 @@ class SerialRobot:
             trans = rot @ ((ca.SX.eye(3) - r_i) @ self._points[i]) + trans
             rot = rot @ r_i
         head_pos = rot @ (self._flange0 + self._head_off) + trans
-        jac = ca.vertcat(ca.horzcat(*[ca.cross(a, head_pos - p) for a, p in zip(axes, points)]), ca.horzcat(*axes))
+        linear = ca.horzcat(*[ca.cross(a, head_pos - p) for a, p in zip(axes, points)])
+        jac = ca.vertcat(linear, ca.horzcat(*axes))
         twist = jac @ dq
         bias = ca.jtimes(twist, q, dq)
         acc = jac @ ddq + bias
-        return ca.Function("head", [q, dq, ddq], [head_pos, rot @ self._head_rot, twist[:3], acc[:3], twist[3:],
-                                                  acc[3:], jac, bias])
+        return ca.Function("head", [q, dq, ddq], [head_pos, rot @ self._head_rot, twist[:3], acc[:3],
+                                                  twist[3:], acc[3:], jac, bias])
 
     def head(self, q, dq=None, ddq=None) -> HeadState:
         """Head pose, twist and acceleration for joints q (and rates dq, accelerations ddq)."""
@@ -196,12 +201,13 @@ class SerialRobot:
         for _ in range(100):  # A2, A3 set the head's radius and height; A5 keeps the head level
             st = self.head(q)
             pitch = -math.asin(np.clip(st.rotation[2, 0], -1, 1))
-            err = np.array([st.position_m[0] - 2.5, st.position_m[2] - self.geometry.home_head_height_m, pitch])
+            height = st.position_m[2] - self.geometry.home_head_height_m
+            err = np.array([st.position_m[0] - 2.5, height, pitch])
             if np.max(np.abs(err)) < 1e-13:
                 return q
             jac = np.vstack([st.jacobian[0, [1, 2, 4]], st.jacobian[2, [1, 2, 4]], st.jacobian[4, [1, 2, 4]]])
             q[[1, 2, 4]] -= np.clip(np.linalg.solve(jac, err), -0.2, 0.2)
-        raise RuntimeError("serial robot: no home pose with the head at R = 2.5 m")  # geometry defaults are fixed
+        raise RuntimeError("serial robot: no home pose with the head at R = 2.5 m")
 
 
 # -- inverse kinematics that realises the best feasible motion ------------------------------
@@ -230,24 +236,23 @@ class IkParams:
     damping: float = 1e-4
 
     def __post_init__(self) -> None:
-        for name in ("period_s", "kp_1ps2", "kd_1ps", "position_weight", "orientation_weight_m", "damping"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise InputError(f"robot.ik.{name} must be a positive number, got {v!r}")
+        check_positive(self, "period_s", "kp_1ps2", "kd_1ps", "position_weight",
+                       "orientation_weight_m", "damping")
 
 
 @dataclass(frozen=True, eq=False)
 class JointMotion:
-    """(N,) times, (N, 6) joint positions, rates, accelerations and mean jerks, (N, 6) head task
-    error (position [m], orientation [rad] in F_0), and (N, 6) periods where a joint braked."""
+    """(N,) times, (N, 6) joint positions, rates and accelerations, (N, 6) head task error
+    (position [m], orientation [rad] in F_0), (N, 6) periods where a joint braked, and whether
+    the compiled loop computed it."""
 
     t_s: np.ndarray
     q_rad: np.ndarray
     dq_radps: np.ndarray
     ddq_radps2: np.ndarray
-    jerk_radps3: np.ndarray
     task_error: np.ndarray
     braked: np.ndarray
+    compiled: bool
 
 
 def _braking_bounds(q, v, lo, hi, a_max, j_max, dt):
@@ -279,7 +284,8 @@ def _rotation_vector(r):
     Below ~172 deg from the antisymmetric part (a series near 0); nearer pi from the quaternion
     (Shepperd: the largest of its vector components first, scalar part >= 0)."""
     cos = 0.5 * (r[0, 0] + r[1, 1] + r[2, 2] - 1.0)
-    axis = 0.5 * ca.vertcat(r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1])   # sin(angle) * unit axis
+    # sin(angle) * unit axis:
+    axis = 0.5 * ca.vertcat(r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1])
     sin = ca.norm_2(axis)
     angle = ca.atan2(sin, cos)
     small = ca.if_else(angle < 1e-3, 1.0 + angle * angle / 6.0 + 7.0 * angle**4 / 360.0, angle / sin) * axis
@@ -287,9 +293,12 @@ def _rotation_vector(r):
     qx = 0.5 * ca.sqrt(ca.fmax(1 + d0 - d1 - d2, 0.0))
     qy = 0.5 * ca.sqrt(ca.fmax(1 - d0 + d1 - d2, 0.0))
     qz = 0.5 * ca.sqrt(ca.fmax(1 - d0 - d1 + d2, 0.0))
-    quat_x = ca.vertcat(qx, (r[0, 1] + r[1, 0]) / (4 * qx), (r[0, 2] + r[2, 0]) / (4 * qx), (r[2, 1] - r[1, 2]) / (4 * qx))
-    quat_y = ca.vertcat((r[0, 1] + r[1, 0]) / (4 * qy), qy, (r[1, 2] + r[2, 1]) / (4 * qy), (r[0, 2] - r[2, 0]) / (4 * qy))
-    quat_z = ca.vertcat((r[0, 2] + r[2, 0]) / (4 * qz), (r[1, 2] + r[2, 1]) / (4 * qz), qz, (r[1, 0] - r[0, 1]) / (4 * qz))
+    quat_x = ca.vertcat(qx, (r[0, 1] + r[1, 0]) / (4 * qx), (r[0, 2] + r[2, 0]) / (4 * qx),
+                        (r[2, 1] - r[1, 2]) / (4 * qx))
+    quat_y = ca.vertcat((r[0, 1] + r[1, 0]) / (4 * qy), qy, (r[1, 2] + r[2, 1]) / (4 * qy),
+                        (r[0, 2] - r[2, 0]) / (4 * qy))
+    quat_z = ca.vertcat((r[0, 2] + r[2, 0]) / (4 * qz), (r[1, 2] + r[2, 1]) / (4 * qz), qz,
+                        (r[1, 0] - r[0, 1]) / (4 * qz))
     quat = ca.if_else(ca.logic_and(d0 >= d1, d0 >= d2), quat_x, ca.if_else(d1 >= d2, quat_y, quat_z))
     quat = ca.if_else(quat[3] < 0, -quat, quat)
     vec = quat[:3]
@@ -304,8 +313,9 @@ def _ik_period(robot: SerialRobot, p: IkParams) -> ca.Function:
     task error (6: position, rotation vector), A (12, 6), b (12)): the bounded least squares
     min ||A q'' - b||^2 = 0.5 q''H q'' - g'q'' + const over x_lo <= q'' <= x_hi."""
     dt = p.period_s
-    lo, hi, v_max, a_max, j_max = robot.limits.arrays()
-    q, dq, ddq_prev, ref = ca.SX.sym("q", 6), ca.SX.sym("dq", 6), ca.SX.sym("ddq_prev", 6), ca.SX.sym("ref", 18)
+    lo, hi, v_max, a_max, j_max = _limit_arrays(robot)
+    q, dq, ddq_prev = ca.SX.sym("q", 6), ca.SX.sym("dq", 6), ca.SX.sym("ddq_prev", 6)
+    ref = ca.SX.sym("ref", 18)
     pos, rot, vel, _, omega, _, jac, bias = robot._head_fn(q, dq, ca.SX.zeros(6))
     e_pos = ref[0:3] - pos
     e_rot = _rotation_vector(rotation_zyx_sx(ref[3], ref[4], ref[5]) @ rot.T)
@@ -324,8 +334,9 @@ def _ik_period(robot: SerialRobot, p: IkParams) -> ca.Function:
 
 
 def best_feasible_motion(robot: SerialRobot, t_s, head_position_m, head_euler_rad, head_velocity_mps,
-                         head_angular_velocity_radps, head_acceleration_mps2, head_angular_acceleration_radps2,
-                         params: IkParams | None = None, q0=None, compiled: bool | None = None) -> JointMotion:
+                         head_angular_velocity_radps, head_acceleration_mps2,
+                         head_angular_acceleration_radps2, params: IkParams | None = None, q0=None,
+                         compiled: bool | None = None) -> JointMotion:
     """Joint motion tracking a head reference (all arrays (N, 3) in F_0, sampled every
     ``params.period_s``) as closely as the joint limits allow, from rest at ``q0`` (default home).
 
@@ -335,7 +346,6 @@ def best_feasible_motion(robot: SerialRobot, t_s, head_position_m, head_euler_ra
 
     p = params or IkParams()
     dt = p.period_s
-    lo, hi, v_max, a_max, j_max = robot.limits.arrays()
     n = len(t_s)
     q = (robot.home_q if q0 is None else np.asarray(q0, dtype=float)).copy()
     dq = np.zeros(6)
@@ -343,18 +353,19 @@ def best_feasible_motion(robot: SerialRobot, t_s, head_position_m, head_euler_ra
     out_q, out_dq, out_ddq = np.empty((n, 6)), np.empty((n, 6)), np.empty((n, 6))
     err = np.empty((n, 6))
     braked = np.zeros((n, 6), dtype=bool)
-    refs = np.hstack([np.asarray(x, dtype=float) for x in (head_position_m, head_euler_rad, head_velocity_mps,
-                                                            head_angular_velocity_radps, head_acceleration_mps2,
-                                                            head_angular_acceleration_radps2)])
+    reference = (head_position_m, head_euler_rad, head_velocity_mps, head_angular_velocity_radps,
+                 head_acceleration_mps2, head_angular_acceleration_radps2)
+    refs = np.hstack([np.asarray(x, dtype=float) for x in reference])
     period_fn = _ik_period(robot, p)
     lib = ik_native.load(period_fn) if compiled is not False else None
     if compiled and lib is None:
-        raise RuntimeError("the compiled IK loop cannot be built here (needs g++ and the ruckig wheel's headers)")
+        raise RuntimeError("the compiled IK loop cannot be built here (needs g++ and the ruckig wheel's "
+                           "headers)")
     period = InPlaceCall(period_fn)
     q_in, dq_in, ddq_in, ref_in = period.inputs
     h, g, x_lo, x_hi, task_error, a_mat, b_vec = period.outputs
     if lib is not None:
-        loop = ik_native.CompiledIk(lib, np.column_stack([lo, hi, v_max, a_max, j_max]), dt)
+        loop = ik_native.CompiledIk(lib, np.array([lim.row() for lim in robot.axis_limits]), dt)
         state, flags = np.concatenate([q, dq, ddq_prev]), np.zeros((n, 6), dtype=np.uint8)
         k, wish = 0, None
         while (k := loop.run(k, state, refs, wish, (out_q, out_dq, out_ddq, err, flags))) != n:
@@ -364,9 +375,10 @@ def best_feasible_motion(robot: SerialRobot, t_s, head_position_m, head_euler_ra
             q_in[:], dq_in[:], ddq_in[:], ref_in[:] = state[:6], state[6:12], state[12:], refs[k]
             period()
             wish = np.clip(lsq_linear(a_mat, b_vec, bounds=(x_lo, x_hi), method="bvls").x, x_lo, x_hi)
-        return _joint_motion(t_s, out_q, out_dq, out_ddq, err, flags.astype(bool), dt)
+        t = np.asarray(t_s, dtype=float)
+        return JointMotion(t, out_q, out_dq, out_ddq, err, flags.astype(bool), True)
     solve = BoxSolver(h, g, x_lo, x_hi)
-    joints = RuckigTracker(tuple(AxisLimits(*x) for x in zip(lo, hi, v_max, a_max, j_max)), dt)
+    joints = RuckigTracker(robot.axis_limits, dt)
     for k in range(n):
         q_in[:], dq_in[:], ddq_in[:], ref_in[:] = q, dq, ddq_prev, refs[k]
         period()
@@ -380,10 +392,104 @@ def best_feasible_motion(robot: SerialRobot, t_s, head_position_m, head_euler_ra
         target_v = dq + 0.5 * (ddq_prev + wish) * dt
         target_q = q + dq * dt + 0.5 * ddq_prev * dt * dt + jerk * dt**3 / 6
         q, dq, ddq_prev, braked[k] = joints.step_all(q, dq, ddq_prev, target_q, target_v, wish)
-    return _joint_motion(t_s, out_q, out_dq, out_ddq, err, braked, dt)
+    return JointMotion(np.asarray(t_s, dtype=float), out_q, out_dq, out_ddq, err, braked, False)
 
 
-def _joint_motion(t_s, q, dq, ddq, err, braked, dt) -> JointMotion:
-    jerk = np.zeros_like(ddq)
-    jerk[1:] = np.diff(ddq, axis=0) / dt
-    return JointMotion(np.asarray(t_s, dtype=float), q, dq, ddq, jerk, err, braked)
+def _limit_arrays(robot: SerialRobot) -> tuple[np.ndarray, ...]:
+    """(6,) arrays of q_min, q_max, v_max, a_max, j_max over the joints."""
+    return tuple(np.array(col) for col in zip(*(lim.row() for lim in robot.axis_limits)))
+
+
+# -- the robot in the chain ------------------------------------------------------------------
+
+
+@functools.lru_cache(maxsize=8)
+def robot_kinematics(geometry: SerialRobotGeometry, limits: JointLimits) -> SerialRobot:
+    """The robot for a geometry and joint limits, built once per process (CasADi graphs, home
+    pose): parsing, running and reporting a study share it, and so do a tuning's trials."""
+    try:
+        return SerialRobot(geometry, limits)
+    except RuntimeError as exc:
+        raise InputError(f"platform: {exc}") from None
+
+
+@dataclass(frozen=True)
+class SerialRobotSpec:
+    """``[platform] type = "serial_robot"``: geometry, ``[platform.joint_limits]`` and
+    ``[platform.ik]`` (the control period and the IK's gains)."""
+
+    geometry: SerialRobotGeometry
+    joint_limits: JointLimits
+    ik: IkParams
+
+    type = "serial_robot"
+    sections = ()
+    default_cueing = "cylindrical"
+    tolerances: ClassVar[dict[str, float]] = {"max_head_error_m": 0.05, "max_head_error_rad": 0.05}
+    """[tune] tolerances of the head's lag behind the commanded path [m, rad]: the IK keeps the
+    joints inside their limits by braking, so a washout that asks too much shows as lag."""
+
+    @classmethod
+    def parse(cls, platform: dict, sections: dict, where: str) -> SerialRobotSpec:
+        """Validate ``[platform]`` (without ``type``); the home pose must lie inside the joint ranges."""
+        platform = dict(platform)
+        tables = {k: platform.pop(k, {}) for k in ("joint_limits", "ik")}
+        geometry = build(SerialRobotGeometry, platform, f"{where}: platform")
+        limits = build(JointLimits, tables["joint_limits"], f"{where}: platform.joint_limits")
+        ik = build(IkParams, tables["ik"], f"{where}: platform.ik")
+        try:
+            robot = robot_kinematics(geometry, limits)
+        except InputError as exc:
+            raise InputError(f"{where}: {exc}") from None
+        inside = all(lim.min_position < q < lim.max_position
+                     for q, lim in zip(robot.home_q, robot.axis_limits))
+        if not inside:
+            raise InputError(f"{where}: platform.joint_limits: the home pose "
+                             f"{np.degrees(robot.home_q).round(2).tolist()} deg is outside the joint ranges")
+        return cls(geometry, limits, ik)
+
+    def build(self) -> SerialRobotPlatform:
+        return SerialRobotPlatform(robot_kinematics(self.geometry, self.joint_limits), self.ik)
+
+    def as_table(self) -> dict:
+        return {"type": self.type, **to_table(self.geometry), "joint_limits": to_table(self.joint_limits),
+                "ik": to_table(self.ik),
+                "home_q_rad": robot_kinematics(self.geometry, self.joint_limits).home_q.tolist()}
+
+
+class SerialRobotPlatform(Platform):
+    """The robot in the chain: the head follows home + the command through
+    ``best_feasible_motion`` at the IK's control period; the joints are the axes."""
+
+    axis_kind = "joint"
+
+    def __init__(self, robot: SerialRobot, ik: IkParams):
+        self.robot, self.ik = robot, ik
+        self.control_period_s = ik.period_s
+        self.axes = tuple(Axis(name, f"q{j + 1}", "rad", float(robot.home_q[j]), lim)
+                          for j, (name, lim) in enumerate(zip(robot.joint_names, robot.axis_limits)))
+
+    @property
+    def neutral_position_m(self) -> np.ndarray:
+        return self.robot.head(self.robot.home_q).position_m
+
+    def realise(self, motion: PlatformMotion, gravity_mps2: float) -> Realisation:
+        from scipy.spatial.transform import Rotation
+
+        robot, m = self.robot, motion
+        dt = float((m.t_s[-1] - m.t_s[0]) / (len(m.t_s) - 1))
+        target = commanded_pose(self.neutral_position_m, m)
+        omega = world_omega_from_euler_rates(m.euler_rad, m.euler_rate_radps)
+        joints = best_feasible_motion(robot, m.t_s, target.position_m, m.euler_rad, m.velocity_mps, omega,
+                                      m.acceleration_mps2, np.gradient(omega, dt, axis=0), self.ik)
+        position, rotation, felt = robot.felt_cues(joints.q_rad, joints.dq_radps, joints.ddq_radps2,
+                                                   gravity_mps2)
+        euler = Rotation.from_matrix(rotation).as_euler("ZYX")[:, ::-1]
+        err = joints.task_error
+        lag = {"head.position_error": Deviation(np.linalg.norm(err[:, :3], axis=1), "m", "max_head_error_m"),
+               "head.orientation_error": Deviation(np.linalg.norm(err[:, 3:], axis=1), "rad",
+                                                   "max_head_error_rad")}
+        ik = "compiled (ik_loop.cpp)" if joints.compiled else "Python"
+        return Realisation(AxisMotion(m.t_s, joints.q_rad, joints.dq_radps, joints.ddq_radps2), felt,
+                           Pose(position, euler), target, deviations=lag, braking=joints.braked,
+                           code_path={"ik": f"best feasible motion every {self.ik.period_s:g} s, {ik}"})

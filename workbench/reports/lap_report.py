@@ -5,15 +5,12 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from workbench.reports.output import atomic_directory, write_columns  # noqa: E402
-from workbench.sources.lap import Lap  # noqa: E402
-from workbench.sources.motion import CSV_COLUMNS, GRAVITY_MPS2  # noqa: E402
+from workbench.reports.output import atomic_directory, write_columns
+from workbench.reports.plots import figure, save
+from workbench.sources.lap import Lap
+from workbench.sources.motion import CSV_COLUMNS, GRAVITY_MPS2
 
 __all__ = ["lap_columns", "lap_summary", "write_lap"]
 
@@ -60,7 +57,7 @@ def write_lap(lap: Lap, out: Path, sample_rate_hz: float | None = None) -> dict:
 
 
 def _track_plot(lap: Lap, path: Path) -> None:
-    fig, ax = plt.subplots(figsize=(8, 7))
+    fig, ax = figure(figsize=(8, 7))
     points = ax.scatter(lap.x_m[::20], lap.y_m[::20], c=lap.speed_mps[::20] * 3.6, s=4, cmap="viridis")
     fig.colorbar(points, ax=ax, label="speed [km/h]")
     ax.plot(lap.x_m[0], lap.y_m[0], "k>", ms=9, label="start/finish")
@@ -69,15 +66,13 @@ def _track_plot(lap: Lap, path: Path) -> None:
     ax.set_ylabel("y [m]")
     ax.legend(loc="best", fontsize=8)
     ax.set_title(f"{lap.track}: lap {lap.lap_time_s:.2f} s")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save(fig, path, dpi=110)
 
 
 def _acceleration_plot(lap: Lap, path: Path) -> None:
     """Forward and lateral specific force at the head over time (as seed 000 Fig. 9(a))."""
     t, f = lap.motion.t_s, lap.motion.specific_force_mps2
-    fig, axes = plt.subplots(3, 1, sharex=True, figsize=(10, 7))
+    fig, axes = figure(3, 1, sharex=True, figsize=(10, 7))
     axes[0].plot(t, f[:, 0], lw=0.8, label="forward")
     axes[0].plot(t, f[:, 1], lw=0.8, label="lateral")
     axes[0].set_ylabel("specific force [m/s^2]")
@@ -90,6 +85,4 @@ def _acceleration_plot(lap: Lap, path: Path) -> None:
     for ax in axes:
         ax.grid(alpha=0.3)
     fig.suptitle(f"{lap.track}: accelerations at the driver's head")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save(fig, path, dpi=110)

@@ -5,16 +5,13 @@ from __future__ import annotations
 import csv
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from workbench import omct  # noqa: E402
-from workbench.evaluation.fidelity import UNITS  # noqa: E402
-from workbench.reports.output import atomic_directory  # noqa: E402
-from workbench.study import Study  # noqa: E402
+from workbench import omct
+from workbench.evaluation.fidelity import UNITS
+from workbench.reports.output import atomic_directory
+from workbench.reports.plots import figure, save
+from workbench.study import Study
 
 __all__ = ["write_omct"]
 
@@ -29,8 +26,8 @@ def write_omct(study: Study, points, analytic, out_dir: str | Path) -> Path:
             w = csv.writer(fh)
             w.writerow(CSV_COLUMNS)
             for p in points:
-                w.writerow([p.test.number, p.test.input, p.test.output, f"{p.frequency_radps:.6g}", f"{p.gain:.8g}",
-                            f"{p.phase_deg:.4f}"])
+                w.writerow([p.test.number, p.test.input, p.test.output, f"{p.frequency_radps:.6g}",
+                            f"{p.gain:.8g}", f"{p.phase_deg:.4f}"])
         (tmp / "omct.md").write_text(_markdown(study, points, analytic))
         _plot(study, points, analytic, tmp / "omct.png")
     return out_dir
@@ -47,8 +44,11 @@ def _markdown(study: Study, points, analytic) -> str:
         "Objective Motion Cueing Test (ICAO Doc 9625 structure) through the whole chain of the study: "
         "cueing, kinematics, tracking and forward kinematics, i.e. the cues the rider feels. "
         f"Inputs: angular velocity {omct.ROTATION_AMPLITUDE_RADPS} rad/s or specific force "
-        f"{omct.SPECIFIC_FORCE_AMPLITUDE_MPS2} m/s² amplitude; gain = output/input amplitude, phase = output − input. "
-        "'linear' is the linearised classical washout with ideal actuators (workbench.omct.analytic_omct).",
+        f"{omct.SPECIFIC_FORCE_AMPLITUDE_MPS2} m/s² amplitude; gain = output/input amplitude, "
+        "phase = output − input. "
+        "'linear' is the linearised washout with ideal axes on the DOFs the platform realises "
+        "(workbench.omct.analytic_omct), where the cueing algorithm has one"
+        + ("" if analytic else f" (`{study.cueing.algorithm}` has none: '—')") + ".",
         "",
     ]
     ana = {(a.test.number, a.frequency_radps): a for a in analytic}
@@ -56,19 +56,21 @@ def _markdown(study: Study, points, analytic) -> str:
         rows = [p for p in points if p.test.number == test.number]
         if not rows:
             continue
-        lines += [f"## Test {test.number}: {test.name} ({test.input} → {test.output}), gain in {_unit(test)}", "",
-                  "| ω [rad/s] | gain | phase [deg] | linear gain | linear phase [deg] |", "|---|---|---|---|---|"]
+        lines += [f"## Test {test.number}: {test.name} ({test.input} → {test.output}), "
+                  f"gain in {_unit(test)}", "",
+                  "| ω [rad/s] | gain | phase [deg] | linear gain | linear phase [deg] |",
+                  "|---|---|---|---|---|"]
         for p in rows:
             a = ana.get((test.number, p.frequency_radps))
-            lines.append(f"| {p.frequency_radps:.3f} | {p.gain:.4g} | {p.phase_deg:.1f} "
-                         f"| {a.gain:.4g} | {a.phase_deg:.1f} |" if a else f"| {p.frequency_radps:.3f} | {p.gain:.4g} | {p.phase_deg:.1f} | — | — |")
+            linear = f"{a.gain:.4g} | {a.phase_deg:.1f}" if a else "— | —"
+            lines.append(f"| {p.frequency_radps:.3f} | {p.gain:.4g} | {p.phase_deg:.1f} | {linear} |")
         lines.append("")
     lines.append("![omct](omct.png)\n")
     return "\n".join(lines)
 
 
 def _plot(study: Study, points, analytic, path: Path) -> None:
-    fig, axes = plt.subplots(4, 5, figsize=(17, 10), sharex=True)
+    fig, axes = figure(4, 5, figsize=(17, 10), sharex=True)
     for k, test in enumerate(omct.OMCT_TESTS):
         row, col = 2 * (k // 5), k % 5
         gain_ax, phase_ax = axes[row, col], axes[row + 1, col]
@@ -93,6 +95,4 @@ def _plot(study: Study, points, analytic, path: Path) -> None:
             phase_ax.set_xlabel("ω [rad/s]", fontsize=8)
     axes[0, 0].legend(fontsize=7)
     fig.suptitle(f"{study.name}: objective motion cueing test")
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    save(fig, path, dpi=100)

@@ -1,93 +1,130 @@
-"""Plots of one run (PNG). Computation lives elsewhere; these only draw a ``RunResult``."""
+"""Plots of one run (PNG), the same for every platform. They only draw a ``RunResult``.
+
+Figures are matplotlib ``Figure`` objects written straight to files (``figure()``): no pyplot,
+so no back end is chosen and a program that imports workbench keeps its own.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from workbench.evaluation.fidelity import AXES, UNITS
 
-from workbench.evaluation.fidelity import AXES, UNITS  # noqa: E402
-from workbench.pipeline import RunResult  # noqa: E402
+if TYPE_CHECKING:
+    from workbench.chain import RunResult
 
-__all__ = ["plot_files", "write_plots"]
+__all__ = ["cue_grid", "figure", "save", "write_plots"]
+
+_SOLID = {"lw": 1.2}
+_DASHED = {"lw": 1.0, "ls": "--"}
 
 
-def plot_files(result: RunResult) -> tuple[str, ...]:
-    """Names of the PNG files ``write_plots`` writes for ``result``."""
-    base = ("pose.png", "actuators.png", "cues.png", "perception.png")
-    return base + (("tracking_cues.png", "tracking_actuators.png") if result.tracking is not None else ())
+def figure(nrows: int = 1, ncols: int = 1, figsize=None, **kwargs):
+    """(figure, axes) like ``plt.subplots``, for files only (no back end, nothing to close)."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=figsize)
+    return fig, fig.subplots(nrows, ncols, **kwargs)
+
+
+def save(fig, path: Path, dpi: int = 110) -> None:
+    """Lay out ``fig`` and write it to ``path`` (PNG)."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
 
 
 def write_plots(result: RunResult, folder: Path) -> None:
-    """Write every file of ``plot_files(result)`` into ``folder``."""
+    """Write every file of ``run_report.plot_names(result)`` into ``folder``."""
+    real = result.realisation
     _pose(result, folder / "pose.png")
-    _actuators(result, folder / "actuators.png")
-    _cues(result, folder / "cues.png")
+    _path(result, folder / "path.png")
+    _axes(result, folder / f"{result.platform.axis_kind}s.png")
+    cue_grid(result.t_s, [(result.desired_cues, "desired", _SOLID), (real.felt_cues, "felt", _DASHED)],
+             f"{result.study.name}: specific force and angular velocity", folder / "cues.png")
     _perception(result, folder / "perception.png")
-    if result.tracking is not None:
-        _tracking_cues(result, folder / "tracking_cues.png")
-        _tracking_actuators(result, folder / "tracking_actuators.png")
+    if real.reference is not None:
+        _tracking(result, folder / "tracking.png")
+    if real.commanded_cues is not None:
+        cue_grid(result.t_s, [(real.felt_cues, "felt (motion made)", _SOLID),
+                              (real.commanded_cues, "commanded (ideal axes)", _DASHED)],
+                 f"{result.study.name}: cues felt on the motion made", folder / "commanded_cues.png")
 
 
 def _pose(result: RunResult, path: Path) -> None:
-    """Heave, roll and pitch over time, commanded (as seed 001 Figs. 8-10)."""
-    t = result.trajectory.t_s
-    m = result.cueing.motion
-    fig, axes = plt.subplots(3, 1, sharex=True, figsize=(9, 7))
-    series = (
-        (m.position_m[:, 2] * 1e3, "heave [mm]"),
-        (np.degrees(m.euler_rad[:, 0]), "roll [deg]"),
-        (np.degrees(m.euler_rad[:, 1]), "pitch [deg]"),
-    )
-    tilt = result.cueing.channels.get("tilt_euler_rad")
-    for k, (ax, (y, label)) in enumerate(zip(axes, series)):
-        ax.plot(t, y, lw=1.2, label="platform")
-        if tilt is not None and k > 0:
-            ax.plot(t, np.degrees(tilt[:, k - 1]), lw=0.9, ls="--", label="tilt coordination part")
-            ax.legend(loc="upper right", fontsize=8)
+    """Position and orientation of the rider's reference point, commanded and made."""
+    real = result.realisation
+    t = result.t_s
+    fig, axes = figure(3, 2, sharex=True, figsize=(11, 7))
+    labels = ("x [m]", "y [m]", "z [m]", "roll [deg]", "pitch [deg]", "yaw [deg]")
+    for j, label in enumerate(labels):
+        ax = axes[j % 3, j // 3]
+        for pose, name, style in ((real.commanded_pose, "commanded", _DASHED), (real.pose, "made", _SOLID)):
+            values = pose.position_m[:, j] if j < 3 else np.degrees(pose.euler_rad[:, j - 3])
+            ax.plot(t, values, label=name, **style)
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
-    axes[-1].set_xlabel("time [s]")
-    fig.suptitle(f"{result.study.name}: platform pose")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    axes[0, 0].legend(loc="upper right", fontsize=8)
+    for ax in axes[-1]:
+        ax.set_xlabel("time [s]")
+    fig.suptitle(f"{result.study.name}: pose of the rider's reference point (base frame)")
+    save(fig, path)
 
 
-def _actuators(result: RunResult, path: Path) -> None:
-    """Per-actuator stroke, velocity, acceleration with limit lines (as seed 001 Figs. 12-14)."""
-    t = result.trajectory.t_s
-    tr = result.trajectory
-    fig, axes = plt.subplots(3, 1, sharex=True, figsize=(9, 8))
-    rows = (
-        (tr.actuator_m - result.rest_actuator_m, "stroke_m", "stroke [m]"),
-        (tr.actuator_mps, "velocity_mps", "velocity [m/s]"),
-        (tr.actuator_mps2, "acceleration_mps2", "acceleration [m/s²]"),
-    )
-    for ax, (values, field, label) in zip(axes, rows):
-        for j, name in enumerate(result.actuator_names):
-            (line,) = ax.plot(t, values[:, j], lw=1.0, label=name)
-            lim = getattr(result.study.limits[j], field)
-            ax.axhline(lim, color=line.get_color(), ls=":", lw=0.9)
-            ax.axhline(-lim, color=line.get_color(), ls=":", lw=0.9)
+def _path(result: RunResult, path: Path) -> None:
+    """The reference point's path in the horizontal plane (as seed 000 Fig. 3(a))."""
+    real = result.realisation
+    fig, ax = figure(figsize=(6, 6))
+    for pose, style, label in ((real.commanded_pose, "--", "commanded"), (real.pose, "-", "made")):
+        ax.plot(pose.position_m[:, 0], pose.position_m[:, 1], style, label=label)
+    ax.plot([0], [0], "k+", ms=12)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m] (base frame)")
+    ax.set_ylabel("y [m] (base frame)")
+    ax.set_title(f"{result.study.name}: path in the horizontal plane")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    save(fig, path)
+
+
+def _shown(values, unit: str):
+    return np.degrees(values) if unit == "rad" else values
+
+
+def _axes(result: RunResult, path: Path) -> None:
+    """Every axis' excursion from neutral, velocity and acceleration with its limits (as seed
+    001 Figs. 12-14)."""
+    real, platform = result.realisation, result.platform
+    t = result.t_s
+    unit = platform.axes[0].unit
+    shown = "deg" if unit == "rad" else unit
+    rest = np.array([a.rest for a in platform.axes])
+    fig, axes = figure(3, 1, sharex=True, figsize=(9, 8))
+    rows = ((real.motion.position - rest, "position", f"from neutral [{shown}]"),
+            (real.motion.velocity, "velocity", f"velocity [{shown}/s]"),
+            (real.motion.acceleration, "acceleration", f"acceleration [{shown}/s²]"))
+    for ax, (values, kind, label) in zip(axes, rows):
+        for j, axis in enumerate(platform.axes):
+            (line,) = ax.plot(t, _shown(values[:, j], unit), lw=1.0, label=axis.name)
+            lim = axis.limits
+            bounds = ((lim.min_position - axis.rest, lim.max_position - axis.rest) if kind == "position"
+                      else (-lim.limit(kind), lim.limit(kind)))
+            for bound in bounds:
+                ax.axhline(_shown(bound, unit), color=line.get_color(), ls=":", lw=0.8)
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
-    axes[0].legend(loc="upper right", fontsize=8, ncol=len(result.actuator_names))
+    axes[0].legend(loc="upper right", fontsize=8, ncol=len(platform.axes))
     axes[-1].set_xlabel("time [s]")
     verdict = "PASS" if result.passed else "FAIL: limit exceeded"
-    fig.suptitle(f"{result.study.name}: actuators (dotted: limits) — {verdict}")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    fig.suptitle(f"{result.study.name}: {platform.axis_kind}s (dotted: limits) — {verdict}")
+    save(fig, path)
 
 
 def cue_grid(t: np.ndarray, series, title: str, path: Path, ylabel_suffix=("", "")) -> None:
     """Six panels (fx, fy, fz | wx, wy, wz), one line per (values (N, 6), label, style) of series."""
-    fig, axes = plt.subplots(3, 2, sharex=True, figsize=(11, 7))
+    fig, axes = figure(3, 2, sharex=True, figsize=(11, 7))
     for j, axis in enumerate(AXES):
         ax = axes[j % 3, j // 3]
         for values, label, style in series:
@@ -98,62 +135,39 @@ def cue_grid(t: np.ndarray, series, title: str, path: Path, ylabel_suffix=("", "
     for ax in axes[-1]:
         ax.set_xlabel("time [s]")
     fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save(fig, path)
 
 
-_SOLID = {"lw": 1.2}
-_DASHED = {"lw": 1.0, "ls": "--"}
-
-
-def _cues(result: RunResult, path: Path) -> None:
-    """Desired (scaled vehicle) versus reproduced cues per axis."""
-    cue_grid(result.trajectory.t_s, [(result.desired_cues, "desired (scaled vehicle)", _SOLID),
-                                     (result.felt_cues, "reproduced at centroid", _DASHED)],
-             f"{result.study.name}: specific force and angular velocity", path)
-
-
-def _tracking_cues(result: RunResult, path: Path) -> None:
-    """Felt (tracked motion, solid) versus commanded (dashed) cues, as seed 000 Fig. 7."""
-    cue_grid(result.trajectory.t_s, [(result.felt_cues, "felt (tracked motion)", _SOLID),
-                                     (result.tracking.reference_cues, "commanded (ideal actuators)", _DASHED)],
-             f"{result.study.name}: cues felt on the tracked motion", path)
-
-
-def _tracking_actuators(result: RunResult, path: Path) -> None:
-    """Reference versus tracked stroke per actuator, and the gap between them."""
-    tr = result.tracking
-    t = result.trajectory.t_s
-    n = len(result.actuator_names)
-    fig, axes = plt.subplots(n + 1, 1, sharex=True, figsize=(9, 2.2 * (n + 1)))
-    rest = result.rest_actuator_m
-    for j, name in enumerate(result.actuator_names):
+def _tracking(result: RunResult, path: Path) -> None:
+    """Reference versus actual position per axis, and the tracker's gap behind the reference."""
+    real, platform = result.realisation, result.platform
+    t = result.t_s
+    n = len(platform.axes)
+    fig, axes = figure(n + 1, 1, sharex=True, figsize=(9, 2.2 * (n + 1)))
+    for j, axis in enumerate(platform.axes):
         ax = axes[j]
-        ax.plot(t, result.reference.actuator_m[:, j] - rest[j], lw=1.0, ls="--", label="reference")
-        ax.plot(t, tr.actuated.position_m[:, j] - rest[j], lw=1.2, label="actuator")
-        lim = result.study.limits[j].stroke_m
-        ax.axhline(lim, color="k", ls=":", lw=0.8)
-        ax.axhline(-lim, color="k", ls=":", lw=0.8)
-        ax.set_ylabel(f"{name} stroke [m]")
+        ax.plot(t, real.reference.position[:, j] - axis.rest, lw=1.0, ls="--", label="reference")
+        ax.plot(t, real.motion.position[:, j] - axis.rest, lw=1.2, label=platform.axis_kind)
+        for bound in (axis.limits.min_position, axis.limits.max_position):
+            ax.axhline(bound - axis.rest, color="k", ls=":", lw=0.8)
+        ax.set_ylabel(f"{axis.name} [{axis.unit}]")
         ax.grid(alpha=0.3)
     axes[0].legend(loc="upper right", fontsize=8)
-    for j, name in enumerate(result.actuator_names):
-        axes[-1].plot(t, tr.tracked.position_m[:, j] - result.reference.actuator_m[:, j], lw=1.0, label=name)
-    axes[-1].set_ylabel("tracked − ref. [m]")
+    for name, d in real.deviations.items():
+        axes[-1].plot(t, d.series, lw=1.0, label=name)
+    axes[-1].set_ylabel("deviation")
     axes[-1].legend(loc="upper right", fontsize=8, ncol=n)
     axes[-1].grid(alpha=0.3)
     axes[-1].set_xlabel("time [s]")
-    fig.suptitle(f"{result.study.name}: references and tracked actuators")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    fig.suptitle(f"{result.study.name}: references and tracked {platform.axis_kind}s")
+    save(fig, path)
 
 
 def _perception(result: RunResult, path: Path) -> None:
     """Perceived cues of the vehicle's occupant and of the rider (specific force less the rest cue)."""
     pv, ps = result.perception.vehicle, result.perception.simulator
     rest = lambda p: p - np.concatenate([p[0, :3], np.zeros(3)])
-    cue_grid(result.trajectory.t_s, [(rest(pv), "vehicle (perceived)", _SOLID), (rest(ps), "simulator (perceived)", _DASHED)],
+    cue_grid(result.t_s, [(rest(pv), "vehicle (perceived)", _SOLID),
+                          (rest(ps), "simulator (perceived)", _DASHED)],
              f"{result.study.name}: perceived cues (canal and otolith models; thresholds in report.md)", path,
              (" − rest", ""))

@@ -11,16 +11,13 @@ import shutil
 import tempfile
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+import optuna
+import tomli_w
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import optuna  # noqa: E402
-import tomli_w  # noqa: E402
-
-from workbench.tuning.runner import TuneRun, is_feasible, validate  # noqa: E402
-from workbench.tuning.space import METRICS  # noqa: E402
+from workbench.reports.plots import figure, save
+from workbench.tuning.runner import TuneRun, is_feasible, validate
+from workbench.tuning.space import METRICS
 
 __all__ = ["write_tuning"]
 
@@ -59,14 +56,17 @@ def _trials_csv(run: TuneRun, trials, path: Path) -> None:
     cnames = list(next((t.constraints for t in trials if t.constraints), {}))
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["number", "state", "baseline", "feasible"] + [f"objective_{k}" for k in range(len(spec.objectives))]
+        w.writerow(["number", "state", "baseline", "feasible"]
+                   + [f"objective_{k}" for k in range(len(spec.objectives))]
                    + names + [f"constraint_{c}" for c in cnames] + ["duration_s"])
         for t in trials:
             values = list(t.values) if t.values else [""] * len(spec.objectives)
             cons = t.constraints
             dur = t.duration.total_seconds() if t.duration else ""
-            w.writerow([t.number, t.state.name, bool(t.user_attrs.get("baseline")), is_feasible(t) if t.values else ""]
-                       + values + [t.params.get(n, "") for n in names] + [cons.get(c, "") for c in cnames] + [dur])
+            w.writerow([t.number, t.state.name, bool(t.user_attrs.get("baseline")),
+                        is_feasible(t) if t.values else ""]
+                       + values + [t.params.get(n, "") for n in names] + [cons.get(c, "") for c in cnames]
+                       + [dur])
 
 
 def _outcome_dict(trial, spec, validation) -> dict:
@@ -92,7 +92,8 @@ def _summary(run: TuneRun, trials) -> dict:
         "study": spec.name,
         "study_file": str(spec.path),
         "sampler": spec.sampler,
-        "objectives": [{"metric": o.metric, "definition": METRICS[o.metric], "weights": o.weights} for o in spec.objectives],
+        "objectives": [{"metric": o.metric, "definition": METRICS[o.metric], "weights": o.weights}
+                       for o in spec.objectives],
         "aggregate": spec.aggregate,
         "training_inputs": len(spec.training_inputs),
         "validation_inputs": len(spec.validation_inputs),
@@ -102,7 +103,8 @@ def _summary(run: TuneRun, trials) -> dict:
         "trials_feasible": len(feasible),
         "trials_run_now": run.trials_run,
         "elapsed_s": run.elapsed_s,
-        "baseline": _outcome_dict(run.baseline, spec, validate(spec, run.baseline)) if run.baseline and run.baseline.values else None,
+        "baseline": (_outcome_dict(run.baseline, spec, validate(spec, run.baseline))
+                     if run.baseline and run.baseline.values else None),
         "best": _outcome_dict(run.best, spec, validate(spec, run.best)) if run.best else None,
     }
     if run.best is None:
@@ -126,7 +128,8 @@ def _tuned_toml(run: TuneRun, out_dir: Path) -> str:
     doc = spec.document_with(run.best.params)
     doc["name"] = f"{spec.name}_tuned"
     doc["description"] = (f"{spec.document.get('description', spec.name)} — tuned by workbench tune "
-                          f"(trial {run.best.number}, objective {', '.join(f'{v:.6g}' for v in run.best.values)})")
+                          f"(trial {run.best.number}, "
+                          f"objective {', '.join(f'{v:.6g}' for v in run.best.values)})")
     if "csv" in doc.get("input", {}):  # keep the input reachable from where tuned.toml lives
         source = (spec.path.parent / doc["input"]["csv"]).resolve()
         doc["input"]["csv"] = os.path.relpath(source, out_dir.resolve())
@@ -145,7 +148,7 @@ def _plots(run: TuneRun, trials, folder: Path) -> list[str]:
     num = np.array([t.number for t in complete])
     vals = np.array([t.values for t in complete])
 
-    fig, ax = plt.subplots(figsize=(8, 4.5))
+    fig, ax = figure(figsize=(8, 4.5))
     ax.scatter(num[feas], vals[feas, 0], s=14, label="feasible")
     ax.scatter(num[~feas], vals[~feas, 0], s=14, marker="x", color="tab:red", label="limit exceeded")
     if n_obj == 1 and feas.any():
@@ -156,15 +159,13 @@ def _plots(run: TuneRun, trials, folder: Path) -> list[str]:
     ax.set_title(f"{run.spec.name}: optimisation history")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(folder / "history.png", dpi=110)
-    plt.close(fig)
+    save(fig, folder / "history.png", dpi=110)
 
     cnames = list(complete[0].constraints)
     if cnames:
         cols = 3
         rows = math.ceil(len(cnames) / cols)
-        fig, axes = plt.subplots(rows, cols, figsize=(11, 2.8 * rows), squeeze=False)
+        fig, axes = figure(rows, cols, figsize=(11, 2.8 * rows), squeeze=False)
         for k, c in enumerate(cnames):
             ax = axes[k // cols, k % cols]
             margin = np.array([-100 * t.constraints[c] for t in complete])
@@ -175,9 +176,7 @@ def _plots(run: TuneRun, trials, folder: Path) -> list[str]:
         for k in range(len(cnames), rows * cols):
             axes[k // cols, k % cols].axis("off")
         fig.suptitle(f"{run.spec.name}: objective versus limit margins (red: infeasible)")
-        fig.tight_layout()
-        fig.savefig(folder / "margins.png", dpi=100)
-        plt.close(fig)
+        save(fig, folder / "margins.png", dpi=100)
 
     varied = [p.name for p in run.spec.parameters if len({t.params.get(p.name) for t in complete}) > 1]
     if len(complete) >= 4 and varied and n_obj == 1:
@@ -186,17 +185,15 @@ def _plots(run: TuneRun, trials, folder: Path) -> list[str]:
         except (RuntimeError, ValueError):
             imp = {}
         if imp:
-            fig, ax = plt.subplots(figsize=(8, 0.5 * len(imp) + 1.5))
+            fig, ax = figure(figsize=(8, 0.5 * len(imp) + 1.5))
             ax.barh(list(imp)[::-1], list(imp.values())[::-1])
             ax.set_xlabel("importance (fANOVA)")
             ax.set_title(f"{run.spec.name}: parameter importances")
-            fig.tight_layout()
-            fig.savefig(folder / "importances.png", dpi=110)
-            plt.close(fig)
+            save(fig, folder / "importances.png", dpi=110)
             files.append("importances.png")
 
     if n_obj == 2:
-        fig, ax = plt.subplots(figsize=(6, 5))
+        fig, ax = figure(figsize=(6, 5))
         ax.scatter(vals[feas, 0], vals[feas, 1], s=12, label="feasible")
         ax.scatter(vals[~feas, 0], vals[~feas, 1], s=12, marker="x", color="tab:red", label="limit exceeded")
         front = [t for t in run.study.best_trials if is_feasible(t)]
@@ -207,9 +204,7 @@ def _plots(run: TuneRun, trials, folder: Path) -> list[str]:
         ax.set_ylabel(run.spec.objectives[1].metric)
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3)
-        fig.tight_layout()
-        fig.savefig(folder / "pareto.png", dpi=110)
-        plt.close(fig)
+        save(fig, folder / "pareto.png", dpi=110)
         files.append("pareto.png")
     return files
 
@@ -220,7 +215,8 @@ def _markdown(run: TuneRun, s: dict) -> str:
         f"# Tuning: {spec.name}",
         "",
         f"Study file `{spec.path}`; sampler `{spec.sampler}`; {s['trials_finished']} trials finished "
-        f"({s['trials_feasible']} feasible, {s['trials_failed']} failed), {s['trials_run_now']} of them in this call "
+        f"({s['trials_feasible']} feasible, {s['trials_failed']} failed), "
+        f"{s['trials_run_now']} of them in this call "
         f"({s['elapsed_s']:.1f} s).",
         "",
         "Objective" + ("s" if len(spec.objectives) > 1 else "") + " (minimised, aggregated by "
@@ -228,20 +224,20 @@ def _markdown(run: TuneRun, s: dict) -> str:
         "",
     ]
     for o in s["objectives"]:
-        lines.append(f"- `{o['metric']}` — {o['definition']}; weights " + ", ".join(f"{a} {w:g}" for a, w in o["weights"].items()))
-    if spec.is_robot:
-        lines += ["", "Every joint limit is a constraint (velocity, acceleration, jerk: peak / limit − 1 ≤ 0; "
-                  "position: −margin ≤ 0), and so is the head's lag behind the washout's path "
-                  f"(≤ {spec.max_head_error_m:g} m, ≤ {spec.max_head_error_rad:g} rad), over all inputs; "
-                  "only trials that respect all of them can be best.", ""]
-    else:
-        lines += ["", "Every actuator limit is a constraint (peak / limit − 1 ≤ 0, over the run and its start and "
-                  "park phases and over all inputs); only trials that respect all of them can be best.", ""]
+        lines.append(f"- `{o['metric']}` — {o['definition']}; weights "
+                     + ", ".join(f"{a} {w:g}" for a, w in o["weights"].items()))
+    tolerances = "".join(f", {k} = {v:g}" for k, v in spec.tolerances.items())
+    lines += ["", "Every limit of every axis is a constraint "
+              "(position: how far beyond the range, rates: peak / "
+              "limit − 1; ≤ 0 is inside), over the run, the phases before and after it and all inputs"
+              + (f", and so is every tolerance on the motion made versus commanded ({tolerances[2:]})"
+                 if tolerances else "") + "; only trials that respect all of them can be best.", ""]
     if s["best"] is None:
         c = s.get("closest_to_feasible")
         lines += ["**No feasible trial: every trial exceeded at least one limit.**", ""]
         if c:
-            lines.append(f"Closest: trial {c['trial']}, which exceeds `{c['limit']}` by {c['exceeded_by_pct']:.1f} %.")
+            lines.append(f"Closest: trial {c['trial']}, which exceeds `{c['limit']}` "
+                         f"by {c['exceeded_by_pct']:.1f} %.")
         lines.append("")
     else:
         best, base = s["best"], s["baseline"]
@@ -256,8 +252,10 @@ def _markdown(run: TuneRun, s: dict) -> str:
             lines.append(f"| `{p.name}`" + (f" (+{len(p.paths) - 1} tied)" if len(p.paths) > 1 else "") +
                          f" | {_fmt(b)} | {_fmt(best['parameters'][p.name])} |")
         if "improvement_pct" in s and s["improvement_pct"] is not None:
-            lines += ["", f"The tuned set improves the objective by {s['improvement_pct']:.1f} % over the baseline."]
-        lines += ["", "Limit margins (100 × (1 − peak/limit)):", "", "| limit | baseline | tuned |", "|---|---|---|"]
+            lines += ["", f"The tuned set improves the objective by {s['improvement_pct']:.1f} % "
+                      "over the baseline."]
+        lines += ["", "Limit margins (100 × (1 − peak/limit)):", "", "| limit | baseline | tuned |",
+                  "|---|---|---|"]
         for c, v in best["constraints"].items():
             b = f"{-100 * base['constraints'][c]:.1f} %" if base else "—"
             lines.append(f"| {c} | {b} | {-100 * v:.1f} % |")
@@ -266,19 +264,22 @@ def _markdown(run: TuneRun, s: dict) -> str:
             for k, o in enumerate(spec.objectives):
                 b = f"{base['validation']['objectives'][k]:.6g}" if base and "validation" in base else "—"
                 lines.append(f"| `{o.metric}` | {b} | {best['validation']['objectives'][k]:.6g} |")
-            lines.append(f"| every limit respected | {'yes' if base and base.get('validation', {}).get('feasible') else 'no'} "
+            lines.append("| every limit respected | "
+                         f"{'yes' if base and base.get('validation', {}).get('feasible') else 'no'} "
                          f"| {'yes' if best['validation']['feasible'] else '**no**'} |")
         ref = s.get("refinement")
         if ref:
             lines += ["", "## Gradient refinement (IPOPT on the CasADi model)", "",
                       f"From trial {ref['start_trial']} (objective {ref['start_objective']:.6g}) over "
                       + ", ".join(f"`{v}`" for v in ref["variables"])
-                      + f": IPOPT {ref['ipopt_status']} after {ref['iterations']} iterations; model objective "
-                      f"{ref['model_objective_before']:.6g} → {ref['model_objective_after']:.6g}. Re-run through the "
-                      f"simulation as trial {ref['refined_trial']}: objective {_fmt(ref['refined_objective'])}, "
+                      + f": IPOPT {ref['ipopt_status']} after {ref['iterations']} iterations; "
+                      f"model objective {ref['model_objective_before']:.6g} → "
+                      f"{ref['model_objective_after']:.6g}. Re-run through the simulation "
+                      f"as trial {ref['refined_trial']}: objective {_fmt(ref['refined_objective'])}, "
                       f"{'every limit held' if ref['refined_feasible'] else 'a limit exceeded'}; "
                       + ("accepted as the best." if ref["accepted"] else "not better, the best trial stays.")]
-        lines += ["", "`tuned.toml` is the complete study with the tuned parameters; `workbench run` accepts it as is."]
+        lines += ["", "`tuned.toml` is the complete study with the tuned parameters; "
+                  "`workbench run` accepts it as is."]
     lines += ["", *[f"![{Path(p).stem}]({p})\n" for p in s.get("plots", [])], "Every trial: `trials.csv`."]
     return "\n".join(lines) + "\n"
 

@@ -15,6 +15,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from workbench.config import check_positive
 from workbench.errors import InputError
 from workbench.sources.motion import GRAVITY_MPS2
 
@@ -23,7 +24,7 @@ __all__ = ["CARS", "CarParameters", "axle_grip_n", "magic_formula", "combined_sl
 
 @dataclass(frozen=True)
 class CarParameters:
-    """A rear-wheel-drive single-seater; defaults: the 2019-era F1 car of REFERENCE.md §4
+    """A rear-wheel-drive single-seater; defaults: the 2019-era F1 car of docs/reference.md §4
     (TUM FTM lap-time simulation) plus estimated inertias, suspension and head position.
 
     ``max_brake_force_n`` is not in the TUM set (which leaves braking to the tyres alone, ~8 g
@@ -78,14 +79,13 @@ class CarParameters:
             if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in values):
                 raise InputError(f"{f.name}: expected finite numbers, got {value!r}")
         positive = ("mass_kg", "cog_to_front_axle_m", "cog_to_rear_axle_m", "cog_height_m",
-                    "track_width_m", "drag_area_m2", "air_density_kgpm3", "engine_power_w", "max_brake_force_n",
-                    "mu_x_front", "mu_y_front", "mu_x_rear", "mu_y_rear", "mu_nominal_load_n",
+                    "track_width_m", "drag_area_m2", "air_density_kgpm3", "engine_power_w",
+                    "max_brake_force_n", "mu_x_front", "mu_y_front", "mu_x_rear", "mu_y_rear",
+                    "mu_nominal_load_n",
                     "pacejka_b_x", "pacejka_c_x", "pacejka_b_y", "pacejka_c_y",
                     "roll_inertia_kgm2", "pitch_inertia_kgm2", "yaw_inertia_kgm2",
                     "roll_stiffness_nmprad", "pitch_stiffness_nmprad", "max_steer_rad")
-        for name in positive:
-            if getattr(self, name) <= 0:
-                raise InputError(f"{name}: must be > 0, got {getattr(self, name)!r}")
+        check_positive(self, *positive)
         for name in ("downforce_area_front_m2", "downforce_area_rear_m2", "electric_power_w",
                      "mu_load_sensitivity_per_n", "drs_max_curvature_1pm",
                      "roll_damping_ratio", "pitch_damping_ratio"):

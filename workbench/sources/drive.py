@@ -20,6 +20,7 @@ from typing import Literal
 
 import numpy as np
 
+from workbench.config import check_positive
 from workbench.errors import InputError
 from workbench.sources.motion import GRAVITY_MPS2, MotionSignal
 
@@ -46,13 +47,14 @@ class Maneuver:
     ramp_s: float = 1.0
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.duration_s) and self.duration_s > 0):
-            raise InputError(f"maneuver duration_s must be > 0, got {self.duration_s!r}")
+        check_positive(self, "duration_s")
         if not (math.isfinite(self.peak_mps2) and self.peak_mps2 >= 0):
-            raise InputError(f"maneuver peak_mps2 must be >= 0 (direction comes from kind), got {self.peak_mps2!r}")
+            raise InputError("maneuver peak_mps2 must be >= 0 (direction comes from kind), "
+                             f"got {self.peak_mps2!r}")
         if self.kind not in ("bump", "cruise") and not (0 < self.ramp_s <= self.duration_s / 2):
             raise InputError(
-                f"maneuver ramp_s must be in (0, duration_s / 2] = (0, {self.duration_s / 2}], got {self.ramp_s!r}"
+                f"maneuver ramp_s must be in (0, duration_s / 2] = (0, {self.duration_s / 2}], "
+                f"got {self.ramp_s!r}"
             )
 
 
@@ -74,7 +76,8 @@ class DriveSpec:
         if not self.maneuvers:
             raise InputError("drive needs at least one maneuver")
         if not (math.isfinite(self.initial_speed_mps) and self.initial_speed_mps >= _MIN_SPEED_MPS):
-            raise InputError(f"drive initial_speed_mps must be >= {_MIN_SPEED_MPS}, got {self.initial_speed_mps!r}")
+            raise InputError(f"drive initial_speed_mps must be >= {_MIN_SPEED_MPS}, "
+                             f"got {self.initial_speed_mps!r}")
         object.__setattr__(self, "maneuvers", tuple(self.maneuvers))
 
     @property

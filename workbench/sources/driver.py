@@ -24,6 +24,7 @@ from dataclasses import dataclass, fields
 
 import casadi as ca
 
+from workbench.config import check_positive
 from workbench.errors import InputError
 from workbench.sources.car import CarParameters, axle_grip_n, magic_formula
 from workbench.sources.vehicle import wheel_loads_n, wheel_slip_angles
@@ -53,9 +54,7 @@ class DriverParameters:
         for name in ("profile_grip_share", "max_force_share"):
             if not 0 < getattr(self, name) <= 1:
                 raise InputError(f"{name}: must be in (0, 1], got {getattr(self, name)!r}")
-        for name in ("lateral_bandwidth_radps", "speed_gain_1ps", "pedal_time_constant_s"):
-            if getattr(self, name) <= 0:
-                raise InputError(f"{name}: must be > 0, got {getattr(self, name)!r}")
+        check_positive(self, "lateral_bandwidth_radps", "speed_gain_1ps", "pedal_time_constant_s")
 
 
 def _inverse_magic_formula(share, b: float, c: float, e: float):
@@ -114,7 +113,7 @@ def driver_commands(car: CarParameters, drv: DriverParameters, x, curvature_prev
     all_peaks, rear_peaks = sum(peaks), peaks[2] + peaks[3]
     slips = []
     alphas = wheel_slip_angles(car, x, steer)
-    for k, fz in enumerate(loads):
+    for k, _fz in enumerate(loads):
         axle = "front" if k < 2 else "rear"
         # Traction control / ABS: longitudinal share within the ellipse left by the lateral slip.
         lateral_share = ca.fabs(magic_formula(ca, ca.tan(alphas[k]), car.pacejka_b_y, car.pacejka_c_y,

@@ -37,6 +37,8 @@ __all__ = ["Lap", "LapSpec", "cached_lap", "rk4_step", "simulate_lap"]
 MODEL_VERSION = 1
 """Bump when the vehicle, driver or profile code changes results: it is part of the cache key."""
 
+_DEFAULT_DRIVER = DriverParameters()   # frozen, so one shared default is safe
+
 
 @dataclass(frozen=True, eq=False)
 class Lap:
@@ -83,7 +85,7 @@ def _lookup(name: str, s_grid, values):
 
 
 def simulate_lap(track: Track, car: CarParameters = CARS["f1_2019"],
-                 driver: DriverParameters = DriverParameters(), period_s: float = 1e-3,
+                 driver: DriverParameters = _DEFAULT_DRIVER, period_s: float = 1e-3,
                  run_in_m: float = 400.0, retries: int = 2) -> Lap:
     """Drive one flying lap of ``track`` (see the module docstring).
 
@@ -190,7 +192,7 @@ def _drive(track: Track, car: CarParameters, driver: DriverParameters, period_s:
 
 
 def cached_lap(track: Track, car: CarParameters = CARS["f1_2019"],
-               driver: DriverParameters = DriverParameters(), period_s: float = 1e-3) -> Lap:
+               driver: DriverParameters = _DEFAULT_DRIVER, period_s: float = 1e-3) -> Lap:
     """``simulate_lap``, read from or written to the lap cache (``cache_dir('laps')``).
 
     The key hashes the track geometry, car, driver, period and ``MODEL_VERSION``; entries are

@@ -70,8 +70,8 @@ def sine_sweep(axis: str, amplitude: float, f0_hz: float, f1_hz: float, duration
     return _signal(axis, t, amplitude * np.sin(phase), gravity_mps2)
 
 
-def pulse(axis: str, amplitude: float, width_s: float, duration_s: float, period_s: float, start_s: float = 0.0,
-          gravity_mps2: float = GRAVITY_MPS2) -> MotionSignal:
+def pulse(axis: str, amplitude: float, width_s: float, duration_s: float, period_s: float,
+          start_s: float = 0.0, gravity_mps2: float = GRAVITY_MPS2) -> MotionSignal:
     """A raised-cosine pulse of peak ``amplitude`` and total width ``width_s`` from ``start_s``."""
     t = _grid(duration_s, period_s)
     tau = (t - start_s) / width_s

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from workbench.config import positive
 from workbench.errors import InputError
 
 __all__ = ["CSV_COLUMNS", "GRAVITY_MPS2", "MotionSignal", "read_motion_csv", "write_motion_csv"]
@@ -104,8 +105,7 @@ class MotionSignal:
 
     def resampled(self, period_s: float) -> MotionSignal:
         """Linear interpolation onto t0, t0 + period, ... <= t_end."""
-        if not (math.isfinite(period_s) and period_s > 0):
-            raise InputError(f"resampling period must be a positive number of seconds, got {period_s!r}")
+        positive(period_s, "resampling period [s]")
         n = int(math.floor(self.duration_s / period_s * (1 + 1e-12))) + 1
         if n < 2:
             raise InputError(
@@ -141,7 +141,8 @@ def write_motion_csv(signal: MotionSignal, path: str | Path) -> None:
         np.savetxt(fh, data, delimiter=",", fmt="%.17g")
 
 
-def read_numeric_columns(path: str | Path, wanted: list[str], what: str = "CSV") -> tuple[np.ndarray, np.ndarray]:
+def read_numeric_columns(path: str | Path, wanted: list[str],
+                         what: str = "CSV") -> tuple[np.ndarray, np.ndarray]:
     """Read the ``wanted`` columns of a CSV with a header line (any order, extra columns ignored,
     ``#`` lines are comments, blank lines skipped).
 
@@ -200,5 +201,6 @@ def read_motion_csv(path: str | Path) -> MotionSignal:
     bad = np.diff(data[:, 0]) <= 0
     if bad.any():
         k = int(np.argmax(bad)) + 1
-        raise InputError(f"{path} line {lines[k]}: t_s = {float(data[k, 0])!r} does not increase (previous {float(data[k - 1, 0])!r})")
+        raise InputError(f"{path} line {lines[k]}: t_s = {float(data[k, 0])!r} does not increase "
+                         f"(previous {float(data[k - 1, 0])!r})")
     return MotionSignal(data[:, 0], data[:, 1:4], data[:, 4:7])

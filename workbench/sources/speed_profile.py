@@ -86,7 +86,8 @@ class _LinearisedCarConstraint(toppra.constraint.LinearConstraint):
         lam = car.roll_stiffness_front_share
         for axle, load, lateral_share, transfer in (
                 ("front", front_load, car.cog_to_rear_axle_m / wb, lam * roll_moment / car.track_width_m),
-                ("rear", rear_load, car.cog_to_front_axle_m / wb, (1 - lam) * roll_moment / car.track_width_m)):
+                ("rear", rear_load, car.cog_to_front_axle_m / wb,
+                 (1 - lam) * roll_moment / car.track_width_m)):
             gx = axle_grip_n(car, axle, "x", load, transfer)
             gy = axle_grip_n(car, axle, "y", load, transfer)
             fy = m * kappa * x * lateral_share

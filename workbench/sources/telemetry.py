@@ -30,6 +30,7 @@ from typing import Literal
 import numpy as np
 from scipy import signal as sps
 
+from workbench.config import check_positive
 from workbench.errors import InputError
 from workbench.sources.motion import MotionSignal, read_numeric_columns
 
@@ -66,10 +67,8 @@ class TelemetrySpec:
     def __post_init__(self) -> None:
         if (self.time_column is None) == (self.file_sample_rate_hz is None):
             raise InputError("give exactly one of 'time_column' or 'file_sample_rate_hz'")
-        for name in ("file_sample_rate_hz", "lowpass_hz"):
-            v = getattr(self, name)
-            if v is not None and not (math.isfinite(v) and v > 0):
-                raise InputError(f"{name} must be a positive number, got {v!r}")
+        given = [n for n in ("file_sample_rate_hz", "lowpass_hz") if getattr(self, n) is not None]
+        check_positive(self, *given)
 
 
 def import_telemetry(spec: TelemetrySpec, base_dir: Path) -> MotionSignal:
@@ -107,7 +106,8 @@ def import_telemetry(spec: TelemetrySpec, base_dir: Path) -> MotionSignal:
     if spec.lowpass_hz is not None:
         fs = (n - 1) / (t[-1] - t[0])
         if spec.lowpass_hz >= fs / 2:
-            raise InputError(f"{path}: lowpass_hz = {spec.lowpass_hz} is not below half the sample rate ({fs / 2:.3g} Hz)")
+            raise InputError(f"{path}: lowpass_hz = {spec.lowpass_hz} is not below half the sample rate "
+                             f"({fs / 2:.3g} Hz)")
         sos = sps.butter(2, spec.lowpass_hz, fs=fs, output="sos")
         if n <= 3 * (2 * sos.shape[0] + 1):
             raise InputError(f"{path}: too few samples ({n}) to low-pass")

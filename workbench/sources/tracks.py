@@ -41,7 +41,8 @@ class Track:
         values = getattr(self, name)
         turning = 2 * math.pi * round((self.heading_rad[-1] - self.heading_rad[0]) / (2 * math.pi))
         end = values[0] + (turning if name == "heading_rad" else 0.0)   # heading runs on across the line
-        return np.interp(np.mod(s_m, self.length_m), np.append(self.s_m, self.length_m), np.append(values, end))
+        return np.interp(np.mod(s_m, self.length_m), np.append(self.s_m, self.length_m),
+                         np.append(values, end))
 
 
 def available_tracks() -> tuple[str, ...]:

@@ -7,36 +7,14 @@ lengths [m] for the pneumatic platform); units below say m for brevity.
 
 from __future__ import annotations
 
-import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
 import numpy as np
 
-from workbench.errors import InputError
+from workbench.evaluation.limits import mean_jerk
 
-__all__ = ["AxisLimits", "TrackedMotion", "Tracker"]
-
-
-@dataclass(frozen=True)
-class AxisLimits:
-    """Kinematic limits of one tracked axis: position range and symmetric rate limits."""
-
-    min_position_m: float
-    max_position_m: float
-    max_velocity_mps: float
-    max_acceleration_mps2: float
-    max_jerk_mps3: float
-
-    def __post_init__(self) -> None:
-        if not (math.isfinite(self.min_position_m) and math.isfinite(self.max_position_m)):
-            raise InputError("tracking: position range must be finite")
-        if not self.min_position_m < self.max_position_m:
-            raise InputError(f"tracking: empty position range [{self.min_position_m}, {self.max_position_m}]")
-        for name in ("max_velocity_mps", "max_acceleration_mps2", "max_jerk_mps3"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise InputError(f"tracking.{name.removeprefix('max_')} must be a positive finite number, got {v!r}")
+__all__ = ["IdealTracker", "TrackedMotion", "Tracker"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -66,13 +44,6 @@ class TrackedMotion:
             jerk,
             cat(self.braking, other.braking),
         )
-
-
-def mean_jerk(acceleration_mps2: np.ndarray, period_s: float) -> np.ndarray:
-    """(a[k+1] - a[k]) / dt per sample, 0 on the last one."""
-    jerk = np.zeros_like(acceleration_mps2)
-    jerk[:-1] = np.diff(acceleration_mps2, axis=0) / period_s
-    return jerk
 
 
 class Tracker(ABC):

@@ -10,11 +10,9 @@ from __future__ import annotations
 
 import ctypes
 import functools
-from importlib import metadata
 from pathlib import Path
 
 import numpy as np
-import ruckig
 
 from workbench import native
 
@@ -28,19 +26,18 @@ _BYTES = np.ctypeslib.ndpointer(dtype=np.uint8, flags="C_CONTIGUOUS")
 @functools.cache
 def load() -> ctypes.CDLL | None:
     """The compiled filter library, built if needed; None when it cannot be built here."""
-    site = Path(ruckig.__file__).resolve().parent
-    include, library = site / "include", site / "lib64" / "libruckig.a"
-    if not (include / "ruckig" / "ruckig.hpp").is_file() or not library.is_file():
+    args = native.ruckig_build_args()
+    if args is None:
         return None
-    lib = native.build(_SOURCE, (f"-I{include}", str(library)), key=_SOURCE.with_suffix(".hpp").read_bytes()
-                       + metadata.version("ruckig").encode() + library.read_bytes()[:4096])
+    lib = native.build(_SOURCE, args, key=_SOURCE.with_suffix(".hpp").read_bytes() + native.ruckig_key())
     if lib is None:
         return None
     lib.wb_filter_new.restype = ctypes.c_void_p
     lib.wb_filter_new.argtypes = [ctypes.c_int, _DOUBLES, ctypes.c_double, ctypes.c_double]
     lib.wb_filter_free.argtypes = [ctypes.c_void_p]
     lib.wb_filter_step.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
-    lib.wb_filter_track_axis.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_int64, _DOUBLES, _DOUBLES, _DOUBLES, _BYTES]
+    lib.wb_filter_track_axis.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_int64, _DOUBLES, _DOUBLES,
+                                         _DOUBLES, _BYTES]
     return lib
 
 
@@ -54,7 +51,8 @@ class NativeFilter:
         # Fixed buffers for step(): their addresses are taken once, each call only copies values.
         self._state, self._refs = np.zeros((self._n, 3)), np.zeros((self._n, 3))
         self._braked = np.zeros(self._n, dtype=np.uint8)
-        self._pointers = (self._handle, self._state.ctypes.data, self._refs.ctypes.data, self._braked.ctypes.data)
+        self._pointers = (self._handle, self._state.ctypes.data, self._refs.ctypes.data,
+                          self._braked.ctypes.data)
 
     def __del__(self):
         if getattr(self, "_handle", None):
@@ -75,7 +73,8 @@ class NativeFilter:
         raises RuntimeError with the sample whose stop could not be planned."""
         n = len(targets)
         out, braked = np.empty((n, 3)), np.zeros(n, dtype=np.uint8)
-        status = self._lib.wb_filter_track_axis(self._handle, j, n, np.ascontiguousarray(start, dtype=np.float64),
+        status = self._lib.wb_filter_track_axis(self._handle, j, n,
+                                                np.ascontiguousarray(start, dtype=np.float64),
                                                 np.ascontiguousarray(targets, dtype=np.float64), out, braked)
         if status != 0:
             raise RuntimeError(f"ruckig could not stop axis {j} at sample {-1 - status}")

@@ -8,13 +8,14 @@ keeps velocity, acceleration and jerk inside their limits.
 Position limits: Ruckig's community edition accepts ``min_position``/``max_position`` but does not
 enforce them (a target outside the range is simply reached; tests/test_tracking.py checks this
 still holds for the installed version), and its ``position_extrema`` are wrong for the velocity
-interface, so the stop's position range is computed here from the profile. The range is therefore enforced here by invariance: a
-state is *safe* when the time-optimal stop from it (Ruckig's velocity interface to v = a = 0)
-stays inside the range. The start state is at rest inside the range, hence safe. Each period the
-tracking candidate is accepted only if its own stop is safe and it does not already carry an
-acceleration that must push the velocity past its limit under the jerk limit; otherwise the
-axis follows its stop from the current (safe) state, and the rest of a stop is again a safe
-stop. So by induction every sample, and the motion between samples, stays inside the range.
+interface, so the stop's position range is computed here from the profile. The range is therefore
+enforced here by invariance: a state is *safe* when the time-optimal stop from it (Ruckig's
+velocity interface to v = a = 0) stays inside the range. The start state is at rest inside the
+range, hence safe. Each period the tracking candidate is accepted only if its own stop is safe and
+it does not already carry an acceleration that must push the velocity past its limit under the jerk
+limit; otherwise the axis follows its stop from the current (safe) state, and the rest of a stop is
+again a safe stop. So by induction every sample, and the motion between samples, stays inside the
+range.
 
 Most states are far from the range's ends: a closed-form bound of the stop's excursion
 (``stop_excursion_bound``) proves them safe without planning the stop. The filter also exists
@@ -29,9 +30,11 @@ import math
 import numpy as np
 import ruckig
 
+from workbench.config import positive
 from workbench.errors import InputError
+from workbench.evaluation.limits import AxisLimits, mean_jerk
 from workbench.tracking import ruckig_native
-from workbench.tracking.base import AxisLimits, TrackedMotion, Tracker, mean_jerk
+from workbench.tracking.base import TrackedMotion, Tracker
 
 __all__ = ["RuckigTracker"]
 
@@ -82,8 +85,8 @@ def stop_excursion_bound(v: float, a: float, lim: AxisLimits) -> float:
     that speed w with a jerk-limited trapezoid (w / a_max + a_max / j, or 2 sqrt(w / j) when
     a_max is not reached). Peak speed times duration, with 25 % margin.
     """
-    peak_v = abs(v) + a * a / (2.0 * lim.max_jerk_mps3)
-    j, a_max = lim.max_jerk_mps3, lim.max_acceleration_mps2
+    peak_v = abs(v) + a * a / (2.0 * lim.max_jerk)
+    j, a_max = lim.max_jerk, lim.max_acceleration
     t_stop = peak_v / a_max + a_max / j if peak_v > a_max * a_max / j else 2.0 * math.sqrt(peak_v / j)
     return 1.25 * peak_v * (abs(a) / j + t_stop)
 
@@ -106,11 +109,11 @@ class RuckigTracker(Tracker):
                  native: bool | None = None):
         """``native``: run the compiled filter (True: required, None: when it can be built,
         False: the Python implementation)."""
-        if not (math.isfinite(period_s) and period_s > 0):
-            raise InputError(f"tracking period must be > 0 s, got {period_s!r}")
+        positive(period_s, "tracking period [s]")
         preview_s = period_s if preview_s is None else preview_s
         if not (math.isfinite(preview_s) and preview_s >= period_s * (1 - 1e-9)):
-            raise InputError(f"tracking.preview_s must be at least the control period {period_s} s, got {preview_s!r}")
+            raise InputError(f"tracking.preview_s must be at least the control period {period_s} s, "
+                             f"got {preview_s!r}")
         self.limits = tuple(limits)
         self.period_s = float(period_s)
         self.preview_s = float(preview_s)
@@ -120,17 +123,25 @@ class RuckigTracker(Tracker):
         self._inputs = [self._make_input(lim) for lim in self.limits]
         lib = ruckig_native.load() if native is not False else None
         if native and lib is None:
-            raise RuntimeError("the compiled Ruckig filter cannot be built here (needs g++ and the ruckig wheel's headers)")
-        table = [(l.min_position_m, l.max_position_m, l.max_velocity_mps, l.max_acceleration_mps2, l.max_jerk_mps3)
-                 for l in self.limits]
-        self._native = None if lib is None else ruckig_native.NativeFilter(lib, table, self.period_s, self.preview_s)
+            raise RuntimeError("the compiled Ruckig filter cannot be built here "
+                               "(needs g++ and the ruckig wheel's headers)")
+        if any(lim.max_jerk is None for lim in self.limits):
+            raise ValueError("RuckigTracker: every axis needs a jerk limit")
+        table = [lim.row() for lim in self.limits]
+        self._native = (None if lib is None
+                        else ruckig_native.NativeFilter(lib, table, self.period_s, self.preview_s))
+
+    @property
+    def native(self) -> bool:
+        """True when the compiled safety filter runs."""
+        return self._native is not None
 
     @staticmethod
     def _make_input(lim: AxisLimits):
         inp = ruckig.InputParameter(1)
-        inp.max_velocity = [lim.max_velocity_mps]
-        inp.max_acceleration = [lim.max_acceleration_mps2]
-        inp.max_jerk = [lim.max_jerk_mps3]
+        inp.max_velocity = [lim.max_velocity]
+        inp.max_acceleration = [lim.max_acceleration]
+        inp.max_jerk = [lim.max_jerk]
         return inp
 
     # -- single-axis primitives -------------------------------------------------------------
@@ -146,7 +157,8 @@ class RuckigTracker(Tracker):
         inp.target_velocity, inp.target_acceleration = [0.0], [0.0]
         inp.minimum_duration = None
         if self._otg.calculate(inp, traj) not in _OK:
-            raise RuntimeError(f"ruckig could not stop axis {j} from ({p}, {v}, {a})")  # not reachable from a valid state
+            # not reachable from a valid state
+            raise RuntimeError(f"ruckig could not stop axis {j} from ({p}, {v}, {a})")
         return traj
 
     def _is_safe(self, j: int, p: float, v: float, a: float) -> bool:
@@ -154,14 +166,14 @@ class RuckigTracker(Tracker):
         (|v| + a^2 / (2 j) <= v_max while a pushes v further from zero)."""
         lim = self.limits[j]
         pushing = a * v > 0 or v == 0.0
-        if abs(v) + (a * a / (2.0 * lim.max_jerk_mps3) if pushing else 0.0) > lim.max_velocity_mps * (1 + 1e-12):
+        if abs(v) + (a * a / (2.0 * lim.max_jerk) if pushing else 0.0) > lim.max_velocity * (1 + 1e-12):
             return False
         reach = stop_excursion_bound(v, a, lim)
-        if p - reach >= lim.min_position_m and p + reach <= lim.max_position_m:
+        if p - reach >= lim.min_position and p + reach <= lim.max_position:
             return True
         traj = self._stop(j, p, v, a)
         lo, hi = (p, p) if traj is None else _position_range(traj, p)
-        return lo >= lim.min_position_m - _RANGE_TOL_M and hi <= lim.max_position_m + _RANGE_TOL_M
+        return lo >= lim.min_position - _RANGE_TOL_M and hi <= lim.max_position + _RANGE_TOL_M
 
     def _toward(self, j: int, p, v, a, pt, vt, at, duration):
         """State after one period on the time-optimal way to (pt, vt, at), or None if infeasible."""
@@ -184,14 +196,14 @@ class RuckigTracker(Tracker):
 
     def _target(self, j: int, p_ref: float, v_ref: float, a_ref: float):
         lim = self.limits[j]
-        pt = min(max(p_ref, lim.min_position_m), lim.max_position_m)
-        vt = min(max(v_ref, -lim.max_velocity_mps), lim.max_velocity_mps)
-        at = min(max(a_ref, -lim.max_acceleration_mps2), lim.max_acceleration_mps2)
-        if (pt >= lim.max_position_m and vt > 0) or (pt <= lim.min_position_m and vt < 0):
+        pt = min(max(p_ref, lim.min_position), lim.max_position)
+        vt = min(max(v_ref, -lim.max_velocity), lim.max_velocity)
+        at = min(max(a_ref, -lim.max_acceleration), lim.max_acceleration)
+        if (pt >= lim.max_position and vt > 0) or (pt <= lim.min_position and vt < 0):
             vt = 0.0
         # A target still accelerating out of reach (v at its limit, a pushing further, or a stop
         # that would leave the range) is made to arrive without acceleration.
-        if abs(vt) >= lim.max_velocity_mps * (1 - 1e-9) or vt == 0.0:
+        if abs(vt) >= lim.max_velocity * (1 - 1e-9) or vt == 0.0:
             at = 0.0
         return pt, vt, at
 
@@ -209,9 +221,9 @@ class RuckigTracker(Tracker):
         lim = self.limits[j]
         # Ruckig meets its limits to floating-point round-off (seen: 1.2999000000000045 for 1.2999);
         # such excess, below 1e-9 of the limit, is clipped so that reports compare exactly.
-        return (_roundoff(nxt[0], lim.min_position_m, lim.max_position_m),
-                _roundoff(nxt[1], -lim.max_velocity_mps, lim.max_velocity_mps),
-                _roundoff(nxt[2], -lim.max_acceleration_mps2, lim.max_acceleration_mps2), braked)
+        return (_roundoff(nxt[0], lim.min_position, lim.max_position),
+                _roundoff(nxt[1], -lim.max_velocity, lim.max_velocity),
+                _roundoff(nxt[2], -lim.max_acceleration, lim.max_acceleration), braked)
 
     def step_all(self, p, v, a, p_ref, v_ref, a_ref):
         """``step`` for every axis at once, arrays (n,): next (p, v, a) and braked."""
@@ -228,7 +240,8 @@ class RuckigTracker(Tracker):
     def track(self, t_s, position_m, velocity_mps, acceleration_mps2, start_position_m=None) -> TrackedMotion:
         """Track the references from rest at ``start_position_m`` (default: first reference, clipped)."""
         t = np.asarray(t_s, dtype=float)
-        ref_p, ref_v, ref_a = (np.asarray(x, dtype=float) for x in (position_m, velocity_mps, acceleration_mps2))
+        ref_p, ref_v, ref_a = (np.asarray(x, dtype=float)
+                               for x in (position_m, velocity_mps, acceleration_mps2))
         n, m = ref_p.shape
         if m != len(self.limits):
             raise ValueError(f"RuckigTracker: {len(self.limits)} axes configured, references have {m}")
@@ -237,11 +250,12 @@ class RuckigTracker(Tracker):
         braking = np.zeros((n, m), dtype=bool)
         for j, lim in enumerate(self.limits):
             p0 = ref_p[0, j] if start_position_m is None else float(start_position_m[j])
-            p, v, a = min(max(p0, lim.min_position_m), lim.max_position_m), 0.0, 0.0
+            p, v, a = min(max(p0, lim.min_position), lim.max_position), 0.0, 0.0
             # Reference state one preview ahead of every sample (linear interpolation, held at the end).
             tgt_p, tgt_v, tgt_a = (np.interp(tp, t, ref[:, j]) for ref in (ref_p, ref_v, ref_a))
             if self._native is not None:
-                states, braking[:, j] = self._native.track_axis(j, np.array([p, v, a]), np.column_stack([tgt_p, tgt_v, tgt_a]))
+                states, braking[:, j] = self._native.track_axis(j, np.array([p, v, a]),
+                                                                np.column_stack([tgt_p, tgt_v, tgt_a]))
                 out_p[:, j], out_v[:, j], out_a[:, j] = states.T
                 continue
             for k in range(n):
@@ -258,17 +272,18 @@ class RuckigTracker(Tracker):
         inside. The last sample is exactly ``to_m`` at rest.
         """
         from_m = np.asarray(from_m, dtype=float)
-        to_m = np.clip(np.asarray(to_m, dtype=float), [l.min_position_m for l in self.limits],
-                       [l.max_position_m for l in self.limits])
+        to_m = np.clip(np.asarray(to_m, dtype=float), [lim.min_position for lim in self.limits],
+                       [lim.max_position for lim in self.limits])
         m = len(self.limits)
         otg = ruckig.Ruckig(m)
         inp = ruckig.InputParameter(m)
         traj = ruckig.Trajectory(m)
-        inp.current_position, inp.current_velocity, inp.current_acceleration = list(from_m), [0.0] * m, [0.0] * m
+        inp.current_position, inp.current_velocity, inp.current_acceleration = (
+            list(from_m), [0.0] * m, [0.0] * m)
         inp.target_position, inp.target_velocity, inp.target_acceleration = list(to_m), [0.0] * m, [0.0] * m
-        inp.max_velocity = [l.max_velocity_mps for l in self.limits]
-        inp.max_acceleration = [l.max_acceleration_mps2 for l in self.limits]
-        inp.max_jerk = [l.max_jerk_mps3 for l in self.limits]
+        inp.max_velocity = [lim.max_velocity for lim in self.limits]
+        inp.max_acceleration = [lim.max_acceleration for lim in self.limits]
+        inp.max_jerk = [lim.max_jerk for lim in self.limits]
         if otg.calculate(inp, traj) not in _OK:
             raise RuntimeError("ruckig could not plan a rest-to-rest move")
         steps = int(math.ceil(traj.duration / self.period_s - 1e-9))
@@ -278,13 +293,15 @@ class RuckigTracker(Tracker):
         v = np.array([s[1] for s in states]).reshape(-1, m)
         a = np.array([s[2] for s in states]).reshape(-1, m)
         p[-1], v[-1], a[-1] = to_m, 0.0, 0.0
-        return TrackedMotion(t0_s + times, p, v, a, mean_jerk(a, self.period_s), np.zeros(p.shape, dtype=bool))
+        return TrackedMotion(t0_s + times, p, v, a, mean_jerk(a, self.period_s),
+                             np.zeros(p.shape, dtype=bool))
 
     def stop(self, t0_s: float, position_m, velocity_mps, acceleration_mps2) -> TrackedMotion:
         """Time-optimal stop of every axis from the given state, sampled until all are at rest."""
         m = len(self.limits)
         trajs = [
-            self._stop(j, float(position_m[j]), float(velocity_mps[j]), float(acceleration_mps2[j]), ruckig.Trajectory(1))
+            self._stop(j, float(position_m[j]), float(velocity_mps[j]), float(acceleration_mps2[j]),
+                       ruckig.Trajectory(1))
             for j in range(m)
         ]
         duration = max((tr.duration for tr in trajs if tr is not None), default=0.0)

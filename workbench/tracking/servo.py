@@ -7,15 +7,15 @@ response is advanced exactly for u linear between samples (``cueing.filters.Firs
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
 
+from workbench.config import check_positive
 from workbench.cueing.filters import FirstOrderHold
-from workbench.errors import InputError
-from workbench.tracking.base import TrackedMotion, mean_jerk
+from workbench.evaluation.limits import mean_jerk
+from workbench.tracking.base import TrackedMotion
 
 __all__ = ["ServoLag"]
 
@@ -30,10 +30,7 @@ class ServoLag:
     zeta: float = 0.7
 
     def __post_init__(self) -> None:
-        for name in ("time_constant_s", "omega_n_radps", "zeta"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise InputError(f"tracking.servo.{name} must be a positive finite number, got {v!r}")
+        check_positive(self, "time_constant_s", "omega_n_radps", "zeta")
 
 
 def apply_servo(lags: tuple[ServoLag, ...], motion: TrackedMotion, period_s: float) -> TrackedMotion:
@@ -51,7 +48,8 @@ def apply_servo(lags: tuple[ServoLag, ...], motion: TrackedMotion, period_s: flo
             ddy = (motion.velocity_mps[:, j] - dy) / tau
         else:
             w, z = lag.omega_n_radps, lag.zeta
-            states = FirstOrderHold(np.array([[0, 1], [-w * w, -2 * z * w]]), np.array([0, w * w]), period_s).run(du)
+            states = FirstOrderHold(np.array([[0, 1], [-w * w, -2 * z * w]]), np.array([0, w * w]),
+                                    period_s).run(du)
             y = u[0] + states[:, 0]
             dy = states[:, 1]
             ddy = w * w * (du - states[:, 0]) - 2 * z * w * dy

@@ -5,6 +5,6 @@ from workbench.tuning.runner import TuneRun, best_feasible, load_spec, run_tunin
 from workbench.tuning.space import METRICS, Objective, Parameter, TuneSpec, parse_tune
 
 __all__ = [
-    "METRICS", "Objective", "Parameter", "TrialOutcome", "TuneRun", "TuneSpec", "best_feasible", "constraint_values",
-    "evaluate", "load_spec", "metric_values", "parse_tune", "run_tuning",
+    "METRICS", "Objective", "Parameter", "TrialOutcome", "TuneRun", "TuneSpec", "best_feasible",
+    "constraint_values", "evaluate", "load_spec", "metric_values", "parse_tune", "run_tuning",
 ]

@@ -9,9 +9,12 @@ symbols:
 - the rotational channel repeats the simulation's implicit Euler-rate solve exactly;
 - the platform solves the joint-plane constraints by a fixed number of Newton steps and takes
   velocities and accelerations from the same constraint derivatives as ``Pneumatic3Dof``.
-tests/test_refine.py checks that model and simulation agree to 1e-6 on random parameters.
+tests/test_refine.py checks that model and simulation agree on random parameters.
 
-Scope: ideal tracking, no tilt-rate limit, no input limiting; objectives ``*.rms_error``.
+Scope (``covers``): the classical washout on the pneumatic 3-DOF platform, ideal tracking, no
+tilt-rate limit, no input limiting; objectives ``*.rms_error``. The serial robot's chain has no
+model here: its IK solves a bounded least-squares problem every period and brakes joints
+jerk-limited, so the run is not a smooth function of the parameters.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from workbench import native
 from workbench.cueing.classical import tilt_jets
 from workbench.errors import InputError
 from workbench.evaluation.perception import PerceptionModel
@@ -31,7 +35,24 @@ from workbench.sources.motion import MotionSignal
 from workbench.steps import InPlaceCall
 from workbench.study import Study
 
-__all__ = ["ChainModel", "CompiledChain", "PARAMETER_PATHS", "expm"]
+__all__ = ["ChainModel", "CompiledChain", "PARAMETER_PATHS", "covers", "expm"]
+
+
+def covers(study: Study) -> str | None:
+    """None if the model covers ``study``, else the reason why not (for the user)."""
+    if study.cueing.algorithm != "classical" or study.platform.type != "pneumatic_3dof":
+        return (f"the CasADi model covers the classical washout on the pneumatic 3-DOF platform, not "
+                f"'{study.cueing.algorithm}' cueing on '{study.platform.type}' (a serial robot's IK solves a "
+                "bounded least-squares problem every period and brakes joints jerk-limited: "
+                "no gradient to follow)")
+    c = study.cueing
+    if math.isfinite(c.tilt.max_rate_radps) or study.platform.tracking.tracker != "ideal":
+        return "the CasADi model covers ideal tracking without a tilt-rate limit"
+    limits = np.concatenate([c.specific_force.limit_mps2.as_array(),
+                             c.angular_velocity.limit_radps.as_array()])
+    if np.isfinite(limits).any():
+        return "the CasADi model covers unlimited (only scaled) input cues"
+    return None
 
 
 class CasadiOps:
@@ -119,13 +140,11 @@ class ChainModel:
         groups = tuple((g,) if isinstance(g, str) else tuple(g) for g in groups)
         for path in (p for g in groups for p in g):
             if path not in PARAMETER_PATHS:
-                raise InputError(f"refine: parameter '{path}' is not in the CasADi model (supported: cueing filter "
-                                 "frequencies, dampings and scale factors)")
-        c = study.cueing
-        if math.isfinite(c.tilt.max_rate_radps) or study.tracking.tracker != "ideal":
-            raise InputError("refine: the CasADi model covers ideal tracking without a tilt-rate limit")
-        if np.isfinite(c.specific_force.limit_mps2.as_array()).any() or np.isfinite(c.angular_velocity.limit_radps.as_array()).any():
-            raise InputError("refine: the CasADi model covers unlimited (only scaled) input cues")
+                raise InputError(f"refine: parameter '{path}' is not in the CasADi model "
+                                 "(supported: cueing filter frequencies, dampings and scale factors)")
+        reason = covers(study)
+        if reason is not None:
+            raise InputError(f"refine: {reason}")
         self.study, self.signal, self.groups = study, signal, groups
         self.p = ca.SX.sym("p", len(groups))
         self.values = self._values()
@@ -144,8 +163,10 @@ class ChainModel:
         kw = [v(f"cueing.angular_velocity.scale.{a}", getattr(c.angular_velocity.scale, a)) for a in "xyz"]
         trans = [tuple(v(f"cueing.translational.{a}.{f}", getattr(getattr(c.translational, a), f))
                        for f in ("zeta", "omega_n_radps", "omega_b_radps")) for a in "xyz"]
-        tilt = [tuple(v(f"cueing.tilt.{a}.{f}", getattr(getattr(c.tilt, a), f)) for f in ("zeta", "omega_n_radps")) for a in "xy"]
-        rot = [tuple(v(f"cueing.rotational.{a}.{f}", getattr(getattr(c.rotational, a), f)) for f in ("zeta", "omega_n_radps")) for a in "xyz"]
+        tilt = [tuple(v(f"cueing.tilt.{a}.{f}", getattr(getattr(c.tilt, a), f))
+                      for f in ("zeta", "omega_n_radps")) for a in "xy"]
+        rot = [tuple(v(f"cueing.rotational.{a}.{f}", getattr(getattr(c.rotational, a), f))
+                     for f in ("zeta", "omega_n_radps")) for a in "xyz"]
         return _Values(kf, kw, trans, tilt, rot)
 
     # -- the model --------------------------------------------------------------------------
@@ -264,7 +285,7 @@ class ChainModel:
         self.run = ca.Function("run_outputs", [self.pm], [outputs])
 
     def _platform(self, h, a, b, dh, da, db, ddh, dda, ddb, g):
-        geo = self.study.platform
+        geo = self.study.platform.geometry
         A = np.asarray(geo.base_joints_m, dtype=float)
         B = np.asarray(geo.platform_joints_m, dtype=float)
         nrm = np.cross([0.0, 0.0, 1.0], A)
@@ -278,12 +299,14 @@ class ChainModel:
             return [ca.mtimes(r, ca.DM(B[i])) for i in range(3)]
 
         def matrix(r):
-            return ca.vertcat(*[ca.horzcat(nrm[i, 0], nrm[i, 1], nrm[i, 1] * r[i][0] - nrm[i, 0] * r[i][1]) for i in range(3)])
+            return ca.vertcat(*[ca.horzcat(nrm[i, 0], nrm[i, 1], nrm[i, 1] * r[i][0] - nrm[i, 0] * r[i][1])
+                                for i in range(3)])
 
         d = ca.DM.zeros(3)
         for _ in range(self.NEWTON_STEPS):
             r = joints(d[2])
-            res = ca.vertcat(*[nrm[i, 0] * d[0] + nrm[i, 1] * d[1] + nrm[i, 2] * pz + ca.dot(ca.DM(nrm[i]), r[i]) - n_dot_a[i]
+            res = ca.vertcat(*[nrm[i, 0] * d[0] + nrm[i, 1] * d[1] + nrm[i, 2] * pz
+                               + ca.dot(ca.DM(nrm[i]), r[i]) - n_dot_a[i]
                                for i in range(3)])
             d = d - ca.solve(matrix(r), res)
         gamma = d[2]
@@ -293,7 +316,8 @@ class ChainModel:
         k2 = ca.vertcat(-sg, cg, 0)
         k3 = ca.vertcat(cg * cb, sg * cb, -sb)
         w_known = db * k2 + da * k3
-        rhs = -ca.vertcat(*[nrm[i, 2] * dh + ca.dot(ca.DM(nrm[i]), ca.cross(w_known, r[i])) for i in range(3)])
+        rhs = -ca.vertcat(*[nrm[i, 2] * dh + ca.dot(ca.DM(nrm[i]), ca.cross(w_known, r[i]))
+                            for i in range(3)])
         vx, vy, dgamma = ca.vertsplit(ca.solve(m, rhs))
         omega = w_known + dgamma * ez
         dk2 = dgamma * ca.vertcat(-cg, -sg, 0)
@@ -301,7 +325,8 @@ class ChainModel:
         wdot_known = ddb * k2 + db * dk2 + dda * k3 + da * dk3
         wxr = [ca.cross(omega, r[i]) for i in range(3)]
         cen = [ca.cross(omega, wxr[i]) for i in range(3)]
-        rhs = -ca.vertcat(*[nrm[i, 2] * ddh + ca.dot(ca.DM(nrm[i]), ca.cross(wdot_known, r[i]) + cen[i]) for i in range(3)])
+        rhs = -ca.vertcat(*[nrm[i, 2] * ddh + ca.dot(ca.DM(nrm[i]), ca.cross(wdot_known, r[i]) + cen[i])
+                            for i in range(3)])
         ax, ay, ddgamma = ca.vertsplit(ca.solve(m, rhs))
         omega_dot = wdot_known + ddgamma * ez
         p = ca.vertcat(d[0], d[1], pz)
@@ -331,7 +356,8 @@ class ChainModel:
         o = self.outputs
         return o[0:3, :], o[3:6, :], o[6:9, :]
 
-    def rms_objective(self, metric: str, weights: dict[str, float], perception: PerceptionModel | None = None):
+    def rms_objective(self, metric: str, weights: dict[str, float],
+                      perception: PerceptionModel | None = None):
         """Weighted per-axis RMS error, for metric 'vehicle.rms_error', 'fidelity.rms_error' or
         'perception.rms_error' (as ``tuning.evaluate.metric_values`` computes it)."""
         felt = self.felt()
@@ -376,7 +402,8 @@ class ChainModel:
             nxt = ca.mtimes(phi, x) + gam * ((uu[1] - uu[0]) / dt)
             step = ca.Function("sensor", [x, uu], [ca.vertcat(nxt[:-1], uu[1]), ca.mtimes(ca.DM(c), x[:-1])])
             u = felt[j, :] - felt[j, 0]
-            _, y = step.mapaccum("sensor_run", n)(ca.DM.zeros(a.shape[0] + 1), ca.vertcat(u, ca.horzcat(u[:, 1:], u[:, -1])))
+            _, y = step.mapaccum("sensor_run", n)(ca.DM.zeros(a.shape[0] + 1),
+                                                  ca.vertcat(u, ca.horzcat(u[:, 1:], u[:, -1])))
             rows.append(y + float(d[0, 0]) * u)
         return ca.vertcat(*rows)
 
@@ -387,9 +414,9 @@ class ChainModel:
         pos, rate, acc = self.legs()
         rest = self._rest()
         out = []
-        for j, lim in enumerate(self.study.limits):
-            for series, limit in ((pos[j, :] - rest[j], lim.stroke_m), (rate[j, :], lim.velocity_mps),
-                                  (acc[j, :], lim.acceleration_mps2)):
+        for j, lim in enumerate(self.study.platform.limits):
+            for series, limit in ((pos[j, :] - rest[j], lim.half_range), (rate[j, :], lim.max_velocity),
+                                  (acc[j, :], lim.max_acceleration)):
                 y = ca.sqrt(series**2 + 1e-12) / limit
                 top = ca.mmax(y)  # shift for overflow; the log-sum-exp's gradient is unchanged by it
                 out.append(top + ca.log(ca.sum2(ca.exp(beta * (y - top)))) / beta)
@@ -398,7 +425,7 @@ class ChainModel:
     def _rest(self):
         from workbench.platforms.pneumatic_3dof import Pneumatic3Dof
 
-        return Pneumatic3Dof(self.study.platform).rest_actuator_m
+        return Pneumatic3Dof(self.study.platform.geometry).rest_actuator_m
 
 
 class CompiledChain:
@@ -425,9 +452,10 @@ class CompiledChain:
         u = ca.MX.sym("u", self.N_INPUTS, chunk)
         states, outputs = model.step.mapaccum("run", chunk)(x, u, ca.DM.zeros(0, chunk))
         if jit is None:   # compile when there is a C compiler, else CasADi's virtual machine
-            jit = shutil.which("gcc") is not None
+            jit = native.mode() != "off" and shutil.which("gcc") is not None
         # Compiled, the whole chunk loop is C: no per-step call overhead.
-        opts = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O3"], "verbose": False}} if jit else {}
+        opts = ({"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O3"], "verbose": False}}
+                if jit else {})
         run = ca.Function("run_chunk", [x, u], [states[:, -1], outputs], opts)
         self.compiled, self.period_s, self.chunk = jit, float(period_s), chunk
         self.initial_state = model.initial_state
@@ -436,7 +464,8 @@ class CompiledChain:
     def _chunks(self, signal: MotionSignal, out: np.ndarray | None = None):
         """Run chunk by chunk, yielding (first index, outputs view); into ``out`` (N, 21) where given."""
         if abs(signal.period_s - self.period_s) > 1e-9 * self.period_s:
-            raise InputError(f"compiled chain: built for {self.period_s} s, signal sampled every {signal.period_s} s")
+            raise InputError(f"compiled chain: built for {self.period_s} s, "
+                             f"signal sampled every {signal.period_s} s")
         f, w = signal.specific_force_mps2, signal.angular_velocity_radps
         n, chunk, run = signal.n_samples, self.chunk, self._run
         (x, inputs), (x_next, outputs) = run.inputs, run.outputs

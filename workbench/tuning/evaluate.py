@@ -1,12 +1,14 @@
-"""One trial: run every training input, aggregate the objectives, collect the limit constraints.
+"""One trial: run every training input, aggregate the objectives, collect the constraints.
 
-Constraints (Optuna's convention, feasible when <= 0), the worst over all inputs:
-- 3-DOF platform: for every actuator and every limit, peak / limit - 1, over the run and its
-  start and park phases;
-- serial robot: for every joint, -(position margin) and peak / limit - 1 of velocity,
-  acceleration and jerk, and the head's peak position and orientation error behind the
-  washout's path / the [tune] tolerance - 1. The IK keeps the joints inside their ranges by
-  braking; the head error is where a washout that asks too much shows.
+Constraints (Optuna's convention, feasible when <= 0), the worst over all inputs, the same for
+every platform:
+- for every axis (actuator, joint) and every limit it has (position, velocity, acceleration,
+  jerk where limited), how far beyond the limit it went as a fraction of it
+  (``AxisCheck.excess``), over the run and the phases before and after it;
+- for every deviation of the motion made from the motion commanded that the platform bounds
+  with a [tune] tolerance (the serial robot's head lag: ``max_head_error_m``,
+  ``max_head_error_rad``), its peak / tolerance - 1. A robot's IK keeps the joints inside their
+  limits by braking; its head lag is where a washout that asks too much shows.
 """
 
 from __future__ import annotations
@@ -16,22 +18,19 @@ from typing import Any
 
 import numpy as np
 
-from workbench.cms import CmsResult, CmsStudy, run_cms
+from workbench.chain import RunResult, run_study
 from workbench.evaluation.fidelity import MAX_DELAY_S
-from workbench.pipeline import RunResult, run_study
-from workbench.study import Study
+from workbench.evaluation.limits import KINDS
 from workbench.tuning.space import Objective, TuneSpec
 
-__all__ = ["TrialOutcome", "constraint_values", "evaluate", "metric_values", "objective_value", "run_chain"]
-
-_LIMITS = (("stroke", "peak_stroke_m", "stroke_m"), ("velocity", "peak_velocity_mps", "velocity_mps"),
-           ("acceleration", "peak_acceleration_mps2", "acceleration_mps2"))
+__all__ = ["TrialOutcome", "constraint_values", "evaluate", "metric_values", "objective_value"]
 
 
-def metric_values(result: RunResult | CmsResult, metric: str) -> dict[str, float]:
+def metric_values(result: RunResult, metric: str) -> dict[str, float]:
     """Per-axis value of a ``METRICS`` entry for one run (lower is better)."""
     group, name = metric.split(".", 1)
-    items = {"fidelity": result.fidelity, "vehicle": result.vehicle_fidelity, "perception": result.perception.metrics}[group]
+    items = {"fidelity": result.fidelity, "vehicle": result.vehicle_fidelity,
+             "perception": result.perception.metrics}[group]
     out = {}
     for item in items:
         if name == "one_minus_correlation":
@@ -43,44 +42,26 @@ def metric_values(result: RunResult | CmsResult, metric: str) -> dict[str, float
     return out
 
 
-def objective_value(result: RunResult | CmsResult, objective: Objective) -> float:
+def objective_value(result: RunResult, objective: Objective) -> float:
     values = metric_values(result, objective.metric)
     return float(sum(w * values[axis] for axis, w in objective.weights.items()))
 
 
-def constraint_values(result: RunResult | CmsResult, spec: TuneSpec | None = None) -> dict[str, float]:
-    """{"A1.stroke": peak/limit - 1, ...} over the run and its start/park phases (3-DOF), or the
-    joint and head constraints of the module docstring (serial robot; tolerances from ``spec``)."""
-    if isinstance(result, CmsResult):
-        return _robot_constraints(result, spec)
-    checks = [result.limits] + (list(result.tracking.phase_limits.values()) if result.tracking else [])
+def constraint_values(result: RunResult, tolerances: dict[str, float] | None = None) -> dict[str, float]:
+    """{"A1.position": excess, ..., "head.position_error": peak / tolerance - 1, ...} of one run
+    (module docstring); ``tolerances`` default to the platform's."""
+    tolerances = {**result.study.platform.tolerances, **(tolerances or {})}
+    checks = [result.limits, *result.phase_limits.values()]
     out = {}
-    for j, name in enumerate(result.actuator_names):
-        for label, peak_attr, limit_attr in _LIMITS:
-            peak = max(getattr(c.actuators[j], peak_attr) for c in checks)
-            out[f"{name}.{label}"] = float(peak / getattr(result.study.limits[j], limit_attr) - 1.0)
+    for j, axis in enumerate(result.platform.axes):
+        for kind in KINDS:
+            excess = [c.axes[j].excess(kind) for c in checks]
+            if excess[0] is not None:
+                out[f"{axis.name}.{kind}"] = float(max(excess))
+    for name, deviation in result.realisation.deviations.items():
+        if deviation.tolerance is not None:
+            out[name] = float(np.max(np.abs(deviation.series)) / tolerances[deviation.tolerance] - 1.0)
     return out
-
-
-def _robot_constraints(result: CmsResult, spec: TuneSpec | None) -> dict[str, float]:
-    out = {}
-    for j in result.joints:
-        out[f"{j.name}.position"] = -j.position_margin_pct / 100.0
-        # The IK moves joints right up to their rate limits; 1e-9 relative absorbs the round-off.
-        out[f"{j.name}.velocity"] = j.peak_velocity / (j.max_velocity * (1 + 1e-9)) - 1.0
-        out[f"{j.name}.acceleration"] = j.peak_acceleration / (j.max_acceleration * (1 + 1e-9)) - 1.0
-        out[f"{j.name}.jerk"] = j.peak_jerk / (j.max_jerk * (1 + 1e-9)) - 1.0
-    err = result.motion.task_error
-    tol_m = (spec or TuneSpec).max_head_error_m           # the dataclass defaults without a spec
-    tol_rad = (spec or TuneSpec).max_head_error_rad
-    out["head.position_error"] = float(np.linalg.norm(err[:, :3], axis=1).max() / tol_m - 1.0)
-    out["head.orientation_error"] = float(np.linalg.norm(err[:, 3:], axis=1).max() / tol_rad - 1.0)
-    return {k: float(v) for k, v in out.items()}
-
-
-def run_chain(study: Study | CmsStudy) -> RunResult | CmsResult:
-    """The study through its platform's chain."""
-    return run_cms(study) if isinstance(study, CmsStudy) else run_study(study)
 
 
 @dataclass(frozen=True)
@@ -101,9 +82,9 @@ def evaluate(spec: TuneSpec, values: dict[str, Any], inputs: tuple[dict, ...] | 
     inputs = spec.training_inputs if inputs is None else inputs
     per_input, constraints = [], {}
     for table in inputs:
-        result = run_chain(spec.study_with(values, table))
+        result = run_study(spec.study_with(values, table))
         per_input.append(tuple(objective_value(result, o) for o in spec.objectives))
-        for k, v in constraint_values(result, spec).items():
+        for k, v in constraint_values(result, spec.tolerances).items():
             constraints[k] = max(constraints.get(k, -np.inf), v)
     arr = np.array(per_input)
     agg = arr.mean(axis=0) if spec.aggregate == "mean" else arr.max(axis=0)

@@ -18,7 +18,7 @@ import numpy as np
 import optuna
 
 from workbench.errors import InputError
-from workbench.tuning.casadi_model import PARAMETER_PATHS, ChainModel
+from workbench.tuning.casadi_model import PARAMETER_PATHS, ChainModel, covers
 from workbench.tuning.runner import _objective, best_feasible, is_feasible
 from workbench.tuning.space import TuneSpec
 
@@ -42,9 +42,6 @@ class Refinement:
 
 def refine(spec: TuneSpec, study: optuna.Study, max_iter: int = 60) -> Refinement:
     """Refine the best feasible trial of ``study``; the refined set is added as a trial."""
-    if spec.is_robot:
-        raise InputError("--refine covers the 3-DOF chain: the serial robot's IK (a bounded least-squares "
-                         "problem per period, then jerk-limited braking) has no gradient to follow")
     if len(spec.objectives) != 1:
         raise InputError("--refine works on one objective; this study has two")
     objective = spec.objectives[0]
@@ -53,7 +50,11 @@ def refine(spec: TuneSpec, study: optuna.Study, max_iter: int = 60) -> Refinemen
     best = best_feasible(study)
     if best is None:
         raise InputError("--refine needs a feasible trial to start from; none was found")
-    free = [p for p in spec.parameters if p.choices is None and all(path in PARAMETER_PATHS for path in p.paths)]
+    reason = covers(spec.study_with(best.params))
+    if reason is not None:
+        raise InputError(f"--refine: {reason}")
+    free = [p for p in spec.parameters
+            if p.choices is None and all(path in PARAMETER_PATHS for path in p.paths)]
     if not free:
         raise InputError("--refine: none of the tuned parameters is in the CasADi model")
     x0 = np.array([best.params[p.name] for p in free])
@@ -63,7 +64,8 @@ def refine(spec: TuneSpec, study: optuna.Study, max_iter: int = 60) -> Refinemen
     for table in spec.training_inputs:
         st = spec.study_with(best.params, table)
         model = ChainModel(st, st.load_signal(), [p.paths for p in free])
-        f = ca.Function("f", [model.pm], [model.rms_objective(objective.metric, objective.weights), model.limit_aggregates()])
+        f = ca.Function("f", [model.pm],
+                        [model.rms_objective(objective.metric, objective.weights), model.limit_aggregates()])
         c, g = f(opti_x)
         costs.append(c)
         cons.append(g)
@@ -71,7 +73,8 @@ def refine(spec: TuneSpec, study: optuna.Study, max_iter: int = 60) -> Refinemen
         t = ca.MX.sym("t")
         x_all, cost = ca.vertcat(opti_x, t), t
         g_all = ca.vertcat(*cons, *[c - t for c in costs])
-        lbg = np.concatenate([-np.inf * np.ones(sum(g.shape[0] for g in cons)), -np.inf * np.ones(len(costs))])
+        lbg = np.concatenate([-np.inf * np.ones(sum(g.shape[0] for g in cons)),
+                              -np.inf * np.ones(len(costs))])
         ubg = np.concatenate([np.ones(sum(g.shape[0] for g in cons)), np.zeros(len(costs))])
         lbx, ubx = np.append(lo, -np.inf), np.append(hi, np.inf)
     else:
@@ -82,7 +85,9 @@ def refine(spec: TuneSpec, study: optuna.Study, max_iter: int = 60) -> Refinemen
     solver = ca.nlpsol("refine", "ipopt", {"x": x_all, "f": cost, "g": g_all}, {
         "ipopt.hessian_approximation": "limited-memory", "ipopt.max_iter": max_iter, "ipopt.tol": 1e-7,
         "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes"})
-    cost_fn = ca.Function("cost", [opti_x], [sum(costs) / len(costs) if spec.aggregate == "mean" else ca.mmax(ca.vertcat(*costs))])
+    cost_fn = ca.Function("cost", [opti_x],
+                          [sum(costs) / len(costs) if spec.aggregate == "mean"
+                           else ca.mmax(ca.vertcat(*costs))])
     start = x0 if x_all.shape[0] == len(free) else np.append(x0, float(cost_fn(x0)))
     sol = solver(x0=start, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
     x_opt = np.clip(np.array(sol["x"]).ravel()[: len(free)], lo, hi)
@@ -94,7 +99,8 @@ def refine(spec: TuneSpec, study: optuna.Study, max_iter: int = 60) -> Refinemen
     trial = study.trials[-1]
     feasible = trial.values is not None and is_feasible(trial)
     return Refinement(
-        best.number, best.values[0], float(cost_fn(x0)), float(cost_fn(x_opt)), stats.get("return_status", "?"),
-        int(stats.get("iter_count", 0)), trial.number, trial.values[0] if trial.values else None, feasible,
+        best.number, best.values[0], float(cost_fn(x0)), float(cost_fn(x_opt)),
+        stats.get("return_status", "?"), int(stats.get("iter_count", 0)), trial.number,
+        trial.values[0] if trial.values else None, feasible,
         feasible and trial.values[0] < best.values[0], tuple(p.name for p in free),
     )

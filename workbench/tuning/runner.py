@@ -29,7 +29,8 @@ from workbench.study import read_study_document
 from workbench.tuning.evaluate import TrialOutcome, evaluate
 from workbench.tuning.space import TuneSpec, parse_tune
 
-__all__ = ["JOURNAL_FILE", "TuneRun", "best_feasible", "is_feasible", "load_spec", "open_storage", "run_tuning", "validate"]
+__all__ = ["JOURNAL_FILE", "TuneRun", "best_feasible", "is_feasible", "load_spec", "open_storage",
+           "run_tuning", "validate"]
 
 optuna.logging.set_verbosity(optuna.logging.WARNING)
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
@@ -127,8 +128,7 @@ def best_feasible(study: optuna.Study) -> optuna.trial.FrozenTrial | None:
         return None
     if len(feasible[0].values) == 1:
         return min(feasible, key=lambda t: (t.values[0], t.number))
-    front = [t for t in feasible if not any(
-        all(a <= b for a, b in zip(o.values, t.values)) and o.values != t.values for o in feasible)]
+    front = [t for t in study.best_trials if is_feasible(t)]   # Optuna's front of the feasible trials
     lo = [min(t.values[k] for t in front) for k in range(2)]
     span = [max(t.values[k] for t in front) - lo[k] or 1.0 for k in range(2)]
     return min(front, key=lambda t: (sum((t.values[k] - lo[k]) / span[k] for k in range(2)), t.number))
@@ -145,7 +145,8 @@ def _run_tickets(study: optuna.Study, objective, tickets, deadline: float | None
         study.optimize(objective, n_trials=1, catch=(InputError,), callbacks=callbacks)
 
 
-def _worker(spec_path: str, out_dir: str, url: str | None, tickets, seed: int, deadline: float | None) -> None:
+def _worker(spec_path: str, out_dir: str, url: str | None, tickets, seed: int,
+            deadline: float | None) -> None:
     spec = load_spec(spec_path)
     _run_tickets(_open(spec, open_storage(Path(out_dir), url), seed), _objective(spec), tickets, deadline)
 
@@ -162,7 +163,8 @@ class TuneRun:
     trials_run: int
 
 
-def run_tuning(spec: TuneSpec, out_dir: Path, trials: int | None = None, jobs: int = 1, storage: str | None = None,
+def run_tuning(spec: TuneSpec, out_dir: Path, trials: int | None = None, jobs: int = 1,
+               storage: str | None = None,
                progress: Callable[[int, int, str], None] | None = None) -> TuneRun:
     """Run trials until ``trials`` (default: the spec's) have finished in the storage."""
     if jobs < 1:
@@ -253,8 +255,7 @@ def _fail_interrupted(study: optuna.Study) -> None:
     """Trials left RUNNING in the local journal by a killed earlier run (nothing else writes to it
     while this command runs: one `workbench tune` per output folder) are marked FAIL."""
     for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
-        study._storage.set_trial_user_attr(t._trial_id, "interrupted", True)
-        study._storage.set_trial_state_values(t._trial_id, optuna.trial.TrialState.FAIL)
+        study.tell(t.number, state=optuna.trial.TrialState.FAIL, skip_if_finished=True)
 
 
 def validate(spec: TuneSpec, trial: optuna.trial.FrozenTrial) -> TrialOutcome | None:

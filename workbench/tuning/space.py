@@ -27,9 +27,10 @@ Layout::
     csv = "other_drive.csv"       # own [input] is always the first training input
     validation = true             # held out: reported for the best trial, not used in the search
 
-    max_head_error_m = 0.05       # serial robot only: the head may lag the washout's path by at
-    max_head_error_rad = 0.05     # most this (constraints besides the joint limits, which the
-                                  # IK holds by braking, so a trial that needs braking shows here)
+    max_head_error_m = 0.05       # tolerances a platform declares (spec.tolerances), here the
+    max_head_error_rad = 0.05     # serial robot's: the head may lag the washout's path by at most
+                                  # this (the IK holds the joint limits by braking, so a trial that
+                                  # needs braking shows as lag)
 
 Paths address keys of the study document; every trial's document is validated by the same
 parser as a study file, so a parameter can only take values a study file could hold.
@@ -43,9 +44,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from workbench import registry
+from workbench.config import positive
 from workbench.errors import InputError
 from workbench.evaluation.fidelity import AXES
-from workbench.cms import CmsStudy
 from workbench.study import Study, parse_study
 
 __all__ = ["METRICS", "Objective", "Parameter", "TuneSpec", "parse_tune"]
@@ -102,12 +104,8 @@ class TuneSpec:
     aggregate: str
     training_inputs: tuple[dict, ...]
     validation_inputs: tuple[dict, ...]
-    max_head_error_m: float = 0.05
-    max_head_error_rad: float = 0.05
-
-    @property
-    def is_robot(self) -> bool:
-        return self.document.get("platform", {}).get("type") == "serial_robot"
+    tolerances: dict[str, float]
+    """Bounds of the platform's deviations ([tune] keys the platform declares, with defaults)."""
 
     @property
     def name(self) -> str:
@@ -128,7 +126,7 @@ class TuneSpec:
             doc["input"] = copy.deepcopy(input_table)
         return doc
 
-    def study_with(self, values: dict[str, Any], input_table: dict | None = None) -> Study | CmsStudy:
+    def study_with(self, values: dict[str, Any], input_table: dict | None = None) -> Study:
         return parse_study(self.document_with(values, input_table), self.path)
 
 
@@ -157,7 +155,8 @@ def _number(table: dict, key: str, where: str, default=None, positive=False, int
     if v is None:
         return None
     ok = isinstance(v, int) if integer else isinstance(v, (int, float))
-    if isinstance(v, bool) or not ok or (isinstance(v, float) and not math.isfinite(v)) or (positive and v <= 0):
+    if (isinstance(v, bool) or not ok or (isinstance(v, float) and not math.isfinite(v))
+            or (positive and v <= 0)):
         kind = "a positive integer" if integer else ("a positive number" if positive else "a number")
         raise InputError(f"{where}.{key}: expected {kind}, got {v!r}")
     return v
@@ -168,12 +167,17 @@ def parse_tune(document: dict, path: Path) -> TuneSpec:
     where = f"{path}: tune"
     table = document.get("tune")
     if not isinstance(table, dict):
-        raise InputError(f"{path}: no [tune] section; `workbench tune` needs one (see workbench/tuning/space.py)")
+        raise InputError(f"{path}: no [tune] section; `workbench tune` needs one "
+                         "(see workbench/tuning/space.py)")
+    kind = (document.get("platform", {}).get("type") if isinstance(document.get("platform"), dict)
+            else None)
+    defaults = dict(registry.platform_class(kind).tolerances) if kind in registry.PLATFORMS else {}
     allowed = ("trials", "seed", "sampler", "timeout_s", "aggregate", "parameter", "objective", "input",
-               "max_head_error_m", "max_head_error_rad")
+               *defaults)
     for key in table:
         if key not in allowed:
-            raise InputError(f"{where}: unknown key '{key}' (allowed: {', '.join(allowed)})")
+            raise InputError(f"{where}: unknown key '{key}' for a {kind} study "
+                             f"(allowed: {', '.join(allowed)})")
     sampler = table.get("sampler", "tpe")
     if sampler not in SAMPLERS:
         raise InputError(f"{where}.sampler: expected one of {', '.join(SAMPLERS)}, got {sampler!r}")
@@ -184,15 +188,18 @@ def parse_tune(document: dict, path: Path) -> TuneSpec:
     seed = _number(table, "seed", where, 0, integer=True)
     timeout = _number(table, "timeout_s", where, None, positive=True)
 
-    params = tuple(_parameter(t, f"{where}.parameter[{i}]") for i, t in enumerate(_array(table, "parameter", where)))
+    params = tuple(_parameter(t, f"{where}.parameter[{i}]")
+                   for i, t in enumerate(_array(table, "parameter", where)))
     if not params:
         raise InputError(f"{where}: give at least one [[tune.parameter]]")
     names = [p.name for p in params]
     if len(set(names)) != len(names):
         raise InputError(f"{where}.parameter: the same path is tuned twice")
-    objectives = tuple(_objective(t, f"{where}.objective[{i}]") for i, t in enumerate(_array(table, "objective", where)))
+    objectives = tuple(_objective(t, f"{where}.objective[{i}]")
+                       for i, t in enumerate(_array(table, "objective", where)))
     if not 1 <= len(objectives) <= 2:
-        raise InputError(f"{where}.objective: give one objective, or two for a Pareto front (got {len(objectives)})")
+        raise InputError(f"{where}.objective: give one objective, or two for a Pareto front "
+                         f"(got {len(objectives)})")
     if len(objectives) == 2 and sampler == "cmaes":
         raise InputError(f"{where}.sampler: cmaes optimises one objective; use 'nsga2' or 'tpe' for two")
 
@@ -203,15 +210,9 @@ def parse_tune(document: dict, path: Path) -> TuneSpec:
         if not isinstance(flag, bool):
             raise InputError(f"{where}.input[{i}].validation: expected true or false")
         (validation if flag else training).append(t)
-    robot = document.get("platform", {}).get("type") == "serial_robot"
-    head = {}
-    for key in ("max_head_error_m", "max_head_error_rad"):
-        if key in table:
-            if not robot:
-                raise InputError(f"{where}.{key}: only for a serial-robot study")
-            head[key] = float(_number(table, key, where, positive=True))
+    tolerances = {k: positive(table.get(k, v), f"{where}.{k}") for k, v in defaults.items()}
     spec = TuneSpec(path, document, params, objectives, sampler, trials, seed, timeout, aggregate,
-                    tuple(training), tuple(validation), **head)
+                    tuple(training), tuple(validation), tolerances)
     _check_space(spec, where)
     return spec
 
@@ -230,7 +231,8 @@ def _parameter(t: dict, where: str) -> Parameter:
             raise InputError(f"{where}: unknown key '{key}' (allowed: {', '.join(allowed)})")
     path = t.get("path")
     also = t.get("also", [])
-    if not isinstance(path, str) or not path or not isinstance(also, list) or not all(isinstance(a, str) for a in also):
+    if (not isinstance(path, str) or not path or not isinstance(also, list)
+            or not all(isinstance(a, str) for a in also)):
         raise InputError(f"{where}.path: expected a dotted key path such as 'cueing.tilt.x.omega_n_radps'")
     if path.split(".")[0] in ("name", "description", "tune", "input"):
         raise InputError(f"{where}.path: '{path}' cannot be tuned")
@@ -279,7 +281,8 @@ def _check_space(spec: TuneSpec, where: str) -> None:
     for i, p in enumerate(spec.parameters):
         values = [p.low, p.high] if p.choices is None else list(p.choices)
         for v in values:
-            trial = {q.name: (base[q.name] if base[q.name] is not None else _first(q)) for q in spec.parameters}
+            trial = {q.name: (base[q.name] if base[q.name] is not None else _first(q))
+                     for q in spec.parameters}
             trial[p.name] = v
             try:
                 spec.study_with(trial)
@@ -287,7 +290,8 @@ def _check_space(spec: TuneSpec, where: str) -> None:
                 raise InputError(f"{where}.parameter[{i}] ({p.name} = {v!r}): {exc}") from None
     for i, table in enumerate(spec.training_inputs[1:] + spec.validation_inputs):
         try:
-            spec.study_with({q.name: base[q.name] if base[q.name] is not None else _first(q) for q in spec.parameters}, table)
+            spec.study_with({q.name: base[q.name] if base[q.name] is not None else _first(q)
+                             for q in spec.parameters}, table)
         except InputError as exc:
             raise InputError(f"{where}.input[{i}]: {exc}") from None
 

@@ -1,0 +1,106 @@
+"""One study through the whole chain, for every platform and cueing algorithm.
+
+vehicle motion -> cueing (the desired platform motion) -> platform (the axes' motion: inverse
+kinematics, tracking or closed-loop IK, forward kinematics; the cues felt on it) -> evaluation
+(every axis against its limits, the felt cues against the desired and the vehicle's, the
+perceived cues) -> ``RunResult``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from workbench.cueing.base import CueingResult
+from workbench.errors import InputError
+from workbench.evaluation.fidelity import AxisFidelity, cue_fidelity
+from workbench.evaluation.limits import LimitCheck, check_axes
+from workbench.evaluation.perception import PerceptionResult, evaluate_perception
+from workbench.platforms.base import AxisMotion, Platform, Realisation
+from workbench.sources.motion import MotionSignal
+from workbench.study import Study
+
+__all__ = ["RunResult", "run_study"]
+
+
+@dataclass(frozen=True, eq=False)
+class RunResult:
+    """Everything one run computed.
+
+    signal: the vehicle motion (resampled to the platform's control period if it has one).
+    cueing, cueing_params: the cueing algorithm's output and its resolved parameters.
+    realisation: what the platform made of the command (``platforms.base.Realisation``).
+    limits: the axes' motion against their limits over the run; phase_limits: the same for the
+    motions before and after the run; reference_limits: the axes' wish, where a tracker stands
+    between (information: how feasible the wish was).
+    fidelity: felt versus desired cues; vehicle_fidelity: felt versus the unscaled vehicle cues
+    (what a tuning that also moves the scale factors compares with); commanded_fidelity: felt
+    versus the cues of the commanded motion on ideal axes, where they differ.
+    perception: vehicle and felt cues through the study's vestibular models.
+    """
+
+    study: Study
+    signal: MotionSignal
+    platform: Platform
+    cueing: CueingResult
+    cueing_params: object
+    realisation: Realisation
+    limits: LimitCheck
+    phase_limits: dict[str, LimitCheck]
+    reference_limits: LimitCheck | None
+    fidelity: tuple[AxisFidelity, ...]
+    vehicle_fidelity: tuple[AxisFidelity, ...]
+    commanded_fidelity: tuple[AxisFidelity, ...] | None
+    perception: PerceptionResult
+
+    @property
+    def t_s(self) -> np.ndarray:
+        return self.signal.t_s
+
+    @property
+    def desired_cues(self) -> np.ndarray:
+        """(N, 6) the cues the cueing means the rider to feel."""
+        return self.cueing.desired_cues
+
+    @property
+    def felt_cues(self) -> np.ndarray:
+        """(N, 6) the cues felt on the platform's motion (rider frame)."""
+        return self.realisation.felt_cues
+
+    @property
+    def passed(self) -> bool:
+        """True only if no axis exceeds a limit on any sample of the run and of its phases."""
+        return self.limits.passed and all(c.passed for c in self.phase_limits.values())
+
+
+def _check(platform: Platform, motion: AxisMotion) -> LimitCheck:
+    return check_axes(motion.t_s, platform.axes, motion.position, motion.velocity, motion.acceleration)
+
+
+def run_study(study: Study, signal: MotionSignal | None = None,
+              platform: Platform | None = None) -> RunResult:
+    """Simulate ``study`` on ``signal`` (default: the study's own input), on ``platform``
+    (default: built from the study; pass one to reuse it over many signals)."""
+    signal = study.load_signal() if signal is None else signal
+    try:
+        platform = study.platform.build() if platform is None else platform
+        period = platform.control_period_s
+        if period is not None and abs(signal.period_s - period) > 1e-9 * period:
+            signal = signal.resampled(period)
+        algorithm = study.cueing.build(platform)
+        cueing = algorithm.run(signal)
+        real = platform.realise(cueing.motion, study.cueing.gravity_mps2)
+    except InputError as exc:
+        raise InputError(f"{study.path}: {exc}") from None
+    dt = signal.period_s
+    vehicle = np.hstack([signal.specific_force_mps2, signal.angular_velocity_radps])
+    felt = real.felt_cues
+    tilt_rate = cueing.channels["tilt_euler_rate_radps"]
+    perception = evaluate_perception(study.perception, vehicle, felt, tilt_rate, dt)
+    commanded = None if real.commanded_cues is None else cue_fidelity(real.commanded_cues, felt, dt)
+    return RunResult(
+        study, signal, platform, cueing, algorithm.params, real, _check(platform, real.motion),
+        {name: _check(platform, m) for name, m in real.phases.items()},
+        None if real.reference is None else _check(platform, real.reference),
+        cue_fidelity(cueing.desired_cues, felt, dt), cue_fidelity(vehicle, felt, dt), commanded, perception)

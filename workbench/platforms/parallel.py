@@ -1,0 +1,176 @@
+"""Parallel platforms: legs between a base and a moving top, one actuator per leg.
+
+The chain of every parallel platform is the same: inverse kinematics of the command (the
+actuator references, "the wish") -> tracking (what the actuators can do, with an optional servo
+lag; the ideal tracker follows exactly) -> forward kinematics of the actuators' motion (the
+motion the top really makes) -> the cues felt at the top's reference point. A parallel platform
+module supplies ``LegKinematics``; ``ParallelPlatform`` is the rest.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import numpy as np
+
+from workbench.cueing.base import PlatformMotion
+from workbench.evaluation.limits import Axis, AxisLimits
+from workbench.platforms.base import (
+    AxisMotion,
+    Deviation,
+    Platform,
+    Pose,
+    Realisation,
+    commanded_pose,
+    felt_cues,
+)
+from workbench.rotations import rotation_zyx
+from workbench.tracking.base import TrackedMotion
+from workbench.tracking.ruckig_tracker import RuckigTracker
+from workbench.tracking.servo import apply_servo
+from workbench.tracking.spec import TrackingSpec
+
+__all__ = ["LegKinematics", "ParallelPlatform", "PlatformTrajectory"]
+
+
+@dataclass(frozen=True, eq=False)
+class PlatformTrajectory:
+    """The motion a parallel platform's top makes.
+
+    t_s: (N,) [s]. Pose of the top frame B at its reference point in the base frame A:
+    position_m, velocity_mps, acceleration_mps2 (N, 3); euler_rad (N, 3) roll, pitch, yaw (ZYX);
+    angular_velocity_radps, angular_acceleration_radps2 (N, 3) in frame A.
+    Actuators: actuator_m, actuator_mps, actuator_mps2 (N, n_actuators), leg lengths.
+    """
+
+    t_s: np.ndarray
+    position_m: np.ndarray
+    velocity_mps: np.ndarray
+    acceleration_mps2: np.ndarray
+    euler_rad: np.ndarray
+    angular_velocity_radps: np.ndarray
+    angular_acceleration_radps2: np.ndarray
+    actuator_m: np.ndarray
+    actuator_mps: np.ndarray
+    actuator_mps2: np.ndarray
+
+    def felt_cues(self, gravity_mps2: float) -> np.ndarray:
+        """(N, 6) specific force and angular velocity at the reference point, frame B."""
+        return felt_cues(rotation_zyx(self.euler_rad), self.acceleration_mps2, self.angular_velocity_radps,
+                         gravity_mps2)
+
+
+class LegKinematics(ABC):
+    """Kinematics of a parallel platform: actuator (leg) space with exact derivatives.
+
+    Contract (tests/test_contracts.py): the neutral command puts every leg at its rest length with
+    zero rate; forward kinematics inverts inverse kinematics; leg rates and accelerations agree
+    with finite differences.
+    """
+
+    actuator_names: tuple[str, ...]
+    realised_dofs: tuple[str, ...] = ("x", "y", "z", "roll", "pitch", "yaw")
+    notes: tuple[str, ...] = ()
+    """Sentences for the report, e.g. which commanded degrees of freedom the mechanism drops."""
+
+    @property
+    @abstractmethod
+    def rest_actuator_m(self) -> np.ndarray:
+        """(n_actuators,) leg lengths in the neutral pose [m]."""
+
+    @property
+    @abstractmethod
+    def neutral_position_m(self) -> np.ndarray:
+        """(3,) the top's reference point in the neutral pose, base frame [m]."""
+
+    @abstractmethod
+    def inverse_kinematics(self, motion: PlatformMotion) -> PlatformTrajectory:
+        """The top's motion for the command (the degrees of freedom it can produce; dependent
+        motion included) and the legs' lengths, rates and accelerations, exactly."""
+
+    @abstractmethod
+    def forward_kinematics(self, actuator_m: np.ndarray) -> np.ndarray:
+        """(N, n_actuators) leg lengths -> (N, n_dof) independent coordinates."""
+
+    @abstractmethod
+    def follow(self, t_s: np.ndarray, actuator_m: np.ndarray, actuator_mps: np.ndarray,
+               actuator_mps2: np.ndarray) -> PlatformTrajectory:
+        """The trajectory the top makes when the legs move as given (pose by forward
+        kinematics, twist and its derivative exactly)."""
+
+
+def _axes_motion(m: TrackedMotion) -> AxisMotion:
+    return AxisMotion(m.t_s, m.position_m, m.velocity_mps, m.acceleration_mps2)
+
+
+class ParallelPlatform(Platform):
+    """A parallel platform in the chain: ``kinematics``, per-leg ``limits`` (about the rest
+    lengths) and the ``tracking`` of the legs."""
+
+    axis_kind = "actuator"
+
+    def __init__(self, kinematics: LegKinematics, limits: tuple[AxisLimits, ...], tracking: TrackingSpec):
+        self.kinematics = kinematics
+        self.tracking = tracking
+        self.realised_dofs = kinematics.realised_dofs
+        rest = kinematics.rest_actuator_m
+        self.axes = tuple(Axis(name, f"l{j + 1}", "m", float(rest[j]), lim)
+                          for j, (name, lim) in enumerate(zip(kinematics.actuator_names, limits)))
+
+    @property
+    def neutral_position_m(self) -> np.ndarray:
+        return self.kinematics.neutral_position_m
+
+    def tracker(self, period_s: float) -> RuckigTracker | None:
+        """The legs' tracker at ``period_s`` (None: ideal, the legs follow their references)."""
+        spec = self.tracking
+        return None if spec.tracker == "ideal" else RuckigTracker(spec.limits, period_s, spec.preview_s)
+
+    def realise(self, motion: PlatformMotion, gravity_mps2: float) -> Realisation:
+        kin = self.kinematics
+        period = float((motion.t_s[-1] - motion.t_s[0]) / (len(motion.t_s) - 1))
+        tracker = self.tracker(period)
+        reference = kin.inverse_kinematics(motion)
+        wish = AxisMotion(reference.t_s, reference.actuator_m, reference.actuator_mps,
+                          reference.actuator_mps2)
+        common = {"commanded_pose": commanded_pose(kin.neutral_position_m, motion), "notes": kin.notes}
+        if tracker is None:
+            return Realisation(wish, reference.felt_cues(gravity_mps2),
+                               Pose(reference.position_m, reference.euler_rad),
+                               code_path={"tracking": "ideal (no actuator dynamics)"}, **common)
+        tracked, actuated, phases = self._track(tracker, reference, period)
+        trajectory = kin.follow(reference.t_s, actuated.position_m, actuated.velocity_mps,
+                                actuated.acceleration_mps2)
+        gaps = {f"{a.name}.gap": Deviation(tracked.position_m[:, j] - reference.actuator_m[:, j], "m")
+                for j, a in enumerate(self.axes)}
+        native = "compiled (ruckig_filter.cpp)" if tracker.native else "Python"
+        return Realisation(
+            _axes_motion(actuated), trajectory.felt_cues(gravity_mps2),
+            Pose(trajectory.position_m, trajectory.euler_rad),
+            phases={k: _axes_motion(m) for k, m in phases.items()}, reference=wish,
+            commanded_cues=reference.felt_cues(gravity_mps2), deviations=gaps, braking=tracked.braking,
+            code_path={"tracking": f"Ruckig with safety filter, {native}"}, **common)
+
+    def _track(self, tracker: RuckigTracker, reference: PlatformTrajectory, period_s: float):
+        """(tracked, actuated, phases): the tracker's output over the run, the same after the
+        servo lag, and the start (park -> start of the reference) and park (stop, then back to
+        park) motions after the servo."""
+        spec = self.tracking
+        rest = self.kinematics.rest_actuator_m
+        park = np.array(spec.park_m) if spec.park_m is not None else rest
+        t = reference.t_s
+        run = tracker.track(t, reference.actuator_m, reference.actuator_mps, reference.actuator_mps2)
+        start = tracker.move(0.0, park, run.position_m[0])
+        start = TrackedMotion(start.t_s - start.t_s[-1] + t[0], start.position_m, start.velocity_mps,
+                              start.acceleration_mps2, start.jerk_mps3, start.braking)
+        stop = tracker.stop(t[-1], run.position_m[-1], run.velocity_mps[-1], run.acceleration_mps2[-1])
+        back = tracker.move(stop.t_s[-1], stop.position_m[-1], park)
+        whole = start.concatenated(run).concatenated(stop).concatenated(back)
+        if spec.has_servo:
+            whole = apply_servo(spec.servo, whole, period_s)
+        i0, i1 = len(start.t_s) - 1, len(start.t_s) - 1 + len(t)
+        fields = ("t_s", "position_m", "velocity_mps", "acceleration_mps2", "jerk_mps3", "braking")
+        part = lambda a, b: TrackedMotion(*(getattr(whole, f)[a:b] for f in fields))
+        phases = {"start": part(0, i0 + 1), "park": part(i1 - 1, len(whole.t_s))}
+        return run, part(i0, i1), phases

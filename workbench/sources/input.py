@@ -1,0 +1,99 @@
+"""Where a study's vehicle motion comes from: the ``[input]`` section.
+
+Exactly one of: ``csv`` (a motion CSV), ``telemetry`` (any logger CSV, see ``telemetry``),
+``drive`` (a synthetic drive, see ``drive``), ``step`` (constant cues from t = 0) or ``lap``
+(a simulated flying lap of a database track, see ``lap``); ``sample_rate_hz`` resamples.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from workbench.config import check_positive
+from workbench.errors import InputError
+from workbench.sources.car import CARS
+from workbench.sources.drive import DriveSpec, synthesize_drive
+from workbench.sources.motion import MotionSignal, read_motion_csv
+from workbench.sources.telemetry import TelemetrySpec, import_telemetry
+from workbench.sources.tracks import available_tracks
+
+__all__ = ["InputSpec", "StepInput"]
+
+
+@dataclass(frozen=True)
+class StepInput:
+    """Constant vehicle cues from t = 0 (a step from rest at t = 0, e.g. seed 000 §II-C)."""
+
+    duration_s: float
+    specific_force_mps2: tuple[float, float, float] = (0.0, 0.0, 9.81)
+    angular_velocity_radps: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        check_positive(self, "duration_s")
+
+    def signal(self, period_s: float) -> MotionSignal:
+        t = np.arange(int(math.floor(self.duration_s / period_s + 1e-9)) + 1) * period_s
+        return MotionSignal(t, np.tile(self.specific_force_mps2, (t.size, 1)),
+                            np.tile(self.angular_velocity_radps, (t.size, 1)))
+
+
+@dataclass(frozen=True)
+class InputSpec:
+    """Where the vehicle motion comes from: a CSV file, telemetry, a synthetic drive, a constant
+    step, or a simulated flying lap of a database track (``lap = "Monza"``, ``car = "f1_2019"``;
+    simulated at 1 kHz, cached, then resampled to ``sample_rate_hz`` if given)."""
+
+    csv: str | None = None
+    drive: DriveSpec | None = None
+    step: StepInput | None = None
+    telemetry: TelemetrySpec | None = None
+    lap: str | None = None
+    car: str | None = None
+    sample_rate_hz: float | None = None
+
+    def __post_init__(self) -> None:
+        if sum(x is not None for x in (self.csv, self.drive, self.step, self.telemetry, self.lap)) != 1:
+            raise InputError("give exactly one of 'csv', 'drive', 'step', 'telemetry' or 'lap'")
+        if self.car is not None and self.lap is None:
+            raise InputError("'car' goes with 'lap'")
+        if self.lap is not None and self.lap not in available_tracks():
+            raise InputError(f"lap: unknown track {self.lap!r}; available: {', '.join(available_tracks())}")
+        if self.car is not None and self.car not in CARS:
+            raise InputError(f"car: unknown car {self.car!r}; available: {', '.join(CARS)}")
+        if self.sample_rate_hz is not None:
+            check_positive(self, "sample_rate_hz")
+        if (self.drive is not None or self.step is not None) and self.sample_rate_hz is None:
+            raise InputError("a drive or step input needs 'sample_rate_hz'")
+
+    def load(self, study_path: Path) -> MotionSignal:
+        """The uniformly sampled signal (InputError naming the study or CSV file)."""
+        if self.lap is not None:
+            from workbench.sources.lap import (
+                LapSpec,  # CasADi and toppra only when a lap is used
+            )
+
+            signal = LapSpec(self.lap, self.car or "f1_2019").lap().motion
+            return signal if self.sample_rate_hz is None else signal.resampled(1.0 / self.sample_rate_hz)
+        if self.step is not None:
+            return self.step.signal(1.0 / self.sample_rate_hz)
+        if self.drive is not None:
+            try:
+                return synthesize_drive(self.drive, 1.0 / self.sample_rate_hz)
+            except InputError as exc:
+                raise InputError(f"{study_path}: input.drive: {exc}") from None
+        if self.telemetry is not None:
+            source = study_path.parent / self.telemetry.file
+            signal = import_telemetry(self.telemetry, study_path.parent)
+        else:
+            source = study_path.parent / self.csv
+            signal = read_motion_csv(source)
+        if self.sample_rate_hz is not None:
+            return signal.resampled(1.0 / self.sample_rate_hz)
+        if not signal.is_uniform:
+            raise InputError(f"{source}: sample times are not uniform; set input.sample_rate_hz in "
+                             f"{study_path}")
+        return signal
