@@ -2,12 +2,12 @@
 
 Data flow, one sub-package per stage::
 
-    sources -> cueing -> platforms -> evaluation -> reports
-    (vehicle    (washout)  (kinematics) (limits,      (files,
-     motion)                             fidelity)     plots)
+    sources -> cueing -> platforms -> tracking -> evaluation -> tuning -> reports
+    (vehicle    (washout)  (kinematics, (what axes   (limits,      (search)  (files,
+     motion)                IK)          can do)      fidelity)              plots)
 
-``workbench.pipeline`` wires the stages together for one study; ``workbench.cli`` is a thin
-command-line layer over it.
+``workbench.chain`` runs one study through the stages, for every platform and cueing algorithm
+of ``workbench.registry``; ``workbench.cli`` is a thin command-line layer over it.
 """
 
 __version__ = "0.1.0"
