@@ -162,13 +162,14 @@ def test_calm_study_passes(tmp_path):
 
 def test_rerun_replaces_the_output_folder_whole(tmp_path):
     out = tmp_path / "out"
-    out.mkdir()
-    (out / "stale.txt").write_text("old")
     study = _variant(tmp_path, "short", {
         'kind = "cruise"\nduration_s = 6.0': 'kind = "cruise"\nduration_s = 1.0',
     })
     assert _cli("run", study, "--out", out).returncode == 0
+    (out / "stale.txt").write_text("old")  # in a folder workbench wrote (tests/test_output_safety.py: others)
+    assert _cli("run", study, "--out", out).returncode == 0
     assert not (out / "stale.txt").exists() and (out / "report.json").exists()
+    assert json.loads((out / ".workbench-output").read_text())["kind"] == "run"
 
 
 def test_default_output_folder_is_results_study_name(tmp_path):
@@ -201,7 +202,7 @@ def test_cms_study_runs_end_to_end(tmp_path):
     report = json.loads((out / "report.json").read_text())
     assert [j["name"] for j in report["axes"]] == ["A1", "A2", "A3", "A4", "A5", "A6"]
     assert report["axis_kind"] == "joint" and all(j["unit"] == "rad" for j in report["axes"])
-    assert report["pass"] == all(j["pass"] for j in report["axes"])
+    assert report["limits_pass"] == all(j["pass"] for j in report["axes"])
     assert set(report["deviations"]) == {"head.position_error", "head.orientation_error"}
     assert "compiled" in report["code_path"]["ik"] or "Python" in report["code_path"]["ik"]
     header = (out / "timeseries.csv").read_text().splitlines()[0].split(",")

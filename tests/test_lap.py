@@ -110,7 +110,8 @@ def test_lap_command_writes_telemetry_and_plots(monza, tmp_path):
     proc = _cli("lap", "Monza", "--out", out, "--rate-hz", 50)
     assert proc.returncode == 0, proc.stderr
     assert "lap 8" in proc.stdout and "top speed" in proc.stdout and "braking" in proc.stdout
-    assert {p.name for p in out.iterdir()} == {"lap.csv", "lap.json", "track.png", "accelerations.png"}
+    assert {p.name for p in out.iterdir()} == {".workbench-output", "lap.csv", "lap.json", "track.png",
+                                               "accelerations.png"}
     header = (out / "lap.csv").read_text().splitlines()[0].split(",")
     assert header == ["t_s", "fx_mps2", "fy_mps2", "fz_mps2", "wx_radps", "wy_radps", "wz_radps",
                       "s_m", "x_m", "y_m", "speed_mps"]

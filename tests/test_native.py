@@ -91,6 +91,6 @@ def test_without_compiled_parts_the_robot_chain_gives_the_same_run(monkeypatch):
     q_python, q_compiled = python.realisation.motion.position, compiled.realisation.motion.position
     np.testing.assert_allclose(q_python[:30], q_compiled[:30], rtol=0, atol=1e-12)
     np.testing.assert_allclose(q_python, q_compiled, rtol=0, atol=0.02)
-    assert python.passed and compiled.passed
+    assert python.limits_passed and compiled.limits_passed
     assert ("compiled" in compiled.realisation.code_path["ik"]
             and "Python" in python.realisation.code_path["ik"])

@@ -1,5 +1,6 @@
 """Tuning and comparing serial-robot studies: joint and head-lag constraints, outputs, errors."""
 
+import json
 import os
 import subprocess
 import sys
@@ -20,12 +21,13 @@ STEP = (ROOT / "studies" / "cms_lateral_step.toml").read_text().replace(
     "duration_s = 20.0", "duration_s = 4.0")
 
 TUNE = '''
+[tolerances]
+max_head_error_m = {tol}
+max_head_error_rad = 0.5
 [tune]
 trials = 3
 seed = 2
 sampler = "random"
-max_head_error_m = {tol}
-max_head_error_rad = 0.5
 [[tune.parameter]]
 path = "cueing.acceleration.scale.y"
 low = 0.2
@@ -74,11 +76,34 @@ def test_robot_tuning_writes_a_tuned_study_that_runs(tmp_path):
         refine(load_spec(path), run.study)
 
 
-def test_head_lag_tolerance_is_for_robot_studies_only(tmp_path):
-    text = (ROOT / "studies" / "pneumatic_3dof_tune.toml").read_text().replace(
-        "[tune]\n", "[tune]\nmax_head_error_m = 0.1\n", 1)
-    with pytest.raises(InputError, match="unknown key 'max_head_error_m' for a pneumatic_3dof study"):
+def test_tolerances_are_the_platforms_and_belong_to_the_study(tmp_path):
+    text = (ROOT / "studies" / "pneumatic_3dof_tune.toml").read_text()
+    text = text.replace("[tune]\n", "[tolerances]\nmax_head_error_m = 0.1\n[tune]\n", 1)
+    with pytest.raises(InputError, match=r"tolerances: unknown key 'max_head_error_m' \(allowed: max_gap_m"):
         load_spec(_write(tmp_path, "dof3", text))
+    text = STEP + TUNE.format(tol=0.05).replace("[tune]\n", "[tune]\nmax_head_error_m = 1\n")
+    with pytest.raises(InputError, match=r"tune.max_head_error_m: tolerances belong to the study"):
+        load_spec(_write(tmp_path, "robot", text))
+
+
+def test_a_run_fails_when_the_head_lags_beyond_the_tolerance(tmp_path):
+    """Seed 000's lateral step: every joint limit holds, but the head lags its path by 0.15 m
+    (issue 16), more than the robot's default 0.05 m: the verdict is FAIL (exit 1) and says why
+    on its own line; a tolerance of 0.5 m / 0.5 rad passes the same motion."""
+    out = tmp_path / "out"
+    command = [sys.executable, "-m", "workbench", "run", _write(tmp_path, "step", STEP), "--out", out]
+    proc = subprocess.run(command, capture_output=True, text=True, env=dict(os.environ, PYTHONPATH=str(ROOT)),
+                          timeout=300)
+    assert proc.returncode == 1, proc.stderr
+    assert "limits: PASS" in proc.stdout and "head.position_error" in proc.stdout
+    assert "FAIL from t =" in proc.stdout
+    report = json.loads((out / "report.json").read_text())
+    assert report["limits_pass"] is True and report["tolerances_pass"] is False and report["pass"] is False
+    assert report["tolerances"]["head.position_error"]["tolerance"] == 0.05
+    relaxed = load_study(_write(tmp_path, "relaxed", STEP + "[tolerances]\nmax_head_error_m = 0.5\n"
+                                                                "max_head_error_rad = 0.5\n"))
+    result = run_study(relaxed)
+    assert result.passed and all(c.passed for c in result.tolerances)
 
 
 def test_compare_two_robot_studies(tmp_path):

@@ -17,11 +17,27 @@ from workbench.errors import InputError
 from workbench.evaluation.fidelity import AxisFidelity, cue_fidelity
 from workbench.evaluation.limits import LimitCheck, check_axes
 from workbench.evaluation.perception import PerceptionResult, evaluate_perception
-from workbench.platforms.base import AxisMotion, Platform, Realisation
+from workbench.platforms.base import AxisMotion, Deviation, Platform, Realisation
 from workbench.sources.motion import MotionSignal
 from workbench.study import Study
 
-__all__ = ["RunResult", "run_study"]
+__all__ = ["DeviationCheck", "RunResult", "run_study"]
+
+
+@dataclass(frozen=True)
+class DeviationCheck:
+    """A deviation of the motion made from the motion commanded against its tolerance: peak
+    |deviation| and tolerance [unit], and the first sample time beyond it (None: never)."""
+
+    name: str
+    unit: str
+    peak: float
+    tolerance: float
+    first_exceeded_s: float | None
+
+    @property
+    def passed(self) -> bool:
+        return self.first_exceeded_s is None
 
 
 @dataclass(frozen=True, eq=False)
@@ -38,6 +54,7 @@ class RunResult:
     (what a tuning that also moves the scale factors compares with); commanded_fidelity: felt
     versus the cues of the commanded motion on ideal axes, where they differ.
     perception: vehicle and felt cues through the study's vestibular models.
+    tolerances: every deviation the platform bounds, against the study's tolerance for it.
     """
 
     study: Study
@@ -53,6 +70,7 @@ class RunResult:
     vehicle_fidelity: tuple[AxisFidelity, ...]
     commanded_fidelity: tuple[AxisFidelity, ...] | None
     perception: PerceptionResult
+    tolerances: tuple[DeviationCheck, ...]
 
     @property
     def t_s(self) -> np.ndarray:
@@ -69,9 +87,19 @@ class RunResult:
         return self.realisation.felt_cues
 
     @property
-    def passed(self) -> bool:
+    def limits_passed(self) -> bool:
         """True only if no axis exceeds a limit on any sample of the run and of its phases."""
         return self.limits.passed and all(c.passed for c in self.phase_limits.values())
+
+    @property
+    def tolerances_passed(self) -> bool:
+        """True only if the motion made stays within every tolerance of the motion commanded."""
+        return all(c.passed for c in self.tolerances)
+
+    @property
+    def passed(self) -> bool:
+        """The verdict: every limit held and the motion is the one asked for within tolerance."""
+        return self.limits_passed and self.tolerances_passed
 
 
 def _check(platform: Platform, motion: AxisMotion) -> LimitCheck:
@@ -99,8 +127,20 @@ def run_study(study: Study, signal: MotionSignal | None = None,
     tilt_rate = cueing.channels["tilt_euler_rate_radps"]
     perception = evaluate_perception(study.perception, vehicle, felt, tilt_rate, dt)
     commanded = None if real.commanded_cues is None else cue_fidelity(real.commanded_cues, felt, dt)
+    tolerances = {**study.platform.tolerances, **study.tolerances}
+    checks = tuple(_tolerance_check(name, d, tolerances[d.tolerance], signal.t_s)
+                   for name, d in real.deviations.items() if d.tolerance is not None)
     return RunResult(
         study, signal, platform, cueing, algorithm.params, real, _check(platform, real.motion),
         {name: _check(platform, m) for name, m in real.phases.items()},
         None if real.reference is None else _check(platform, real.reference),
-        cue_fidelity(cueing.desired_cues, felt, dt), cue_fidelity(vehicle, felt, dt), commanded, perception)
+        cue_fidelity(cueing.desired_cues, felt, dt), cue_fidelity(vehicle, felt, dt), commanded, perception,
+        checks)
+
+
+def _tolerance_check(name: str, deviation: Deviation, tolerance: float, t_s: np.ndarray) -> DeviationCheck:
+    size = np.abs(deviation.series)
+    beyond = ~(size <= tolerance)   # NaN counts as beyond
+    peak = float(np.max(size)) if np.isfinite(size).all() else float("inf")
+    first = float(t_s[np.argmax(beyond)]) if beyond.any() else None
+    return DeviationCheck(name, deviation.unit, peak, tolerance, first)

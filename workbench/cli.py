@@ -8,8 +8,9 @@
     workbench lap TRACK [--car CAR] [--out DIR] [--rate-hz R]
                                              simulate a flying lap (database name or track CSV)
 
-Exit codes: 0 done (``run``: every limit held; ``tune``: a feasible best was found), 1 ``run``
-completed but a limit is exceeded / ``tune`` found no feasible trial, 2 bad input (one message
+Exit codes: 0 done (``run``: every limit held and the motion within its tolerances; ``tune``: a
+feasible best was found), 1 ``run`` completed but a limit or a tolerance is exceeded / ``tune``
+found no feasible trial, 2 bad input (one message
 on stderr, nothing written), 130 interrupted (``tune``: every finished trial is kept).
 """
 
@@ -28,15 +29,14 @@ __all__ = ["main"]
 def _run(args: argparse.Namespace) -> int:
     from workbench.chain import run_study
     from workbench.reports import write_run
+    from workbench.reports.output import check_destination
     from workbench.study import load_study
 
     study = load_study(args.study)
     out = Path(args.out) if args.out else Path("results") / study.name
-    if (out / "tune.log").exists():
-        raise InputError(f"{out} holds the tuning study of {study.name} (tune.log); "
-                         "give --out to write the run elsewhere")
+    check_destination(out, "run", study.name, args.force)  # before the simulation, not after
     result = run_study(study)
-    write_run(result, out)
+    write_run(result, out, force=args.force)
     verdict = "PASS" if result.passed else "FAIL"
     kind = result.platform.axis_kind
     print(f"{study.name}: {verdict} ({result.t_s.size} samples, {result.signal.duration_s:.1f} s, "
@@ -53,6 +53,12 @@ def _run(args: argparse.Namespace) -> int:
     for name, check in result.phase_limits.items():
         if not check.passed:
             print(f"  {name} phase: a {kind} limit is exceeded")
+    print(f"  limits: {'PASS' if result.limits_passed else 'FAIL'}")
+    for c in result.tolerances:
+        scale, u = (math.degrees(1.0), "deg") if c.unit == "rad" else (1.0, c.unit)
+        state = "PASS" if c.passed else f"FAIL from t = {c.first_exceeded_s:.2f} s"
+        print(f"  motion as commanded: {c.name} peak {scale * c.peak:.4g} {u}, tolerance "
+              f"{scale * c.tolerance:.4g} {u}: {state}")
     print(f"wrote {out}/ (report.md, report.json, timeseries.csv, plots)")
     return 0 if result.passed else 1
 
@@ -65,6 +71,7 @@ def _progress(done: int, total: int, what: str) -> None:
 def _omct(args: argparse.Namespace) -> int:
     from workbench.omct import OMCT_TESTS, analytic_omct, run_omct
     from workbench.reports.omct_report import write_omct
+    from workbench.reports.output import check_destination
     from workbench.study import load_study
 
     study = load_study(args.study)
@@ -77,28 +84,32 @@ def _omct(args: argparse.Namespace) -> int:
         if not wanted <= {t.number for t in OMCT_TESTS}:
             raise InputError(f"--tests: OMCT tests are numbered 1-10, got {args.tests!r}")
         tests = tuple(t for t in OMCT_TESTS if t.number in wanted)
-    points = run_omct(study, tests=tests, progress=_progress)
     out = Path(args.out) if args.out else Path("results") / f"{study.name}-omct"
-    write_omct(study, points, analytic_omct(study), out)
+    check_destination(out, "omct", study.name, args.force)
+    points = run_omct(study, tests=tests, progress=_progress)
+    write_omct(study, points, analytic_omct(study), out, force=args.force)
     print(f"{study.name}: OMCT of {len(points)} points; wrote {out}/ (omct.csv, omct.md, omct.png)")
     return 0
 
 
 def _tune(args: argparse.Namespace) -> int:
+    from workbench.reports.output import check_destination
     from workbench.reports.tune_report import write_tuning
     from workbench.tuning.runner import load_spec, run_tuning
 
     if args.out and len(args.studies) > 1:
         raise InputError("--out works with one study file; several studies write to results/<name>/ each")
     specs = [load_spec(p) for p in args.studies]  # validate every file before the first trial
+    outs = [Path(args.out) if args.out else Path("results") / spec.name for spec in specs]
+    for spec, out in zip(specs, outs):  # and every output folder
+        check_destination(out, "tune", spec.name, args.force)
     status = 0
-    for spec in specs:
-        out = Path(args.out) if args.out else Path("results") / spec.name
+    for spec, out in zip(specs, outs):
         print(f"{spec.name}: tuning ({spec.sampler}, {args.trials or spec.trials} trials, "
               f"{args.jobs} job(s)) -> {out}/", file=sys.stderr)
         try:
             run = run_tuning(spec, out, trials=args.trials, jobs=args.jobs, storage=args.storage,
-                             progress=_progress)
+                             progress=_progress, force=args.force)
         except KeyboardInterrupt:
             print(f"workbench: interrupted; finished trials are kept in {out}/tune.log (or --storage): "
                   "run the same command to resume", file=sys.stderr)
@@ -138,6 +149,7 @@ def _tune(args: argparse.Namespace) -> int:
 def _compare(args: argparse.Namespace) -> int:
     from workbench.chain import run_study
     from workbench.reports.compare_report import write_comparison
+    from workbench.reports.output import check_destination
     from workbench.study import load_study
 
     if len(args.studies) < 2:
@@ -151,15 +163,17 @@ def _compare(args: argparse.Namespace) -> int:
     names = [s.name for s in studies]
     if len(set(names)) != len(names):
         raise InputError(f"compare: study names must differ, got {', '.join(names)}")
-    results = [run_study(s) for s in studies]
     out = Path(args.out) if args.out else Path("results") / ("compare-" + "-vs-".join(names))
-    write_comparison(results, out)
+    check_destination(out, "compare", None, args.force)
+    results = [run_study(s) for s in studies]
+    write_comparison(results, out, force=args.force)
     print(f"compared {', '.join(names)}; wrote {out}/ (report.md, comparison.json, plots)")
     return 0
 
 
 def _lap(args: argparse.Namespace) -> int:
     from workbench.reports.lap_report import write_lap
+    from workbench.reports.output import check_destination
     from workbench.sources.car import CARS
     from workbench.sources.lap import cached_lap
     from workbench.sources.tracks import load_track, load_track_csv
@@ -173,9 +187,10 @@ def _lap(args: argparse.Namespace) -> int:
     if sys.stderr.isatty():
         print(f"{track.name}: {track.length_m:.0f} m, simulating with {args.car} ...",
               file=sys.stderr, flush=True)
-    lap = cached_lap(track, CARS[args.car])
     out = Path(args.out) if args.out else Path("results") / f"lap-{track.name}-{args.car}"
-    s = write_lap(lap, out, args.rate_hz)
+    check_destination(out, "lap", None, args.force)
+    lap = cached_lap(track, CARS[args.car])
+    s = write_lap(lap, out, args.rate_hz, force=args.force)
     g = 9.81
     print(f"{track.name} with {args.car}: lap {s['lap_time_s']:.2f} s, "
           f"top speed {s['top_speed_kph']:.0f} km/h, "
@@ -187,39 +202,52 @@ def _lap(args: argparse.Namespace) -> int:
     return 0
 
 
+FORCE_HELP = "replace DIR even if workbench did not write it"
+
+
 def _parser() -> argparse.ArgumentParser:
+    from workbench import __version__
+
     parser = argparse.ArgumentParser(prog="workbench", description="Motion-simulator cueing workbench")
+    parser.add_argument("--version", action="version", version=f"workbench {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="simulate a study and write its limit and fidelity report")
     run.add_argument("study", help="study file (TOML)")
-    run.add_argument("--out", help="output folder (default: results/<study name>/)")
+    run.add_argument("--out", metavar="DIR", help="output folder (default: results/<study name>/)")
+    run.add_argument("--force", action="store_true", help=FORCE_HELP)
     run.set_defaults(func=_run)
     om = sub.add_parser("omct",
                         help="objective motion cueing test (10 tests x 12 frequencies) of a study's chain")
     om.add_argument("study", help="study file (TOML)")
-    om.add_argument("--out", help="output folder (default: results/<study name>-omct/)")
+    om.add_argument("--out", metavar="DIR", help="output folder (default: results/<study name>-omct/)")
+    om.add_argument("--force", action="store_true", help=FORCE_HELP)
     om.add_argument("--tests", help="comma-separated test numbers to run (default: all 10)")
     om.set_defaults(func=_omct)
     tu = sub.add_parser("tune", help="tune a study's [tune] parameters with Optuna, limits as constraints")
     tu.add_argument("studies", nargs="+", help="study files with a [tune] section, tuned one after another")
     tu.add_argument("--trials", type=int, help="total number of trials (default: tune.trials); reruns resume")
     tu.add_argument("--jobs", type=int, default=1, help="worker processes on this machine (default 1)")
-    tu.add_argument("--storage", help="Optuna storage URL (default: sqlite in the output folder), "
+    tu.add_argument("--storage", help="Optuna storage URL (default: the journal file tune.log in the "
+                                      "output folder, results/<study name>/tune.log), "
                                       "e.g. postgresql://user:pw@host/db for workers on several machines")
-    tu.add_argument("--out", help="output folder (one study only; default: results/<study name>/)")
+    tu.add_argument("--out", metavar="DIR",
+                    help="output folder (one study only; default: results/<study name>/)")
+    tu.add_argument("--force", action="store_true", help=FORCE_HELP)
     tu.add_argument("--refine", action="store_true",
                     help="refine the best trial with IPOPT on the CasADi model of the chain "
                          "(rms_error objectives)")
     tu.set_defaults(func=_tune)
     co = sub.add_parser("compare", help="run several studies and report them side by side")
     co.add_argument("studies", nargs="+", help="two or more study files")
-    co.add_argument("--out", help="output folder (default: results/compare-<A>-vs-<B>/)")
+    co.add_argument("--out", metavar="DIR", help="output folder (default: results/compare-<A>-vs-<B>/)")
+    co.add_argument("--force", action="store_true", help=FORCE_HELP)
     co.set_defaults(func=_compare)
     lp = sub.add_parser("lap",
                         help="simulate a flying lap: toppra speed profile, driver and double-track car")
     lp.add_argument("track", help="track name of the database (e.g. Monza) or a track CSV (x_m, y_m, ...)")
     lp.add_argument("--car", default="f1_2019", help="car (default f1_2019)")
-    lp.add_argument("--out", help="output folder (default: results/lap-<track>-<car>/)")
+    lp.add_argument("--out", metavar="DIR", help="output folder (default: results/lap-<track>-<car>/)")
+    lp.add_argument("--force", action="store_true", help=FORCE_HELP)
     lp.add_argument("--rate-hz", type=float, help="CSV sample rate (default: the simulation's 1000 Hz)")
     lp.set_defaults(func=_lap)
     return parser

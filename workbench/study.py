@@ -20,6 +20,9 @@ Layout (every key is checked; unknown keys are errors)::
     [limits]                             # sections a platform reads besides [platform]
     stroke_m = 0.1                       # (pneumatic_3dof: [limits], [tracking])
 
+    [tolerances]                         # optional: how far the motion made may deviate from the
+    max_head_error_m = 0.05              # commanded one; keys and defaults are the platform's
+
     [perception]                         # optional; defaults docs/reference.md §2
     canal.x.t_l_s = 6.1                  # fields of evaluation.perception.PerceptionModel
 
@@ -30,24 +33,25 @@ spec classes that validate their own tables; nothing here computes.
 from __future__ import annotations
 
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from workbench import registry
-from workbench.config import build
+from workbench.config import build, positive
 from workbench.errors import InputError
 from workbench.evaluation.perception import PerceptionModel
 from workbench.sources.input import InputSpec
 
 __all__ = ["Study", "load_study", "parse_study", "read_study_document"]
 
-_COMMON_KEYS = ("name", "description", "input", "cueing", "platform", "perception", "tune")
+_COMMON_KEYS = ("name", "description", "input", "cueing", "platform", "tolerances", "perception", "tune")
 
 
 @dataclass(frozen=True)
 class Study:
     """A parsed, validated study. ``cueing``: the algorithm's parameters (a ``registry.CUEING``
-    class); ``platform``: the platform's spec (a ``registry.PLATFORMS`` class)."""
+    class); ``platform``: the platform's spec (a ``registry.PLATFORMS`` class); ``tolerances``:
+    bounds of the platform's deviations (its keys; its defaults where the study gives none)."""
 
     name: str
     description: str
@@ -56,6 +60,7 @@ class Study:
     cueing: object
     platform: object
     perception: PerceptionModel = PerceptionModel()
+    tolerances: dict[str, float] = field(default_factory=dict)
 
     @property
     def base_dir(self) -> Path:
@@ -127,7 +132,19 @@ def parse_study(doc: dict, path: Path) -> Study:
     cueing = build(registry.cueing_class(algorithm), cueing_table, f"{where}: cueing")
     platform = spec_class.parse(platform_table, {k: doc[k] for k in spec_class.sections if k in doc}, where)
     perception = build(PerceptionModel, doc.get("perception", {}), f"{where}: perception")
-    return Study(name, description, path, input_spec, cueing, platform, perception)
+    tolerances = _tolerances(doc.get("tolerances", {}), spec_class.tolerances, f"{where}: tolerances")
+    return Study(name, description, path, input_spec, cueing, platform, perception, tolerances)
+
+
+def _tolerances(table, defaults: dict[str, float], where: str) -> dict[str, float]:
+    """The platform's tolerance keys, each a positive number, the study's value or the default."""
+    if not isinstance(table, dict):
+        raise InputError(f"{where}: expected a table")
+    for key in table:
+        if key not in defaults:
+            allowed = ", ".join(defaults) or "none for this platform"
+            raise InputError(f"{where}: unknown key '{key}' (allowed: {allowed})")
+    return {key: positive(table.get(key, value), f"{where}.{key}") for key, value in defaults.items()}
 
 
 def _table(doc: dict, key: str, where: str) -> dict:

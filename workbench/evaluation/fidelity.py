@@ -14,13 +14,17 @@ AXES = ("fx", "fy", "fz", "wx", "wy", "wz")
 UNITS = {"fx": "m/s^2", "fy": "m/s^2", "fz": "m/s^2", "wx": "rad/s", "wy": "rad/s", "wz": "rad/s"}
 MAX_DELAY_S = 1.0
 """Delays are searched within +-1 s (cueing lags are tens to hundreds of milliseconds)."""
+MIN_DELAY_CORRELATION = 0.2
+"""Below this normalised cross-correlation peak a delay means nothing (a choice): undetermined."""
 
 
 @dataclass(frozen=True)
 class AxisFidelity:
     """RMS of (reproduced - desired) in the axis' SI unit; Pearson correlation; delay [s] of the
     reproduced cue behind the desired one by cross-correlation (positive: reproduced lags).
-    Correlation and delay are None when either signal is constant."""
+    Correlation is None when either signal is constant; delay is None (undetermined) then too,
+    and when the cross-correlation peaks at the search bound or is too weak to mean anything
+    (``estimate_delay_s``)."""
 
     axis: str
     rms_error: float
@@ -42,7 +46,10 @@ def _varies(x: np.ndarray) -> bool:
 
 def estimate_delay_s(desired: np.ndarray, reproduced: np.ndarray, period_s: float,
                      max_delay_s: float = MAX_DELAY_S) -> float | None:
-    """Lag of ``reproduced`` behind ``desired`` [s] maximising their cross-correlation."""
+    """Lag of ``reproduced`` behind ``desired`` [s] maximising their cross-correlation, searched
+    within +-``max_delay_s``; None (undetermined) when either signal is constant, when the peak
+    lies on the search bound (the true one may be beyond it) or when the normalised peak is below
+    ``MIN_DELAY_CORRELATION``."""
     if not (_varies(desired) and _varies(reproduced)):
         return None
     d = desired - desired.mean()
@@ -50,7 +57,12 @@ def estimate_delay_s(desired: np.ndarray, reproduced: np.ndarray, period_s: floa
     xc = sps.correlate(r, d, mode="full", method="fft")
     lags = sps.correlation_lags(r.size, d.size, mode="full")
     keep = np.abs(lags) * period_s <= max_delay_s
-    return round(float(lags[keep][np.argmax(xc[keep])] * period_s), 9)
+    best = int(np.argmax(xc[keep]))
+    lag = lags[keep][best]
+    weak = xc[keep][best] < MIN_DELAY_CORRELATION * np.linalg.norm(d) * np.linalg.norm(r)
+    if weak or abs(lag) == np.abs(lags[keep]).max():
+        return None
+    return round(float(lag * period_s), 9)
 
 
 def cue_fidelity(desired: np.ndarray, reproduced: np.ndarray, period_s: float) -> tuple[AxisFidelity, ...]:

@@ -47,7 +47,8 @@ class Pose:
 @dataclass(frozen=True, eq=False)
 class Deviation:
     """How far the motion made is from the motion commanded, per sample: ``series`` (N,) in
-    ``unit``; ``tolerance``: the [tune] key that bounds its peak (None: reported only)."""
+    ``unit``; ``tolerance``: the study's [tolerances] key that bounds its peak (None: reported
+    only)."""
 
     series: np.ndarray
     unit: str

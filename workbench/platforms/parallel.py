@@ -142,8 +142,8 @@ class ParallelPlatform(Platform):
         tracked, actuated, phases = self._track(tracker, reference, period)
         trajectory = kin.follow(reference.t_s, actuated.position_m, actuated.velocity_mps,
                                 actuated.acceleration_mps2)
-        gaps = {f"{a.name}.gap": Deviation(tracked.position_m[:, j] - reference.actuator_m[:, j], "m")
-                for j, a in enumerate(self.axes)}
+        gaps = {f"{a.name}.gap": Deviation(tracked.position_m[:, j] - reference.actuator_m[:, j], "m",
+                                           "max_gap_m") for j, a in enumerate(self.axes)}
         native = "compiled (ruckig_filter.cpp)" if tracker.native else "Python"
         return Realisation(
             _axes_motion(actuated), trajectory.felt_cues(gravity_mps2),

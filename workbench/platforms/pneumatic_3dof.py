@@ -254,8 +254,9 @@ class Pneumatic3DofSpec:
     sections = ("limits", "tracking")
     """Top-level study sections this platform reads besides [platform]."""
     default_cueing = "classical"
-    tolerances: ClassVar[dict[str, float]] = {}
-    """[tune] keys of tolerances on this platform's deviations, with their defaults."""
+    tolerances: ClassVar[dict[str, float]] = {"max_gap_m": 0.01}
+    """Tolerances of the deviations ([tolerances] keys, with defaults): how far a tracked leg may
+    fall behind its reference [m] (default 10 % of seed 001's 0.1 m stroke, an assumption)."""
 
     @classmethod
     def parse(cls, platform: dict, sections: dict, where: str) -> Pneumatic3DofSpec:

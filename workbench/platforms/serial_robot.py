@@ -426,8 +426,9 @@ class SerialRobotSpec:
     sections = ()
     default_cueing = "cylindrical"
     tolerances: ClassVar[dict[str, float]] = {"max_head_error_m": 0.05, "max_head_error_rad": 0.05}
-    """[tune] tolerances of the head's lag behind the commanded path [m, rad]: the IK keeps the
-    joints inside their limits by braking, so a washout that asks too much shows as lag."""
+    """Tolerances of the head's lag behind the commanded path [m, rad] ([tolerances] keys, with
+    defaults): the IK keeps the joints inside their limits by braking, so a washout that asks
+    too much shows as lag."""
 
     @classmethod
     def parse(cls, platform: dict, sections: dict, where: str) -> SerialRobotSpec:

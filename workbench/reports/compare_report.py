@@ -29,12 +29,13 @@ def _flatten(d, prefix="") -> dict:
     return out
 
 
-def write_comparison(results: list[RunResult], out_dir: str | Path) -> Path:
-    """Runs of one platform side by side: parameters, axes, deviations, fidelity, overlaid plots."""
+def write_comparison(results: list[RunResult], out_dir: str | Path, force: bool = False) -> Path:
+    """Runs of one platform side by side: parameters, axes, deviations, fidelity, overlaid plots
+    (atomically, only over a comparison or with ``force``: ``reports.output``)."""
     reports = [report_dict(r) for r in results]
     names = [r.study.name for r in results]
     by_name = lambda key: dict(zip(names, (rep[key] for rep in reports)))
-    with atomic_directory(out_dir) as tmp:
+    with atomic_directory(out_dir, "compare", None, force) as tmp:
         params = [_flatten(rep["parameters"]) for rep in reports]
         keys = sorted(set().union(*params))
         differing = [k for k in keys if len({json.dumps(p.get(k)) for p in params}) > 1]

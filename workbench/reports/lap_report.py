@@ -45,10 +45,11 @@ def lap_summary(lap: Lap) -> dict:
     }
 
 
-def write_lap(lap: Lap, out: Path, sample_rate_hz: float | None = None) -> dict:
-    """Write lap.csv, lap.json, track.png and accelerations.png into ``out`` (atomically)."""
+def write_lap(lap: Lap, out: Path, sample_rate_hz: float | None = None, force: bool = False) -> dict:
+    """Write lap.csv, lap.json, track.png and accelerations.png into ``out`` (atomically, only over
+    a lap output or with ``force``: ``reports.output``)."""
     summary = lap_summary(lap)
-    with atomic_directory(out) as tmp:
+    with atomic_directory(out, "lap", None, force) as tmp:
         write_columns(tmp / "lap.csv", lap_columns(lap, sample_rate_hz))
         (tmp / "lap.json").write_text(json.dumps(summary, indent=2) + "\n")
         _track_plot(lap, tmp / "track.png")

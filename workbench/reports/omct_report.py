@@ -18,10 +18,11 @@ __all__ = ["write_omct"]
 CSV_COLUMNS = ("test", "input", "output", "frequency_radps", "gain", "phase_deg")
 
 
-def write_omct(study: Study, points, analytic, out_dir: str | Path) -> Path:
-    """Write the OMCT of ``study`` (``points``) beside the linearised washout (``analytic``)."""
+def write_omct(study: Study, points, analytic, out_dir: str | Path, force: bool = False) -> Path:
+    """Write the OMCT of ``study`` (``points``) beside the linearised washout (``analytic``)
+    (atomically, only over an OMCT output or with ``force``: ``reports.output``)."""
     out_dir = Path(out_dir)
-    with atomic_directory(out_dir) as tmp:
+    with atomic_directory(out_dir, "omct", study.name, force) as tmp:
         with open(tmp / "omct.csv", "w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(CSV_COLUMNS)

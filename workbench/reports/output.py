@@ -1,9 +1,31 @@
-"""Output folders that appear whole or not at all."""
+"""Output folders that appear whole or not at all, and only where workbench may write.
+
+The rule: never lose or delete what a user owns. Every output folder carries a marker file,
+``.workbench-output`` (JSON: ``kind`` — the command that wrote it —, ``study``,
+``workbench_version``), written first. An existing destination is replaced only if it is an empty
+folder, or its marker says workbench wrote it with the same command, or the user passes
+``--force``; otherwise one ``InputError`` names the folder and why, before anything is written.
+The current folder (or one that contains it) is never a destination.
+
+Whole outputs (``run``, ``compare``, ``omct``, ``lap``: :func:`atomic_directory`) are written to a
+temporary folder beside the destination and swapped in at the end: on Linux in one step with
+``renameat2(RENAME_EXCHANGE)``, elsewhere (or on file systems without it) with two renames, so
+the destination is at any instant the old complete output, the new complete output or (between
+the two renames only) absent — never a mix. The swap is serialised by an ``flock`` on
+``.<name>.workbench-lock`` beside the folder, so two commands writing one folder at once end with
+one complete output of one of them. ``tune`` writes into its folder as it goes and claims it
+first (:func:`claim_directory`).
+"""
 
 from __future__ import annotations
 
+import ctypes
+import errno
+import json
 import os
+import platform
 import shutil
+import sys
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -11,36 +33,248 @@ from pathlib import Path
 
 from workbench.errors import InputError
 
-__all__ = ["atomic_directory", "write_columns"]
+__all__ = ["KINDS", "MARKER", "atomic_directory", "check_destination", "claim_directory", "read_marker",
+           "write_columns"]
+
+MARKER = ".workbench-output"
+KINDS = ("run", "tune", "compare", "omct", "lap")
+_ADVICE = "give another --out or --force"
+
+
+def _marker_text(kind: str, study: str | None) -> str:
+    from workbench import __version__
+
+    return json.dumps({"kind": kind, "study": study, "workbench_version": __version__}, indent=2) + "\n"
+
+
+def read_marker(folder: Path) -> dict | None:
+    """The marker of ``folder``; None without one, ``{"kind": None}`` for one workbench cannot read."""
+    try:
+        data = json.loads((Path(folder) / MARKER).read_text())
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError):
+        return {"kind": None}
+    if not isinstance(data, dict) or data.get("kind") not in KINDS:
+        return {"kind": None}
+    return data
+
+
+def _real(final: Path) -> Path:
+    """``final``, or the folder a symbolic link ``final`` points to (the link is the user's)."""
+    if final.is_symlink():
+        target = final.resolve()
+        if not target.is_dir():
+            raise InputError(f"{final}: output path is a symbolic link to no folder; give another --out")
+        return target
+    return final
+
+
+def _check_parent(final: Path) -> None:
+    parent = final.absolute().parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise InputError(f"{final}: cannot create output folder ({parent} is not a folder)")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError(f"{final}: cannot create output folder ({parent} is not writable)")
+
+
+def check_destination(final: str | Path, kind: str, study: str | None = None, force: bool = False) -> None:
+    """Raise one ``InputError`` unless a ``kind`` output of ``study`` may replace ``final``."""
+    final = _real(Path(final))
+    resolved, cwd = final.resolve(), Path.cwd().resolve()
+    if resolved == cwd or resolved in cwd.parents:
+        raise InputError(f"{final}: is the current folder or contains it; give another --out")
+    if final.exists() and not final.is_dir():
+        raise InputError(f"{final}: output path exists and is not a folder; give another --out")
+    _check_parent(final)
+    if not final.exists():
+        return
+    try:
+        empty = not os.listdir(final)
+    except OSError as exc:
+        raise InputError(f"{final}: cannot read the output folder ({exc.strerror})") from None
+    if empty or force:
+        return
+    marker = read_marker(final)
+    if marker is None:
+        raise InputError(f"{final} holds files workbench did not write (no {MARKER}); {_ADVICE}")
+    if marker["kind"] is None:
+        raise InputError(f"{final} holds a {MARKER} that workbench cannot read; {_ADVICE}")
+    if marker["kind"] != kind:
+        of = f" of {marker['study']}" if marker.get("study") else ""
+        trials = " (its trials are in tune.log)" if (final / "tune.log").exists() else ""
+        raise InputError(f"{final} holds a {marker['kind']} output{of}{trials}; {_ADVICE}")
+    if kind == "tune" and marker.get("study") != study:
+        raise InputError(f"{final} holds the tuning of {marker.get('study')}; tuning {study} there would "
+                         f"mix two studies; {_ADVICE}")
 
 
 @contextmanager
-def atomic_directory(final: str | Path) -> Iterator[Path]:
-    """Yield a fresh temporary folder beside ``final``; on success it replaces ``final``.
+def atomic_directory(final: str | Path, kind: str, study: str | None = None,
+                     force: bool = False) -> Iterator[Path]:
+    """Yield a fresh temporary folder beside ``final`` (its marker already written); on success it
+    replaces ``final`` in one step.
 
-    If the body raises (or is interrupted), the temporary folder is removed and ``final`` is left
-    exactly as it was.
+    ``final`` is checked first (:func:`check_destination`; again under the lock just before the
+    swap). If the body raises (or is interrupted), the temporary folder is removed and ``final`` is
+    left exactly as it was.
     """
-    final = Path(final)
-    if final.exists() and not final.is_dir():
-        raise InputError(f"{final}: output path exists and is not a folder")
+    if kind not in KINDS:
+        raise ValueError(f"unknown output kind {kind!r}")
+    final = _real(Path(final))
+    check_destination(final, kind, study, force)
     try:
         final.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.tmp-", dir=final.parent))
     except OSError as exc:
         raise InputError(f"{final}: cannot create output folder ({exc.strerror})") from None
     try:
+        (tmp / MARKER).write_text(_marker_text(kind, study))
         yield tmp
+        with _swap_lock(final):
+            check_destination(final, kind, study, force)  # another command may have written it meanwhile
+            _swap(tmp, final)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    if final.exists():
-        old = final.with_name(f".{final.name}.old-{os.getpid()}")
+
+
+def claim_directory(final: str | Path, kind: str, study: str | None = None, force: bool = False) -> Path:
+    """Make ``final`` a folder that a command writing into it as it goes (``tune``) may use: kept as
+    it is if its marker is of the same kind and study, created with the marker if it is absent or
+    empty, replaced by an empty one with the marker under ``force``; else one ``InputError``."""
+    final = _real(Path(final))
+    try:
+        check_destination(final, kind, study)
+    except InputError:
+        if not force:
+            raise
+        check_destination(final, kind, study, force=True)  # never the current folder, a file, ...
+        with atomic_directory(final, kind, study, force=True):
+            pass
+        return final
+    if read_marker(final) is None:
+        try:
+            final.mkdir(parents=True, exist_ok=True)
+            part = final / f"{MARKER}.tmp-{os.getpid()}"
+            part.write_text(_marker_text(kind, study))
+            os.replace(part, final / MARKER)
+        except OSError as exc:
+            raise InputError(f"{final}: cannot create output folder ({exc.strerror})") from None
+    return final
+
+
+@contextmanager
+def _swap_lock(final: Path) -> Iterator[None]:
+    """Hold an exclusive ``flock`` on ``.<name>.workbench-lock`` beside ``final``; the holder removes
+    the file before it lets go, and a waiter that then gets a lock on a removed file tries again."""
+    try:
+        import fcntl
+    except ImportError:  # no flock (Windows): the swap itself is still all or nothing
+        yield
+        return
+    path = final.with_name(f".{final.name}.workbench-lock")
+    while True:
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise InputError(f"{final}: cannot lock the output folder ({exc.strerror})") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+            mine = os.fstat(fd)
+            try:
+                now = os.stat(path)
+            except FileNotFoundError:
+                now = None
+        except BaseException:
+            os.close(fd)
+            raise
+        if now is not None and (now.st_dev, now.st_ino) == (mine.st_dev, mine.st_ino):
+            break
+        os.close(fd)
+    try:
+        yield
+    finally:
+        try:
+            os.unlink(path)
+        except OSError:
+            pass
+        os.close(fd)
+
+
+def _swap(tmp: Path, final: Path) -> None:
+    """Put ``tmp`` in the place of ``final`` and remove the old ``final``."""
+    try:
+        if not os.path.lexists(final):
+            os.rename(tmp, final)
+            return
+        if _exchange(tmp, final):
+            shutil.rmtree(tmp, ignore_errors=True)  # tmp's name now holds the old folder
+            return
+        old = tmp.with_name(tmp.name + "-old")
         os.rename(final, old)
-        os.rename(tmp, final)
+        try:
+            os.rename(tmp, final)
+        except OSError:
+            os.rename(old, final)  # put the old output back under its name
+            raise
         shutil.rmtree(old, ignore_errors=True)
-    else:
-        os.rename(tmp, final)
+    except OSError as exc:
+        raise InputError(f"{final}: cannot replace the output folder ({exc.strerror})") from None
+
+
+_AT_FDCWD = -100
+_RENAME_EXCHANGE = 2
+_SYS_RENAMEAT2 = {"x86_64": 316, "aarch64": 276}
+_UNSUPPORTED = {errno.ENOSYS, errno.EINVAL, errno.EOPNOTSUPP, errno.ENOTSUP}
+
+
+def _libc_renameat2(libc):
+    """glibc's (>= 2.28) ``renameat2`` wrapper, or None."""
+    fn = getattr(libc, "renameat2", None)
+    if fn is None:
+        return None
+    fn.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+    fn.restype = ctypes.c_int
+    return lambda a, b, flags: fn(_AT_FDCWD, a, _AT_FDCWD, b, flags)
+
+
+def _syscall_renameat2(libc):
+    """The raw ``renameat2`` system call through libc's ``syscall`` (older C libraries), or None."""
+    number = _SYS_RENAMEAT2.get(platform.machine())
+    syscall = getattr(libc, "syscall", None)
+    if number is None or syscall is None:
+        return None
+    syscall.restype = ctypes.c_long
+    return lambda a, b, flags: syscall(ctypes.c_long(number), ctypes.c_long(_AT_FDCWD), ctypes.c_char_p(a),
+                                       ctypes.c_long(_AT_FDCWD), ctypes.c_char_p(b), ctypes.c_ulong(flags))
+
+
+def _renameat2():
+    """``renameat2(AT_FDCWD, a, AT_FDCWD, b, flags)`` as a Python function, or None off Linux or
+    where neither libc's wrapper nor the raw system call is known."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+    except OSError:
+        return None
+    return _libc_renameat2(libc) or _syscall_renameat2(libc)
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Exchange the folders ``a`` and ``b`` in one step; False where that is not available."""
+    call = _renameat2()
+    if call is None:
+        return False
+    if call(os.fsencode(a), os.fsencode(b), _RENAME_EXCHANGE) == 0:
+        return True
+    err = ctypes.get_errno()
+    if err in _UNSUPPORTED:
+        return False
+    raise OSError(err, os.strerror(err), str(b))
 
 
 def write_columns(path: Path, columns: dict) -> None:

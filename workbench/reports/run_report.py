@@ -28,12 +28,13 @@ FIDELITY_DEFINITION = (
     "against the cues of the commanded motion on ideal axes (where a tracker stands between)")
 
 
-def write_run(result: RunResult, out_dir: str | Path) -> Path:
-    """Write every output file of ``result`` into ``out_dir`` (replaced whole, atomically)."""
+def write_run(result: RunResult, out_dir: str | Path, force: bool = False) -> Path:
+    """Write every output file of ``result`` into ``out_dir`` (replaced whole, atomically, only if
+    workbench wrote it as a run output, or ``force``: ``reports.output``)."""
     from workbench.reports.plots import write_plots
 
     out_dir = Path(out_dir)
-    with atomic_directory(out_dir) as tmp:
+    with atomic_directory(out_dir, "run", result.study.name, force) as tmp:
         report = report_dict(result)
         (tmp / "report.json").write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")
         (tmp / "report.md").write_text(_markdown(result, report))
@@ -109,6 +110,10 @@ def report_dict(result: RunResult) -> dict:
         "cueing": study.cueing.algorithm,
         "code_path": dict(real.code_path),
         "pass": result.passed,
+        "limits_pass": result.limits_passed,
+        "tolerances_pass": result.tolerances_passed,
+        "tolerances": {c.name: {"unit": c.unit, "peak": c.peak, "tolerance": c.tolerance, "pass": c.passed,
+                                "first_exceeded_s": c.first_exceeded_s} for c in result.tolerances},
         "limit_check": f"every sample, period {result.limits.period_s:g} s",
         "samples": int(t.size),
         "duration_s": float(t[-1] - t[0]),
@@ -207,20 +212,32 @@ def axes_table(checks: list[dict], kind: str) -> list[str]:
     return rows
 
 
+def _delay(x) -> str:
+    return "undetermined" if x is None else _fmt(x, 3)
+
+
 def _fidelity_table(fidelity) -> list[str]:
     rows = ["| axis | RMS error | correlation | delay [s] |", "|---|---|---|---|"]
     for f in fidelity:
         rows.append(f"| {f.axis} | {f.rms_error:.4g} {UNITS[f.axis]} | {_fmt(f.correlation, 3)} "
-                    f"| {_fmt(f.delay_s, 3)} |")
+                    f"| {_delay(f.delay_s)} |")
     return rows
 
 
 def _markdown(result: RunResult, report: dict) -> str:
     study, kind = result.study, result.platform.axis_kind
-    verdict = (f"PASS — every {kind} stays inside every limit" if result.passed
-               else "FAIL — a limit is exceeded")
-    lines = [
-        f"# {study.name}", "", study.description, "", f"**Result: {verdict}**", "",
+    limits = (f"PASS — every {kind} stays inside every limit" if result.limits_passed
+              else "FAIL — a limit is exceeded")
+    verdict = "PASS" if result.passed else "FAIL"
+    lines = [f"# {study.name}", "", study.description, "", f"**Result: {verdict}**", "",
+             f"- Limits: {limits}"]
+    for c in result.tolerances:
+        u, us = c.unit, _unit_shown(c.unit)
+        state = "PASS" if c.passed else f"FAIL from t = {c.first_exceeded_s:.2f} s"
+        lines.append(f"- Motion as commanded: {c.name} peak {_shown(c.peak, u)} {us}, tolerance "
+                     f"{_shown(c.tolerance, u)} {us} ([tolerances]): {state}")
+    lines += [
+        "",
         f"Study file `{study.path}`: `{report['cueing']}` cueing on `{report['platform']}`; "
         f"{report['samples']} samples over {report['duration_s']:.2f} s; limits checked at "
         f"{report['limit_check']} (mean jerk over each period). Code path: "
@@ -275,7 +292,7 @@ def perception_markdown(perception: dict) -> list[str]:
     for axis, m in perception["axes"].items():
         lines.append(
             f"| {axis} | {m['rms_error']:.4g} {m['unit']} | {_fmt(m['correlation'], 3)} "
-            f"| {_fmt(m['delay_s'], 3)} "
+            f"| {_delay(m['delay_s'])} "
             f"| {100 * m['error_above_threshold_share']:.1f} % | {100 * m['false_cue_share']:.1f} % "
             f"| {perception['thresholds'][axis]:.3g} {m['unit']} |"
         )

@@ -5,10 +5,11 @@ every platform:
 - for every axis (actuator, joint) and every limit it has (position, velocity, acceleration,
   jerk where limited), how far beyond the limit it went as a fraction of it
   (``AxisCheck.excess``), over the run and the phases before and after it;
-- for every deviation of the motion made from the motion commanded that the platform bounds
-  with a [tune] tolerance (the serial robot's head lag: ``max_head_error_m``,
-  ``max_head_error_rad``), its peak / tolerance - 1. A robot's IK keeps the joints inside their
-  limits by braking; its head lag is where a washout that asks too much shows.
+- for every deviation of the motion made from the motion commanded that the study bounds in
+  [tolerances] (the serial robot's head lag: ``max_head_error_m``, ``max_head_error_rad``; a
+  tracked 3-DOF leg's gap: ``max_gap_m``), its peak / tolerance - 1: what the run's verdict
+  checks too. A robot's IK keeps the joints inside their limits by braking; its head lag is where
+  a washout that asks too much shows.
 """
 
 from __future__ import annotations
@@ -47,10 +48,9 @@ def objective_value(result: RunResult, objective: Objective) -> float:
     return float(sum(w * values[axis] for axis, w in objective.weights.items()))
 
 
-def constraint_values(result: RunResult, tolerances: dict[str, float] | None = None) -> dict[str, float]:
+def constraint_values(result: RunResult) -> dict[str, float]:
     """{"A1.position": excess, ..., "head.position_error": peak / tolerance - 1, ...} of one run
-    (module docstring); ``tolerances`` default to the platform's."""
-    tolerances = {**result.study.platform.tolerances, **(tolerances or {})}
+    (module docstring), with the study's tolerances (``RunResult.tolerances``)."""
     checks = [result.limits, *result.phase_limits.values()]
     out = {}
     for j, axis in enumerate(result.platform.axes):
@@ -58,9 +58,8 @@ def constraint_values(result: RunResult, tolerances: dict[str, float] | None = N
             excess = [c.axes[j].excess(kind) for c in checks]
             if excess[0] is not None:
                 out[f"{axis.name}.{kind}"] = float(max(excess))
-    for name, deviation in result.realisation.deviations.items():
-        if deviation.tolerance is not None:
-            out[name] = float(np.max(np.abs(deviation.series)) / tolerances[deviation.tolerance] - 1.0)
+    for check in result.tolerances:
+        out[check.name] = float(check.peak / check.tolerance - 1.0)
     return out
 
 
@@ -84,7 +83,7 @@ def evaluate(spec: TuneSpec, values: dict[str, Any], inputs: tuple[dict, ...] | 
     for table in inputs:
         result = run_study(spec.study_with(values, table))
         per_input.append(tuple(objective_value(result, o) for o in spec.objectives))
-        for k, v in constraint_values(result, spec.tolerances).items():
+        for k, v in constraint_values(result).items():
             constraints[k] = max(constraints.get(k, -np.inf), v)
     arr = np.array(per_input)
     agg = arr.mean(axis=0) if spec.aggregate == "mean" else arr.max(axis=0)

@@ -25,6 +25,7 @@ from typing import Any
 import optuna
 
 from workbench.errors import InputError
+from workbench.reports.output import claim_directory
 from workbench.study import read_study_document
 from workbench.tuning.evaluate import TrialOutcome, evaluate
 from workbench.tuning.space import TuneSpec, parse_tune
@@ -165,14 +166,18 @@ class TuneRun:
 
 def run_tuning(spec: TuneSpec, out_dir: Path, trials: int | None = None, jobs: int = 1,
                storage: str | None = None,
-               progress: Callable[[int, int, str], None] | None = None) -> TuneRun:
-    """Run trials until ``trials`` (default: the spec's) have finished in the storage."""
+               progress: Callable[[int, int, str], None] | None = None, force: bool = False) -> TuneRun:
+    """Run trials until ``trials`` (default: the spec's) have finished in the storage.
+
+    ``out_dir`` is claimed first (``reports.output.claim_directory``): it must be absent, empty or
+    this study's tuning folder (its ``.workbench-output`` marker, written first), else ``force``
+    replaces it by an empty one."""
     if jobs < 1:
         raise InputError(f"--jobs must be >= 1, got {jobs}")
     total = spec.trials if trials is None else trials
     if total < 1:
         raise InputError(f"--trials must be >= 1, got {total}")
-    out_dir.mkdir(parents=True, exist_ok=True)
+    claim_directory(out_dir, "tune", spec.name, force)
     store = open_storage(out_dir, storage)
     done0 = len(_finished(optuna.load_study(study_name=spec.name, storage=store))) \
         if spec.name in optuna.get_all_study_names(storage=store) else 0

@@ -27,25 +27,24 @@ Layout::
     csv = "other_drive.csv"       # own [input] is always the first training input
     validation = true             # held out: reported for the best trial, not used in the search
 
-    max_head_error_m = 0.05       # tolerances a platform declares (spec.tolerances), here the
-    max_head_error_rad = 0.05     # serial robot's: the head may lag the washout's path by at most
-                                  # this (the IK holds the joint limits by braking, so a trial that
-                                  # needs braking shows as lag)
 
-Paths address keys of the study document; every trial's document is validated by the same
-parser as a study file, so a parameter can only take values a study file could hold.
+Besides every axis limit, the study's [tolerances] are constraints (the motion made may deviate
+from the commanded one by at most these, e.g. the serial robot's head lag ``max_head_error_m``),
+the same that judge a run. Paths address keys of the study document; every trial's document is
+validated by the same parser as a study file, so a parameter can only take values a study file
+could hold.
 """
 
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from workbench import registry
-from workbench.config import positive
 from workbench.errors import InputError
 from workbench.evaluation.fidelity import AXES
 from workbench.study import Study, parse_study
@@ -105,7 +104,7 @@ class TuneSpec:
     training_inputs: tuple[dict, ...]
     validation_inputs: tuple[dict, ...]
     tolerances: dict[str, float]
-    """Bounds of the platform's deviations ([tune] keys the platform declares, with defaults)."""
+    """The study's [tolerances] (the platform's keys, its defaults where the study gives none)."""
 
     @property
     def name(self) -> str:
@@ -169,15 +168,13 @@ def parse_tune(document: dict, path: Path) -> TuneSpec:
     if not isinstance(table, dict):
         raise InputError(f"{path}: no [tune] section; `workbench tune` needs one "
                          "(see workbench/tuning/space.py)")
-    kind = (document.get("platform", {}).get("type") if isinstance(document.get("platform"), dict)
-            else None)
-    defaults = dict(registry.platform_class(kind).tolerances) if kind in registry.PLATFORMS else {}
-    allowed = ("trials", "seed", "sampler", "timeout_s", "aggregate", "parameter", "objective", "input",
-               *defaults)
+    allowed = ("trials", "seed", "sampler", "timeout_s", "aggregate", "parameter", "objective", "input")
     for key in table:
+        if any(key in registry.platform_class(kind).tolerances for kind in registry.PLATFORMS):
+            raise InputError(f"{where}.{key}: tolerances belong to the study, so that a run is judged by "
+                             "what the search was held to: move it to [tolerances]")
         if key not in allowed:
-            raise InputError(f"{where}: unknown key '{key}' for a {kind} study "
-                             f"(allowed: {', '.join(allowed)})")
+            raise InputError(f"{where}: unknown key '{key}' (allowed: {', '.join(allowed)})")
     sampler = table.get("sampler", "tpe")
     if sampler not in SAMPLERS:
         raise InputError(f"{where}.sampler: expected one of {', '.join(SAMPLERS)}, got {sampler!r}")
@@ -210,11 +207,12 @@ def parse_tune(document: dict, path: Path) -> TuneSpec:
         if not isinstance(flag, bool):
             raise InputError(f"{where}.input[{i}].validation: expected true or false")
         (validation if flag else training).append(t)
-    tolerances = {k: positive(table.get(k, v), f"{where}.{k}") for k, v in defaults.items()}
     spec = TuneSpec(path, document, params, objectives, sampler, trials, seed, timeout, aggregate,
-                    tuple(training), tuple(validation), tolerances)
-    _check_space(spec, where)
-    return spec
+                    tuple(training), tuple(validation), {})
+    _check_space(spec, where)   # validates the study, its [tolerances] included
+    base = spec.baseline_values()
+    start = {p.name: _first(p) if base[p.name] is None else base[p.name] for p in spec.parameters}
+    return dataclasses.replace(spec, tolerances=spec.study_with(start).tolerances)
 
 
 def _array(table: dict, key: str, where: str) -> list:

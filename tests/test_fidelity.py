@@ -1,0 +1,33 @@
+"""Cue fidelity: RMS, correlation and a delay that is only reported when it means something."""
+
+import numpy as np
+import pytest
+
+from workbench.evaluation.fidelity import MAX_DELAY_S, cue_fidelity, estimate_delay_s
+
+DT = 0.01
+T = np.arange(0.0, 30.0, DT)
+
+
+def _chirp(t):
+    return np.sin(0.5 * t + 0.05 * t**2)
+
+
+def test_a_clean_lag_is_measured_to_the_sample():
+    assert estimate_delay_s(_chirp(T), _chirp(T - 0.25), DT) == pytest.approx(0.25, abs=DT)
+    assert estimate_delay_s(_chirp(T), _chirp(T + 0.1), DT) == pytest.approx(-0.1, abs=DT)
+
+
+def test_a_peak_on_the_search_bound_is_undetermined():
+    """A lag longer than the +-1 s search window peaks on its edge: the true lag is unknown."""
+    assert estimate_delay_s(_chirp(T), _chirp(T - 2.5 * MAX_DELAY_S), DT) is None
+
+
+def test_unrelated_or_constant_signals_have_no_delay():
+    noise = np.random.default_rng(4).normal(size=T.size)
+    assert estimate_delay_s(_chirp(T), noise, DT) is None
+    assert estimate_delay_s(_chirp(T), np.zeros_like(T), DT) is None
+    cues = np.column_stack([_chirp(T)] * 6)
+    still = cue_fidelity(cues, np.zeros_like(cues), DT)
+    assert all(f.delay_s is None and f.correlation is None for f in still)
+    assert still[0].rms_error == pytest.approx(np.sqrt(np.mean(_chirp(T) ** 2)))
