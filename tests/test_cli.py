@@ -106,6 +106,8 @@ def test_default_study_runs_and_passes(paper_run):
     assert set(report["fidelity"]) == {"fx", "fy", "fz", "wx", "wy", "wz"}
     assert all("rms_error" in v and "correlation" in v for v in report["fidelity"].values())
     assert "PASS" in (out / "report.md").read_text()
+    assert report["realised_dofs"] == ["z", "roll", "pitch"]
+    assert "| wz (no yaw on this platform) |" in (out / "report.md").read_text()
 
 
 def test_timeseries_columns_and_consistency(paper_run):
@@ -219,3 +221,24 @@ def test_cms_study_runs_end_to_end(tmp_path):
     data = np.loadtxt(out / "timeseries.csv", delimiter=",", skiprows=1)
     col = {c: data[:, i] for i, c in enumerate(header)}
     assert np.hypot(col["x_m"][0], col["y_m"][0]) == pytest.approx(2.5, abs=1e-9)  # home: R = 2.5 m
+
+
+def test_no_plots_writes_the_report_without_pngs(tmp_path):
+    short = {'kind = "cruise"\nduration_s = 6.0': 'kind = "cruise"\nduration_s = 1.0'}
+    study = _variant(tmp_path, "short", short)
+    proc = _cli("run", study, "--out", tmp_path / "out", "--no-plots")
+    assert proc.returncode == 0, proc.stderr
+    assert not list((tmp_path / "out").glob("*.png"))
+    assert json.loads((tmp_path / "out" / "report.json").read_text())["plots"] == []
+    assert "![" not in (tmp_path / "out" / "report.md").read_text()
+
+
+def test_omct_jobs_share_the_points_and_give_the_same_table(tmp_path):
+    runs = {}
+    for jobs in (1, 2):
+        proc = _cli("omct", PAPER_STUDY, "--tests", "1", "--jobs", jobs, "--out", tmp_path / f"j{jobs}")
+        assert proc.returncode == 0, proc.stderr
+        runs[jobs] = (tmp_path / f"j{jobs}" / "omct.csv").read_text()
+    assert runs[1] == runs[2] and len(runs[1].splitlines()) == 13
+    bad = _cli("omct", PAPER_STUDY, "--jobs", "0", "--out", tmp_path / "x")
+    assert bad.returncode == 2 and "--jobs must be >= 1" in bad.stderr

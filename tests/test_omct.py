@@ -70,3 +70,14 @@ def test_the_serial_robot_reproduces_yaw_and_surge():
     assert yaw.gain == pytest.approx(0.5, abs=0.01) and yaw.phase_deg == pytest.approx(90.0, abs=1.0)
     assert surge.gain == pytest.approx(1.0, abs=0.01) and surge.phase_deg == pytest.approx(0.0, abs=1.0)
     assert analytic_omct(study) == ()   # the cylindrical washout has no linearised twin here
+
+
+def test_the_report_says_when_the_platform_cannot_move_the_output(paper, tmp_path):
+    """The 3-DOF platform has no yaw: test 3's page and panel say so instead of an empty table."""
+    from workbench.reports.omct_report import write_omct
+
+    points = run_omct(paper, frequencies=(0.5, 2.0), tests=[OMCT_TESTS[2], OMCT_TESTS[5]])
+    write_omct(paper, points, analytic_omct(paper, frequencies=(0.5, 2.0)), tmp_path / "omct")
+    text = (tmp_path / "omct" / "omct.md").read_text()
+    assert text.count("No response: the platform does not move in yaw.") == 1
+    assert (tmp_path / "omct" / "omct.png").stat().st_size > 0

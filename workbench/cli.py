@@ -36,7 +36,7 @@ def _run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("results") / study.name
     check_destination(out, "run", study.name, args.force)  # before the simulation, not after
     result = run_study(study)
-    write_run(result, out, force=args.force)
+    write_run(result, out, force=args.force, plots=not args.no_plots)
     verdict = "PASS" if result.passed else "FAIL"
     kind = result.platform.axis_kind
     print(f"{study.name}: {verdict} ({result.t_s.size} samples, {result.signal.duration_s:.1f} s, "
@@ -59,7 +59,7 @@ def _run(args: argparse.Namespace) -> int:
         state = "PASS" if c.passed else f"FAIL from t = {c.first_exceeded_s:.2f} s"
         print(f"  motion as commanded: {c.name} peak {scale * c.peak:.4g} {u}, tolerance "
               f"{scale * c.tolerance:.4g} {u}: {state}")
-    print(f"wrote {out}/ (report.md, report.json, timeseries.csv, plots)")
+    print(f"wrote {out}/ (report.md, report.json, timeseries.csv{'' if args.no_plots else ', plots'})")
     return 0 if result.passed else 1
 
 
@@ -86,7 +86,7 @@ def _omct(args: argparse.Namespace) -> int:
         tests = tuple(t for t in OMCT_TESTS if t.number in wanted)
     out = Path(args.out) if args.out else Path("results") / f"{study.name}-omct"
     check_destination(out, "omct", study.name, args.force)
-    points = run_omct(study, tests=tests, progress=_progress)
+    points = run_omct(study, tests=tests, progress=_progress, jobs=args.jobs)
     write_omct(study, points, analytic_omct(study), out, force=args.force)
     print(f"{study.name}: OMCT of {len(points)} points; wrote {out}/ (omct.csv, omct.md, omct.png)")
     return 0
@@ -215,6 +215,7 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("study", help="study file (TOML)")
     run.add_argument("--out", metavar="DIR", help="output folder (default: results/<study name>/)")
     run.add_argument("--force", action="store_true", help=FORCE_HELP)
+    run.add_argument("--no-plots", action="store_true", help="write the report and timeseries without plots")
     run.set_defaults(func=_run)
     om = sub.add_parser("omct",
                         help="objective motion cueing test (10 tests x 12 frequencies) of a study's chain")
@@ -222,6 +223,7 @@ def _parser() -> argparse.ArgumentParser:
     om.add_argument("--out", metavar="DIR", help="output folder (default: results/<study name>-omct/)")
     om.add_argument("--force", action="store_true", help=FORCE_HELP)
     om.add_argument("--tests", help="comma-separated test numbers to run (default: all 10)")
+    om.add_argument("--jobs", type=int, default=1, help="worker processes sharing the points (default 1)")
     om.set_defaults(func=_omct)
     tu = sub.add_parser("tune", help="tune a study's [tune] parameters with Optuna, limits as constraints")
     tu.add_argument("studies", nargs="+", help="study files with a [tune] section, tuned one after another")

@@ -29,10 +29,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from workbench.chain import run_study
+from workbench.errors import InputError
 from workbench.evaluation.fidelity import AXES
 from workbench.sources.maneuvers import sinusoid
 from workbench.sources.motion import MotionSignal
 from workbench.study import Study
+from workbench.workers import one_blas_thread
 
 __all__ = ["OMCT_FREQUENCIES_RADPS", "OMCT_TESTS", "OmctPoint", "OmctTest", "analytic_omct", "run_omct"]
 
@@ -96,32 +98,67 @@ def fundamental(t: np.ndarray, y: np.ndarray, omega: float, t0: float, length: f
 
 
 def run_omct(study: Study, frequencies=OMCT_FREQUENCIES_RADPS, tests=OMCT_TESTS,
-             progress: Callable[[int, int, str], None] | None = None) -> tuple[OmctPoint, ...]:
+             progress: Callable[[int, int, str], None] | None = None, jobs: int = 1) -> tuple[OmctPoint, ...]:
     """Gain and phase of every test at every frequency through the study's whole chain (at the
-    platform's control period if it has one, else at the study's sample rate)."""
+    platform's control period if it has one, else at the study's sample rate); ``jobs`` worker
+    processes share the points (each builds the platform once); the result is in test, then
+    frequency order whatever the number of jobs."""
+    if jobs < 1:
+        raise InputError(f"--jobs must be >= 1, got {jobs}")
     platform = study.platform.build()
     period = platform.control_period_s
     if period is None:
         rate = study.input.sample_rate_hz
         period = 1.0 / rate if rate else study.load_signal().period_s
-    g = study.cueing.gravity_mps2
-    points = []
-    total = len(tests) * len(frequencies)
-    for test in tests:
-        for omega in frequencies:
-            settle, length = _window(omega, study)
-            signal = _sine_signal(test, omega, settle + length, period, g)
-            result = run_study(study, signal, platform)
-            t = result.t_s
-            vehicle = np.hstack([signal.specific_force_mps2, signal.angular_velocity_radps])
-            u = fundamental(t, vehicle[:, AXES.index(test.input)], omega, settle, length)
-            y = fundamental(t, result.felt_cues[:, AXES.index(test.output)], omega, settle, length)
-            ratio = y / u
-            phase = _wrap_deg(math.degrees(np.angle(ratio))) if abs(ratio) > NO_RESPONSE else math.nan
-            points.append(OmctPoint(test, omega, float(abs(ratio)), phase))
-            if progress:
-                progress(len(points), total, f"test {test.number} ({test.name}) at {omega:.3f} rad/s")
-    return tuple(points)
+    work = [(test, omega, period) for test in tests for omega in frequencies]
+    done: dict[int, OmctPoint] = {}
+
+    def finished(k: int, point: OmctPoint) -> None:
+        done[k] = point
+        if progress:
+            progress(len(done), len(work), f"test {point.test.number} ({point.test.name}) at "
+                                           f"{point.frequency_radps:.3f} rad/s")
+
+    if jobs == 1:
+        for k, item in enumerate(work):
+            finished(k, _point(study, platform, *item))
+    else:
+        import concurrent.futures
+        import multiprocessing
+
+        context = multiprocessing.get_context("spawn")
+        with (one_blas_thread(),
+              concurrent.futures.ProcessPoolExecutor(min(jobs, len(work)), context, initializer=_start_worker,
+                                                     initargs=(study,)) as pool):
+            futures = {pool.submit(_worker_point, item): k for k, item in enumerate(work)}
+            for future in concurrent.futures.as_completed(futures):
+                finished(futures[future], future.result())
+    return tuple(done[k] for k in range(len(work)))
+
+
+_WORKER: dict = {}
+
+
+def _start_worker(study: Study) -> None:
+    _WORKER["study"], _WORKER["platform"] = study, study.platform.build()
+
+
+def _worker_point(item) -> OmctPoint:
+    return _point(_WORKER["study"], _WORKER["platform"], *item)
+
+
+def _point(study: Study, platform, test: OmctTest, omega: float, period_s: float) -> OmctPoint:
+    """One test at one frequency through the chain."""
+    settle, length = _window(omega, study)
+    signal = _sine_signal(test, omega, settle + length, period_s, study.cueing.gravity_mps2)
+    result = run_study(study, signal, platform)
+    t = result.t_s
+    vehicle = np.hstack([signal.specific_force_mps2, signal.angular_velocity_radps])
+    u = fundamental(t, vehicle[:, AXES.index(test.input)], omega, settle, length)
+    y = fundamental(t, result.felt_cues[:, AXES.index(test.output)], omega, settle, length)
+    ratio = y / u
+    phase = _wrap_deg(math.degrees(np.angle(ratio))) if abs(ratio) > NO_RESPONSE else math.nan
+    return OmctPoint(test, omega, float(abs(ratio)), phase)
 
 
 def _wrap_deg(x: float) -> float:

@@ -7,10 +7,13 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import signal as sps
 
-__all__ = ["AXES", "UNITS", "AxisFidelity", "cue_fidelity", "estimate_delay_s"]
+__all__ = ["AXES", "ROTATION_DOF", "UNITS", "AxisFidelity", "cue_fidelity", "estimate_delay_s"]
 
 AXES = ("fx", "fy", "fz", "wx", "wy", "wz")
 """Cue axes: specific force x, y, z [m/s^2] and angular velocity x, y, z [rad/s], rider frame."""
+ROTATION_DOF = {"wx": "roll", "wy": "pitch", "wz": "yaw"}
+"""The platform degree of freedom that reproduces each angular-velocity cue (specific force
+reaches the rider through translation and tilt both, so it has no single one)."""
 UNITS = {"fx": "m/s^2", "fy": "m/s^2", "fz": "m/s^2", "wx": "rad/s", "wy": "rad/s", "wz": "rad/s"}
 MAX_DELAY_S = 1.0
 """Delays are searched within +-1 s (cueing lags are tens to hundreds of milliseconds)."""

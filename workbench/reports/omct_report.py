@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from workbench import omct
-from workbench.evaluation.fidelity import UNITS
+from workbench.evaluation.fidelity import ROTATION_DOF, UNITS
 from workbench.reports.output import atomic_directory
 from workbench.reports.plots import figure, save
 from workbench.study import Study
@@ -29,8 +29,9 @@ def write_omct(study: Study, points, analytic, out_dir: str | Path, force: bool 
             for p in points:
                 w.writerow([p.test.number, p.test.input, p.test.output, f"{p.frequency_radps:.6g}",
                             f"{p.gain:.8g}", f"{p.phase_deg:.4f}"])
-        (tmp / "omct.md").write_text(_markdown(study, points, analytic))
-        _plot(study, points, analytic, tmp / "omct.png")
+        realised = study.platform.build().realised_dofs
+        (tmp / "omct.md").write_text(_markdown(study, points, analytic, realised))
+        _plot(study, points, analytic, realised, tmp / "omct.png")
     return out_dir
 
 
@@ -38,7 +39,13 @@ def _unit(test) -> str:
     return f"({UNITS[test.output]})/({UNITS[test.input]})"
 
 
-def _markdown(study: Study, points, analytic) -> str:
+def _not_realised(test, realised) -> str | None:
+    """Why a test has no response, where the platform lacks the output's degree of freedom."""
+    dof = ROTATION_DOF.get(test.output)
+    return None if dof is None or dof in realised else f"no response: the platform does not move in {dof}"
+
+
+def _markdown(study: Study, points, analytic, realised) -> str:
     lines = [
         f"# OMCT: {study.name}",
         "",
@@ -65,12 +72,15 @@ def _markdown(study: Study, points, analytic) -> str:
             a = ana.get((test.number, p.frequency_radps))
             linear = f"{a.gain:.4g} | {a.phase_deg:.1f}" if a else "— | —"
             lines.append(f"| {p.frequency_radps:.3f} | {p.gain:.4g} | {p.phase_deg:.1f} | {linear} |")
+        why = _not_realised(test, realised)
+        if why and all(p.gain < omct.NO_RESPONSE for p in rows):
+            lines += ["", why.capitalize() + "."]
         lines.append("")
     lines.append("![omct](omct.png)\n")
     return "\n".join(lines)
 
 
-def _plot(study: Study, points, analytic, path: Path) -> None:
+def _plot(study: Study, points, analytic, realised, path: Path) -> None:
     fig, axes = figure(4, 5, figsize=(17, 10), sharex=True)
     for k, test in enumerate(omct.OMCT_TESTS):
         row, col = 2 * (k // 5), k % 5
@@ -87,6 +97,10 @@ def _plot(study: Study, points, analytic, path: Path) -> None:
                 gain_ax.loglog(w[positive], gain[positive], style, ms=3, lw=1, label=label)
             phase_ax.semilogx(w, phase, style, ms=3, lw=1)
         gain_ax.set_title(f"{test.number}: {test.name}", fontsize=9)
+        why = _not_realised(test, realised)
+        if why and all(p.gain < omct.NO_RESPONSE for p in points if p.test.number == test.number):
+            gain_ax.text(0.5, 0.5, why.replace(": ", ":\n"), transform=gain_ax.transAxes, ha="center",
+                         va="center", fontsize=8, color="0.4")
         gain_ax.set_ylabel(f"gain {_unit(test)}", fontsize=7)
         phase_ax.set_ylabel("phase [deg]", fontsize=7)
         for ax in (gain_ax, phase_ax):

@@ -11,7 +11,7 @@ import numpy as np
 from workbench import __version__
 from workbench.chain import RunResult
 from workbench.config import to_table
-from workbench.evaluation.fidelity import UNITS
+from workbench.evaluation.fidelity import ROTATION_DOF, UNITS
 from workbench.evaluation.perception import PerceptionModel, PerceptionResult
 from workbench.reports.output import atomic_directory, write_columns
 
@@ -28,18 +28,20 @@ FIDELITY_DEFINITION = (
     "against the cues of the commanded motion on ideal axes (where a tracker stands between)")
 
 
-def write_run(result: RunResult, out_dir: str | Path, force: bool = False) -> Path:
+def write_run(result: RunResult, out_dir: str | Path, force: bool = False, plots: bool = True) -> Path:
     """Write every output file of ``result`` into ``out_dir`` (replaced whole, atomically, only if
-    workbench wrote it as a run output, or ``force``: ``reports.output``)."""
+    workbench wrote it as a run output, or ``force``: ``reports.output``); ``plots=False``
+    leaves the PNG files out (most of a short run's time)."""
     from workbench.reports.plots import write_plots
 
     out_dir = Path(out_dir)
     with atomic_directory(out_dir, "run", result.study.name, force) as tmp:
-        report = report_dict(result)
+        report = report_dict(result, plots)
         (tmp / "report.json").write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")
         (tmp / "report.md").write_text(_markdown(result, report))
         write_columns(tmp / "timeseries.csv", timeseries_columns(result))
-        write_plots(result, tmp)
+        if plots:
+            write_plots(result, tmp)
     return out_dir
 
 
@@ -96,8 +98,8 @@ def _ranges(pose) -> dict[str, list[float]]:
     return {d: [float(values[:, j].min()), float(values[:, j].max())] for j, d in enumerate(DOFS)}
 
 
-def report_dict(result: RunResult) -> dict:
-    """The content of report.json."""
+def report_dict(result: RunResult, plots: bool = True) -> dict:
+    """The content of report.json (``plots``: whether the PNG files are written beside it)."""
     study, real, platform = result.study, result.realisation, result.platform
     t = result.t_s
     names = [a.name for a in platform.axes]
@@ -119,6 +121,7 @@ def report_dict(result: RunResult) -> dict:
         "duration_s": float(t[-1] - t[0]),
         "period_s": result.limits.period_s,
         "axis_kind": platform.axis_kind,
+        "realised_dofs": list(platform.realised_dofs),
         "axes": _checks(result.limits),
         "phases": {name: {"duration_s": float(real.phases[name].t_s[-1] - real.phases[name].t_s[0]),
                           "pass": check.passed, "axes": _checks(check)}
@@ -144,7 +147,7 @@ def report_dict(result: RunResult) -> dict:
             "platform": study.platform.as_table(),
             "perception": to_table(study.perception),
         },
-        "plots": list(plot_names(result)),
+        "plots": list(plot_names(result)) if plots else [],
     }
 
 
@@ -216,10 +219,12 @@ def _delay(x) -> str:
     return "undetermined" if x is None else _fmt(x, 3)
 
 
-def _fidelity_table(fidelity) -> list[str]:
+def _fidelity_table(fidelity, realised_dofs) -> list[str]:
     rows = ["| axis | RMS error | correlation | delay [s] |", "|---|---|---|---|"]
     for f in fidelity:
-        rows.append(f"| {f.axis} | {f.rms_error:.4g} {UNITS[f.axis]} | {_fmt(f.correlation, 3)} "
+        dof = ROTATION_DOF.get(f.axis)
+        axis = f.axis if dof is None or dof in realised_dofs else f"{f.axis} (no {dof} on this platform)"
+        rows.append(f"| {axis} | {f.rms_error:.4g} {UNITS[f.axis]} | {_fmt(f.correlation, 3)} "
                     f"| {_delay(f.delay_s)} |")
     return rows
 
@@ -268,9 +273,10 @@ def _markdown(result: RunResult, report: dict) -> str:
         lines += ["", "Share of samples in which the safety filter braked: " + ", ".join(
             f"{k} {100 * v:.1f} %" for k, v in report["braking_share"].items()) + "."]
     lines += ["", "## Cue fidelity", "", report["fidelity_definition"] + ".", "",
-              *_fidelity_table(result.fidelity)]
+              *_fidelity_table(result.fidelity, result.platform.realised_dofs)]
     if result.commanded_fidelity is not None:
-        lines += ["", "Felt versus commanded (ideal axes):", "", *_fidelity_table(result.commanded_fidelity)]
+        lines += ["", "Felt versus commanded (ideal axes):", "",
+                  *_fidelity_table(result.commanded_fidelity, result.platform.realised_dofs)]
     lines += perception_markdown(report["perception"])
     pose = report["pose"]
     lines += ["", "## Pose", "", "| DOF | commanded | made |", "|---|---|---|"]

@@ -9,12 +9,19 @@ every platform:
   [tolerances] (the serial robot's head lag: ``max_head_error_m``, ``max_head_error_rad``; a
   tracked 3-DOF leg's gap: ``max_gap_m``), its peak / tolerance - 1: what the run's verdict
   checks too. A robot's IK keeps the joints inside their limits by braking; its head lag is where
-  a washout that asks too much shows.
+  a washout that asks too much shows;
+- with ``[tune] max_tilt_rate_radps``: ``tilt_rate``, the peak |tilt-coordination Euler rate|
+  (roll and pitch) / max_tilt_rate_radps - 1.
+
+``[tune] margin`` m adds m to every axis-limit constraint (excess + m <= 0: peaks at most
+(1 - m) x the limit, positions m x the half range inside the range), not to the tolerances or
+the tilt rate; ``headroom`` undoes it for reports.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -24,7 +31,11 @@ from workbench.evaluation.fidelity import MAX_DELAY_S
 from workbench.evaluation.limits import KINDS
 from workbench.tuning.space import Objective, TuneSpec
 
-__all__ = ["TrialOutcome", "constraint_values", "evaluate", "metric_values", "objective_value"]
+__all__ = ["TILT_RATE", "TrialOutcome", "constraint_values", "evaluate", "headroom", "is_axis_limit",
+           "metric_values", "objective_value", "peak_tilt_rate"]
+
+TILT_RATE = "tilt_rate"
+"""Name of the tilt-rate constraint."""
 
 
 def metric_values(result: RunResult, metric: str) -> dict[str, float]:
@@ -48,28 +59,57 @@ def objective_value(result: RunResult, objective: Objective) -> float:
     return float(sum(w * values[axis] for axis, w in objective.weights.items()))
 
 
-def constraint_values(result: RunResult) -> dict[str, float]:
-    """{"A1.position": excess, ..., "head.position_error": peak / tolerance - 1, ...} of one run
-    (module docstring), with the study's tolerances (``RunResult.tolerances``)."""
+def is_axis_limit(name: str) -> bool:
+    """True for an axis-limit constraint ("A1.velocity"), False for a tolerance or the tilt rate."""
+    return name.rpartition(".")[2] in KINDS
+
+
+def headroom(name: str, value: float, margin: float = 0.0) -> float:
+    """What is left of the limit behind constraint ``name`` = ``value``, as a fraction of the limit
+    (1 - peak / limit; position: distance to the range end / half range), without the design
+    ``margin`` the constraint holds for axis limits. Negative when the limit itself is exceeded."""
+    return (margin if is_axis_limit(name) else 0.0) - value
+
+
+def peak_tilt_rate(result: RunResult) -> dict[str, float]:
+    """{"roll": .., "pitch": ..}: peak |Euler rate| of the tilt coordination [rad/s] of one run
+    (inf if not finite)."""
+    rate = np.asarray(result.cueing.channels["tilt_euler_rate_radps"])
+    out = {}
+    for k, name in enumerate(("roll", "pitch")):
+        column = np.abs(rate[:, k])
+        out[name] = float(column.max()) if column.size and np.isfinite(column).all() else math.inf
+    return out
+
+
+def constraint_values(result: RunResult, margin: float = 0.0,
+                      max_tilt_rate_radps: float | None = None) -> dict[str, float]:
+    """{"A1.position": excess + margin, ..., "head.position_error": peak / tolerance - 1, ...,
+    "tilt_rate": peak / max_tilt_rate_radps - 1} of one run (module docstring), with the study's
+    tolerances (``RunResult.tolerances``); ``evaluate`` passes the spec's margin and tilt-rate bound."""
     checks = [result.limits, *result.phase_limits.values()]
     out = {}
     for j, axis in enumerate(result.platform.axes):
         for kind in KINDS:
             excess = [c.axes[j].excess(kind) for c in checks]
             if excess[0] is not None:
-                out[f"{axis.name}.{kind}"] = float(max(excess))
+                out[f"{axis.name}.{kind}"] = float(max(excess)) + margin
     for check in result.tolerances:
         out[check.name] = float(check.peak / check.tolerance - 1.0)
+    if max_tilt_rate_radps is not None:
+        out[TILT_RATE] = max(peak_tilt_rate(result).values()) / max_tilt_rate_radps - 1.0
     return out
 
 
 @dataclass(frozen=True)
 class TrialOutcome:
-    """Aggregated objectives and constraints of one parameter set over the training inputs."""
+    """Aggregated objectives and constraints of one parameter set over the training inputs;
+    ``peak_tilt_rate_radps``: the tilt coordination's peak roll and pitch rate over them."""
 
     objectives: tuple[float, ...]
     constraints: dict[str, float]
     per_input: tuple[tuple[float, ...], ...]
+    peak_tilt_rate_radps: dict[str, float] = field(default_factory=dict)
 
     @property
     def feasible(self) -> bool:
@@ -79,12 +119,14 @@ class TrialOutcome:
 def evaluate(spec: TuneSpec, values: dict[str, Any], inputs: tuple[dict, ...] | None = None) -> TrialOutcome:
     """Run ``values`` on ``inputs`` (default: the training inputs)."""
     inputs = spec.training_inputs if inputs is None else inputs
-    per_input, constraints = [], {}
+    per_input, constraints, tilt = [], {}, {}
     for table in inputs:
         result = run_study(spec.study_with(values, table))
         per_input.append(tuple(objective_value(result, o) for o in spec.objectives))
-        for k, v in constraint_values(result).items():
+        for k, v in constraint_values(result, spec.margin, spec.max_tilt_rate_radps).items():
             constraints[k] = max(constraints.get(k, -np.inf), v)
+        for k, v in peak_tilt_rate(result).items():
+            tilt[k] = max(tilt.get(k, 0.0), v)
     arr = np.array(per_input)
     agg = arr.mean(axis=0) if spec.aggregate == "mean" else arr.max(axis=0)
-    return TrialOutcome(tuple(float(x) for x in agg), constraints, tuple(per_input))
+    return TrialOutcome(tuple(float(x) for x in agg), constraints, tuple(per_input), tilt)

@@ -13,7 +13,6 @@ from __future__ import annotations
 import math
 import multiprocessing
 import multiprocessing.connection
-import os
 import signal
 import time
 import warnings
@@ -29,12 +28,12 @@ from workbench.reports.output import claim_directory
 from workbench.study import read_study_document
 from workbench.tuning.evaluate import TrialOutcome, evaluate
 from workbench.tuning.space import TuneSpec, parse_tune
+from workbench.workers import one_blas_thread
 
 __all__ = ["JOURNAL_FILE", "TuneRun", "best_feasible", "is_feasible", "load_spec", "open_storage",
            "run_tuning", "validate"]
 
 optuna.logging.set_verbosity(optuna.logging.WARNING)
-_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)  # RDB heartbeats
 
 
@@ -219,19 +218,12 @@ def run_tuning(spec: TuneSpec, out_dir: Path, trials: int | None = None, jobs: i
     if todo and jobs == 1:
         _run_tickets(study, _objective(spec), tickets, deadline, [report])
     elif todo:
-        # One BLAS thread per worker: the workers are the parallelism (spawned children read
-        # the environment at start-up).
-        saved = {k: os.environ.get(k) for k in _THREAD_VARS}
-        os.environ.update({k: "1" for k in _THREAD_VARS})
         procs = [ctx.Process(target=_worker, args=(str(spec.path), str(out_dir), storage, tickets,
                                                    spec.seed + done0 + 7919 * (k + 1), deadline))
                  for k in range(min(jobs, todo))]
-        try:
+        with one_blas_thread():
             for p in procs:
                 p.start()
-        finally:
-            for k, v in saved.items():
-                os.environ.pop(k) if v is None else os.environ.__setitem__(k, v)
         # SIGTERM (a kill, a job scheduler) must stop the workers too, as Ctrl-C does.
         previous = signal.signal(signal.SIGTERM, _raise_interrupt)
         try:

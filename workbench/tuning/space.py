@@ -8,6 +8,8 @@ Layout::
     sampler = "tpe"               # "tpe" (default), "cmaes", "random", "nsga2"
     timeout_s = 600               # optional wall-clock limit of one `workbench tune` call
     aggregate = "mean"            # over the training inputs: "mean" or "worst"
+    margin = 0.05                 # optional design margin in [0, 0.5), default 0: see below
+    max_tilt_rate_radps = 0.06    # optional: bound the tilt coordination's roll and pitch rate
 
     [[tune.parameter]]            # a number in [low, high] (log = true: log-uniform) ...
     path = "cueing.tilt.x.omega_n_radps"
@@ -33,6 +35,19 @@ from the commanded one by at most these, e.g. the serial robot's head lag ``max_
 the same that judge a run. Paths address keys of the study document; every trial's document is
 validated by the same parser as a study file, so a parameter can only take values a study file
 could hold.
+
+``margin`` is a design margin on every axis limit: the search's constraint is excess + margin <= 0,
+so a feasible set peaks at most at (1 - margin) x every velocity, acceleration and jerk limit and
+stays margin x the half range inside either end of every position range (within (1 - margin) of
+the half range about its centre). It holds for the search's constraints, the feasibility of the
+best and the validation inputs; tolerances (head lag, tracking gap) and the tilt-rate bound keep no
+margin, and a run of the study (``workbench run``, ``tuned.toml``) is judged against the limits
+themselves.
+
+``max_tilt_rate_radps`` adds the constraint ``tilt_rate`` = peak |tilt-coordination Euler rate|
+(roll and pitch, over every training input) / max_tilt_rate_radps - 1. Tilt coordination is meant
+to go unnoticed: the canal thresholds of the study's perception model (3.0 deg/s = 0.052 rad/s
+roll, 3.6 deg/s = 0.063 rad/s pitch by default) are the natural bound.
 """
 
 from __future__ import annotations
@@ -105,6 +120,10 @@ class TuneSpec:
     validation_inputs: tuple[dict, ...]
     tolerances: dict[str, float]
     """The study's [tolerances] (the platform's keys, its defaults where the study gives none)."""
+    margin: float = 0.0
+    """Design margin on every axis limit, a fraction in [0, 0.5) (module docstring)."""
+    max_tilt_rate_radps: float | None = None
+    """Bound of the tilt coordination's peak roll and pitch Euler rate (None: not constrained)."""
 
     @property
     def name(self) -> str:
@@ -168,7 +187,8 @@ def parse_tune(document: dict, path: Path) -> TuneSpec:
     if not isinstance(table, dict):
         raise InputError(f"{path}: no [tune] section; `workbench tune` needs one "
                          "(see workbench/tuning/space.py)")
-    allowed = ("trials", "seed", "sampler", "timeout_s", "aggregate", "parameter", "objective", "input")
+    allowed = ("trials", "seed", "sampler", "timeout_s", "aggregate", "margin", "max_tilt_rate_radps",
+               "parameter", "objective", "input")
     for key in table:
         if any(key in registry.platform_class(kind).tolerances for kind in registry.PLATFORMS):
             raise InputError(f"{where}.{key}: tolerances belong to the study, so that a run is judged by "
@@ -184,6 +204,11 @@ def parse_tune(document: dict, path: Path) -> TuneSpec:
     trials = _number(table, "trials", where, 100, positive=True, integer=True)
     seed = _number(table, "seed", where, 0, integer=True)
     timeout = _number(table, "timeout_s", where, None, positive=True)
+    margin = _number(table, "margin", where, 0.0)
+    if not 0 <= margin < 0.5:
+        raise InputError(f"{where}.margin: expected a fraction in [0, 0.5) (0.05 keeps 5 % off every "
+                         f"limit), got {margin!r}")
+    max_tilt_rate = _number(table, "max_tilt_rate_radps", where, None, positive=True)
 
     params = tuple(_parameter(t, f"{where}.parameter[{i}]")
                    for i, t in enumerate(_array(table, "parameter", where)))
@@ -208,7 +233,8 @@ def parse_tune(document: dict, path: Path) -> TuneSpec:
             raise InputError(f"{where}.input[{i}].validation: expected true or false")
         (validation if flag else training).append(t)
     spec = TuneSpec(path, document, params, objectives, sampler, trials, seed, timeout, aggregate,
-                    tuple(training), tuple(validation), {})
+                    tuple(training), tuple(validation), {}, float(margin),
+                    None if max_tilt_rate is None else float(max_tilt_rate))
     _check_space(spec, where)   # validates the study, its [tolerances] included
     base = spec.baseline_values()
     start = {p.name: _first(p) if base[p.name] is None else base[p.name] for p in spec.parameters}
