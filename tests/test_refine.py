@@ -107,6 +107,7 @@ def test_cli_refine_reports_before_and_after(tmp_path):
     proc = _cli("tune", study, "--refine", "--out", tmp_path / "out")
     assert proc.returncode == 0, proc.stderr
     assert "refinement" in proc.stderr and "->" in proc.stderr
+    assert "IPOPT iteration 0: objective" in proc.stderr and "worst constraint" in proc.stderr
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     ref = summary["refinement"]
     assert ref["refined_feasible"] is not None and summary["best"]["objectives"][0] <= ref["start_objective"]

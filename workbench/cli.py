@@ -92,6 +92,13 @@ def _omct(args: argparse.Namespace) -> int:
     return 0
 
 
+def _ipopt_progress(iteration: int, objective: float, excess: float) -> None:
+    end = "\r" if sys.stderr.isatty() else "\n"
+    print(f"  IPOPT iteration {iteration}: objective {objective:.6g}, worst constraint "
+          f"{'held' if excess <= 0 else f'exceeded by {excess:.3g}'}" + " " * 10, end=end, file=sys.stderr,
+          flush=True)
+
+
 def _tune(args: argparse.Namespace) -> int:
     from workbench.reports.output import check_destination
     from workbench.reports.tune_report import write_tuning
@@ -123,7 +130,7 @@ def _tune(args: argparse.Namespace) -> int:
 
             print(f"{spec.name}: refining trial {run.best.number} with IPOPT on the CasADi model ...",
                   file=sys.stderr)
-            refinement = refine(spec, run.study)
+            refinement = refine(spec, run.study, progress=_ipopt_progress)
             run = dataclasses.replace(run, best=best_feasible(run.study))
             print(f"{spec.name}: refinement {refinement.ipopt_status} after {refinement.iterations} "
                   f"iterations: objective {refinement.start_objective:.6g} -> "

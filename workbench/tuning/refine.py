@@ -40,8 +40,43 @@ class Refinement:
     variables: tuple[str, ...]
 
 
-def refine(spec: TuneSpec, study: optuna.Study, max_iter: int = 60) -> Refinement:
-    """Refine the best feasible trial of ``study``; the refined set is added as a trial."""
+class _Progress(ca.Callback):
+    """IPOPT's iteration callback: ``report(iteration, objective, worst constraint excess)``
+    every iteration (excess = max(g - ubg), <= 0 when every constraint holds)."""
+
+    def __init__(self, nx: int, ubg: np.ndarray, report):
+        ca.Callback.__init__(self)
+        self._nx, self._ubg, self._report, self._k = nx, np.asarray(ubg, dtype=float), report, 0
+        self.construct("refine_progress", {})
+
+    def get_n_in(self):
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i):
+        return "ret"
+
+    def get_sparsity_in(self, i):
+        sizes = {"x": self._nx, "lam_x": self._nx, "f": 1, "g": self._ubg.size, "lam_g": self._ubg.size}
+        return ca.Sparsity.dense(sizes.get(ca.nlpsol_out(i), 0), 1)
+
+    def eval(self, arg):
+        values = dict(zip((ca.nlpsol_out(i) for i in range(ca.nlpsol_n_out())), arg))
+        g = np.asarray(values["g"]).ravel()
+        excess = float(np.max(g - self._ubg)) if g.size else 0.0
+        self._report(self._k, float(values["f"]), excess)
+        self._k += 1
+        return [0]
+
+
+def refine(spec: TuneSpec, study: optuna.Study, max_iter: int = 60, progress=None) -> Refinement:
+    """Refine the best feasible trial of ``study``; the refined set is added as a trial.
+    ``progress(iteration, objective, worst constraint excess)`` is called every IPOPT iteration."""
     if len(spec.objectives) != 1:
         raise InputError("--refine works on one objective; this study has two")
     objective = spec.objectives[0]
@@ -82,9 +117,12 @@ def refine(spec: TuneSpec, study: optuna.Study, max_iter: int = 60) -> Refinemen
         g_all = ca.vertcat(*cons)
         lbg, ubg = -np.inf * np.ones(g_all.shape[0]), np.ones(g_all.shape[0])
         lbx, ubx = lo, hi
-    solver = ca.nlpsol("refine", "ipopt", {"x": x_all, "f": cost, "g": g_all}, {
-        "ipopt.hessian_approximation": "limited-memory", "ipopt.max_iter": max_iter, "ipopt.tol": 1e-7,
-        "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes"})
+    options = {"ipopt.hessian_approximation": "limited-memory", "ipopt.max_iter": max_iter, "ipopt.tol": 1e-7,
+               "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes"}
+    if progress is not None:
+        callback = _Progress(x_all.shape[0], ubg, progress)   # kept alive for the solve below
+        options["iteration_callback"] = callback
+    solver = ca.nlpsol("refine", "ipopt", {"x": x_all, "f": cost, "g": g_all}, options)
     cost_fn = ca.Function("cost", [opti_x],
                           [sum(costs) / len(costs) if spec.aggregate == "mean"
                            else ca.mmax(ca.vertcat(*costs))])
