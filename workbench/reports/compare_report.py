@@ -111,18 +111,25 @@ def _overlay(results: list[RunResult], folder: Path) -> None:
     cue_grid(ref.t_s, [(vehicle, "vehicle", {"lw": 1.0, "color": "0.6"})]
              + [(r.felt_cues, r.study.name, {"lw": 1.0}) for r in results], "felt cues", folder / "cues.png")
     axes = ref.platform.axes
-    fig, panels = figure(len(axes), 1, sharex=True, figsize=(9, 2.0 * len(axes)), squeeze=False)
+    fig, panels = figure(len(axes), 3, sharex=True, figsize=(14, 2.0 * len(axes)), squeeze=False)
     for j, axis in enumerate(axes):
-        ax = panels[j, 0]
-        scale = np.degrees(1.0) if axis.unit == "rad" else 1.0
-        for r in results:
-            ax.plot(r.t_s, scale * (r.realisation.motion.position[:, j] - axis.rest), lw=1.0,
-                    label=r.study.name)
-        for bound in (axis.limits.min_position, axis.limits.max_position):
-            ax.axhline(scale * (bound - axis.rest), color="k", ls=":", lw=0.8)
-        ax.set_ylabel(f"{axis.name} [{'deg' if axis.unit == 'rad' else axis.unit}]")
-        ax.grid(alpha=0.3)
+        scale, unit = (np.degrees(1.0), "deg") if axis.unit == "rad" else (1.0, axis.unit)
+        lim = axis.limits
+        columns = (("position", axis.rest, (lim.min_position, lim.max_position), unit),
+                   ("velocity", 0.0, (-lim.max_velocity, lim.max_velocity), f"{unit}/s"),
+                   ("acceleration", 0.0, (-lim.max_acceleration, lim.max_acceleration), f"{unit}/s²"))
+        for c, (quantity, offset, bounds, label) in enumerate(columns):
+            ax = panels[j, c]
+            for r in results:
+                values = getattr(r.realisation.motion, quantity)[:, j] - offset
+                ax.plot(r.t_s, scale * values, lw=1.0, label=r.study.name)
+            for bound in bounds:
+                ax.axhline(scale * (bound - offset), color="k", ls=":", lw=0.8)
+            ax.set_ylabel(f"{axis.name} [{label}]")
+            ax.grid(alpha=0.3)
+    for c, title in enumerate(("from neutral", "velocity", "acceleration")):
+        panels[0, c].set_title(title, fontsize=9)
+        panels[-1, c].set_xlabel("time [s]")
     panels[0, 0].legend(fontsize=7)
-    panels[-1, 0].set_xlabel("time [s]")
-    fig.suptitle(f"{ref.platform.axis_kind}s from neutral (dotted: range)")
+    fig.suptitle(f"{ref.platform.axis_kind}s: position, velocity and acceleration (dotted: limits)")
     save(fig, folder / f"{ref.platform.axis_kind}s.png")

@@ -122,11 +122,15 @@ def _axes(result: RunResult, path: Path) -> None:
     save(fig, path)
 
 
-def cue_grid(t: np.ndarray, series, title: str, path: Path, ylabel_suffix=("", "")) -> None:
-    """Six panels (fx, fy, fz | wx, wy, wz), one line per (values (N, 6), label, style) of series."""
+def cue_grid(t: np.ndarray, series, title: str, path: Path, ylabel_suffix=("", ""), band=None) -> None:
+    """Six panels (fx, fy, fz | wx, wy, wz), one line per (values (N, 6), label, style) of series;
+    ``band`` = (centre (N, 6), half width (6,), label) shades centre +- half width."""
     fig, axes = figure(3, 2, sharex=True, figsize=(11, 7))
     for j, axis in enumerate(AXES):
         ax = axes[j % 3, j // 3]
+        if band is not None:
+            centre, half, name = band
+            ax.fill_between(t, centre[:, j] - half[j], centre[:, j] + half[j], color="0.85", lw=0, label=name)
         for values, label, style in series:
             ax.plot(t, values[:, j], label=label, **style)
         ax.set_ylabel(f"{axis} [{UNITS[axis]}]" + ylabel_suffix[j // 3])
@@ -167,7 +171,8 @@ def _perception(result: RunResult, path: Path) -> None:
     """Perceived cues of the vehicle's occupant and of the rider (specific force less the rest cue)."""
     pv, ps = result.perception.vehicle, result.perception.simulator
     rest = lambda p: p - np.concatenate([p[0, :3], np.zeros(3)])
+    thresholds = result.study.perception.thresholds
     cue_grid(result.t_s, [(rest(pv), "vehicle (perceived)", _SOLID),
                           (rest(ps), "simulator (perceived)", _DASHED)],
-             f"{result.study.name}: perceived cues (canal and otolith models; thresholds in report.md)", path,
-             (" − rest", ""))
+             f"{result.study.name}: perceived cues (canal and otolith models)", path, (" − rest", ""),
+             band=(rest(pv), thresholds, "vehicle ± perception threshold"))
