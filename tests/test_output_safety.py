@@ -430,3 +430,5 @@ def test_kill_9_while_writing_leaves_the_old_output_or_the_new_whole(tmp_path):
                for p in out.parent.iterdir())
     assert _cli("run", old_study, "--out", out).returncode in (0, 1)  # and the next run replaces it
     assert json.loads((out / MARKER).read_text())["study"] == "old_one"
+    # ... and removes what the killed run left (its process is gone)
+    assert not [p for p in out.parent.iterdir() if p.name.startswith(".out.tmp-")]

@@ -25,6 +25,7 @@ import json
 import os
 import platform
 import shutil
+import socket
 import sys
 import tempfile
 from collections.abc import Iterator
@@ -127,7 +128,7 @@ def atomic_directory(final: str | Path, kind: str, study: str | None = None,
     check_destination(final, kind, study, force)
     try:
         final.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.tmp-", dir=final.parent))
+        tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.tmp-{_owner()}-", dir=final.parent))
     except OSError as exc:
         raise InputError(f"{final}: cannot create output folder ({exc.strerror})") from None
     try:
@@ -136,6 +137,7 @@ def atomic_directory(final: str | Path, kind: str, study: str | None = None,
         with _swap_lock(final):
             check_destination(final, kind, study, force)  # another command may have written it meanwhile
             _swap(tmp, final)
+            _remove_stale(final)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -164,6 +166,29 @@ def claim_directory(final: str | Path, kind: str, study: str | None = None, forc
         except OSError as exc:
             raise InputError(f"{final}: cannot create output folder ({exc.strerror})") from None
     return final
+
+
+def _owner() -> str:
+    """``pid@host`` of this process, in the names of its temporary folders."""
+    return f"{os.getpid()}@{socket.gethostname()}"
+
+
+def _remove_stale(final: Path) -> None:
+    """Remove the temporary folders beside ``final`` that a killed command of this host left
+    (its process no longer exists); those of running commands and other hosts stay."""
+    prefix = f".{final.name}.tmp-"
+    host = socket.gethostname()
+    for tmp in final.parent.glob(prefix + "*"):
+        owner = tmp.name[len(prefix):].rpartition("-")[0]
+        pid, _, where = owner.partition("@")
+        if where != host or not pid.isdigit() or not tmp.is_dir():
+            continue
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            shutil.rmtree(tmp, ignore_errors=True)
+        except OSError:   # alive, but not ours to signal
+            pass
 
 
 @contextmanager
