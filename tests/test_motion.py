@@ -90,3 +90,24 @@ def test_resampling_is_linear_interpolation_on_a_uniform_grid():
     np.testing.assert_allclose(r.specific_force_mps2[:, 0], 2.0 * r.t_s, atol=1e-12)
     with pytest.raises(InputError, match="not uniform"):
         _ = s.period_s
+
+
+def test_the_fast_reader_gives_the_precise_readers_numbers_and_lines(tmp_path, monkeypatch):
+    """Well-formed files take numpy's one-pass reader; anything else the precise one. Both give
+    the same values and file line numbers (comments, blank lines, spaces, extra columns)."""
+    from workbench.sources import motion
+
+    text = ("# logged\n\nwz_radps, t_s,fx_mps2,fy_mps2,fz_mps2,wx_radps,wy_radps, extra\n"
+            + "".join(f"{0.01 * k}, {0.1 * k},{k % 7 - 3.5e-3},1e-3,9.81,0,-{k},x{k}\n" for k in range(50))
+            + "# a comment in the middle\n\n"
+            + "".join(f"0,{5 + 0.1 * k},0,0,9.81,0,0,y\n" for k in range(5)))
+    path = tmp_path / "m.csv"
+    path.write_text(text)
+    wanted = list(motion.CSV_COLUMNS)
+    fast = motion._read_fast(path, wanted)
+    assert fast is not None
+    monkeypatch.setattr(motion, "_read_fast", lambda p, w: None)
+    precise = motion.read_numeric_columns(path, wanted)
+    np.testing.assert_array_equal(fast[0], precise[0])
+    np.testing.assert_array_equal(fast[1], precise[1])
+    assert precise[1][0] == 4 and precise[1][-1] == 60   # 3 lines before the data, 2 in between

@@ -9,6 +9,7 @@ frame, expressed in the vehicle frame [rad/s].
 from __future__ import annotations
 
 import csv
+import io
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -152,6 +153,9 @@ def read_numeric_columns(path: str | Path, wanted: list[str],
     fewer than 2 rows.
     """
     path = Path(path)
+    fast = _read_fast(path, wanted)
+    if fast is not None:
+        return fast
     try:
         fh = open(path, newline="")
     except OSError as exc:
@@ -179,6 +183,8 @@ def read_numeric_columns(path: str | Path, wanted: list[str],
             for col, i in zip(wanted, index):
                 text = row[i].strip()
                 try:
+                    if "_" in text or not text.isascii():   # float() takes 1_000 and other scripts' digits
+                        raise ValueError(text)
                     v = float(text)
                 except ValueError:
                     raise InputError(f"{path} line {lineno}: column {col}: not a number ({text!r})") from None
@@ -190,6 +196,33 @@ def read_numeric_columns(path: str | Path, wanted: list[str],
     if len(rows) < 2:
         raise InputError(f"{path}: needs at least 2 data rows, found {len(rows)}")
     return np.array(rows), np.array(numbers)
+
+
+def _read_fast(path: Path, wanted: list[str]) -> tuple[np.ndarray, np.ndarray] | None:
+    """``read_numeric_columns`` for a well-formed file in one C pass (numpy's reader), or None
+    when anything is off (the precise reader then finds and names it)."""
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError):
+        return None
+    lines = text.splitlines()
+    kept = [k for k, line in enumerate(lines) if line.strip() and not line.lstrip().startswith("#")]
+    if len(kept) < 3:
+        return None
+    header = [h.strip() for h in lines[kept[0]].split(",")]
+    if any(c not in header for c in wanted) or '"' in text:
+        return None
+    data_lines = [lines[k] for k in kept[1:]]
+    if any(line.count(",") < len(header) - 1 for line in data_lines):
+        return None
+    try:
+        values = np.loadtxt(io.StringIO("\n".join(data_lines)), delimiter=",", ndmin=2,
+                            usecols=[header.index(c) for c in wanted])
+    except ValueError:
+        return None
+    if values.shape[0] != len(data_lines) or not np.isfinite(values).all():
+        return None
+    return values, np.array(kept[1:]) + 1
 
 
 def read_motion_csv(path: str | Path) -> MotionSignal:
