@@ -16,9 +16,34 @@ from workbench.evaluation.fidelity import AXES, UNITS
 if TYPE_CHECKING:
     from workbench.chain import RunResult
 
-__all__ = ["cue_grid", "figure", "save", "write_plots"]
+__all__ = ["cue_grid", "figure", "save", "thinned", "write_plots"]
 
 _SOLID = {"lw": 1.2}
+MAX_POINTS = 4000
+"""A line keeps at most about this many points: far more than a figure's pixels across; the
+minimum and maximum of every bucket are kept, so no peak is lost (``thinned``)."""
+
+
+def thinned(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS) -> tuple[np.ndarray, np.ndarray]:
+    """(t, y) reduced to the first and last sample and each bucket's minimum and maximum, in time
+    order, when longer than ``max_points``."""
+    n = len(t)
+    if n <= max_points:
+        return t, y
+    size = -(-n // (max_points // 2))                 # samples per bucket
+    whole = (n // size) * size
+    blocks = y[:whole].reshape(-1, size)
+    starts = np.arange(0, whole, size)
+    rest = y[whole:]
+    tail = [whole + int(np.argmin(rest)), whole + int(np.argmax(rest))] if rest.size else []
+    keep = np.concatenate([[0], starts + np.argmin(blocks, axis=1), starts + np.argmax(blocks, axis=1),
+                           tail, [n - 1]]).astype(int)
+    keep = np.unique(keep)
+    return t[keep], y[keep]
+
+
+def _line(ax, t, y, *args, **style):
+    return ax.plot(*thinned(t, y), *args, **style)
 _DASHED = {"lw": 1.0, "ls": "--"}
 
 
@@ -63,7 +88,7 @@ def _pose(result: RunResult, path: Path) -> None:
         ax = axes[j % 3, j // 3]
         for pose, name, style in ((real.commanded_pose, "commanded", _DASHED), (real.pose, "made", _SOLID)):
             values = pose.position_m[:, j] if j < 3 else np.degrees(pose.euler_rad[:, j - 3])
-            ax.plot(t, values, label=name, **style)
+            _line(ax, t, values, label=name, **style)
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
     axes[0, 0].legend(loc="upper right", fontsize=8)
@@ -78,7 +103,8 @@ def _path(result: RunResult, path: Path) -> None:
     real = result.realisation
     fig, ax = figure(figsize=(6, 6))
     for pose, style, label in ((real.commanded_pose, "--", "commanded"), (real.pose, "-", "made")):
-        ax.plot(pose.position_m[:, 0], pose.position_m[:, 1], style, label=label)
+        step = max(1, len(pose.position_m) // MAX_POINTS)   # a path: every step-th point
+        ax.plot(pose.position_m[::step, 0], pose.position_m[::step, 1], style, label=label)
     ax.plot([0], [0], "k+", ms=12)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x [m] (base frame)")
@@ -107,7 +133,7 @@ def _axes(result: RunResult, path: Path) -> None:
             (real.motion.acceleration, "acceleration", f"acceleration [{shown}/s²]"))
     for ax, (values, kind, label) in zip(axes, rows):
         for j, axis in enumerate(platform.axes):
-            (line,) = ax.plot(t, _shown(values[:, j], unit), lw=1.0, label=axis.name)
+            (line,) = _line(ax, t, _shown(values[:, j], unit), lw=1.0, label=axis.name)
             lim = axis.limits
             bounds = ((lim.min_position - axis.rest, lim.max_position - axis.rest) if kind == "position"
                       else (-lim.limit(kind), lim.limit(kind)))
@@ -130,9 +156,11 @@ def cue_grid(t: np.ndarray, series, title: str, path: Path, ylabel_suffix=("", "
         ax = axes[j % 3, j // 3]
         if band is not None:
             centre, half, name = band
-            ax.fill_between(t, centre[:, j] - half[j], centre[:, j] + half[j], color="0.85", lw=0, label=name)
+            step = max(1, len(t) // MAX_POINTS)
+            ax.fill_between(t[::step], centre[::step, j] - half[j], centre[::step, j] + half[j], color="0.85",
+                            lw=0, label=name)
         for values, label, style in series:
-            ax.plot(t, values[:, j], label=label, **style)
+            _line(ax, t, values[:, j], label=label, **style)
         ax.set_ylabel(f"{axis} [{UNITS[axis]}]" + ylabel_suffix[j // 3])
         ax.grid(alpha=0.3)
     axes[0, 0].legend(loc="upper right", fontsize=8)
@@ -150,15 +178,15 @@ def _tracking(result: RunResult, path: Path) -> None:
     fig, axes = figure(n + 1, 1, sharex=True, figsize=(9, 2.2 * (n + 1)))
     for j, axis in enumerate(platform.axes):
         ax = axes[j]
-        ax.plot(t, real.reference.position[:, j] - axis.rest, lw=1.0, ls="--", label="reference")
-        ax.plot(t, real.motion.position[:, j] - axis.rest, lw=1.2, label=platform.axis_kind)
+        _line(ax, t, real.reference.position[:, j] - axis.rest, lw=1.0, ls="--", label="reference")
+        _line(ax, t, real.motion.position[:, j] - axis.rest, lw=1.2, label=platform.axis_kind)
         for bound in (axis.limits.min_position, axis.limits.max_position):
             ax.axhline(bound - axis.rest, color="k", ls=":", lw=0.8)
         ax.set_ylabel(f"{axis.name} [{axis.unit}]")
         ax.grid(alpha=0.3)
     axes[0].legend(loc="upper right", fontsize=8)
     for name, d in real.deviations.items():
-        axes[-1].plot(t, d.series, lw=1.0, label=name)
+        _line(axes[-1], t, d.series, lw=1.0, label=name)
     axes[-1].set_ylabel("deviation")
     axes[-1].legend(loc="upper right", fontsize=8, ncol=n)
     axes[-1].grid(alpha=0.3)
