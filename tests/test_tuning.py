@@ -1,19 +1,25 @@
 """workbench tune / compare: search-space errors, constraints, resume, reproducibility, outputs."""
 
 import json
+import math
 import os
+import re
 import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import optuna
 import pytest
 from conftest import DATA, ROOT
 
+from workbench.chain import run_study
 from workbench.errors import InputError
+from workbench.reports.tune_report import conclusions, write_tuning
 from workbench.tuning import load_spec, run_tuning
+from workbench.tuning.evaluate import TILT_RATE, evaluate
 from workbench.tuning.runner import is_feasible, open_storage
 
 BAD_TUNE = sorted((DATA / "bad_tune").glob("*.toml"))
@@ -302,3 +308,237 @@ def test_timeout_stops_starting_trials_and_keeps_the_finished_ones(tmp_path, job
     assert 1 <= run.trials_run < 100000
     assert elapsed < 3.0 + 30.0   # one trial in flight per worker, plus the workers' start-up
     assert all(t.state != optuna.trial.TrialState.RUNNING for t in run.study.trials)
+
+
+# --- design margin, tilt-rate constraint, conclusions ------------------------------------------
+
+def _with_tune(path: Path, lines: str) -> Path:
+    """The study at ``path`` with ``lines`` added to its [tune] table."""
+    path.write_text(path.read_text().replace("[tune]\n", "[tune]\n" + lines, 1))
+    return path
+
+
+@pytest.mark.parametrize("line, expect", [
+    ("margin = 0.5", "margin: expected a fraction in [0, 0.5)"),
+    ("margin = -0.01", "margin: expected a fraction in [0, 0.5)"),
+    ("margin = true", "margin: expected a number"),
+    ("max_tilt_rate_radps = 0.0", "max_tilt_rate_radps: expected a positive number"),
+    ("max_tilt_rate_radps = \"fast\"", "max_tilt_rate_radps: expected a positive number"),
+])
+def test_margin_and_tilt_rate_keys_are_checked(tmp_path, line, expect):
+    with pytest.raises(InputError, match=re.escape(expect)):
+        load_spec(_with_tune(_tune_study(tmp_path), line + "\n"))
+
+
+def test_margin_makes_a_set_on_the_edge_infeasible_and_keeps_the_run_verdict(tmp_path):
+    spec0 = load_spec(_tune_study(tmp_path, name="nomargin"))
+    assert spec0.margin == 0.0 and spec0.max_tilt_rate_radps is None
+    base = spec0.baseline_values()
+    c0 = evaluate(spec0, base).constraints
+    # The study file's own set keeps 21.5 % on its tightest limits, the strokes of A2 and A3
+    # (22.0 % on A1's).
+    tightest = max(c0, key=c0.get)
+    assert tightest in ("A2.position", "A3.position") and -c0[tightest] == pytest.approx(0.21517, abs=1e-5)
+    assert all(v <= 0 for v in c0.values())
+
+    # 21 % margin: still feasible; 21.8 %: beyond the margin on those two strokes, so infeasible.
+    spec21 = load_spec(_with_tune(_tune_study(tmp_path, name="margin21"), "margin = 0.21\n"))
+    assert evaluate(spec21, base).feasible
+    spec218 = load_spec(_with_tune(_tune_study(tmp_path, name="margin218"), "margin = 0.218\n"))
+    c218 = evaluate(spec218, base).constraints
+    assert set(c218) == set(c0)
+    assert all(c218[k] == pytest.approx(c0[k] + 0.218, abs=1e-15) for k in c0)
+    assert c218["A2.position"] == pytest.approx(0.218 - 0.21517, abs=1e-5)
+    assert sorted(k for k, v in c218.items() if v > 0) == ["A2.position", "A3.position"]
+
+    # The Optuna constraints, the best's feasibility and the report use it ...
+    run = run_tuning(spec218, tmp_path / "out")
+    trial0 = run.study.trials[0]
+    assert trial0.user_attrs["baseline"] and not is_feasible(trial0)
+    assert trial0.constraints == pytest.approx(c218, abs=1e-15)
+    for t in run.study.trials:
+        if t.values:
+            assert is_feasible(t) == all(v <= -0.218 for v in
+                                         evaluate(spec0, t.params).constraints.values())
+    summary = write_tuning(run, tmp_path / "out")
+    assert summary["margin"] == 0.218
+    assert summary["baseline"]["headroom_pct"]["A2.position"] == pytest.approx(21.517, abs=1e-3)
+    assert "design margin of 21.8 %" in (tmp_path / "out" / "report.md").read_text()
+    # ... but not the run's verdict: the study file's set still passes `workbench run`.
+    assert run_study(spec218.study_with(base)).passed
+
+
+def test_margin_is_not_kept_off_tolerances(tmp_path):
+    tracked = '[tracking]\ntracker = "ruckig"\npreview_s = 0.02\njerk_mps3 = 20.0\n'
+    spec0 = load_spec(_tune_study(tmp_path, name="tracked", limits=tracked))
+    spec = load_spec(_with_tune(_tune_study(tmp_path, name="tracked_m", limits=tracked), "margin = 0.1\n"))
+    c0 = evaluate(spec0, spec0.baseline_values()).constraints
+    c = evaluate(spec, spec.baseline_values()).constraints
+    gaps = [k for k in c0 if k.endswith(".gap")]
+    assert len(gaps) == 3 and all(c[k] == c0[k] for k in gaps)
+    assert all(c[k] == pytest.approx(c0[k] + 0.1, abs=1e-15) for k in c0 if k not in gaps)
+
+
+def test_tilt_rate_constraint_is_the_peak_roll_and_pitch_rate_over_all_inputs(tmp_path):
+    extra = '''
+[[tune.input]]
+sample_rate_hz = 50.0
+[tune.input.drive]
+initial_speed_mps = 20.0
+[[tune.input.drive.maneuvers]]
+kind = "turn_right"
+duration_s = 4.0
+peak_mps2 = 6.0
+ramp_s = 0.5
+'''
+    plain = load_spec(_tune_study(tmp_path, name="tilt0", extra=extra))
+    spec = load_spec(_with_tune(_tune_study(tmp_path, name="tilt", extra=extra),
+                                "max_tilt_rate_radps = 0.1\n"))
+    assert spec.max_tilt_rate_radps == 0.1 and len(spec.training_inputs) == 2
+    values = spec.baseline_values()
+    peaks = []
+    for table in spec.training_inputs:
+        rate = run_study(spec.study_with(values, table)).cueing.channels["tilt_euler_rate_radps"]
+        peaks.append(float(np.abs(rate[:, :2]).max()))
+    outcome = evaluate(spec, values)
+    assert TILT_RATE not in evaluate(plain, values).constraints
+    assert outcome.constraints[TILT_RATE] == pytest.approx(max(peaks) / 0.1 - 1, rel=1e-12)
+    # The sharper right turn of the second input sets the peak: 0.333 rad/s roll, 3.3 x the bound
+    # (the first input's peak is 0.266 rad/s, in pitch).
+    assert peaks[0] == pytest.approx(0.26647, abs=1e-5) and peaks[1] == pytest.approx(0.33303, abs=1e-5)
+    assert outcome.constraints[TILT_RATE] == pytest.approx(2.3303, abs=1e-4) and not outcome.feasible
+    assert outcome.peak_tilt_rate_radps["roll"] == pytest.approx(peaks[1], rel=1e-12)
+    assert outcome.peak_tilt_rate_radps["pitch"] == pytest.approx(peaks[0], rel=1e-12)
+
+
+HARD_AND_GENTLE_VALIDATION = '''
+[[tune.input]]
+validation = true
+sample_rate_hz = 50.0
+[tune.input.drive]
+initial_speed_mps = 20.0
+[[tune.input.drive.maneuvers]]
+kind = "cruise"
+duration_s = 1.0
+[[tune.input.drive.maneuvers]]
+kind = "brake"
+duration_s = 3.0
+peak_mps2 = 6.0
+ramp_s = 0.5
+[[tune.input.drive.maneuvers]]
+kind = "turn_left"
+duration_s = 3.0
+peak_mps2 = 6.0
+ramp_s = 0.5
+[[tune.input]]
+validation = true
+sample_rate_hz = 50.0
+[tune.input.drive]
+initial_speed_mps = 20.0
+[[tune.input.drive.maneuvers]]
+kind = "accelerate"
+duration_s = 6.0
+peak_mps2 = 1.0
+ramp_s = 2.0
+'''
+
+
+def test_a_tuned_set_worse_on_a_held_out_input_is_said_with_numbers(tmp_path):
+    # The search trades scale for faster tilt: better on the training drive, worse on a gentle
+    # sustained acceleration (more scale lost) and beyond a limit on a sharper drive.
+    spec = load_spec(_tune_study(tmp_path, name="heldout", extra=HARD_AND_GENTLE_VALIDATION))
+    run = run_tuning(spec, tmp_path / "out")
+    summary = write_tuning(run, tmp_path / "out")
+    best, base = summary["best"], summary["baseline"]
+    assert best["trial"] != 0 and best["objectives"][0] < base["objectives"][0]
+    said = summary["conclusions"]
+    assert said == json.loads((tmp_path / "out" / "summary.json").read_text())["conclusions"]
+    tuned_in = [p[0] for p in best["validation"]["per_input_objectives"]]
+    base_in = [p[0] for p in base["validation"]["per_input_objectives"]]
+    worse = [k for k in range(2) if tuned_in[k] > base_in[k]]
+    assert worse, "the tuned set should lose on a held-out input here"
+    for k in worse:
+        t, b = tuned_in[k], base_in[k]
+        assert any(f"validation input {k + 1} the tuned set is worse than the baseline: "
+                   f"`vehicle.rms_error` {t:.4g} against {b:.4g}" in c for c in said), said
+    assert base["validation"]["feasible"] and not best["validation"]["feasible"]
+    assert any("while the baseline respects every constraint" in c and "the tuned set is worse there" in c
+               for c in said), said
+    # Tilt rates: reported for both, with the study's canal thresholds, and flagged with numbers.
+    tilt = best["tilt_rate"]
+    assert tilt["canal_threshold_radps"] == pytest.approx({"roll": math.radians(3.0),
+                                                            "pitch": math.radians(3.6)})
+    assert tilt["peak_radps"]["pitch"] > 0.2 and base["tilt_rate"]["peak_radps"]["pitch"] > 0.2
+    assert any("max_tilt_rate_radps = 0.0524" in c and f"pitch {tilt['peak_radps']['pitch']:.3g} rad/s" in c
+               for c in said), said
+    report = (tmp_path / "out" / "report.md").read_text()
+    assert "## Conclusions" in report and all(c in report for c in said)
+    assert "| pitch [rad/s] |" in report and "0.0628 (3.6 deg/s)" in report
+
+
+def _outcome(objectives, headroom, tilt=(0.01, 0.01), validation=None, feasible=True):
+    d = {"trial": 1, "objectives": objectives, "feasible": feasible,
+         "constraints": {k: -v / 100 for k, v in headroom.items()}, "headroom_pct": headroom,
+         "tilt_rate": {"peak_radps": {"roll": tilt[0], "pitch": tilt[1]},
+                       "canal_threshold_radps": {"roll": math.radians(3.0), "pitch": math.radians(3.6)}}}
+    if validation is not None:
+        d["validation"] = validation
+    return d
+
+
+def _validation(per_input, headroom):
+    return {"objectives": [max(p[0] for p in per_input)], "per_input_objectives": per_input,
+            "feasible": all(v >= 0 for v in headroom.values()),
+            "constraints": {k: -v / 100 for k, v in headroom.items()}, "headroom_pct": headroom}
+
+
+def _synthetic(best, base, margin=0.0, max_tilt=None):
+    return {"objectives": [{"metric": "perception.rms_error"}], "margin": margin,
+            "max_tilt_rate_radps": max_tilt, "validation_inputs": 2, "trials_complete": 50,
+            "best": best, "baseline": base}
+
+
+def test_conclusions_say_what_is_wrong_with_numbers():
+    room = {"A1.position": 30.0, "A1.velocity": 12.0}
+    base = _outcome([3.0], room, validation=_validation([[2.0], [1.0]], {"A1.velocity": 4.0}))
+    fine = _outcome([2.5], room, validation=_validation([[1.9], [0.9]], {"A1.velocity": 3.0}))
+    assert conclusions(_synthetic(fine, base)) == []
+
+    # (a) worse on held-out input 2, and beyond a limit where the baseline held every one
+    worse = _outcome([2.5], room, validation=_validation([[1.9], [1.25]], {"A1.velocity": -3.2}))
+    said = conclusions(_synthetic(worse, base))
+    assert said == [
+        "On held-out validation input 2 the tuned set is worse than the baseline: "
+        "`perception.rms_error` 1.25 against 1 (+25.0 %).",
+        "On the held-out validation input(s) the tuned set exceeds `A1.velocity` by 3.2 %, while the "
+        "baseline respects every constraint (its tightest, `A1.velocity`, keeps 4.0 %): the tuned set is "
+        "worse there."]
+
+    # (b) on a limit: named, with its headroom, margin suggested; a tolerance gets other advice
+    edge = _outcome([2.5], {"A1.position": 30.0, "A1.acceleration": 0.8, "head.position_error": 1.5})
+    (said,) = conclusions(_synthetic(edge, base))
+    assert said.startswith("The tuned set sits on a limit: its tightest constraint, `A1.acceleration`, "
+                           "is within 0.8 % of its limit (less than 2 %); also below 2 %: "
+                           "`head.position_error` 1.5 %")
+    assert "set `[tune] margin = 0.05`" in said and "lower it in [tolerances]" in said
+    kept = _outcome([2.5], {"A1.position": 30.0, "A1.acceleration": 5.3})
+    assert conclusions(_synthetic(kept, base, margin=0.05)) == []
+    thin = _outcome([2.5], {"A1.acceleration": 1.2})
+    assert "raise `[tune] margin` (now 0.01)" in conclusions(_synthetic(thin, base, margin=0.01))[0]
+
+    # (c) tilt faster than the canal threshold: by how much, and the key to bound it
+    tilted = _outcome([2.5], room, tilt=(0.1, 0.4))
+    (said,) = conclusions(_synthetic(tilted, _outcome([3.0], room, tilt=(0.2, 0.3))))
+    assert ("peak roll 0.1 rad/s (1.9 × its 0.0524 rad/s canal threshold) and pitch 0.4 rad/s "
+            "(6.4 × its 0.0628 rad/s canal threshold); the baseline's peaks are roll 0.2 rad/s, "
+            "pitch 0.3 rad/s; set `[tune] max_tilt_rate_radps = 0.0524`") in said
+    (said,) = conclusions(_synthetic(tilted, base, max_tilt=0.5))
+    assert "lower `[tune] max_tilt_rate_radps` (now 0.5) to 0.0524" in said
+
+    # (d) nothing feasible: the closest trial, with the margin it was measured against
+    none = {**_synthetic(None, base, margin=0.05),
+            "closest_to_feasible": {"trial": 7, "limit": "A2.velocity", "exceeded_by_pct": 1.25}}
+    assert conclusions(none) == [
+        "No trial respected every constraint: all 50 complete trials exceeded at least one; the closest "
+        "to feasible, trial 7, exceeds `A2.velocity` by 1.2 % (counted from the limit less the 5.0 % "
+        "design margin)."]

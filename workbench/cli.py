@@ -7,6 +7,8 @@
     workbench compare A.toml B.toml [...]    side-by-side report of several studies
     workbench lap TRACK [--car CAR] [--out DIR] [--rate-hz R]
                                              simulate a flying lap (database name or track CSV)
+    workbench keys [--format markdown|json-schema]
+                                             every study key: docs/study-keys.md or a JSON Schema
 
 Exit codes: 0 done (``run``: every limit held and the motion within its tolerances; ``tune``: a
 feasible best was found), 1 ``run`` completed but a limit or a tolerance is exceeded / ``tune``
@@ -146,8 +148,9 @@ def _tune(args: argparse.Namespace) -> int:
             status = 1
         else:
             best = summary["best"]
-            gain = (f", {summary['improvement_pct']:.1f} % better than the study file"
-                    if summary.get("improvement_pct") is not None else "")
+            pct = summary.get("improvement_pct")
+            gain = "" if pct is None else (f", {pct:.1f} % better than the study file" if pct >= 0
+                                           else f", {-pct:.1f} % worse than the study file")
             print(f"{spec.name}: best feasible trial {best['trial']}: objective "
                   + ", ".join(f"{v:.6g}" for v in best["objectives"]) + gain + f"; wrote {out}/tuned.toml")
     return status
@@ -209,6 +212,20 @@ def _lap(args: argparse.Namespace) -> int:
     return 0
 
 
+def _keys(args: argparse.Namespace) -> int:
+    from workbench.keys import json_schema, markdown
+
+    if hasattr(sys.stdout, "reconfigure"):
+        sys.stdout.reconfigure(encoding="utf-8")   # the reference quotes docstrings (§) whatever the locale
+    if args.format == "json-schema":
+        import json
+
+        print(json.dumps(json_schema(), indent=2, ensure_ascii=False))
+    else:
+        print(markdown(), end="")
+    return 0
+
+
 FORCE_HELP = "replace DIR even if workbench did not write it"
 
 
@@ -259,6 +276,11 @@ def _parser() -> argparse.ArgumentParser:
     lp.add_argument("--force", action="store_true", help=FORCE_HELP)
     lp.add_argument("--rate-hz", type=float, help="CSV sample rate (default: the simulation's 1000 Hz)")
     lp.set_defaults(func=_lap)
+    ke = sub.add_parser("keys", help="print every study key (type, unit, default, meaning) as "
+                                     "docs/study-keys.md, or a JSON Schema of a study file for editors")
+    ke.add_argument("--format", choices=("markdown", "json-schema"), default="markdown",
+                    help="markdown (default: the reference by section) or json-schema (draft 2020-12)")
+    ke.set_defaults(func=_keys)
     return parser
 
 

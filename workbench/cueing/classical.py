@@ -69,9 +69,9 @@ _SOFT_KNEE = 0.8
 class Axes:
     """One number per vehicle axis (x forward, y left, z up)."""
 
-    x: float = 1.0
-    y: float = 1.0
-    z: float = 1.0
+    x: float = 1.0   # x axis (forward)
+    y: float = 1.0   # y axis (left)
+    z: float = 1.0   # z axis (up)
 
     def as_array(self) -> np.ndarray:
         return np.array([self.x, self.y, self.z], dtype=float)
@@ -137,7 +137,8 @@ class TiltCoordination:
     mode: "exact" (arcsin) or "small_angle" (seed 001 eqs. 16-18).
     max_angle_rad: smooth limit on |roll_L| and |pitch_L| (inf: none).
     max_rate_radps: tilt-rate limit (inf: none), realised by a tracker of bandwidth
-    rate_limit_bandwidth_radps.
+    rate_limit_bandwidth_radps. rate_limit_bandwidth_radps: bandwidth K of the tilt-rate tracker
+    x' = r tanh(K (target - x) / r), r = max_rate_radps (used only when max_rate_radps is finite).
     """
 
     mode: Literal["exact", "small_angle"] = "exact"
@@ -160,7 +161,7 @@ class TiltCoordination:
 class ClassicalWashoutParams:
     """All parameters of the classical washout, per axis, SI units."""
 
-    gravity_mps2: float = GRAVITY_MPS2
+    gravity_mps2: float = GRAVITY_MPS2   # g of the rest cue (0, 0, g), of g1 (eq. 14) and of the tilt angles
     specific_force: SpecificForceShaping = field(default_factory=SpecificForceShaping)
     angular_velocity: AngularVelocityShaping = field(default_factory=AngularVelocityShaping)
     translational: TranslationalChannel = field(default_factory=TranslationalChannel)

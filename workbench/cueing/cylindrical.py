@@ -75,14 +75,14 @@ class CylindricalWashoutParams:
     [m]; None: the platform's neutral position (``build``).
     """
 
-    gravity_mps2: float = GRAVITY_MPS2
+    gravity_mps2: float = GRAVITY_MPS2   # g of P_g = (0, 0, -g) and of the tilt coordination eta_T
     start_radius_m: float | None = None
     start_height_m: float | None = None
     acceleration: AccelerationShaping = field(default_factory=AccelerationShaping)
     angular_velocity: AngularVelocityShaping = field(default_factory=AngularVelocityShaping)
     translational: CylindricalChannels = field(default_factory=CylindricalChannels)
     rotational: RotationalChannel = field(default_factory=RotationalChannel)
-    inertial_compensation: bool = True
+    inertial_compensation: bool = True   # tilt input P_aT = P_aLP - P_aIN (false: P_aIN = 0)
 
     algorithm = "cylindrical"
 

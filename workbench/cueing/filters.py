@@ -36,8 +36,8 @@ __all__ = [
 class HighPass2:
     """Second-order high-pass s^2 / (s^2 + 2 zeta omega_n s + omega_n^2)."""
 
-    zeta: float = 1.0
-    omega_n_radps: float = 1.0
+    zeta: float = 1.0            # damping ratio
+    omega_n_radps: float = 1.0   # natural frequency omega_n
 
     def __post_init__(self) -> None:
         check_positive(self, "zeta", "omega_n_radps")
@@ -56,9 +56,9 @@ class HighPass2:
 class HighPass3:
     """Third-order high-pass s^2 / (s^2 + 2 zeta omega_n s + omega_n^2) * s / (s + omega_b)."""
 
-    zeta: float = 1.0
-    omega_n_radps: float = 1.0
-    omega_b_radps: float = 1.0
+    zeta: float = 1.0            # damping ratio of the second-order factor
+    omega_n_radps: float = 1.0   # natural frequency omega_n of the second-order factor
+    omega_b_radps: float = 1.0   # break frequency omega_b of the first-order high-pass s / (s + omega_b)
 
     def __post_init__(self) -> None:
         check_positive(self, "zeta", "omega_n_radps", "omega_b_radps")
@@ -75,8 +75,8 @@ class HighPass3:
 class LowPass2:
     """Second-order low-pass omega_n^2 / (s^2 + 2 zeta omega_n s + omega_n^2), unit DC gain."""
 
-    zeta: float = 1.0
-    omega_n_radps: float = 1.0
+    zeta: float = 1.0            # damping ratio
+    omega_n_radps: float = 1.0   # natural frequency omega_n
 
     def __post_init__(self) -> None:
         check_positive(self, "zeta", "omega_n_radps")

@@ -34,9 +34,9 @@ __all__ = ["CanalModel", "OtolithModel", "PerceptionMetrics", "PerceptionModel",
 class CanalModel:
     """Semicircular canal of one axis: T_A T_L s^2 / ((T_A s + 1)(T_L s + 1)(T_S s + 1))."""
 
-    t_l_s: float = 6.1
-    t_s_s: float = 0.1
-    t_a_s: float = 30.0
+    t_l_s: float = 6.1    # T_L, the long time constant: factor T_L s / (T_L s + 1)
+    t_s_s: float = 0.1    # T_S, the short time constant: factor 1 / (T_S s + 1)
+    t_a_s: float = 30.0   # T_A, the adaptation time constant: factor T_A s / (T_A s + 1)
 
     def __post_init__(self) -> None:
         check_positive(self, "t_l_s", "t_s_s", "t_a_s")
@@ -50,10 +50,10 @@ class CanalModel:
 class OtolithModel:
     """Otolith of one axis: K (T_A s + 1) / ((T_L s + 1)(T_S s + 1))."""
 
-    gain: float = 0.4
-    t_a_s: float = 13.2
-    t_l_s: float = 5.33
-    t_s_s: float = 0.66
+    gain: float = 0.4     # K, the steady-state gain (a sustained cue is perceived times K)
+    t_a_s: float = 13.2   # T_A, the lead time constant: numerator T_A s + 1
+    t_l_s: float = 5.33   # T_L, the long time constant: lag 1 / (T_L s + 1)
+    t_s_s: float = 0.66   # T_S, the short time constant: lag 1 / (T_S s + 1)
 
     def __post_init__(self) -> None:
         check_positive(self, "gain", "t_a_s", "t_l_s", "t_s_s")
@@ -80,8 +80,8 @@ class OtolithAxes:
 class PerceptionModel:
     """Sensor models and perception thresholds per axis (x forward, y left, z up)."""
 
-    canal: CanalAxes = field(default_factory=CanalAxes)
-    otolith: OtolithAxes = field(default_factory=OtolithAxes)
+    canal: CanalAxes = field(default_factory=CanalAxes)   # semicircular canals per axis (angular velocity)
+    otolith: OtolithAxes = field(default_factory=OtolithAxes)   # otoliths per axis (specific force)
     threshold_specific_force_mps2: Axes = Axes(0.17, 0.17, 0.28)
     threshold_angular_velocity_radps: Axes = Axes(math.radians(3.0), math.radians(3.6), math.radians(2.6))
 

@@ -46,8 +46,12 @@ class Pneumatic3DofGeometry:
     """Joint positions [m] and rest height of the platform centroid P above the base centroid O."""
 
     base_joints_m: tuple[Vec3, Vec3, Vec3] = ((0.6, 0.0, 0.0), (-0.6, 0.25, 0.0), (-0.6, -0.25, 0.0))
+    """Revolute base joints A_1..A_3 [x, y, z] in the base frame A; leg i moves in the vertical plane
+    through the base centre O and A_i."""
     platform_joints_m: tuple[Vec3, Vec3, Vec3] = ((0.5, 0.0, 0.0), (-0.5, 0.15, 0.0), (-0.5, -0.15, 0.0))
+    """Universal joints B_1..B_3 [x, y, z] in the platform frame B."""
     rest_heave_m: float = 0.74
+    """Height p_z of the platform centroid P above the base centroid O at rest (heave 0)."""
 
     def __post_init__(self) -> None:
         a = np.asarray(self.base_joints_m, dtype=float)

@@ -53,12 +53,12 @@ Vec6 = tuple[float, float, float, float, float, float]
 class SerialRobotGeometry:
     """Link lengths [m] (docs/reference.md §1) and the flange-to-head transform of the cabin."""
 
-    axis2_height_m: float = 1.045
-    a1_m: float = 0.500
-    a2_m: float = 1.300
-    a3_m: float = 0.055
-    d4_m: float = 1.025
-    d6_m: float = 0.290
+    axis2_height_m: float = 1.045                # h2: height of axis A2 above the floor (z in F_0)
+    a1_m: float = 0.500                          # a1: x offset of axis A2 from A1 (zero pose: arm along +x)
+    a2_m: float = 1.300                          # a2: x offset of axis A3 from A2 (upper arm)
+    a3_m: float = 0.055                          # a3: height of the forearm axis A4 above A2 and A3
+    d4_m: float = 1.025                          # d4: x offset of the wrist centre (A5) from A3
+    d6_m: float = 0.290                          # d6: x offset of the flange from the wrist centre
     head_offset_m: Vec3 = (0.9956, 0.0, -0.9651)  # in the flange frame
     head_rotation_rad: Vec3 = (0.0, -0.35344, 0.0)  # roll, pitch, yaw of F_P in the flange frame
     home_head_height_m: float = 1.3              # head height above the floor in the home pose
@@ -80,11 +80,11 @@ _ACC = (1.6762, 1.1973, 2.1893, 0.5644, 1.6249, 1.3170)
 class JointLimits:
     """Per-axis joint limits [rad, rad/s, rad/s^2, rad/s^3]."""
 
-    min_position_rad: Vec6 = _POS_LO
-    max_position_rad: Vec6 = _POS_HI
-    max_velocity_radps: Vec6 = _VEL
-    max_acceleration_radps2: Vec6 = _ACC
-    max_jerk_radps3: Vec6 = tuple(8.0 * a for a in _ACC)
+    min_position_rad: Vec6 = _POS_LO       # lower end of each joint's range, A1..A6
+    max_position_rad: Vec6 = _POS_HI       # upper end of each joint's range, A1..A6
+    max_velocity_radps: Vec6 = _VEL        # each joint's velocity limit (symmetric)
+    max_acceleration_radps2: Vec6 = _ACC   # each joint's acceleration limit (symmetric)
+    max_jerk_radps3: Vec6 = tuple(8.0 * a for a in _ACC)   # jerk limit (default: 8 x acceleration limit / s)
 
     def __post_init__(self) -> None:
         lo, hi = np.array(self.min_position_rad), np.array(self.max_position_rad)
@@ -228,12 +228,12 @@ class IkParams:
     (the number of periods where jerk had to yield is reported).
     """
 
-    period_s: float = 0.004
+    period_s: float = 0.004   # control period: one bounded least-squares problem per period
     kp_1ps2: float = 100.0  # with kd: critically damped task error, 10 rad/s (slow enough for the
     kd_1ps: float = 20.0    # jerk limits: at 400 / 40 the jerk-limited loop oscillates)
-    position_weight: float = 1.0
+    position_weight: float = 1.0        # weight in W of the head's position error
     orientation_weight_m: float = 1.0   # orientation errors count like position errors of 1 m * rad
-    damping: float = 1e-4
+    damping: float = 1e-4               # weight of the damping term ||q''||^2 of the least squares
 
     def __post_init__(self) -> None:
         check_positive(self, "period_s", "kp_1ps2", "kd_1ps", "position_weight",
@@ -413,6 +413,11 @@ def robot_kinematics(geometry: SerialRobotGeometry, limits: JointLimits) -> Seri
         raise InputError(f"platform: {exc}") from None
 
 
+PLATFORM_SUBTABLES = {"joint_limits": JointLimits, "ik": IkParams}
+"""The sub-tables of a serial robot's [platform] and the dataclass each is read into; the other keys
+of [platform] are ``SerialRobotGeometry``'s."""
+
+
 @dataclass(frozen=True)
 class SerialRobotSpec:
     """``[platform] type = "serial_robot"``: geometry, ``[platform.joint_limits]`` and
@@ -434,10 +439,10 @@ class SerialRobotSpec:
     def parse(cls, platform: dict, sections: dict, where: str) -> SerialRobotSpec:
         """Validate ``[platform]`` (without ``type``); the home pose must lie inside the joint ranges."""
         platform = dict(platform)
-        tables = {k: platform.pop(k, {}) for k in ("joint_limits", "ik")}
+        tables = {k: platform.pop(k, {}) for k in PLATFORM_SUBTABLES}
         geometry = build(SerialRobotGeometry, platform, f"{where}: platform")
-        limits = build(JointLimits, tables["joint_limits"], f"{where}: platform.joint_limits")
-        ik = build(IkParams, tables["ik"], f"{where}: platform.ik")
+        limits, ik = (build(cls, tables[k], f"{where}: platform.{k}")
+                      for k, cls in PLATFORM_SUBTABLES.items())
         try:
             robot = robot_kinematics(geometry, limits)
         except InputError as exc:

@@ -16,10 +16,14 @@ import optuna
 import tomli_w
 
 from workbench.reports.plots import figure, save
+from workbench.tuning.evaluate import TILT_RATE, TrialOutcome, evaluate, headroom, is_axis_limit
 from workbench.tuning.runner import TuneRun, is_feasible, validate
 from workbench.tuning.space import METRICS
 
-__all__ = ["write_tuning"]
+__all__ = ["ON_LIMIT_PCT", "conclusions", "write_tuning"]
+
+ON_LIMIT_PCT = 2.0
+"""A best trial with less headroom than this on a constraint [%] sits on that limit (conclusions)."""
 
 
 def write_tuning(run: TuneRun, out_dir: Path, refinement=None) -> dict:
@@ -69,18 +73,37 @@ def _trials_csv(run: TuneRun, trials, path: Path) -> None:
                        + [dur])
 
 
+def _headroom_pct(constraints: dict, margin: float) -> dict:
+    return {c: _finite(100 * headroom(c, v, margin)) for c, v in constraints.items()}
+
+
+def _tilt_dict(spec, params, outcome: TrialOutcome) -> dict:
+    """Peak tilt-coordination rates of ``outcome`` next to the canal thresholds of the study's
+    perception model (roll: x, pitch: y)."""
+    threshold = spec.study_with(params).perception.threshold_angular_velocity_radps
+    return {"peak_radps": {k: _finite(v) for k, v in outcome.peak_tilt_rate_radps.items()},
+            "canal_threshold_radps": {"roll": threshold.x, "pitch": threshold.y}}
+
+
 def _outcome_dict(trial, spec, validation) -> dict:
+    """One trial in summary.json. Its training inputs are run again for the tilt rates (the trial
+    records only its objectives and constraints)."""
     d = {
         "trial": trial.number,
         "objectives": list(trial.values),
         "feasible": is_feasible(trial),
         "parameters": trial.params,
         "constraints": trial.constraints,
+        "headroom_pct": _headroom_pct(trial.constraints, spec.margin),
         "per_input_objectives": trial.user_attrs.get("per_input", []),
+        "tilt_rate": _tilt_dict(spec, trial.params, evaluate(spec, trial.params)),
     }
     if validation is not None:
         d["validation"] = {"objectives": list(validation.objectives), "feasible": validation.feasible,
-                           "constraints": validation.constraints}
+                           "constraints": validation.constraints,
+                           "headroom_pct": _headroom_pct(validation.constraints, spec.margin),
+                           "per_input_objectives": [list(x) for x in validation.per_input],
+                           "tilt_rate": _tilt_dict(spec, trial.params, validation)}
     return d
 
 
@@ -95,6 +118,8 @@ def _summary(run: TuneRun, trials) -> dict:
         "objectives": [{"metric": o.metric, "definition": METRICS[o.metric], "weights": o.weights}
                        for o in spec.objectives],
         "aggregate": spec.aggregate,
+        "margin": spec.margin,
+        "max_tilt_rate_radps": spec.max_tilt_rate_radps,
         "training_inputs": len(spec.training_inputs),
         "validation_inputs": len(spec.validation_inputs),
         "trials_finished": len([t for t in trials if t.state.is_finished()]),
@@ -120,7 +145,116 @@ def _summary(run: TuneRun, trials) -> dict:
     if summary["baseline"] and summary["best"] and len(spec.objectives) == 1:
         b, t = summary["baseline"]["objectives"][0], summary["best"]["objectives"][0]
         summary["improvement_pct"] = _finite(100 * (b - t) / b) if b else None
+    summary["conclusions"] = conclusions(summary)
     return summary
+
+
+def _pct(x: float) -> str:
+    return f"{x:.1f} %" if abs(x) >= 0.1 or x == 0 else f"{x:.2g} %"
+
+
+def _worst(constraints: dict, margin: float) -> tuple[str, str]:
+    """(name, phrase) of the constraint most beyond: 'exceeds `A1.velocity` by 3.1 %', or for an
+    axis limit inside its limit but not its design margin, 'keeps only 2.0 % off `A1.velocity`
+    (the design margin is 5 %)'."""
+    name = max(constraints, key=constraints.get)
+    left = 100 * headroom(name, constraints[name], margin)
+    if left < 0 or not is_axis_limit(name):
+        return name, f"exceeds `{name}` by {_pct(-left)}"
+    return name, f"keeps only {_pct(left)} off `{name}` (the design margin is {_pct(100 * margin)})"
+
+
+def conclusions(s: dict) -> list[str]:
+    """Plain sentences, each with its numbers, on what a tuning's summary (``_summary``) shows:
+    (a) the best worse than the baseline on a held-out validation input (an objective higher, or a
+    limit exceeded where the baseline held every one); (b) the best sitting on a limit (less than
+    ``ON_LIMIT_PCT`` of headroom); (c) the best's tilt coordination faster than the canal
+    threshold; (d) no feasible trial, and the one closest to feasible."""
+    out = []
+    margin = s.get("margin") or 0.0
+    best, base = s.get("best"), s.get("baseline")
+    metrics = [o["metric"] for o in s.get("objectives", [])]
+    if best is None:
+        c = s.get("closest_to_feasible")
+        text = f"No trial respected every constraint: all {s.get('trials_complete', 0)} complete trials " \
+               "exceeded at least one"
+        if c:
+            text += (f"; the closest to feasible, trial {c['trial']}, exceeds `{c['limit']}` by "
+                     f"{_pct(c['exceeded_by_pct'])}")
+            if margin and is_axis_limit(c["limit"]):
+                text += f" (counted from the limit less the {_pct(100 * margin)} design margin)"
+        out.append(text + ".")
+        return out
+
+    val, bval = best.get("validation"), (base or {}).get("validation")
+    if val is not None and bval is not None:
+        tuned_in, base_in = val.get("per_input_objectives"), bval.get("per_input_objectives")
+        if not tuned_in or not base_in or len(tuned_in) != len(base_in):
+            tuned_in, base_in = [val["objectives"]], [bval["objectives"]]
+        for i, (t_obj, b_obj) in enumerate(zip(tuned_in, base_in)):
+            for k, (t, b) in enumerate(zip(t_obj, b_obj)):
+                if t > b:
+                    where = (f"held-out validation input {i + 1}" if len(tuned_in) > 1
+                             else "the held-out validation input" + ("s" if s.get("validation_inputs", 1) > 1
+                                                                     else ""))
+                    rel = f" ({100 * (t - b) / abs(b):+.1f} %)" if b else ""
+                    out.append(f"On {where} the tuned set is worse than the baseline: "
+                               f"`{metrics[k] if k < len(metrics) else k}` {t:.4g} against {b:.4g}{rel}.")
+    if val is not None and not val["feasible"]:
+        _, phrase = _worst(val["constraints"], margin)
+        if bval is not None and bval["feasible"]:
+            left = min(((k, v) for k, v in bval.get("headroom_pct", {}).items() if v is not None),
+                       key=lambda kv: kv[1], default=None)
+            keeps = f" (its tightest, `{left[0]}`, keeps {_pct(left[1])})" if left else ""
+            out.append(f"On the held-out validation input(s) the tuned set {phrase}, while the baseline "
+                       f"respects every constraint{keeps}: the tuned set is worse there.")
+        else:
+            extra = ""
+            if bval is not None:
+                extra = f"; so does the baseline, which {_worst(bval['constraints'], margin)[1]}"
+            out.append(f"On the held-out validation input(s) the tuned set {phrase}{extra}.")
+
+    room = {k: v for k, v in best.get("headroom_pct", {}).items() if v is not None}
+    tight = sorted((v, k) for k, v in room.items() if v < ON_LIMIT_PCT)
+    if tight:
+        v, name = tight[0]
+        others = ", ".join(f"`{k}` {_pct(x)}" for x, k in tight[1:])
+        text = (f"The tuned set sits on a limit: its tightest constraint, `{name}`, is within {_pct(v)} "
+                f"of its limit (less than {ON_LIMIT_PCT:g} %)" + (f"; also below {ON_LIMIT_PCT:g} %: {others}"
+                                                                   if others else ""))
+        advice = []
+        if any(is_axis_limit(k) for _, k in tight):
+            advice.append("set `[tune] margin = 0.05` to keep 5 % off every axis limit" if not margin
+                          else f"raise `[tune] margin` (now {margin:g}) to keep more off every axis limit")
+        if any(k == TILT_RATE for _, k in tight):
+            advice.append("the tilt rate is at its bound `max_tilt_rate_radps` = "
+                          f"{s['max_tilt_rate_radps']:g} rad/s")
+        if any(not is_axis_limit(k) and k != TILT_RATE for _, k in tight):
+            advice.append("`[tune] margin` keeps nothing off a tolerance: lower it in [tolerances] for "
+                          "headroom")
+        out.append(text + "; " + "; ".join(advice) + ".")
+
+    tilt = best.get("tilt_rate")
+    if tilt:
+        peak, th = tilt["peak_radps"], tilt["canal_threshold_radps"]
+        above = [k for k in ("roll", "pitch") if k in peak and (peak[k] is None or peak[k] > th[k])]
+        if above:
+            parts = " and ".join(
+                f"{k} {peak[k]:.3g} rad/s ({peak[k] / th[k]:.1f} × its {th[k]:.3g} rad/s canal threshold)"
+                if peak[k] is not None else f"{k} not finite" for k in above)
+            bpeak = ((base or {}).get("tilt_rate") or {}).get("peak_radps", {})
+            btext = ("; the baseline's peaks are " + ", ".join(
+                f"{k} {bpeak[k]:.3g} rad/s" for k in ("roll", "pitch") if bpeak.get(k) is not None)
+                if any(bpeak.get(k) is not None for k in ("roll", "pitch")) else "")
+            bound = min(th["roll"], th["pitch"])
+            limit = s.get("max_tilt_rate_radps")
+            advice = (f"set `[tune] max_tilt_rate_radps = {bound:.3g}` to keep it below the threshold"
+                      if limit is None else
+                      f"lower `[tune] max_tilt_rate_radps` (now {limit:g}) to {bound:.3g} to keep it below "
+                      "the threshold")
+            out.append(f"The tuned set's tilt coordination rotates the rider faster than the canals' "
+                       f"threshold, so the tilt is felt as rotation: peak {parts}{btext}; {advice}.")
+    return out
 
 
 def _tuned_toml(run: TuneRun, out_dir: Path) -> str:
@@ -168,14 +302,17 @@ def _plots(run: TuneRun, trials, folder: Path) -> list[str]:
         fig, axes = figure(rows, cols, figsize=(11, 2.8 * rows), squeeze=False)
         for k, c in enumerate(cnames):
             ax = axes[k // cols, k % cols]
-            margin = np.array([-100 * t.constraints[c] for t in complete])
+            margin = np.array([100 * headroom(c, t.constraints[c], run.spec.margin) for t in complete])
             ax.scatter(margin, vals[:, 0], s=8, c=np.where(feas, "tab:blue", "tab:red"))
             ax.axvline(0, color="k", lw=0.8)
+            if run.spec.margin and is_axis_limit(c):
+                ax.axvline(100 * run.spec.margin, color="k", lw=0.8, ls="--")  # the design margin
             ax.set_title(f"{c} margin [%]", fontsize=9)
             ax.grid(alpha=0.3)
         for k in range(len(cnames), rows * cols):
             axes[k // cols, k % cols].axis("off")
-        fig.suptitle(f"{run.spec.name}: objective versus limit margins (red: infeasible)")
+        fig.suptitle(f"{run.spec.name}: objective versus limit margins (red: infeasible"
+                     + (", dashed: design margin)" if run.spec.margin else ")"))
         save(fig, folder / "margins.png", dpi=100)
 
     varied = [p.name for p in run.spec.parameters if len({t.params.get(p.name) for t in complete}) > 1]
@@ -227,18 +364,34 @@ def _markdown(run: TuneRun, s: dict) -> str:
         lines.append(f"- `{o['metric']}` — {o['definition']}; weights "
                      + ", ".join(f"{a} {w:g}" for a, w in o["weights"].items()))
     tolerances = "".join(f", {k} = {v:g}" for k, v in spec.tolerances.items())
+    margin = (f" with a design margin of {_pct(100 * spec.margin)} (`[tune] margin = {spec.margin:g}`: "
+              f"peaks at most {100 * (1 - spec.margin):g} % of every limit, positions "
+              f"{_pct(100 * spec.margin)} of the half range inside either end)" if spec.margin else "")
+    tilt = (f", and so is the tilt coordination's peak roll and pitch rate, at most "
+            f"`max_tilt_rate_radps` = {spec.max_tilt_rate_radps:g} rad/s (`{TILT_RATE}`)"
+            if spec.max_tilt_rate_radps is not None else "")
     lines += ["", "Every limit of every axis is a constraint "
               "(position: how far beyond the range, rates: peak / "
-              "limit − 1; ≤ 0 is inside), over the run, the phases before and after it and all inputs"
+              "limit − 1; ≤ 0 is inside)" + margin + ", over the run, the phases before and after it and "
+              "all inputs"
               + (f", and so is every tolerance on the motion made versus commanded ({tolerances[2:]})"
-                 if tolerances else "") + "; only trials that respect all of them can be best.", ""]
+                 if tolerances else "") + tilt + "; only trials that respect all of them can be best.", ""]
+    lines += ["## Conclusions", ""]
+    lines += [f"- {c}" for c in s["conclusions"]] or [
+        f"Nothing to flag: no held-out input on which the tuned set is worse, at least {ON_LIMIT_PCT:g} % "
+        "headroom on every constraint, tilt rates below the canal thresholds."]
+    lines.append("")
     if s["best"] is None:
         c = s.get("closest_to_feasible")
         lines += ["**No feasible trial: every trial exceeded at least one limit.**", ""]
         if c:
             lines.append(f"Closest: trial {c['trial']}, which exceeds `{c['limit']}` "
-                         f"by {c['exceeded_by_pct']:.1f} %.")
+                         f"by {c['exceeded_by_pct']:.1f} %"
+                         + (" (of the limit less the design margin)."
+                            if spec.margin and is_axis_limit(c["limit"]) else "."))
         lines.append("")
+        if s["baseline"]:
+            lines += _tilt_table(s["baseline"], None)
     else:
         best, base = s["best"], s["baseline"]
         lines += ["## Result", "", "| | baseline (study file) | tuned |", "|---|---|---|"]
@@ -252,21 +405,30 @@ def _markdown(run: TuneRun, s: dict) -> str:
             lines.append(f"| `{p.name}`" + (f" (+{len(p.paths) - 1} tied)" if len(p.paths) > 1 else "") +
                          f" | {_fmt(b)} | {_fmt(best['parameters'][p.name])} |")
         if "improvement_pct" in s and s["improvement_pct"] is not None:
-            lines += ["", f"The tuned set improves the objective by {s['improvement_pct']:.1f} % "
-                      "over the baseline."]
-        lines += ["", "Limit margins (100 × (1 − peak/limit)):", "", "| limit | baseline | tuned |",
-                  "|---|---|---|"]
-        for c, v in best["constraints"].items():
-            b = f"{-100 * base['constraints'][c]:.1f} %" if base else "—"
-            lines.append(f"| {c} | {b} | {-100 * v:.1f} % |")
+            gain = s["improvement_pct"]
+            lines += ["", f"The tuned set improves the objective by {gain:.1f} % over the baseline."
+                      if gain >= 0 else
+                      f"The tuned set's objective is {-gain:.1f} % higher than the baseline's"
+                      + (", which exceeds a limit." if base and not base["feasible"] else ".")]
+        lines += ["", "Limit margins (100 × (1 − peak/limit))"
+                  + (f"; the search required at least {_pct(100 * spec.margin)} on every axis limit"
+                     if spec.margin else "") + ":", "", "| limit | baseline | tuned |", "|---|---|---|"]
+        for c, v in best["headroom_pct"].items():
+            b = _pct_cell(base["headroom_pct"].get(c)) if base else "—"
+            lines.append(f"| {c} | {b} | {_pct_cell(v)} |")
+        lines += ["", *_tilt_table(base, best)]
         if "validation" in best:
+            bv = base.get("validation") if base else None
             lines += ["", "## Held-out validation inputs", "", "| | baseline | tuned |", "|---|---|---|"]
             for k, o in enumerate(spec.objectives):
-                b = f"{base['validation']['objectives'][k]:.6g}" if base and "validation" in base else "—"
+                b = f"{bv['objectives'][k]:.6g}" if bv else "—"
                 lines.append(f"| `{o.metric}` | {b} | {best['validation']['objectives'][k]:.6g} |")
             lines.append("| every limit respected | "
-                         f"{'yes' if base and base.get('validation', {}).get('feasible') else 'no'} "
+                         f"{'yes' if bv and bv.get('feasible') else 'no'} "
                          f"| {'yes' if best['validation']['feasible'] else '**no**'} |")
+            for axis in ("roll", "pitch"):
+                lines.append(f"| peak tilt rate, {axis} [rad/s] | {_tilt_cell(bv, axis)} | "
+                             f"{_tilt_cell(best['validation'], axis)} |")
         ref = s.get("refinement")
         if ref:
             lines += ["", "## Gradient refinement (IPOPT on the CasADi model)", "",
@@ -282,6 +444,31 @@ def _markdown(run: TuneRun, s: dict) -> str:
                   "`workbench run` accepts it as is."]
     lines += ["", *[f"![{Path(p).stem}]({p})\n" for p in s.get("plots", [])], "Every trial: `trials.csv`."]
     return "\n".join(lines) + "\n"
+
+
+def _pct_cell(v) -> str:
+    return "—" if v is None else f"{v:.1f} %"
+
+
+def _tilt_cell(outcome, axis: str) -> str:
+    peak = (outcome or {}).get("tilt_rate", {}).get("peak_radps", {}).get(axis) if outcome else None
+    return "—" if peak is None else f"{peak:.3g}"
+
+
+def _tilt_table(base, best) -> list[str]:
+    """Peak tilt-coordination rates of the baseline (and the best) next to the canal thresholds."""
+    ref = best or base
+    th = ref["tilt_rate"]["canal_threshold_radps"]
+    cols = "| | baseline | tuned | canal threshold |" if best else "| | baseline | canal threshold |"
+    lines = ["Peak tilt-coordination rate over the training inputs (the tilt is felt as rotation above the "
+             "canal threshold of the study's perception model):", "", cols,
+             "|---|---|---|---|" if best else "|---|---|---|"]
+    for axis in ("roll", "pitch"):
+        row = f"| {axis} [rad/s] | {_tilt_cell(base, axis)} |"
+        if best:
+            row += f" {_tilt_cell(best, axis)} |"
+        lines.append(row + f" {th[axis]:.3g} ({math.degrees(th[axis]):.1f} deg/s) |")
+    return lines
 
 
 def _fmt(v) -> str:

@@ -62,6 +62,8 @@ class Maneuver:
 class DriveSpec:
     """A drive: initial speed, maneuvers in order, body attitude gradients.
 
+    initial_speed_mps: speed at t = 0; the speed must stay >= 1 m/s (a turn's yaw rate is a_y / speed).
+    gravity_mps2: g added to the vertical acceleration in the specific force f = a - g.
     roll_gradient_rad_per_mps2: body roll per lateral acceleration (0.0036 ~ 2 deg/g, a firm road car).
     pitch_gradient_rad_per_mps2: body pitch per longitudinal acceleration (0.0018 ~ 1 deg/g).
     """

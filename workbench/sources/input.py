@@ -26,7 +26,13 @@ __all__ = ["InputSpec", "StepInput"]
 
 @dataclass(frozen=True)
 class StepInput:
-    """Constant vehicle cues from t = 0 (a step from rest at t = 0, e.g. seed 000 §II-C)."""
+    """Constant vehicle cues from t = 0 (a step from rest at t = 0, e.g. seed 000 §II-C).
+
+    duration_s: length of the input (samples from t = 0 to duration_s).
+    specific_force_mps2: the constant specific force f = a - g in the vehicle frame (x forward,
+    y left, z up); the default (0, 0, 9.81) is the vehicle at rest.
+    angular_velocity_radps: the constant angular velocity in the vehicle frame.
+    """
 
     duration_s: float
     specific_force_mps2: tuple[float, float, float] = (0.0, 0.0, 9.81)
@@ -47,13 +53,13 @@ class InputSpec:
     step, or a simulated flying lap of a database track (``lap = "Monza"``, ``car = "f1_2019"``;
     simulated at 1 kHz, cached, then resampled to ``sample_rate_hz`` if given)."""
 
-    csv: str | None = None
+    csv: str | None = None                # motion CSV (t_s, fx_mps2 .. wz_radps), relative to the study file
     drive: DriveSpec | None = None
     step: StepInput | None = None
-    telemetry: TelemetrySpec | None = None
-    lap: str | None = None
-    car: str | None = None
-    sample_rate_hz: float | None = None
+    telemetry: TelemetrySpec | None = None   # any logger CSV: column mapping, units, frame conventions
+    lap: str | None = None                # database track of a simulated flying lap, e.g. "Monza"
+    car: str | None = None                # car of the lap (workbench.sources.car.CARS; default "f1_2019")
+    sample_rate_hz: float | None = None   # resample to this rate (required by drive, step, non-uniform files)
 
     def __post_init__(self) -> None:
         if sum(x is not None for x in (self.csv, self.drive, self.step, self.telemetry, self.lap)) != 1:

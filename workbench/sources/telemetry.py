@@ -42,27 +42,27 @@ STANDARD_GRAVITY_MPS2 = 9.80665
 
 @dataclass(frozen=True)
 class TelemetryColumns:
-    fx: str
-    fy: str
-    fz: str | None = None
-    wx: str | None = None
-    wy: str | None = None
-    wz: str | None = None
+    fx: str                 # column of the x (forward) acceleration, in acceleration_unit
+    fy: str                 # column of the y (lateral) acceleration
+    fz: str | None = None   # column of the z (vertical) acceleration (none: f_z = gravity_mps2, level road)
+    wx: str | None = None   # column of the x (roll) rate, in angular_unit (none: 0)
+    wy: str | None = None   # column of the y (pitch) rate (none: 0)
+    wz: str | None = None   # column of the z (yaw) rate (none: 0)
 
 
 @dataclass(frozen=True)
 class TelemetrySpec:
-    file: str
-    columns: TelemetryColumns
-    time_column: str | None = None
-    time_unit: Literal["s", "ms"] = "s"
-    file_sample_rate_hz: float | None = None
-    acceleration_unit: Literal["mps2", "g"] = "mps2"
-    angular_unit: Literal["radps", "degps"] = "radps"
-    frame: Literal["z_up_y_left", "z_down_y_right"] = "z_up_y_left"
-    includes_gravity: bool = True
-    gravity_mps2: float = 9.81
-    lowpass_hz: float | None = None
+    file: str                               # the logger CSV, relative to the study file
+    columns: TelemetryColumns               # the file's column of each cue (fx, fy required)
+    time_column: str | None = None          # column of the sample times (else give file_sample_rate_hz)
+    time_unit: Literal["s", "ms"] = "s"     # unit of time_column
+    file_sample_rate_hz: float | None = None   # sample rate of a file without time_column (times from t = 0)
+    acceleration_unit: Literal["mps2", "g"] = "mps2"   # unit of fx, fy, fz; "g" is 9.80665 m/s^2
+    angular_unit: Literal["radps", "degps"] = "radps"   # unit of wx, wy, wz
+    frame: Literal["z_up_y_left", "z_down_y_right"] = "z_up_y_left"   # the file's axes (x forward in both)
+    includes_gravity: bool = True           # true: accelerometer specific force; false: acceleration, g added
+    gravity_mps2: float = 9.81              # f_z without an fz column; added to f_z if not includes_gravity
+    lowpass_hz: float | None = None         # cut-off of an optional zero-phase 2nd-order Butterworth low-pass
 
     def __post_init__(self) -> None:
         if (self.time_column is None) == (self.file_sample_rate_hz is None):

@@ -22,7 +22,13 @@ __all__ = ["ServoLag"]
 
 @dataclass(frozen=True)
 class ServoLag:
-    """Servo response of one axis; ``kind = "none"`` passes the tracked motion through."""
+    """Servo response of one axis; ``kind = "none"`` passes the tracked motion through.
+
+    kind: "none", "first_order" (y = u / (tau s + 1)) or "second_order"
+    (y = w^2 / (s^2 + 2 zeta w s + w^2) u), u the tracked position.
+    time_constant_s: tau of the first-order lag. omega_n_radps: natural frequency w of the
+    second-order lag. zeta: damping ratio of the second-order lag.
+    """
 
     kind: Literal["none", "first_order", "second_order"] = "none"
     time_constant_s: float = 0.05

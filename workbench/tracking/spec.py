@@ -23,7 +23,8 @@ from workbench.errors import InputError
 from workbench.evaluation.limits import AxisLimits
 from workbench.tracking.servo import ServoLag
 
-__all__ = ["DEFAULT_JERK_MPS3", "TrackingSpec", "parse_actuator_limits", "parse_tracking", "per_actuator"]
+__all__ = ["DEFAULT_JERK_MPS3", "DEFAULT_TRACKER", "LIMIT_DEFAULTS", "LIMIT_KEYS", "TRACKERS",
+           "TRACKING_KEYS", "TrackingSpec", "parse_actuator_limits", "parse_tracking", "per_actuator"]
 
 DEFAULT_JERK_MPS3 = 20.0
 """Actuator jerk limit when a study gives none. Seed 001 publishes no jerk limit; 20 m/s^3 is ten
@@ -32,8 +33,11 @@ times its 2 m/s^2 acceleration limit per second (unverified, configurable)."""
 LIMIT_KEYS = ("stroke_m", "velocity_mps", "acceleration_mps2")
 LIMIT_DEFAULTS = {"stroke_m": 0.1, "velocity_mps": 0.2, "acceleration_mps2": 2.0}
 """Seed 001 Table 1: 0.1 m stroke, 0.2 m/s, 2 m/s^2."""
-_KEYS = ("tracker", "preview_s", "jerk_mps3", "park_m", "servo") + LIMIT_KEYS
-_SERVO_KEYS = ("kind", "time_constant_s", "omega_n_radps", "zeta")
+TRACKERS = ("ideal", "ruckig")
+DEFAULT_TRACKER = "ideal"
+TRACKING_KEYS = ("tracker", "preview_s", "jerk_mps3", "park_m", "servo") + LIMIT_KEYS
+"""The keys of [tracking] (workbench/keys.py describes each)."""
+_SERVO_KEYS = tuple(f.name for f in dataclasses.fields(ServoLag))
 
 
 @dataclass(frozen=True)
@@ -45,7 +49,7 @@ class TrackingSpec:
     position). servo: lag after the tracker.
     """
 
-    tracker: str = "ideal"
+    tracker: str = DEFAULT_TRACKER
     preview_s: float | None = None
     limits: tuple[AxisLimits, ...] = ()
     park_m: tuple[float, ...] | None = None
@@ -92,14 +96,14 @@ def parse_tracking(table, rest_m, limits: tuple[AxisLimits, ...], where: str) ->
     if not isinstance(table, dict):
         raise InputError(f"{where}: expected a table")
     table = dict(table)
-    tracker = table.pop("tracker", "ideal")
-    if tracker not in ("ideal", "ruckig"):
-        raise InputError(f"{where}.tracker: expected 'ideal' or 'ruckig', got {tracker!r}")
+    tracker = table.pop("tracker", DEFAULT_TRACKER)
+    if tracker not in TRACKERS:
+        raise InputError(f"{where}.tracker: expected {' or '.join(map(repr, TRACKERS))}, got {tracker!r}")
     preview = table.pop("preview_s", None)
     preview = None if preview is None else positive(preview, f"{where}.preview_s")
     servo_table = table.pop("servo", {})
     n = len(rest_m)
-    per_axis = per_actuator(table, _KEYS, n, where)
+    per_axis = per_actuator(table, TRACKING_KEYS, n, where)
     jerk = [positive(axis.pop("jerk_mps3", DEFAULT_JERK_MPS3), f"{where}.jerk_mps3") for axis in per_axis]
     park = [axis.pop("park_m", None) for axis in per_axis]
     own = [{"stroke_m": lim.half_range, "velocity_mps": lim.max_velocity,

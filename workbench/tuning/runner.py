@@ -67,8 +67,12 @@ def _sampler(spec: TuneSpec, seed: int) -> optuna.samplers.BaseSampler:
 
 
 def _space_signature(spec: TuneSpec) -> str:
+    """What a stored study must have been made with to be resumed (the margin and the tilt-rate
+    bound only where set, so that storages made before they existed still resume)."""
+    bounds = ([f"margin={spec.margin!r}"] if spec.margin else []) + (
+        [f"max_tilt_rate_radps={spec.max_tilt_rate_radps!r}"] if spec.max_tilt_rate_radps is not None else [])
     return repr([(p.name, p.paths, p.low, p.high, p.log, p.choices) for p in spec.parameters]
-                + [o.label for o in spec.objectives] + [spec.aggregate, len(spec.training_inputs)])
+                + [o.label for o in spec.objectives] + [spec.aggregate, len(spec.training_inputs)] + bounds)
 
 
 def _open(spec: TuneSpec, storage: optuna.storages.BaseStorage, seed: int) -> optuna.Study:

@@ -79,6 +79,13 @@ METRICS = {
     "perception.false_cue_share": "share of time with a false cue",
 }
 SAMPLERS = ("tpe", "cmaes", "random", "nsga2")
+AGGREGATES = ("mean", "worst")
+TUNE_KEYS = ("trials", "seed", "sampler", "timeout_s", "aggregate", "margin", "max_tilt_rate_radps",
+             "parameter", "objective", "input")
+"""The keys of [tune] (workbench/keys.py describes each); TUNE_DEFAULTS: of those that have a default."""
+TUNE_DEFAULTS = {"trials": 100, "seed": 0, "sampler": "tpe", "aggregate": "mean", "margin": 0.0}
+PARAMETER_KEYS = ("path", "also", "low", "high", "log", "choices")
+OBJECTIVE_KEYS = ("metric", "weights")
 
 
 @dataclass(frozen=True)
@@ -187,24 +194,23 @@ def parse_tune(document: dict, path: Path) -> TuneSpec:
     if not isinstance(table, dict):
         raise InputError(f"{path}: no [tune] section; `workbench tune` needs one "
                          "(see workbench/tuning/space.py)")
-    allowed = ("trials", "seed", "sampler", "timeout_s", "aggregate", "margin", "max_tilt_rate_radps",
-               "parameter", "objective", "input")
+    allowed = TUNE_KEYS
     for key in table:
         if any(key in registry.platform_class(kind).tolerances for kind in registry.PLATFORMS):
             raise InputError(f"{where}.{key}: tolerances belong to the study, so that a run is judged by "
                              "what the search was held to: move it to [tolerances]")
         if key not in allowed:
             raise InputError(f"{where}: unknown key '{key}' (allowed: {', '.join(allowed)})")
-    sampler = table.get("sampler", "tpe")
+    sampler = table.get("sampler", TUNE_DEFAULTS["sampler"])
     if sampler not in SAMPLERS:
         raise InputError(f"{where}.sampler: expected one of {', '.join(SAMPLERS)}, got {sampler!r}")
-    aggregate = table.get("aggregate", "mean")
-    if aggregate not in ("mean", "worst"):
+    aggregate = table.get("aggregate", TUNE_DEFAULTS["aggregate"])
+    if aggregate not in AGGREGATES:
         raise InputError(f"{where}.aggregate: expected 'mean' or 'worst', got {aggregate!r}")
-    trials = _number(table, "trials", where, 100, positive=True, integer=True)
-    seed = _number(table, "seed", where, 0, integer=True)
+    trials = _number(table, "trials", where, TUNE_DEFAULTS["trials"], positive=True, integer=True)
+    seed = _number(table, "seed", where, TUNE_DEFAULTS["seed"], integer=True)
     timeout = _number(table, "timeout_s", where, None, positive=True)
-    margin = _number(table, "margin", where, 0.0)
+    margin = _number(table, "margin", where, TUNE_DEFAULTS["margin"])
     if not 0 <= margin < 0.5:
         raise InputError(f"{where}.margin: expected a fraction in [0, 0.5) (0.05 keeps 5 % off every "
                          f"limit), got {margin!r}")
@@ -249,7 +255,7 @@ def _array(table: dict, key: str, where: str) -> list:
 
 
 def _parameter(t: dict, where: str) -> Parameter:
-    allowed = ("path", "also", "low", "high", "log", "choices")
+    allowed = PARAMETER_KEYS
     for key in t:
         if key not in allowed:
             raise InputError(f"{where}: unknown key '{key}' (allowed: {', '.join(allowed)})")
@@ -283,7 +289,7 @@ def _parameter(t: dict, where: str) -> Parameter:
 
 def _objective(t: dict, where: str) -> Objective:
     for key in t:
-        if key not in ("metric", "weights"):
+        if key not in OBJECTIVE_KEYS:
             raise InputError(f"{where}: unknown key '{key}' (allowed: metric, weights)")
     metric = t.get("metric")
     if metric not in METRICS:
