@@ -4,6 +4,7 @@ import json
 import math
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -542,3 +543,36 @@ def test_conclusions_say_what_is_wrong_with_numbers():
         "No trial respected every constraint: all 50 complete trials exceeded at least one; the closest "
         "to feasible, trial 7, exceeds `A2.velocity` by 1.2 % (counted from the limit less the 5.0 % "
         "design margin)."]
+
+
+def test_optuna_dashboard_serves_a_tunings_journal(tmp_path):
+    """The README's `optuna-dashboard results/<study>/tune.log`: started on a real tuning's journal,
+    it lists the study over HTTP on 127.0.0.1 and stops (bounded waits, loopback only)."""
+    import json as json_module
+    import socket
+    import time
+    import urllib.request
+
+    pytest.importorskip("optuna_dashboard")
+    out = tmp_path / "out"
+    assert _cli("tune", _tune_study(tmp_path, name="dash", trials=2), "--out", out).returncode == 0
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    script = Path(sys.executable).with_name("optuna-dashboard")   # the package's console script
+    if not script.is_file():
+        script = Path(shutil.which("optuna-dashboard") or "optuna-dashboard")
+    command = [str(script), str(out / "tune.log"), "--host", "127.0.0.1", "--port", str(port)]
+    server = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline, names = time.monotonic() + 60, None
+        while names is None and time.monotonic() < deadline and server.poll() is None:
+            try:
+                with urllib.request.urlopen(f"http://127.0.0.1:{port}/api/studies", timeout=2) as reply:
+                    names = [s["study_name"] for s in json_module.load(reply)["study_summaries"]]
+            except OSError:
+                time.sleep(0.2)
+        assert names == ["dash"]
+    finally:
+        server.terminate()
+        server.wait(timeout=30)
