@@ -281,6 +281,13 @@ def _plots(run: TuneRun, trials, folder: Path) -> list[str]:
     feas = np.array([is_feasible(t) for t in complete])
     num = np.array([t.number for t in complete])
     vals = np.array([t.values for t in complete])
+    styles = ((run.baseline, {"marker": "*", "s": 140, "label": "baseline"}),
+              (run.best, {"marker": "o", "s": 80, "label": "tuned (best)"}))
+    marked = [(trial, style) for trial, style in styles if trial is not None and trial.values is not None]
+
+    def mark(ax, x_of, y_of):
+        for trial, style in marked:
+            ax.scatter([x_of(trial)], [y_of(trial)], facecolors="none", edgecolors="k", zorder=3, **style)
 
     fig, ax = figure(figsize=(8, 4.5))
     ax.scatter(num[feas], vals[feas, 0], s=14, label="feasible")
@@ -288,6 +295,7 @@ def _plots(run: TuneRun, trials, folder: Path) -> list[str]:
     if n_obj == 1 and feas.any():
         best_so_far = np.minimum.accumulate(np.where(feas, vals[:, 0], np.inf))
         ax.step(num, best_so_far, where="post", color="k", lw=1, label="best feasible so far")
+    mark(ax, lambda t: t.number, lambda t: t.values[0])
     ax.set_xlabel("trial")
     ax.set_ylabel(run.spec.objectives[0].metric)
     ax.set_title(f"{run.spec.name}: optimisation history")
@@ -304,15 +312,22 @@ def _plots(run: TuneRun, trials, folder: Path) -> list[str]:
             ax = axes[k // cols, k % cols]
             margin = np.array([100 * headroom(c, t.constraints[c], run.spec.margin) for t in complete])
             ax.scatter(margin, vals[:, 0], s=8, c=np.where(feas, "tab:blue", "tab:red"))
+            mark(ax, lambda t, c=c: 100 * headroom(c, t.constraints[c], run.spec.margin),
+                 lambda t: t.values[0])
             ax.axvline(0, color="k", lw=0.8)
+            finite = margin[np.isfinite(margin)]
+            if finite.size:   # the region near zero, where the limits bind, stays in view
+                ax.set_xlim(max(finite.min(), -25.0) - 2.0, min(max(finite.max(), 10.0), 100.0) + 2.0)
+            if k % cols == 0:
+                ax.set_ylabel(run.spec.objectives[0].metric, fontsize=8)
             if run.spec.margin and is_axis_limit(c):
                 ax.axvline(100 * run.spec.margin, color="k", lw=0.8, ls="--")  # the design margin
             ax.set_title(f"{c} margin [%]", fontsize=9)
             ax.grid(alpha=0.3)
         for k in range(len(cnames), rows * cols):
             axes[k // cols, k % cols].axis("off")
-        fig.suptitle(f"{run.spec.name}: objective versus limit margins (red: infeasible"
-                     + (", dashed: design margin)" if run.spec.margin else ")"))
+        fig.suptitle(f"{run.spec.name}: objective versus limit margins (red: infeasible; star: baseline, "
+                     "circle: tuned" + ("; dashed: design margin)" if run.spec.margin else ")"))
         save(fig, folder / "margins.png", dpi=100)
 
     varied = [p.name for p in run.spec.parameters if len({t.params.get(p.name) for t in complete}) > 1]
@@ -337,6 +352,7 @@ def _plots(run: TuneRun, trials, folder: Path) -> list[str]:
         if front:
             f = np.array(sorted(t.values for t in front))
             ax.plot(f[:, 0], f[:, 1], "k-", lw=1, label="Pareto front")
+        mark(ax, lambda t: t.values[0], lambda t: t.values[1])
         ax.set_xlabel(run.spec.objectives[0].metric)
         ax.set_ylabel(run.spec.objectives[1].metric)
         ax.legend(fontsize=8)
