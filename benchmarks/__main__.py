@@ -218,6 +218,28 @@ def bench_cms(baseline_seconds_of_input: float) -> dict:
                 "limit check + fidelity + perception; baseline: the same with every loop in Python")
 
 
+def bench_csv(rows: int) -> dict:
+    """Reading a motion CSV as `workbench run` does (``read_motion_csv``: numpy's one-pass reader
+    for a well-formed file), beside the precise row-by-row reader it falls back to (baseline)."""
+    from unittest import mock
+
+    from workbench.sources import motion
+
+    t = np.arange(rows) * 0.001
+    data = np.column_stack([t, *(np.sin((k + 1) * t) for k in range(6))])
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "drive.csv"
+        with open(path, "w") as fh:
+            fh.write("# benchmark drive\n" + ",".join(motion.CSV_COLUMNS) + "\n")
+            np.savetxt(fh, data, delimiter=",", fmt="%.10g")
+        seconds = _best_time(lambda: motion.read_motion_csv(path), repeat=2)
+        with mock.patch.object(motion, "_read_fast", lambda p, w: None):
+            base_seconds = _best_time(lambda: motion.read_motion_csv(path), repeat=1)
+        memory = _peak_mb(lambda: motion.read_motion_csv(path))
+    return _row(f"motion_csv_{rows // 1000}k_rows", rows, seconds, rows, base_seconds, memory,
+                "read_motion_csv (rows/s); baseline: the precise row-by-row reader")
+
+
 def bench_tuning(study: str, trials: int, repeat: int = 2) -> dict:
     """Trials per second on ``studies/<study>.toml``, best of ``repeat`` runs of each, --jobs 1
     and --jobs 2 alternating."""
@@ -247,6 +269,7 @@ def main() -> None:
     rows = [bench_3dof(100.0, base_n), bench_3dof(1000.0, base_n), bench_3dof_compiled(1000.0, base_n),
             bench_long_drive(6.0 if args.quick else 60.0), bench_3dof_tracked(base_n),
             bench_ruckig(3), bench_ruckig(6), bench_cms(2.0 if args.quick else 8.0),
+            bench_csv(60_000 if args.quick else 600_000),
             bench_tuning("pneumatic_3dof_tune", 8 if args.quick else 150),
             bench_tuning("cms_f1_lap_tune", 4 if args.quick else 24, repeat=1)]
     print(f"{'chain':34} {'samples/s':>12} {'baseline/s':>12} {'speedup':>8} {'peak MB':>8}")

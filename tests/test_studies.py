@@ -24,3 +24,15 @@ def test_study_loads_and_runs_short(path):
     result = run_study(study, short)
     assert np.isfinite(result.realisation.motion.position).all() and np.isfinite(result.felt_cues).all()
     assert len(result.limits.axes) == len(result.platform.axes)
+
+
+def test_nothing_points_outside_the_repository():
+    """A user's clone has no ../shared: the README, the code, the studies and the docs cite papers
+    by title and keep their reference numbers in docs/reference.md."""
+    from conftest import ROOT
+
+    files = [ROOT / "README.md", *ROOT.glob("docs/*.md"), *ROOT.glob("studies/*.toml"),
+             *ROOT.glob("workbench/**/*.py"), *ROOT.glob("benchmarks/*.py")]
+    offenders = [str(f.relative_to(ROOT)) for f in files
+                 if "../shared" in f.read_text() or "REFERENCE.md" in f.read_text()]
+    assert not offenders, offenders
