@@ -9,7 +9,6 @@ frame, expressed in the vehicle frame [rad/s].
 from __future__ import annotations
 
 import csv
-import io
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -201,28 +200,30 @@ def read_numeric_columns(path: str | Path, wanted: list[str],
 def _read_fast(path: Path, wanted: list[str]) -> tuple[np.ndarray, np.ndarray] | None:
     """``read_numeric_columns`` for a well-formed file in one C pass (numpy's reader), or None
     when anything is off (the precise reader then finds and names it)."""
+    kept, header, header_line = [], None, 0
     try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError):
-        return None
-    lines = text.splitlines()
-    kept = [k for k, line in enumerate(lines) if line.strip() and not line.lstrip().startswith("#")]
-    if len(kept) < 3:
-        return None
-    header = [h.strip() for h in lines[kept[0]].split(",")]
-    if any(c not in header for c in wanted) or '"' in text:
-        return None
-    data_lines = [lines[k] for k in kept[1:]]
-    if any(line.count(",") < len(header) - 1 for line in data_lines):
-        return None
-    try:
-        values = np.loadtxt(io.StringIO("\n".join(data_lines)), delimiter=",", ndmin=2,
+        with open(path) as fh:   # one pass for the header, the data lines' numbers and their shape
+            for number, line in enumerate(fh, start=1):
+                text = line.strip()
+                if not text or text.startswith("#"):
+                    continue
+                if header is None:
+                    header, header_line = [h.strip() for h in text.split(",")], number
+                    if any(c not in header for c in wanted):
+                        return None
+                    continue
+                if '"' in text or "#" in text or text.count(",") < len(header) - 1:
+                    return None
+                kept.append(number)
+        if len(kept) < 2:
+            return None
+        values = np.loadtxt(path, delimiter=",", comments="#", skiprows=header_line, ndmin=2,
                             usecols=[header.index(c) for c in wanted])
-    except ValueError:
+    except (OSError, UnicodeDecodeError, ValueError):
         return None
-    if values.shape[0] != len(data_lines) or not np.isfinite(values).all():
+    if values.shape[0] != len(kept) or not np.isfinite(values).all():
         return None
-    return values, np.array(kept[1:]) + 1
+    return values, np.array(kept)
 
 
 def read_motion_csv(path: str | Path) -> MotionSignal:
