@@ -161,7 +161,7 @@ def cue_grid(t: np.ndarray, series, title: str, path: Path, ylabel_suffix=("", "
                             lw=0, label=name)
         for values, label, style in series:
             _line(ax, t, values[:, j], label=label, **style)
-        ax.set_ylabel(f"{axis} [{UNITS[axis]}]" + ylabel_suffix[j // 3])
+        ax.set_ylabel(f"{axis} [{UNITS[axis].replace('^2', '²')}]" + ylabel_suffix[j // 3])
         ax.grid(alpha=0.3)
     axes[0, 0].legend(loc="upper right", fontsize=8)
     for ax in axes[-1]:
