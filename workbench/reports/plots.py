@@ -187,7 +187,8 @@ def _tracking(result: RunResult, path: Path) -> None:
     axes[0].legend(loc="upper right", fontsize=8)
     for name, d in real.deviations.items():
         _line(axes[-1], t, d.series, lw=1.0, label=name)
-    axes[-1].set_ylabel("deviation")
+    units = sorted({d.unit for d in real.deviations.values()})
+    axes[-1].set_ylabel(f"behind reference [{', '.join(units)}]")
     axes[-1].legend(loc="upper right", fontsize=8, ncol=n)
     axes[-1].grid(alpha=0.3)
     axes[-1].set_xlabel("time [s]")
