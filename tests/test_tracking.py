@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from workbench.chain import run_study
 from workbench.evaluation.limits import AxisLimits
 from workbench.study import load_study
-from workbench.tracking import IdealTracker, RuckigTracker, TrackedMotion, ruckig_native
+from workbench.tracking import RuckigTracker, TrackedMotion, ruckig_native
 from workbench.tracking.ruckig_tracker import _position_range, stop_excursion_bound
 from workbench.tracking.servo import ServoLag, apply_servo
 
@@ -153,13 +153,6 @@ def test_reference_outside_the_range_parks_at_the_edge():
     out = RuckigTracker((LIM,), DT).track(t, p, np.zeros_like(p), np.zeros_like(p))
     _assert_within(out)
     assert out.position_m[-1, 0] == pytest.approx(0.1, abs=1e-12)
-
-
-def test_ideal_tracker_passes_the_reference_through():
-    t = np.arange(5) * DT
-    p = np.arange(5.0)[:, None]
-    out = IdealTracker().track(t, p, p, p)
-    np.testing.assert_array_equal(out.position_m, p)
 
 
 def test_move_and_stop_start_and_end_at_rest():

@@ -12,9 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from workbench.evaluation.limits import mean_jerk
-
-__all__ = ["IdealTracker", "TrackedMotion", "Tracker"]
+__all__ = ["TrackedMotion", "Tracker"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -58,14 +56,3 @@ class Tracker(ABC):
         self, t_s: np.ndarray, position_m: np.ndarray, velocity_mps: np.ndarray, acceleration_mps2: np.ndarray
     ) -> TrackedMotion:
         """Motion of the axes over the reference's timeline, starting in the reference's first state."""
-
-
-class IdealTracker(Tracker):
-    """No actuator dynamics: the actuators follow the reference exactly (limits only checked)."""
-
-    def track(self, t_s, position_m, velocity_mps, acceleration_mps2) -> TrackedMotion:
-        period = float((t_s[-1] - t_s[0]) / (len(t_s) - 1))
-        return TrackedMotion(
-            t_s, position_m, velocity_mps, acceleration_mps2, mean_jerk(acceleration_mps2, period),
-            np.zeros(position_m.shape, dtype=bool),
-        )
