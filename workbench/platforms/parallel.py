@@ -2,9 +2,9 @@
 
 The chain of every parallel platform is the same: inverse kinematics of the command (the
 actuator references, "the wish") -> tracking (what the actuators can do, with an optional servo
-lag; with tracker = "ideal" the legs follow their references exactly) -> forward kinematics of the actuators' motion (the
-motion the top really makes) -> the cues felt at the top's reference point. A parallel platform
-module supplies ``LegKinematics``; ``ParallelPlatform`` is the rest.
+lag; with tracker = "ideal" the legs follow their references exactly) -> forward kinematics of
+the actuators' motion (the motion the top really makes) -> the cues felt at the top's reference
+point. A parallel platform module supplies ``LegKinematics``; ``ParallelPlatform`` is the rest.
 """
 
 from __future__ import annotations
