@@ -403,40 +403,26 @@ def _tracking_table(n: int) -> _Table:
                   source=("workbench.tracking.spec.TRACKING_KEYS",))
 
 
-def _pneumatic_3dof(spec_class) -> dict[str, _Table]:
-    from workbench.platforms.pneumatic_3dof import Pneumatic3Dof, Pneumatic3DofGeometry
-
-    n = len(Pneumatic3Dof.actuator_names)
-    return {"platform": _dataclass(Pneumatic3DofGeometry), "limits": _limits_table(n),
-            "tracking": _tracking_table(n)}
-
-
-def _serial_robot(spec_class) -> dict[str, _Table]:
-    from workbench.platforms.serial_robot import PLATFORM_SUBTABLES, SerialRobotGeometry
-
-    table = _dataclass(SerialRobotGeometry)
-    children = dict(table.children)
-    for name, cls in PLATFORM_SUBTABLES.items():
-        children[name] = _dataclass(cls)
-    return {"platform": dataclasses.replace(table, children=children,
-                                            source=(*table.source,
-                                                    "workbench.platforms.serial_robot.PLATFORM_SUBTABLES"))}
-
-
-_PLATFORMS = {"pneumatic_3dof": _pneumatic_3dof, "serial_robot": _serial_robot}
-"""How each platform type reads its tables: [platform] and every section of its spec's ``sections``."""
+_SECTION_TABLES = {"limits": _limits_table, "tracking": _tracking_table}
+"""How a top-level section that platforms read by hand is described, by section name (the tables of
+``workbench.tracking.spec``, which every parallel platform can read); the argument is the number
+of actuators its per-actuator keys take (the spec's ``n_actuators``)."""
 
 
 def _platform_tables(kind: str) -> dict[str, _Table]:
+    """[platform] (its spec's ``platform_tables``) and every section of its spec's ``sections``."""
     spec_class = registry.platform_class(kind)
-    if kind not in _PLATFORMS:
-        raise RuntimeError(f"workbench/keys.py: platform type {kind!r} has no key description; add how its "
-                           "spec reads [platform] and its sections to _PLATFORMS")
-    tables = _PLATFORMS[kind](spec_class)
-    if set(tables) != {"platform", *spec_class.sections}:
-        raise RuntimeError(f"workbench/keys.py: {kind} reads [platform] and {spec_class.sections}; "
-                           f"described: {tuple(tables)}")
-    return tables
+    tables = dict(spec_class.platform_tables)
+    table = _dataclass(tables.pop(""))
+    children = {**table.children, **{name: _dataclass(cls) for name, cls in tables.items()}}
+    source = (*table.source, f"{spec_class.__module__}.{spec_class.__qualname__}.platform_tables")
+    out = {"platform": dataclasses.replace(table, children=children, source=source)}
+    for section in spec_class.sections:
+        if section not in _SECTION_TABLES:
+            raise RuntimeError(f"workbench/keys.py: {kind} reads [{section}], which has no key description; "
+                               "add it to _SECTION_TABLES")
+        out[section] = _SECTION_TABLES[section](spec_class.n_actuators)
+    return out
 
 
 def _tolerances_table(kind: str) -> _Table:

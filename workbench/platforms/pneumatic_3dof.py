@@ -255,8 +255,12 @@ class Pneumatic3DofSpec:
     tracking: TrackingSpec
 
     type = "pneumatic_3dof"
+    platform_tables: ClassVar[dict[str, type]] = {"": Pneumatic3DofGeometry}
+    """The dataclass [platform] ("") is read into."""
     sections = ("limits", "tracking")
     """Top-level study sections this platform reads besides [platform]."""
+    n_actuators = len(Pneumatic3Dof.actuator_names)
+    """How many actuators the per-actuator keys of [limits] and [tracking] take."""
     default_cueing = "classical"
     tolerances: ClassVar[dict[str, float]] = {"max_gap_m": 0.01}
     """Tolerances of the deviations ([tolerances] keys, with defaults): how far a tracked leg may
@@ -265,7 +269,7 @@ class Pneumatic3DofSpec:
     @classmethod
     def parse(cls, platform: dict, sections: dict, where: str) -> Pneumatic3DofSpec:
         """Validate ``[platform]`` (without ``type``) and ``sections`` ({"limits": ..., "tracking": ...})."""
-        geometry = build(Pneumatic3DofGeometry, platform, f"{where}: platform")
+        geometry = build(cls.platform_tables[""], platform, f"{where}: platform")
         try:
             rest = Pneumatic3Dof(geometry).rest_actuator_m
         except InputError as exc:

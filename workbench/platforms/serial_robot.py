@@ -413,11 +413,6 @@ def robot_kinematics(geometry: SerialRobotGeometry, limits: JointLimits) -> Seri
         raise InputError(f"platform: {exc}") from None
 
 
-PLATFORM_SUBTABLES = {"joint_limits": JointLimits, "ik": IkParams}
-"""The sub-tables of a serial robot's [platform] and the dataclass each is read into; the other keys
-of [platform] are ``SerialRobotGeometry``'s."""
-
-
 @dataclass(frozen=True)
 class SerialRobotSpec:
     """``[platform] type = "serial_robot"``: geometry, ``[platform.joint_limits]`` and
@@ -428,6 +423,9 @@ class SerialRobotSpec:
     ik: IkParams
 
     type = "serial_robot"
+    platform_tables: ClassVar[dict[str, type]] = {"": SerialRobotGeometry, "joint_limits": JointLimits,
+                                                  "ik": IkParams}
+    """The dataclass [platform] ("") and each of its sub-tables is read into."""
     sections = ()
     default_cueing = "cylindrical"
     tolerances: ClassVar[dict[str, float]] = {"max_head_error_m": 0.05, "max_head_error_rad": 0.05}
@@ -439,10 +437,10 @@ class SerialRobotSpec:
     def parse(cls, platform: dict, sections: dict, where: str) -> SerialRobotSpec:
         """Validate ``[platform]`` (without ``type``); the home pose must lie inside the joint ranges."""
         platform = dict(platform)
-        tables = {k: platform.pop(k, {}) for k in PLATFORM_SUBTABLES}
-        geometry = build(SerialRobotGeometry, platform, f"{where}: platform")
-        limits, ik = (build(cls, tables[k], f"{where}: platform.{k}")
-                      for k, cls in PLATFORM_SUBTABLES.items())
+        subtables = {k: c for k, c in cls.platform_tables.items() if k}
+        tables = {k: platform.pop(k, {}) for k in subtables}
+        geometry = build(cls.platform_tables[""], platform, f"{where}: platform")
+        limits, ik = (build(c, tables[k], f"{where}: platform.{k}") for k, c in subtables.items())
         try:
             robot = robot_kinematics(geometry, limits)
         except InputError as exc:
