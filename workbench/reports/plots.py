@@ -16,7 +16,7 @@ from workbench.evaluation.fidelity import AXES, UNITS
 if TYPE_CHECKING:
     from workbench.chain import RunResult
 
-__all__ = ["cue_grid", "figure", "save", "thinned", "write_plots"]
+__all__ = ["cue_grid", "figure", "plot_names", "save", "thinned", "write_plots"]
 
 _SOLID = {"lw": 1.2}
 MAX_POINTS = 4000
@@ -61,21 +61,37 @@ def save(fig, path: Path, dpi: int = 110) -> None:
     fig.savefig(path, dpi=dpi)
 
 
-def write_plots(result: RunResult, folder: Path) -> None:
-    """Write every file of ``run_report.plot_names(result)`` into ``folder``."""
-    real = result.realisation
-    _pose(result, folder / "pose.png")
-    _path(result, folder / "path.png")
-    _axes(result, folder / f"{result.platform.axis_kind}s.png")
-    cue_grid(result.t_s, [(result.desired_cues, "desired", _SOLID), (real.felt_cues, "felt", _DASHED)],
-             f"{result.study.name}: specific force and angular velocity", folder / "cues.png")
-    _perception(result, folder / "perception.png")
+def _drawers(result: RunResult) -> dict:
+    """Every plot of ``result``: file name -> function drawing it into a path."""
+    real, name = result.realisation, result.study.name
+    drawers = {
+        "pose.png": lambda path: _pose(result, path),
+        "path.png": lambda path: _path(result, path),
+        f"{result.platform.axis_kind}s.png": lambda path: _axes(result, path),
+        "cues.png": lambda path: cue_grid(result.t_s, [(result.desired_cues, "desired", _SOLID),
+                                                       (real.felt_cues, "felt", _DASHED)],
+                                          f"{name}: specific force and angular velocity", path),
+        "perception.png": lambda path: _perception(result, path),
+    }
     if real.reference is not None:
-        _tracking(result, folder / "tracking.png")
+        drawers["tracking.png"] = lambda path: _tracking(result, path)
     if real.commanded_cues is not None:
-        cue_grid(result.t_s, [(real.felt_cues, "felt (motion made)", _SOLID),
-                              (real.commanded_cues, "commanded (ideal axes)", _DASHED)],
-                 f"{result.study.name}: cues felt on the motion made", folder / "commanded_cues.png")
+        drawers["commanded_cues.png"] = lambda path: cue_grid(
+            result.t_s, [(real.felt_cues, "felt (motion made)", _SOLID),
+                         (real.commanded_cues, "commanded (ideal axes)", _DASHED)],
+            f"{name}: cues felt on the motion made", path)
+    return drawers
+
+
+def plot_names(result: RunResult) -> tuple[str, ...]:
+    """Names of the PNG files ``write_plots`` writes for ``result``."""
+    return tuple(_drawers(result))
+
+
+def write_plots(result: RunResult, folder: Path) -> None:
+    """Write every file of ``plot_names(result)`` into ``folder``."""
+    for file, draw in _drawers(result).items():
+        draw(folder / file)
 
 
 def _pose(result: RunResult, path: Path) -> None:

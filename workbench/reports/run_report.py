@@ -14,8 +14,9 @@ from workbench.config import to_table
 from workbench.evaluation.fidelity import ROTATION_DOF, UNITS
 from workbench.evaluation.perception import PerceptionModel, PerceptionResult
 from workbench.reports.output import atomic_directory, write_columns
+from workbench.reports.plots import plot_names, write_plots
 
-__all__ = ["DOFS", "axes_table", "cue_columns", "perception_markdown", "perception_report", "plot_names",
+__all__ = ["DOFS", "axes_table", "cue_columns", "perception_markdown", "perception_report",
            "report_dict", "timeseries_columns", "write_run"]
 
 DOFS = ("x", "y", "z", "roll", "pitch", "yaw")
@@ -32,8 +33,6 @@ def write_run(result: RunResult, out_dir: str | Path, force: bool = False, plots
     """Write every output file of ``result`` into ``out_dir`` (replaced whole, atomically, only if
     workbench wrote it as a run output, or ``force``: ``reports.output``); ``plots=False``
     leaves the PNG files out (most of a short run's time)."""
-    from workbench.reports.plots import write_plots
-
     out_dir = Path(out_dir)
     with atomic_directory(out_dir, "run", result.study.name, force) as tmp:
         report = report_dict(result, plots)
@@ -149,14 +148,6 @@ def report_dict(result: RunResult, plots: bool = True) -> dict:
         },
         "plots": list(plot_names(result)) if plots else [],
     }
-
-
-def plot_names(result: RunResult) -> tuple[str, ...]:
-    """Names of the PNG files ``write_run`` writes for ``result``."""
-    real = result.realisation
-    return (("pose.png", "path.png", f"{result.platform.axis_kind}s.png", "cues.png", "perception.png")
-            + (("tracking.png",) if real.reference is not None else ())
-            + (("commanded_cues.png",) if real.commanded_cues is not None else ()))
 
 
 def perception_report(perception: PerceptionResult, model: PerceptionModel) -> dict:
