@@ -5,8 +5,8 @@ baseline_samples_per_s, speedup, peak_memory_mb (and a note). Times are the best
 repetitions on one core (the tuning rows run one and two worker processes).
 
 The chain rows time what the commands run: ``workbench.chain.run_study`` (as `workbench run`
-calls it, the platform built from the study each time), except the compiled-chain rows, which
-time ``workbench.tuning.casadi_model.CompiledChain``.
+calls it, the platform built from the study each time), except the compiled-chain rows (3-DOF
+and hexapod), which time ``workbench.tuning.casadi_model.CompiledChain``.
 """
 
 from __future__ import annotations
@@ -108,19 +108,26 @@ def bench_3dof_compiled(rate_hz: float, baseline_samples: int) -> dict:
                 f"{how} and run in 4096-sample chunks; baseline: per-sample loop")
 
 
-def bench_long_drive(minutes: float) -> dict:
-    """The default drive repeated to ``minutes`` at 1 kHz, streamed through the compiled chain:
-    only running peaks are kept (memory independent of the length)."""
+def _repeated(one, minutes: float):
+    """``one`` signal repeated end to end to at least ``minutes``."""
     from workbench.sources.motion import MotionSignal
-    from workbench.tuning.casadi_model import CompiledChain
 
-    study = _paper_study(1000.0)
-    one = study.load_signal()
     reps = int(np.ceil(minutes * 60.0 / one.duration_s))
     n = reps * (one.n_samples - 1) + 1
     f = np.vstack([one.specific_force_mps2[:-1]] * reps + [one.specific_force_mps2[-1:]])
     w = np.vstack([one.angular_velocity_radps[:-1]] * reps + [one.angular_velocity_radps[-1:]])
-    signal = MotionSignal(np.arange(n) * one.period_s, f, w)
+    return MotionSignal(np.arange(n) * one.period_s, f, w)
+
+
+def bench_long_drive(minutes: float) -> dict:
+    """The default drive repeated to ``minutes`` at 1 kHz, streamed through the compiled chain:
+    only running peaks are kept (memory independent of the length)."""
+    from workbench.tuning.casadi_model import CompiledChain
+
+    study = _paper_study(1000.0)
+    one = study.load_signal()
+    signal = _repeated(one, minutes)
+    n = signal.n_samples
     compiled = CompiledChain(study, one.period_s)
     rest = study.platform.build().kinematics.rest_actuator_m
 
@@ -139,10 +146,66 @@ def bench_long_drive(minutes: float) -> dict:
                 "chunks (peak memory excludes the input signal itself)")
 
 
-def bench_3dof_tracked(baseline_samples: int) -> dict:
-    """`workbench run` of the tracked study: ``run_study`` with the legs' Ruckig tracking (park ->
-    start, the run, stop -> park), the servo lag and forward kinematics of the legs' motion."""
-    study = load_study(ROOT / "studies" / "pneumatic_3dof_tracked.toml")
+def _hexapod_study(rate_hz: float, compiled_scope: bool = False):
+    """studies/hexapod_hobby.toml at ``rate_hz``; ``compiled_scope``: on ideal legs and with the
+    specific force only scaled (the compiled chain's scope, ``casadi_model.covers``)."""
+    from workbench.cueing.classical import SpecificForceShaping
+    from workbench.tracking.spec import TrackingSpec
+
+    study = load_study(ROOT / "studies" / "hexapod_hobby.toml")
+    study = dataclasses.replace(study, input=dataclasses.replace(study.input, sample_rate_hz=rate_hz))
+    if compiled_scope:
+        scaled = SpecificForceShaping(study.cueing.specific_force.scale)
+        study = dataclasses.replace(study, cueing=dataclasses.replace(study.cueing, specific_force=scaled),
+                                    platform=dataclasses.replace(study.platform, tracking=TrackingSpec()))
+    return study
+
+
+def bench_hexapod_stream(minutes: float, baseline_samples: int) -> dict:
+    """The hobby hexapod's drive repeated to ``minutes`` at 1 kHz through the compiled chain
+    (washout + IK with exact derivatives of six legs + felt cues), every leg evaluated against its
+    limits on every sample as it streams (peaks and samples beyond); beside the per-sample loop."""
+    from workbench.tuning.casadi_model import CompiledChain
+
+    study = _hexapod_study(1000.0, compiled_scope=True)
+    one = study.load_signal()
+    signal = _repeated(one, minutes)
+    n = signal.n_samples
+    t0 = time.perf_counter()
+    compiled = CompiledChain(study, one.period_s)
+    compile_s = time.perf_counter() - t0
+    platform = study.platform.build()
+    rest = platform.kinematics.rest_actuator_m
+    limits = np.concatenate([[a.limits.half_range for a in platform.axes],
+                             [a.limits.max_velocity for a in platform.axes],
+                             [a.limits.max_acceleration for a in platform.axes]])
+
+    def stream():
+        peaks, beyond = np.zeros(18), np.zeros(18, dtype=np.int64)
+        for _, part in compiled.stream(signal):
+            size = np.abs(np.hstack([part[:, 0:6] - rest, part[:, 6:18]]))
+            np.maximum(peaks, size.max(axis=0), out=peaks)
+            beyond += (size > limits).sum(axis=0)
+        return peaks, beyond
+
+    t0 = time.perf_counter()
+    stream()
+    seconds = time.perf_counter() - t0
+    short = _head(one, baseline_samples)
+    base_seconds = _best_time(lambda: run_chain(study.cueing, platform.kinematics, short), repeat=1)
+    how = (f"compiled to C (CasADi JIT, {compile_s:.2f} s once)" if compiled.compiled
+           else "in CasADi's virtual machine (no gcc found)")
+    return _row(f"hexapod_compiled_{minutes:g}min_1khz_stream", n, seconds, baseline_samples, base_seconds,
+                _peak_mb(stream), f"{n} samples ({n / 3.6e6:.2f} h at 1 kHz) in {seconds:.1f} s: washout + "
+                f"six legs' IK with exact derivatives + felt cues, {how}, and every leg's peaks and samples "
+                "beyond its limits, streamed in 4096-sample chunks; baseline: per-sample loop (washout + IK "
+                "+ peaks)")
+
+
+def bench_tracked(chain_name: str, study, plain_cueing, baseline_samples: int, what: str) -> dict:
+    """`workbench run` of a tracked parallel-platform study: ``run_study`` with the legs' Ruckig
+    tracking (park -> start, the run, stop -> park) and forward kinematics of the legs' motion,
+    beside the per-sample chain (with ``plain_cueing``, the baseline's scope) and the same tracker."""
     signal = study.load_signal()
     chain = lambda: run_study(study, signal)
     seconds = _best_time(chain, repeat=2)
@@ -151,13 +214,13 @@ def bench_3dof_tracked(baseline_samples: int) -> dict:
     short = _head(signal, baseline_samples)
 
     def baseline():
-        legs, v, a, _ = run_chain(study.cueing, platform.kinematics, short)
+        legs, v, a, _ = run_chain(plain_cueing, platform.kinematics, short)
         tracker.track(short.t_s, legs, v, a)
 
     base_seconds = _best_time(baseline, repeat=1)
-    return _row("3dof_classical_ruckig", signal.n_samples, seconds, baseline_samples, base_seconds,
-                _peak_mb(chain), "run_study with Ruckig tracking (start, run, park), servo lag and forward "
-                "kinematics of the legs' motion; baseline: per-sample chain + the same tracker over the run")
+    return _row(chain_name, signal.n_samples, seconds, baseline_samples, base_seconds, _peak_mb(chain),
+                f"run_study with Ruckig tracking (start, run, park), {what}; baseline: per-sample chain + "
+                "the same tracker over the run")
 
 
 def bench_ruckig(axes: int, steps: int = 3000) -> dict:
@@ -261,13 +324,27 @@ def bench_tuning(study: str, trials: int, repeat: int = 2) -> dict:
                 f"best of {repeat}; {1 / rates[1]:.2f} s per trial")
 
 
+def tracked_3dof(baseline_samples: int) -> dict:
+    study = load_study(ROOT / "studies" / "pneumatic_3dof_tracked.toml")
+    return bench_tracked("3dof_classical_ruckig", study, study.cueing, baseline_samples,
+                         "servo lag and forward kinematics of the legs' motion")
+
+
+def tracked_hexapod(baseline_samples: int) -> dict:
+    study = _hexapod_study(100.0)
+    return bench_tracked("hexapod_classical_ruckig", study, _hexapod_study(100.0, True).cueing,
+                         baseline_samples, "six legs, Newton forward kinematics (the baseline's washout "
+                         "without input limiting)")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(prog="python -m benchmarks")
     parser.add_argument("--quick", action="store_true", help="smaller baselines and fewer tuning trials")
     args = parser.parse_args()
     base_n = 600 if args.quick else 2000
     rows = [bench_3dof(100.0, base_n), bench_3dof(1000.0, base_n), bench_3dof_compiled(1000.0, base_n),
-            bench_long_drive(6.0 if args.quick else 60.0), bench_3dof_tracked(base_n),
+            bench_long_drive(6.0 if args.quick else 60.0), tracked_3dof(base_n),
+            bench_hexapod_stream(6.0 if args.quick else 60.0, base_n), tracked_hexapod(base_n),
             bench_ruckig(3), bench_ruckig(6), bench_cms(2.0 if args.quick else 8.0),
             bench_csv(60_000 if args.quick else 600_000),
             bench_tuning("pneumatic_3dof_tune", 8 if args.quick else 150),

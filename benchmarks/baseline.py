@@ -1,5 +1,5 @@
-"""Plain per-sample Python loops: the 3-DOF chain (classical washout -> inverse kinematics with
-exact derivatives -> limit peaks) and the cylindrical washout's filter recursion. The
+"""Plain per-sample Python loops: a parallel platform's chain (classical washout -> inverse
+kinematics with exact derivatives -> limit peaks) and the cylindrical washout's filter recursion. The
 benchmark's baselines; tests/test_benchmarks.py checks that they give the library's numbers to 1e-9.
 
 It uses the library's exact filter matrices (FirstOrderHold) and nothing vectorised over time:
@@ -12,10 +12,11 @@ import math
 
 import numpy as np
 
+from workbench.cueing.base import PlatformMotion
 from workbench.cueing.classical import ClassicalWashoutParams
 from workbench.cueing.cylindrical import CylindricalWashout
 from workbench.cueing.filters import FirstOrderHold, block_diag_companion
-from workbench.platforms.pneumatic_3dof import Pneumatic3Dof
+from workbench.platforms.parallel import LegKinematics
 from workbench.rotations import euler_rates_from_body_rates, rotation_zyx
 from workbench.sources.motion import MotionSignal
 
@@ -43,10 +44,10 @@ def _rates(roll, pitch, w):
                      (sa * w[1] + ca * w[2]) / cb])
 
 
-def run_chain(params: ClassicalWashoutParams, platform: Pneumatic3Dof, signal: MotionSignal):
-    """Leg lengths, rates and accelerations (N, 3) each, sample by sample (exact tilt mode only),
-    and their peaks (|stroke from rest|, |rate|, |acceleration|, (3,) each). ``platform``: the
-    kinematics (``ParallelPlatform.kinematics`` of a 3-DOF study's platform)."""
+def run_chain(params: ClassicalWashoutParams, platform: LegKinematics, signal: MotionSignal):
+    """Leg lengths, rates and accelerations (N, n) each, sample by sample (exact tilt mode only),
+    and their peaks (|stroke from rest|, |rate|, |acceleration|, (n,) each). ``platform``: the
+    kinematics (``ParallelPlatform.kinematics`` of a parallel platform's study)."""
     p, dt, g = params, signal.period_s, params.gravity_mps2
     n = signal.n_samples
     kf, kw = p.specific_force.scale.as_array(), p.angular_velocity.scale.as_array()
@@ -119,21 +120,20 @@ def run_chain(params: ClassicalWashoutParams, platform: Pneumatic3Dof, signal: M
 
     # Translational high-pass and the platform, per sample.
     euler = tilt + phi_h
-    legs = np.empty((n, 3))
-    legs_v = np.empty((n, 3))
-    legs_a = np.empty((n, 3))
+    legs, legs_v, legs_a = (np.empty((n, len(platform.actuator_names))) for _ in range(3))
     a2 = np.empty((n, 3))
     for k in range(n):
         a2[k] = rotation_zyx(euler[k, 0]) @ f1[k] - g_rest
     xt = [np.array([0.0, 0.0, 0.0, a2[0, j]]) for j in range(3)]
+    t0 = np.zeros(1)
     for k in range(n):
-        pz = xt[2][1]
-        vz = xt[2][2]
-        den = hp3[2].denominator
-        az = a2[k, 2] - (den[3] * xt[2][0] + den[2] * xt[2][1] + den[1] * xt[2][2])
-        tr = platform.trajectory(np.zeros(1), np.array([[pz, euler[k, 0, 0], euler[k, 0, 1]]]),
-                                 np.array([[vz, euler[k, 1, 0], euler[k, 1, 1]]]),
-                                 np.array([[az, euler[k, 2, 0], euler[k, 2, 1]]]))
+        pos = np.array([[xt[j][1] for j in range(3)]])
+        vel = np.array([[xt[j][2] for j in range(3)]])
+        dens = [hp3[j].denominator for j in range(3)]
+        acc = np.array([[a2[k, j] - (d[3] * xt[j][0] + d[2] * xt[j][1] + d[1] * xt[j][2])
+                         for j, d in enumerate(dens)]])
+        one = PlatformMotion(t0, pos, vel, acc, euler[k, 0][None], euler[k, 1][None], euler[k, 2][None])
+        tr = platform.inverse_kinematics(one)
         legs[k], legs_v[k], legs_a[k] = tr.actuator_m[0], tr.actuator_mps[0], tr.actuator_mps2[0]
         if k + 1 < n:
             for j in range(3):

@@ -4,6 +4,7 @@ import dataclasses
 from unittest import mock
 
 import numpy as np
+import pytest
 from conftest import PAPER_STUDY, ROOT
 
 from benchmarks.baseline import PerSampleCylindricalWashout, run_chain
@@ -12,8 +13,22 @@ from workbench.cueing import cylindrical
 from workbench.study import load_study
 
 
-def test_per_sample_baseline_matches_the_library():
-    study = load_study(PAPER_STUDY)
+def _hexapod_without_tracking_or_limiting():
+    """The hobby hexapod study on ideal legs, its specific force only scaled (as the baseline)."""
+    from workbench.cueing.classical import SpecificForceShaping
+    from workbench.tracking.spec import TrackingSpec
+
+    study = load_study(ROOT / "studies" / "hexapod_hobby.toml")
+    scaled_only = SpecificForceShaping(study.cueing.specific_force.scale)
+    cueing = dataclasses.replace(study.cueing, specific_force=scaled_only)
+    return dataclasses.replace(study, cueing=cueing,
+                               platform=dataclasses.replace(study.platform, tracking=TrackingSpec()))
+
+
+@pytest.mark.parametrize("make", [lambda: load_study(PAPER_STUDY), _hexapod_without_tracking_or_limiting],
+                         ids=["3dof", "hexapod"])
+def test_per_sample_baseline_matches_the_library(make):
+    study = make()
     sig = study.load_signal()
     n = 400  # 4 s: includes the start of the first acceleration
     k0 = 300

@@ -91,7 +91,7 @@ def test_default_study_runs_and_passes(paper_run):
     for name in ("report.md", "report.json", "timeseries.csv", *report["plots"]):
         assert (out / name).stat().st_size > 0, name
     assert {"pose.png", "actuators.png", "cues.png"} <= set(report["plots"])
-    assert (report["pass"] is True and report["platform"] == "pneumatic_3dof"
+    assert (report["pass"] is True and report["platform"]["type"] == "pneumatic_3dof"
             and report["cueing"] == "classical")
     assert report["duration_s"] >= 60.0
     assert [a["name"] for a in report["axes"]] == ["A1", "A2", "A3"] and report["axis_kind"] == "actuator"

@@ -58,7 +58,11 @@ def test_model_newton_solve_converges_over_the_tilt_range(paper_study):
 
     model = ChainModel(paper_study, MotionSignal.at_rest(0.01, 0.01, paper_study.cueing.gravity_mps2), ())
     q = ca.SX.sym("q", 9)   # heave, roll, pitch, their rates and accelerations
-    legs, _ = model._platform(*ca.vertsplit(q), paper_study.cueing.gravity_mps2)
+    z = ca.DM.zeros(1)
+    h, a, b, dh, da, db, ddh, dda, ddb = ca.vertsplit(q)
+    legs, _ = model.kinematics.symbolic(ca.vertcat(z, z, h), ca.vertcat(z, z, dh), ca.vertcat(z, z, ddh),
+                                        ca.vertcat(a, b, z), ca.vertcat(da, db, z), ca.vertcat(dda, ddb, z),
+                                        paper_study.cueing.gravity_mps2)
     fn = ca.Function("legs", [q], [legs[:3]])
     rng = np.random.default_rng(3)
     poses = np.column_stack([rng.uniform(-0.05, 0.05, 200), rng.uniform(-0.35, 0.35, (200, 2))])

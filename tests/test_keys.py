@@ -17,6 +17,7 @@ from conftest import ROOT, STUDIES
 from workbench import keys, registry
 from workbench.errors import InputError
 from workbench.platforms.pneumatic_3dof import Pneumatic3Dof
+from workbench.platforms.stewart_6dof import Stewart6Dof
 from workbench.study import parse_study
 from workbench.tuning.space import parse_tune
 
@@ -137,6 +138,10 @@ def _more_documents() -> list[dict]:
                            "stroke_m": 0.09, "velocity_mps": [0.2, 0.19, 0.18], "acceleration_mps2": 1.5,
                            "servo": {"kind": "second_order"}}
     docs.append(tracked)
+    hexapod = _minimal("stewart_6dof", "classical")
+    joints = Stewart6Dof()
+    hexapod["platform"] |= {"base_joints_m": joints.base_m.tolist(), "top_joints_m": joints.top_m.tolist()}
+    docs.append(hexapod)
     start = _minimal("serial_robot", "cylindrical")
     start["cueing"].update(start_radius_m=2.5, start_height_m=1.3)
     docs.append(start)

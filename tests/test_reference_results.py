@@ -1,5 +1,6 @@
 """The committed reference tunings (results/) still hold for the code as it is: the tuned set
-re-evaluates to the recorded objective, respects every constraint, and beats the baseline."""
+re-evaluates to the recorded objective, respects every constraint, and beats the baseline (or the
+baseline breaks a constraint)."""
 
 import json
 import shutil
@@ -12,20 +13,22 @@ from workbench.tuning import load_spec
 from workbench.tuning.evaluate import evaluate
 
 
-@pytest.mark.parametrize("name", [
-    "pneumatic_3dof_tune",
-    pytest.param("cms_f1_lap_tune", marks=pytest.mark.skipif(
+@pytest.mark.parametrize("study,folder", [
+    ("pneumatic_3dof_tune", "pneumatic_3dof_tune"),
+    pytest.param("cms_f1_lap_tune", "cms_f1_lap_tune", marks=pytest.mark.skipif(
         shutil.which("g++") is None,
         reason="recorded with the compiled IK loop; its Python twin differs by round-off, "
         "which the robot's IK amplifies")),
+    ("hexapod_hobby", "hexapod_hobby_tune"),
+    ("hexapod_driving_sim", "hexapod_driving_sim_tune"),
 ])
-def test_committed_tuning_reproduces(name):
-    summary = json.loads((ROOT / "results" / name / "summary.json").read_text())
-    spec = load_spec(ROOT / "studies" / f"{name}.toml")
+def test_committed_tuning_reproduces(study, folder):
+    summary = json.loads((ROOT / "results" / folder / "summary.json").read_text())
+    spec = load_spec(ROOT / "studies" / f"{study}.toml")
     best, base = summary["best"], summary["baseline"]
     outcome = evaluate(spec, best["parameters"])
     assert outcome.objectives[0] == pytest.approx(best["objectives"][0], rel=1e-6)
     assert outcome.feasible
-    assert best["objectives"][0] < base["objectives"][0]
-    tuned = load_study(ROOT / "results" / name / "tuned.toml")   # accepted by `workbench run` as is
-    assert tuned.name == f"{name}_tuned"
+    assert best["objectives"][0] < base["objectives"][0] or not base["feasible"]
+    tuned = load_study(ROOT / "results" / folder / "tuned.toml")   # accepted by `workbench run` as is
+    assert tuned.name == f"{study}_tuned"

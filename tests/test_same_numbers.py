@@ -34,7 +34,8 @@ def _flatten(d, prefix=""):
 
 
 def _figures(report: dict) -> dict:
-    flat = _flatten({k: v for k, v in report.items() if k != "parameters"})
+    flat = _flatten({k: v for k, v in report.items() if k not in ("parameters", "platform")})
+    flat["platform"] = report["platform"]["type"]
     pose, z0 = report["pose"], report["pose"]["neutral_position_m"][2]
     z, roll, pitch = pose["commanded"]["z"], pose["commanded"]["roll"], pose["commanded"]["pitch"]
     flat["pose.commanded.peak_heave"] = max(z[1] - z0, z0 - z[0])

@@ -375,9 +375,9 @@ def test_margin_is_not_kept_off_tolerances(tmp_path):
     spec = load_spec(_with_tune(_tune_study(tmp_path, name="tracked_m", limits=tracked), "margin = 0.1\n"))
     c0 = evaluate(spec0, spec0.baseline_values()).constraints
     c = evaluate(spec, spec.baseline_values()).constraints
-    gaps = [k for k in c0 if k.endswith(".gap")]
-    assert len(gaps) == 3 and all(c[k] == c0[k] for k in gaps)
-    assert all(c[k] == pytest.approx(c0[k] + 0.1, abs=1e-15) for k in c0 if k not in gaps)
+    tolerances = [k for k in c0 if k.endswith(".gap") or k == "forward_kinematics.residual"]
+    assert len(tolerances) == 4 and all(c[k] == c0[k] for k in tolerances)
+    assert all(c[k] == pytest.approx(c0[k] + 0.1, abs=1e-15) for k in c0 if k not in tolerances)
 
 
 def test_tilt_rate_constraint_is_the_peak_roll_and_pitch_rate_over_all_inputs(tmp_path):

@@ -72,7 +72,7 @@ def test_robot_tuning_writes_a_tuned_study_that_runs(tmp_path):
     report = (tmp_path / "out" / "report.md").read_text()
     assert "Every limit of every axis is a constraint" in report and "max_head_error_m = 2" in report
     with pytest.raises(InputError,
-                       match="--refine: the CasADi model covers the classical washout on the pneumatic"):
+                       match="--refine: the CasADi model covers the classical washout on a parallel"):
         refine(load_spec(path), run.study)
 
 

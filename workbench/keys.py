@@ -327,16 +327,16 @@ def _module_doc(module, name: str) -> str:
 
 
 def _attribute_doc(cls, name: str) -> str:
-    """The attribute docstring of class attribute ``name`` (a ClassVar, e.g. a spec's tolerances)."""
-    found = _class_source(cls)
-    if found is None:
-        return ""
-    body = found[0].body
-    for stmt, nxt in zip(body, body[1:]):
-        target = stmt.target if isinstance(stmt, ast.AnnAssign) else None
-        if (isinstance(target, ast.Name) and target.id == name and isinstance(nxt, ast.Expr)
-                and isinstance(nxt.value, ast.Constant) and isinstance(nxt.value.value, str)):
-            return _clean(nxt.value.value)
+    """The attribute docstring of class attribute ``name`` (a ClassVar, e.g. a spec's tolerances),
+    from the first class of the MRO that defines it with one."""
+    for klass in cls.__mro__:
+        found = _class_source(klass) if name in vars(klass) else None
+        body = found[0].body if found else []
+        for stmt, nxt in zip(body, body[1:]):
+            target = stmt.target if isinstance(stmt, ast.AnnAssign) else None
+            if (isinstance(target, ast.Name) and target.id == name and isinstance(nxt, ast.Expr)
+                    and isinstance(nxt.value, ast.Constant) and isinstance(nxt.value.value, str)):
+                return _clean(nxt.value.value)
     return ""
 
 

@@ -22,6 +22,7 @@ __all__ = ["CUEING", "PLATFORMS", "cueing_class", "platform_class"]
 PLATFORMS = {
     "pneumatic_3dof": "workbench.platforms.pneumatic_3dof:Pneumatic3DofSpec",
     "serial_robot": "workbench.platforms.serial_robot:SerialRobotSpec",
+    "stewart_6dof": "workbench.platforms.stewart_6dof:Stewart6DofSpec",
 }
 CUEING = {
     "classical": "workbench.cueing.classical:ClassicalWashoutParams",

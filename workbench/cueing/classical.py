@@ -47,6 +47,7 @@ from workbench.config import check_positive
 from workbench.cueing.base import CueingAlgorithm, CueingResult, PlatformMotion
 from workbench.cueing.filters import FirstOrderHold, HighPass2, HighPass3, LowPass2, block_diag_companion
 from workbench.errors import InputError
+from workbench.ops import NumpyOps
 from workbench.rotations import euler_rates_from_body_rates, euler_rates_sx, rotation_zyx
 from workbench.sources.motion import GRAVITY_MPS2, MotionSignal
 from workbench.steps import run_steps
@@ -190,7 +191,9 @@ class ClassicalWashoutParams:
         from vehicle cue ``cue_in`` to felt cue ``cue_out`` (fx .. wz) at ``omega_radps`` on a
         platform realising the DOFs ``realised`` (of x, y, z, roll, pitch, yaw). With k_f, k_w
         the scale factors:
-          surge/sway/heave -> itself:  k_f (HP3 if that translation is realised) + k_f LP2 (x, y tilt)
+          surge/sway -> itself:  k_f LP2 + k_f HP3 (1 - LP2) if that translation is realised (the
+              translational channel gets the specific force less what the tilt reproduces)
+          heave -> itself:       k_f HP3 if realised
           pitch/roll/yaw -> itself:    k_w HP2 if that rotation is realised
           pitch -> surge:  -g k_w HP2 / s     roll -> sway:  g k_w HP2 / s   (gravity tilt)
           surge -> pitch:  -(k_f / g) s LP2   sway -> roll:  (k_f / g) s LP2 (tilt rate)
@@ -207,7 +210,8 @@ class ClassicalWashoutParams:
         if cue_in == cue_out and cue_in in trans:
             hp, dof = trans[cue_in]
             j = "xyz".index(dof)
-            return kf[j] * ((h(hp) if dof in realised else 0) + (h(tilt[cue_in]) if cue_in in tilt else 0))
+            low = h(tilt[cue_in]) if cue_in in tilt else 0.0
+            return kf[j] * (low + (h(hp) * (1.0 - low) if dof in realised else 0.0))
         if cue_in == cue_out:
             hp, dof, j = rot[cue_in]
             return kw[j] * h(hp) if dof in realised else 0j
@@ -228,19 +232,8 @@ def _freqresp(num, den, omega: float) -> complex:
 
 
 # --- small helpers: a "jet" is (value, first derivative, second derivative) of (N,) arrays ---
-# They take an ``ops`` namespace (numpy by default) so that the CasADi model of the washout
-# (workbench.tuning.casadi_model) evaluates the very same formulas on symbols.
-
-
-class NumpyOps:
-    where = staticmethod(np.where)
-    abs = staticmethod(np.abs)
-    sign = staticmethod(np.sign)
-    tanh = staticmethod(np.tanh)
-    sqrt = staticmethod(np.sqrt)
-    asin = staticmethod(np.arcsin)
-    sin = staticmethod(np.sin)
-    cos = staticmethod(np.cos)
+# They take an ``ops`` namespace (``workbench.ops``, numpy by default) so that the CasADi model of
+# the washout (workbench.tuning.casadi_model) evaluates the very same formulas on symbols.
 
 
 def jet_soft_limit(j, limit: float, ops=NumpyOps):

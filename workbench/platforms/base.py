@@ -73,6 +73,8 @@ class Realisation:
     braking: (N, n) samples in which a safety filter overrode an axis to stay in range.
     notes: sentences for the report (e.g. degrees of freedom the platform drops).
     code_path: which implementation ran each part (compiled or Python), for the report.
+    diagnostics: the platform's own figures for the report (JSON-ready), e.g. how far from a
+        singularity the motion came.
     """
 
     motion: AxisMotion
@@ -86,6 +88,7 @@ class Realisation:
     braking: np.ndarray | None = None
     notes: tuple[str, ...] = ()
     code_path: dict[str, str] = field(default_factory=dict)
+    diagnostics: dict = field(default_factory=dict)
 
 
 def felt_cues(rotation: np.ndarray, acceleration_mps2: np.ndarray, angular_velocity_radps: np.ndarray,

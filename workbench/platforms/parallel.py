@@ -10,11 +10,14 @@ point. A parallel platform module supplies ``LegKinematics``; ``ParallelPlatform
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
+from workbench.config import build, to_table
 from workbench.cueing.base import PlatformMotion
+from workbench.errors import InputError
 from workbench.evaluation.limits import Axis, AxisLimits
 from workbench.platforms.base import (
     AxisMotion,
@@ -29,9 +32,9 @@ from workbench.rotations import rotation_zyx
 from workbench.tracking.base import TrackedMotion
 from workbench.tracking.ruckig_tracker import RuckigTracker
 from workbench.tracking.servo import apply_servo
-from workbench.tracking.spec import TrackingSpec
+from workbench.tracking.spec import TrackingSpec, parse_actuator_limits, parse_tracking
 
-__all__ = ["LegKinematics", "ParallelPlatform", "PlatformTrajectory"]
+__all__ = ["LegKinematics", "ParallelPlatform", "ParallelPlatformSpec", "PlatformTrajectory"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -42,6 +45,8 @@ class PlatformTrajectory:
     position_m, velocity_mps, acceleration_mps2 (N, 3); euler_rad (N, 3) roll, pitch, yaw (ZYX);
     angular_velocity_radps, angular_acceleration_radps2 (N, 3) in frame A.
     Actuators: actuator_m, actuator_mps, actuator_mps2 (N, n_actuators), leg lengths.
+    diagnostics: the kinematics' own figures for the report (e.g. forward-kinematics convergence,
+    distance from singularity), JSON-ready.
     """
 
     t_s: np.ndarray
@@ -54,6 +59,7 @@ class PlatformTrajectory:
     actuator_m: np.ndarray
     actuator_mps: np.ndarray
     actuator_mps2: np.ndarray
+    diagnostics: dict = field(default_factory=dict)
 
     def felt_cues(self, gravity_mps2: float) -> np.ndarray:
         """(N, 6) specific force and angular velocity at the reference point, frame B."""
@@ -92,6 +98,12 @@ class LegKinematics(ABC):
     @abstractmethod
     def forward_kinematics(self, actuator_m: np.ndarray) -> np.ndarray:
         """(N, n_actuators) leg lengths -> (N, n_dof) independent coordinates."""
+
+    # Optional: ``symbolic(position, velocity, acceleration, euler, euler_rate, euler_acc,
+    # gravity_mps2) -> (legs (3 n,), felt (6,))``, the CasADi model of one sample (command jets as
+    # 3-vectors about neutral -> leg lengths, rates, accelerations and the felt cues), which puts
+    # the platform in the CasADi model of the chain (``tuning.casadi_model``: refinement, the
+    # compiled path).
 
     @abstractmethod
     def follow(self, t_s: np.ndarray, actuator_m: np.ndarray, actuator_mps: np.ndarray,
@@ -138,19 +150,25 @@ class ParallelPlatform(Platform):
         if tracker is None:
             return Realisation(wish, reference.felt_cues(gravity_mps2),
                                Pose(reference.position_m, reference.euler_rad),
-                               code_path={"tracking": "ideal (no actuator dynamics)"}, **common)
+                               code_path={"tracking": "ideal (no actuator dynamics)"},
+                               diagnostics=reference.diagnostics, **common)
         tracked, actuated, phases = self._track(tracker, reference, period)
         trajectory = kin.follow(reference.t_s, actuated.position_m, actuated.velocity_mps,
                                 actuated.acceleration_mps2)
         gaps = {f"{a.name}.gap": Deviation(tracked.position_m[:, j] - reference.actuator_m[:, j], "m",
                                            "max_gap_m") for j, a in enumerate(self.axes)}
+        # How well forward kinematics found the pose of the legs' lengths: the pose's own legs
+        # against them.
+        residual = np.max(np.abs(trajectory.actuator_m - actuated.position_m), axis=1)
+        gaps["forward_kinematics.residual"] = Deviation(residual, "m", "max_fk_residual_m")
         native = "compiled (ruckig_filter.cpp)" if tracker.native else "Python"
         return Realisation(
             _axes_motion(actuated), trajectory.felt_cues(gravity_mps2),
             Pose(trajectory.position_m, trajectory.euler_rad),
             phases={k: _axes_motion(m) for k, m in phases.items()}, reference=wish,
             commanded_cues=reference.felt_cues(gravity_mps2), deviations=gaps, braking=tracked.braking,
-            code_path={"tracking": f"Ruckig with safety filter, {native}"}, **common)
+            code_path={"tracking": f"Ruckig with safety filter, {native}"},
+            diagnostics=trajectory.diagnostics, **common)
 
     def _track(self, tracker: RuckigTracker, reference: PlatformTrajectory, period_s: float):
         """(tracked, actuated, phases): the tracker's output over the run, the same after the
@@ -174,3 +192,56 @@ class ParallelPlatform(Platform):
         part = lambda a, b: TrackedMotion(*(getattr(whole, f)[a:b] for f in fields))
         phases = {"start": part(0, i0 + 1), "park": part(i1 - 1, len(whole.t_s))}
         return run, part(i0, i1), phases
+
+
+@dataclass(frozen=True)
+class ParallelPlatformSpec:
+    """The spec of a parallel platform (``registry.PLATFORMS``): ``[platform]`` read into the
+    geometry dataclass ``platform_tables[""]``, each leg's ``[limits]`` about its neutral length
+    and the ``[tracking]`` of the legs. A platform module subclasses it with ``type``,
+    ``platform_tables``, ``kinematics`` (its ``LegKinematics`` class, built from the geometry) and
+    ``n_actuators``, and may add ``check`` (geometry checks beyond the dataclass's own)."""
+
+    geometry: object
+    limits: tuple[AxisLimits, ...]
+    tracking: TrackingSpec
+
+    type: ClassVar[str]
+    platform_tables: ClassVar[dict[str, type]]
+    kinematics: ClassVar[type]
+    n_actuators: ClassVar[int]
+    sections: ClassVar[tuple[str, ...]] = ("limits", "tracking")
+    """Top-level study sections this platform reads besides [platform]."""
+    default_cueing: ClassVar[str] = "classical"
+    tolerances: ClassVar[dict[str, float]] = {"max_gap_m": 0.01, "max_fk_residual_m": 1e-9}
+    """Tolerances of the deviations ([tolerances] keys, with defaults): max_gap_m, how far a
+    tracked leg may fall behind its reference [m] (10 % of a 0.1 m stroke, an assumption);
+    max_fk_residual_m, the largest leg-length error of the pose forward kinematics finds for the
+    tracked legs [m]."""
+
+    @classmethod
+    def check(cls, kinematics: LegKinematics, where: str) -> None:
+        """Checks of the built kinematics beyond the geometry dataclass's own (InputError
+        naming ``where`` and the key)."""
+
+    @classmethod
+    def parse(cls, platform: dict, sections: dict, where: str):
+        """Validate ``[platform]`` (without ``type``) and ``sections`` ({"limits": ..., "tracking": ...})."""
+        geometry = build(cls.platform_tables[""], platform, f"{where}: platform")
+        try:
+            kinematics = cls.kinematics(geometry)
+        except InputError as exc:
+            raise InputError(f"{where}: platform: {exc}") from None
+        cls.check(kinematics, f"{where}: platform")
+        rest = kinematics.rest_actuator_m
+        limits = parse_actuator_limits(sections.get("limits", {}), rest, f"{where}: limits")
+        tracking = parse_tracking(sections.get("tracking", {}), rest, limits, f"{where}: tracking")
+        return cls(geometry, limits, tracking)
+
+    def build(self) -> ParallelPlatform:
+        return ParallelPlatform(self.kinematics(self.geometry), self.limits, self.tracking)
+
+    def as_table(self) -> dict:
+        """The parameters as report.json lists them."""
+        return {"type": self.type, **to_table(self.geometry),
+                "limits": [to_table(lim) for lim in self.limits], "tracking": to_table(self.tracking)}

@@ -27,13 +27,11 @@ from typing import ClassVar
 
 import numpy as np
 
-from workbench.config import build, check_positive, to_table
+from workbench.config import check_positive
 from workbench.cueing.base import PlatformMotion
 from workbench.errors import InputError
-from workbench.evaluation.limits import AxisLimits
-from workbench.platforms.parallel import LegKinematics, ParallelPlatform, PlatformTrajectory
-from workbench.rotations import rotation_zyx
-from workbench.tracking.spec import TrackingSpec, parse_actuator_limits, parse_tracking
+from workbench.platforms.parallel import LegKinematics, ParallelPlatformSpec, PlatformTrajectory
+from workbench.rotations import rotation_zyx, rotation_zyx_sx
 
 __all__ = ["Pneumatic3Dof", "Pneumatic3DofGeometry", "Pneumatic3DofSpec"]
 
@@ -206,6 +204,78 @@ class Pneumatic3Dof(LegKinematics):
                 for e in np.eye(3)]
         return np.stack(cols, axis=2)
 
+    SYMBOLIC_NEWTON_STEPS = 4
+    """Newton steps from d = 0 for the dependent coordinates in ``symbolic``: the residual is
+    1e-16 after 2 steps for tilts up to 0.35 rad (tests/test_compiled_chain.py), 4 leave a margin."""
+
+    def symbolic(self, position, velocity, acceleration, euler, euler_rate, euler_acc, gravity_mps2: float):
+        """CasADi model of one sample (``LegKinematics.symbolic``): the command's heave, roll and
+        pitch jets -> (leg lengths, rates, accelerations (9,), felt cues (6,)), by the same
+        constraints and derivatives as ``trajectory`` (the dependent coordinates by a fixed number
+        of Newton steps)."""
+        import casadi as ca
+
+        h, a, b = position[2], euler[0], euler[1]
+        dh, da, db = velocity[2], euler_rate[0], euler_rate[1]
+        ddh, dda, ddb = acceleration[2], euler_acc[0], euler_acc[1]
+        g = gravity_mps2
+        A, B, nrm, n_dot_a = self._a, self._b, self._n, self._n_dot_a
+        pz = self.geometry.rest_heave_m + h
+        ez = ca.DM([0.0, 0.0, 1.0])
+
+        def joints(gamma):
+            r = rotation_zyx_sx(a, b, gamma)
+            return [ca.mtimes(r, ca.DM(B[i])) for i in range(3)]
+
+        def matrix(r):
+            return ca.vertcat(*[ca.horzcat(nrm[i, 0], nrm[i, 1], nrm[i, 1] * r[i][0] - nrm[i, 0] * r[i][1])
+                                for i in range(3)])
+
+        d = ca.DM.zeros(3)
+        for _ in range(self.SYMBOLIC_NEWTON_STEPS):
+            r = joints(d[2])
+            res = ca.vertcat(*[nrm[i, 0] * d[0] + nrm[i, 1] * d[1] + nrm[i, 2] * pz
+                               + ca.dot(ca.DM(nrm[i]), r[i]) - n_dot_a[i]
+                               for i in range(3)])
+            d = d - ca.solve(matrix(r), res)
+        gamma = d[2]
+        r = joints(gamma)
+        m = matrix(r)
+        sb, cb, sg, cg = ca.sin(b), ca.cos(b), ca.sin(gamma), ca.cos(gamma)
+        k2 = ca.vertcat(-sg, cg, 0)
+        k3 = ca.vertcat(cg * cb, sg * cb, -sb)
+        w_known = db * k2 + da * k3
+        rhs = -ca.vertcat(*[nrm[i, 2] * dh + ca.dot(ca.DM(nrm[i]), ca.cross(w_known, r[i]))
+                            for i in range(3)])
+        vx, vy, dgamma = ca.vertsplit(ca.solve(m, rhs))
+        omega = w_known + dgamma * ez
+        dk2 = dgamma * ca.vertcat(-cg, -sg, 0)
+        dk3 = ca.cross(dgamma * ez + db * k2, k3)
+        wdot_known = ddb * k2 + db * dk2 + dda * k3 + da * dk3
+        wxr = [ca.cross(omega, r[i]) for i in range(3)]
+        cen = [ca.cross(omega, wxr[i]) for i in range(3)]
+        rhs = -ca.vertcat(*[nrm[i, 2] * ddh + ca.dot(ca.DM(nrm[i]), ca.cross(wdot_known, r[i]) + cen[i])
+                            for i in range(3)])
+        ax, ay, ddgamma = ca.vertsplit(ca.solve(m, rhs))
+        omega_dot = wdot_known + ddgamma * ez
+        p = ca.vertcat(d[0], d[1], pz)
+        v = ca.vertcat(vx, vy, dh)
+        acc = ca.vertcat(ax, ay, ddh)
+        lengths, rates, accs = [], [], []
+        for i in range(3):
+            s = p + r[i] - ca.DM(A[i])
+            ds = v + wxr[i]
+            dds = acc + ca.cross(omega_dot, r[i]) + cen[i]
+            length = ca.norm_2(s)
+            rate = ca.dot(s, ds) / length
+            lengths.append(length)
+            rates.append(rate)
+            accs.append(ca.dot(s, dds) / length + (ca.dot(ds, ds) - rate**2) / length)
+        rt = rotation_zyx_sx(a, b, gamma).T
+        felt = ca.vertcat(ca.mtimes(rt, acc + ca.DM([0.0, 0.0, g])), ca.mtimes(rt, omega))
+        return ca.vertcat(*lengths, *rates, *accs), felt
+
+
     # -- LegKinematics interface ------------------------------------------------------------
 
     def inverse_kinematics(self, motion: PlatformMotion) -> PlatformTrajectory:
@@ -244,44 +314,13 @@ class Pneumatic3Dof(LegKinematics):
                          f"(sample {k})")
 
 
-@dataclass(frozen=True)
-class Pneumatic3DofSpec:
-    """``[platform] type = "pneumatic_3dof"`` with its ``[limits]`` and ``[tracking]``: the
-    geometry, each leg's limits about its rest length (defaults seed 001 Table 1) and how the
-    legs follow their references."""
-
-    geometry: Pneumatic3DofGeometry
-    limits: tuple[AxisLimits, ...]
-    tracking: TrackingSpec
+class Pneumatic3DofSpec(ParallelPlatformSpec):
+    """``[platform] type = "pneumatic_3dof"`` with its ``[limits]`` (defaults seed 001 Table 1)
+    and ``[tracking]``."""
 
     type = "pneumatic_3dof"
     platform_tables: ClassVar[dict[str, type]] = {"": Pneumatic3DofGeometry}
     """The dataclass [platform] ("") is read into."""
-    sections = ("limits", "tracking")
-    """Top-level study sections this platform reads besides [platform]."""
+    kinematics = Pneumatic3Dof
     n_actuators = len(Pneumatic3Dof.actuator_names)
     """How many actuators the per-actuator keys of [limits] and [tracking] take."""
-    default_cueing = "classical"
-    tolerances: ClassVar[dict[str, float]] = {"max_gap_m": 0.01}
-    """Tolerances of the deviations ([tolerances] keys, with defaults): how far a tracked leg may
-    fall behind its reference [m] (default 10 % of seed 001's 0.1 m stroke, an assumption)."""
-
-    @classmethod
-    def parse(cls, platform: dict, sections: dict, where: str) -> Pneumatic3DofSpec:
-        """Validate ``[platform]`` (without ``type``) and ``sections`` ({"limits": ..., "tracking": ...})."""
-        geometry = build(cls.platform_tables[""], platform, f"{where}: platform")
-        try:
-            rest = Pneumatic3Dof(geometry).rest_actuator_m
-        except InputError as exc:
-            raise InputError(f"{where}: platform: {exc}") from None
-        limits = parse_actuator_limits(sections.get("limits", {}), rest, f"{where}: limits")
-        tracking = parse_tracking(sections.get("tracking", {}), rest, limits, f"{where}: tracking")
-        return cls(geometry, limits, tracking)
-
-    def build(self) -> ParallelPlatform:
-        return ParallelPlatform(Pneumatic3Dof(self.geometry), self.limits, self.tracking)
-
-    def as_table(self) -> dict:
-        """The parameters as report.json lists them."""
-        return {"type": self.type, **to_table(self.geometry),
-                "limits": [to_table(lim) for lim in self.limits], "tracking": to_table(self.tracking)}

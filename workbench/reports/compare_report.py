@@ -36,12 +36,12 @@ def write_comparison(results: list[RunResult], out_dir: str | Path, force: bool 
     names = [r.study.name for r in results]
     by_name = lambda key: dict(zip(names, (rep[key] for rep in reports)))
     with atomic_directory(out_dir, "compare", None, force) as tmp:
-        params = [_flatten(rep["parameters"]) for rep in reports]
+        params = [_flatten({**rep["parameters"], "platform": rep["platform"]}) for rep in reports]
         keys = sorted(set().union(*params))
         differing = [k for k in keys if len({json.dumps(p.get(k)) for p in params}) > 1]
         comparison = {
             "studies": names,
-            "platform": reports[0]["platform"],
+            "platform": reports[0]["platform"]["type"],
             "pass": by_name("pass"),
             "differing_parameters": {k: dict(zip(names, (p.get(k) for p in params))) for k in differing},
             "axes": by_name("axes"),

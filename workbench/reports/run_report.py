@@ -77,6 +77,8 @@ def timeseries_columns(result: RunResult) -> dict[str, np.ndarray]:
     cols.update(result.cueing.columns)
     cols.update(_pose_columns("cmd", real.commanded_pose))
     cols.update(_pose_columns("", real.pose))
+    displacement = real.pose.position_m - result.platform.neutral_position_m
+    cols.update({f"{d}_m": displacement[:, j] for j, d in enumerate(("surge", "sway", "heave"))})
     cols.update(_axis_columns(result, "", real.motion))
     if real.reference is not None:
         cols.update(_axis_columns(result, "ref", real.reference))
@@ -107,7 +109,7 @@ def report_dict(result: RunResult, plots: bool = True) -> dict:
         "study": study.name,
         "study_file": str(study.path),
         "description": study.description,
-        "platform": study.platform.type,
+        "platform": study.platform.as_table(),
         "cueing": study.cueing.algorithm,
         "code_path": dict(real.code_path),
         "pass": result.passed,
@@ -135,6 +137,7 @@ def report_dict(result: RunResult, plots: bool = True) -> dict:
         "pose": {"neutral_position_m": platform.neutral_position_m.tolist(),
                  "commanded": _ranges(real.commanded_pose), "made": _ranges(real.pose)},
         "notes": list(real.notes),
+        "diagnostics": real.diagnostics,
         "fidelity": {f.axis: f.as_dict() for f in result.fidelity},
         "vehicle_fidelity": {f.axis: f.as_dict() for f in result.vehicle_fidelity},
         "commanded_fidelity": None if result.commanded_fidelity is None else {
@@ -143,7 +146,6 @@ def report_dict(result: RunResult, plots: bool = True) -> dict:
         "perception": perception_report(result.perception, study.perception),
         "parameters": {
             "cueing": {"algorithm": study.cueing.algorithm, **to_table(result.cueing_params)},
-            "platform": study.platform.as_table(),
             "perception": to_table(study.perception),
         },
         "plots": list(plot_names(result)) if plots else [],
@@ -206,6 +208,14 @@ def axes_table(checks: list[dict], kind: str) -> list[str]:
     return rows
 
 
+def _binding(checks: list[dict], kind: str) -> str:
+    """The sentence naming the axis and limit closest to (or furthest beyond) its limit."""
+    margin, name, limit = min((m, a["name"], k) for a in checks for k, m in a["margin_pct"].items()
+                              if m is not None)
+    where = "beyond its" if margin < 0 else "closest to its"
+    return f"Binding: {kind} {name} is {where} {limit} limit (margin {margin:.1f} %)."
+
+
 def _delay(x) -> str:
     return "undetermined" if x is None else _fmt(x, 3)
 
@@ -234,11 +244,12 @@ def _markdown(result: RunResult, report: dict) -> str:
                      f"{_shown(c.tolerance, u)} {us} ([tolerances]): {state}")
     lines += [
         "",
-        f"Study file `{study.path}`: `{report['cueing']}` cueing on `{report['platform']}`; "
+        f"Study file `{study.path}`: `{report['cueing']}` cueing on `{report['platform']['type']}`; "
         f"{report['samples']} samples over {report['duration_s']:.2f} s; limits checked at "
         f"{report['limit_check']} (mean jerk over each period). Code path: "
         + "; ".join(f"{k}: {v}" for k, v in report["code_path"].items()) + ".",
         "", f"## {kind.capitalize()}s", "", *axes_table(report["axes"], kind), "",
+        _binding(report["axes"], kind), "",
         "Margin = 1 − peak/limit (position: the closest range end, as a share of the half range; negative: "
         "violated). Neutral positions: "
         + ", ".join(f"{a['name']} {_shown(a['rest'], a['unit'])} {_unit_shown(a['unit'])}"
@@ -260,6 +271,10 @@ def _markdown(result: RunResult, report: dict) -> str:
         for name, d in report["deviations"].items():
             u, us = d["unit"], _unit_shown(d["unit"])
             lines.append(f"| {name} | {_shown(d['peak'], u)} {us} | {_shown(d['rms'], u)} {us} |")
+    for name, figures in report["diagnostics"].items():
+        shown = (f"{k.replace('_', ' ')} {_fmt(v) if isinstance(v, float) else v}"
+                 for k, v in figures.items())
+        lines += ["", f"{name.replace('_', ' ').capitalize()}: " + "; ".join(shown) + "."]
     if report["braking_share"] is not None:
         lines += ["", "Share of samples in which the safety filter braked: " + ", ".join(
             f"{k} {100 * v:.1f} %" for k, v in report["braking_share"].items()) + "."]
@@ -277,7 +292,7 @@ def _markdown(result: RunResult, report: dict) -> str:
                  for r in (pose["commanded"][d], pose["made"][d])]
         lines.append(f"| {d} | {cells[0]} | {cells[1]} |")
     lines += ["", *report["notes"], "", *[f"![{Path(name).stem}]({name})\n" for name in report["plots"]],
-              "Full parameters: `report.json` → `parameters`.", ""]
+              "Full parameters: `report.json` → `platform` and `parameters`.", ""]
     return "\n".join(lines)
 
 

@@ -1,5 +1,5 @@
-"""CasADi model of the 3-DOF chain (classical washout -> pneumatic platform -> felt cues), for
-gradient refinement of tuned parameters with IPOPT.
+"""CasADi model of a parallel platform's chain (classical washout -> platform legs -> felt
+cues), for gradient refinement of tuned parameters with IPOPT and, compiled, for long runs.
 
 The model is the numpy simulation's recursion, sample by sample, with the tuned parameters as
 symbols:
@@ -7,14 +7,16 @@ symbols:
   Taylor matrix exponential (``expm``; CasADi has no symbolic expm), equal to scipy's to round-off;
 - the tilt coordination uses the same jet functions as the simulation (``cueing.classical``);
 - the rotational channel repeats the simulation's implicit Euler-rate solve exactly;
-- the platform solves the joint-plane constraints by a fixed number of Newton steps and takes
-  velocities and accelerations from the same constraint derivatives as ``Pneumatic3Dof``.
-tests/test_refine.py checks that model and simulation agree on random parameters.
+- the platform is its kinematics' own ``symbolic`` model of one sample (the 3-DOF platform: the
+  joint-plane constraints by a fixed number of Newton steps and their exact derivatives; the
+  hexapod: the very leg formulas its numpy run evaluates).
+tests/test_refine.py and tests/test_compiled_chain.py check that model and simulation agree.
 
-Scope (``covers``): the classical washout on the pneumatic 3-DOF platform, ideal tracking, no
-tilt-rate limit, no input limiting; objectives ``*.rms_error``. The serial robot's chain has no
-model here: its IK solves a bounded least-squares problem every period and brakes joints
-jerk-limited, so the run is not a smooth function of the parameters.
+Scope (``covers``): the classical washout on a parallel platform whose kinematics have a
+symbolic model (pneumatic 3-DOF, Stewart hexapod), ideal tracking, no tilt-rate limit, no input
+limiting; objectives ``*.rms_error``. The serial robot's chain has no model here: its IK solves
+a bounded least-squares problem every period and brakes joints jerk-limited, so the run is not a
+smooth function of the parameters.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from workbench import native
 from workbench.cueing.classical import tilt_jets
 from workbench.errors import InputError
 from workbench.evaluation.perception import PerceptionModel
+from workbench.ops import CasadiOps
 from workbench.rotations import euler_rates_sx, rotation_zyx_sx
 from workbench.sources.motion import MotionSignal
 from workbench.steps import InPlaceCall
@@ -40,11 +43,12 @@ __all__ = ["ChainModel", "CompiledChain", "PARAMETER_PATHS", "covers", "expm"]
 
 def covers(study: Study) -> str | None:
     """None if the model covers ``study``, else the reason why not (for the user)."""
-    if study.cueing.algorithm != "classical" or study.platform.type != "pneumatic_3dof":
-        return (f"the CasADi model covers the classical washout on the pneumatic 3-DOF platform, not "
-                f"'{study.cueing.algorithm}' cueing on '{study.platform.type}' (a serial robot's IK solves a "
-                "bounded least-squares problem every period and brakes joints jerk-limited: "
-                "no gradient to follow)")
+    kinematics = getattr(study.platform.build(), "kinematics", None)
+    if study.cueing.algorithm != "classical" or not hasattr(kinematics, "symbolic"):
+        return (f"the CasADi model covers the classical washout on a parallel platform (pneumatic 3-DOF, "
+                f"Stewart hexapod), not '{study.cueing.algorithm}' cueing on '{study.platform.type}' (a "
+                "serial robot's IK solves a bounded least-squares problem every period and brakes joints "
+                "jerk-limited: no gradient to follow)")
     c = study.cueing
     if math.isfinite(c.tilt.max_rate_radps) or study.platform.tracking.tracker != "ideal":
         return "the CasADi model covers ideal tracking without a tilt-rate limit"
@@ -53,17 +57,6 @@ def covers(study: Study) -> str | None:
     if np.isfinite(limits).any():
         return "the CasADi model covers unlimited (only scaled) input cues"
     return None
-
-
-class CasadiOps:
-    where = staticmethod(ca.if_else)
-    abs = staticmethod(ca.fabs)
-    sign = staticmethod(ca.sign)
-    tanh = staticmethod(ca.tanh)
-    sqrt = staticmethod(ca.sqrt)
-    asin = staticmethod(ca.asin)
-    sin = staticmethod(ca.sin)
-    cos = staticmethod(ca.cos)
 
 
 def expm(m, squarings: int = 8, order: int = 12):
@@ -132,10 +125,6 @@ class _Values:
 class ChainModel:
     """Symbolic run of ``study`` on ``signal``; parameter p[i] sets every path of ``groups[i]``."""
 
-    # Newton steps from d = 0 for the platform's dependent coordinates: the residual is 1e-16
-    # after 2 steps for tilts up to 0.35 rad (tests/test_compiled_chain.py), 4 leave a margin.
-    NEWTON_STEPS = 4
-
     def __init__(self, study: Study, signal: MotionSignal, groups):
         groups = tuple((g,) if isinstance(g, str) else tuple(g) for g in groups)
         for path in (p for g in groups for p in g):
@@ -146,6 +135,8 @@ class ChainModel:
         if reason is not None:
             raise InputError(f"refine: {reason}")
         self.study, self.signal, self.groups = study, signal, groups
+        self.kinematics = study.platform.build().kinematics
+        self.n_legs = len(self.kinematics.actuator_names)
         self.p = ca.SX.sym("p", len(groups))
         self.values = self._values()
         self._build()
@@ -250,8 +241,8 @@ class ChainModel:
             acc.append(a2_0[j] - (den[3] * x[0] + den[2] * x[1] + den[1] * x[2]))
             xa_next.append(foh_next(self._trans_foh[j], x, a2_1[j], a2_0[j]))
 
-        legs, felt = self._platform(pos[2], euler[0], euler[1], vel[2], euler_rate[0], euler_rate[1],
-                                    acc[2], euler_acc[0], euler_acc[1], g)
+        legs, felt = self.kinematics.symbolic(ca.vertcat(*pos), ca.vertcat(*vel), ca.vertcat(*acc), euler,
+                                              euler_rate, euler_acc, g)
         state = ca.vertcat(*xt, *xr, vprev, *xa)
         state_next = ca.vertcat(*xt_next, *xr_next, v, *xa_next)
         inputs = ca.vertcat(f0, f1n, w0, w1n, first, last)
@@ -281,80 +272,23 @@ class ChainModel:
         x0_fn = ca.Function("x0", [self.p], [self._x0])
         self.pm = ca.MX.sym("p", len(self.groups))
         _, outputs = step.mapaccum("run", n)(x0_fn(self.pm), self._inputs, ca.repmat(self.pm, 1, n))
-        self.outputs = outputs  # (9 legs + 6 felt + 6 desired, N) in pm
+        self.outputs = outputs  # (3 n_legs + 6 felt + 6 desired, N) in pm
         self.run = ca.Function("run_outputs", [self.pm], [outputs])
-
-    def _platform(self, h, a, b, dh, da, db, ddh, dda, ddb, g):
-        geo = self.study.platform.geometry
-        A = np.asarray(geo.base_joints_m, dtype=float)
-        B = np.asarray(geo.platform_joints_m, dtype=float)
-        nrm = np.cross([0.0, 0.0, 1.0], A)
-        nrm = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
-        n_dot_a = np.einsum("ij,ij->i", nrm, A)
-        pz = geo.rest_heave_m + h
-        ez = ca.DM([0.0, 0.0, 1.0])
-
-        def joints(gamma):
-            r = rotation_zyx_sx(a, b, gamma)
-            return [ca.mtimes(r, ca.DM(B[i])) for i in range(3)]
-
-        def matrix(r):
-            return ca.vertcat(*[ca.horzcat(nrm[i, 0], nrm[i, 1], nrm[i, 1] * r[i][0] - nrm[i, 0] * r[i][1])
-                                for i in range(3)])
-
-        d = ca.DM.zeros(3)
-        for _ in range(self.NEWTON_STEPS):
-            r = joints(d[2])
-            res = ca.vertcat(*[nrm[i, 0] * d[0] + nrm[i, 1] * d[1] + nrm[i, 2] * pz
-                               + ca.dot(ca.DM(nrm[i]), r[i]) - n_dot_a[i]
-                               for i in range(3)])
-            d = d - ca.solve(matrix(r), res)
-        gamma = d[2]
-        r = joints(gamma)
-        m = matrix(r)
-        sb, cb, sg, cg = ca.sin(b), ca.cos(b), ca.sin(gamma), ca.cos(gamma)
-        k2 = ca.vertcat(-sg, cg, 0)
-        k3 = ca.vertcat(cg * cb, sg * cb, -sb)
-        w_known = db * k2 + da * k3
-        rhs = -ca.vertcat(*[nrm[i, 2] * dh + ca.dot(ca.DM(nrm[i]), ca.cross(w_known, r[i]))
-                            for i in range(3)])
-        vx, vy, dgamma = ca.vertsplit(ca.solve(m, rhs))
-        omega = w_known + dgamma * ez
-        dk2 = dgamma * ca.vertcat(-cg, -sg, 0)
-        dk3 = ca.cross(dgamma * ez + db * k2, k3)
-        wdot_known = ddb * k2 + db * dk2 + dda * k3 + da * dk3
-        wxr = [ca.cross(omega, r[i]) for i in range(3)]
-        cen = [ca.cross(omega, wxr[i]) for i in range(3)]
-        rhs = -ca.vertcat(*[nrm[i, 2] * ddh + ca.dot(ca.DM(nrm[i]), ca.cross(wdot_known, r[i]) + cen[i])
-                            for i in range(3)])
-        ax, ay, ddgamma = ca.vertsplit(ca.solve(m, rhs))
-        omega_dot = wdot_known + ddgamma * ez
-        p = ca.vertcat(d[0], d[1], pz)
-        v = ca.vertcat(vx, vy, dh)
-        acc = ca.vertcat(ax, ay, ddh)
-        lengths, rates, accs = [], [], []
-        for i in range(3):
-            s = p + r[i] - ca.DM(A[i])
-            ds = v + wxr[i]
-            dds = acc + ca.cross(omega_dot, r[i]) + cen[i]
-            length = ca.norm_2(s)
-            rate = ca.dot(s, ds) / length
-            lengths.append(length)
-            rates.append(rate)
-            accs.append(ca.dot(s, dds) / length + (ca.dot(ds, ds) - rate**2) / length)
-        rt = rotation_zyx_sx(a, b, gamma).T
-        felt = ca.vertcat(ca.mtimes(rt, acc + ca.DM([0.0, 0.0, g])), ca.mtimes(rt, omega))
-        return ca.vertcat(*lengths, *rates, *accs), felt
 
     # -- objective and constraints ---------------------------------------------------------
 
     def felt(self):
-        return self.outputs[9:15, :]
+        n = 3 * self.n_legs
+        return self.outputs[n:n + 6, :]
+
+    def desired(self):
+        n = 3 * self.n_legs
+        return self.outputs[n + 6:n + 12, :]
 
     def legs(self):
-        """(position, rate, acceleration) rows, each (3, N)."""
-        o = self.outputs
-        return o[0:3, :], o[3:6, :], o[6:9, :]
+        """(position, rate, acceleration) rows, each (n_legs, N)."""
+        o, n = self.outputs, self.n_legs
+        return o[0:n, :], o[n:2 * n, :], o[2 * n:3 * n, :]
 
     def rms_objective(self, metric: str, weights: dict[str, float],
                       perception: PerceptionModel | None = None):
@@ -366,7 +300,7 @@ class ChainModel:
         if metric == "vehicle.rms_error":
             ref, got = ca.DM(vehicle), felt
         elif metric == "fidelity.rms_error":
-            ref, got = self.outputs[15:21, :], felt
+            ref, got = self.desired(), felt
         elif metric == "perception.rms_error":
             from workbench.evaluation.perception import perceive
 
@@ -412,7 +346,7 @@ class ChainModel:
         actuator: log-sum-exp with sharpness beta, >= the true maximum by at most ln(N) / beta
         (0.9 % for 6000 samples), so aggregate <= 1 implies every sample inside its limit."""
         pos, rate, acc = self.legs()
-        rest = self._rest()
+        rest = self.kinematics.rest_actuator_m
         out = []
         for j, lim in enumerate(self.study.platform.limits):
             for series, limit in ((pos[j, :] - rest[j], lim.half_range), (rate[j, :], lim.max_velocity),
@@ -422,28 +356,25 @@ class ChainModel:
                 out.append(top + ca.log(ca.sum2(ca.exp(beta * (y - top)))) / beta)
         return ca.vertcat(*out)
 
-    def _rest(self):
-        from workbench.platforms.pneumatic_3dof import Pneumatic3Dof
-
-        return Pneumatic3Dof(self.study.platform.geometry).rest_actuator_m
-
 
 class CompiledChain:
     """The model's step for the study's own (fixed) parameters, run over a signal in chunks that
-    carry the state, each chunk's loop compiled to C (CasADi JIT): the fast path of the 3-DOF chain.
+    carry the state, each chunk's loop compiled to C (CasADi JIT): the fast path of a parallel
+    platform's chain.
 
-    ``run(signal)`` returns (N, 21): leg positions (3) [m], velocities (3) [m/s], accelerations
-    (3) [m/s^2], felt specific force and angular velocity (6), desired cues (6). Chunking only
+    ``run(signal)`` returns (N, 3 n + 12) for n legs: leg positions (n) [m], velocities (n)
+    [m/s], accelerations (n) [m/s^2], felt specific force and angular velocity (6), desired cues
+    (6); ``n_legs`` and ``n_outputs`` say the sizes. Chunking only
     bounds memory; the result equals the one-shot run (and the simulation, to ~1e-12).
     Scope as ``ChainModel``: ideal tracking, no tilt-rate limit, no input limiting. ``jit=None``
     compiles when gcc is on the PATH (about 0.6 s once) and otherwise runs CasADi's virtual machine.
 
     The chunk function reads and writes numpy buffers in place (``steps.InPlaceCall``): CasADi's
     column-major (14, chunk) input matrix is a C-ordered (chunk, 14) array, one sample per row,
-    and likewise the (chunk, 21) outputs, so nothing is converted per chunk.
+    and likewise the (chunk, n_outputs) outputs, so nothing is converted per chunk.
     """
 
-    N_INPUTS, N_OUTPUTS = 14, 21
+    N_INPUTS = 14
 
     def __init__(self, study: Study, period_s: float, jit: bool | None = None, chunk: int = 4096):
         probe = MotionSignal.at_rest(period_s, period_s, study.cueing.gravity_mps2)
@@ -459,10 +390,12 @@ class CompiledChain:
         run = ca.Function("run_chunk", [x, u], [states[:, -1], outputs], opts)
         self.compiled, self.period_s, self.chunk = jit, float(period_s), chunk
         self.initial_state = model.initial_state
+        self.n_legs, self.n_outputs = model.n_legs, 3 * model.n_legs + 12
         self._run = InPlaceCall(run)
 
     def _chunks(self, signal: MotionSignal, out: np.ndarray | None = None):
-        """Run chunk by chunk, yielding (first index, outputs view); into ``out`` (N, 21) where given."""
+        """Run chunk by chunk, yielding (first index, outputs view); into ``out`` (N, n_outputs)
+        where given."""
         if abs(signal.period_s - self.period_s) > 1e-9 * self.period_s:
             raise InputError(f"compiled chain: built for {self.period_s} s, "
                              f"signal sampled every {signal.period_s} s")
@@ -487,7 +420,7 @@ class CompiledChain:
             if k0 + m == n:
                 u[m - 1:, 13] = 1.0
             direct = out is not None and m == chunk
-            y = out[k0:k0 + chunk] if direct else outputs.T   # (chunk, 21)
+            y = out[k0:k0 + chunk] if direct else outputs.T   # (chunk, n_outputs)
             run.bind_output(1, y.T)
             run()
             x[:] = x_next
@@ -496,13 +429,13 @@ class CompiledChain:
             yield k0, y[:m]
 
     def stream(self, signal: MotionSignal):
-        """Yield (first sample index, outputs (n, 21)) chunk by chunk; memory O(chunk). Each yielded
+        """Yield (first sample index, outputs (n, n_outputs)) chunk by chunk; memory O(chunk). Each yielded
         array is a fresh copy."""
         for k0, part in self._chunks(signal):
             yield k0, part.copy()
 
     def run(self, signal: MotionSignal) -> np.ndarray:
-        out = np.empty((signal.n_samples, self.N_OUTPUTS))
+        out = np.empty((signal.n_samples, self.n_outputs))
         for _ in self._chunks(signal, out):
             pass
         return out

@@ -1,0 +1,35 @@
+"""Array namespaces for formulas written once and evaluated on numpy arrays or CasADi symbols.
+
+A formula that takes ``ops`` (the tilt coordination's jets, a hexapod's leg lengths) computes
+with numpy arrays by default (``NumpyOps``) and builds the CasADi model of the same arithmetic
+with ``CasadiOps`` (``workbench.tuning.casadi_model``, compiled for long runs).
+"""
+
+from __future__ import annotations
+
+import casadi
+import numpy as np
+
+__all__ = ["CasadiOps", "NumpyOps"]
+
+
+class NumpyOps:
+    where = staticmethod(np.where)
+    abs = staticmethod(np.abs)
+    sign = staticmethod(np.sign)
+    tanh = staticmethod(np.tanh)
+    sqrt = staticmethod(np.sqrt)
+    asin = staticmethod(np.arcsin)
+    sin = staticmethod(np.sin)
+    cos = staticmethod(np.cos)
+
+
+class CasadiOps:
+    where = staticmethod(casadi.if_else)
+    abs = staticmethod(casadi.fabs)
+    sign = staticmethod(casadi.sign)
+    tanh = staticmethod(casadi.tanh)
+    sqrt = staticmethod(casadi.sqrt)
+    asin = staticmethod(casadi.asin)
+    sin = staticmethod(casadi.sin)
+    cos = staticmethod(casadi.cos)
