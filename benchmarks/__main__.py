@@ -281,26 +281,68 @@ def bench_cms(baseline_seconds_of_input: float) -> dict:
                 "limit check + fidelity + perception; baseline: the same with every loop in Python")
 
 
+_CSV_RUN = """
+import json, resource, sys, time
+from workbench.chain import run_study
+from workbench.study import load_study
+try:
+    before = int(open("/proc/self/statm").read().split()[1]) * resource.getpagesize()
+except OSError:
+    before = 0
+t0 = time.perf_counter()
+study = load_study(sys.argv[1])
+signal = study.load_signal()
+t1 = time.perf_counter()
+run_study(study, signal)
+t2 = time.perf_counter()
+peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+print(json.dumps({"read_s": t1 - t0, "run_s": t2 - t1, "memory_mb": (peak - before) / 1e6}))
+"""
+
+
 def bench_csv(rows: int) -> dict:
-    """Reading a motion CSV as `workbench run` does (``read_motion_csv``: numpy's one-pass reader
-    for a well-formed file), beside the precise row-by-row reader it falls back to (baseline)."""
+    """`workbench run` of a study whose input is a ``rows``-row motion CSV (the default drive at
+    1 kHz repeated; the default study's 3-DOF platform and washout): ``load_study``, the CSV read by
+    ``read_motion_csv`` (a vectorised pass and numpy's C reader) and ``run_study``, in a fresh
+    process whose peak resident memory above its start is the row's memory (tracemalloc would
+    double the run's time); beside the same with the precise row-by-row reader (baseline: its read
+    time measured here plus the same ``run_study`` time)."""
+    import subprocess
+    import sys
     from unittest import mock
 
-    from workbench.sources import motion
+    import tomli_w
 
-    t = np.arange(rows) * 0.001
-    data = np.column_stack([t, *(np.sin((k + 1) * t) for k in range(6))])
+    from workbench.sources import motion
+    from workbench.study import read_study_document
+
+    one = _paper_study(1000.0).load_signal()
+    signal = _head(_repeated(one, rows / 60_000), rows)
+    data = np.column_stack([signal.as_columns()[c] for c in motion.CSV_COLUMNS])
+    doc = read_study_document(ROOT / "studies" / "pneumatic_3dof_paper.toml")
+    doc.update(name="bench_csv", input={"csv": "drive.csv"})
     with tempfile.TemporaryDirectory() as folder:
-        path = Path(folder) / "drive.csv"
+        path, study_path = Path(folder) / "drive.csv", Path(folder) / "study.toml"
         with open(path, "w") as fh:
-            fh.write("# benchmark drive\n" + ",".join(motion.CSV_COLUMNS) + "\n")
+            fh.write(",".join(motion.CSV_COLUMNS) + "\n")
             np.savetxt(fh, data, delimiter=",", fmt="%.10g")
-        seconds = _best_time(lambda: motion.read_motion_csv(path), repeat=2)
+        study_path.write_text(tomli_w.dumps(doc))
+        del data, signal
+        child = subprocess.run([sys.executable, "-c", _CSV_RUN, str(study_path)], cwd=ROOT, check=True,
+                               capture_output=True, text=True)
+        run = json.loads(child.stdout.splitlines()[-1])
+        seconds = run["read_s"] + run["run_s"]
+        read_s = _best_time(lambda: motion.read_motion_csv(path), repeat=2)
+        read_mb = _peak_mb(lambda: motion.read_motion_csv(path))
+        size_mb = path.stat().st_size / 1e6
         with mock.patch.object(motion, "_read_fast", lambda p, w: None):
-            base_seconds = _best_time(lambda: motion.read_motion_csv(path), repeat=1)
-        memory = _peak_mb(lambda: motion.read_motion_csv(path))
-    return _row(f"motion_csv_{rows // 1000}k_rows", rows, seconds, rows, base_seconds, memory,
-                "read_motion_csv (rows/s); baseline: the precise row-by-row reader")
+            precise_s = _best_time(lambda: motion.read_motion_csv(path), repeat=1)
+    return _row(f"motion_csv_{rows // 1000}k_rows_run", rows, seconds, rows, precise_s + run["run_s"],
+                run["memory_mb"],
+                f"workbench run of a {rows}-row, {size_mb:.0f} MB motion CSV study (3-DOF; load_study, read, "
+                f"run_study, no report): {seconds:.1f} s, {run['memory_mb']:.0f} MB peak resident memory; "
+                f"the read alone {rows / read_s:.3g} rows/s, {read_mb:.0f} MB tracemalloc peak; baseline: "
+                f"the precise row-by-row reader ({rows / precise_s:.3g} rows/s) + the same run_study")
 
 
 def bench_tuning(study: str, trials: int, repeat: int = 2) -> dict:
@@ -346,7 +388,7 @@ def main() -> None:
             bench_long_drive(6.0 if args.quick else 60.0), tracked_3dof(base_n),
             bench_hexapod_stream(6.0 if args.quick else 60.0, base_n), tracked_hexapod(base_n),
             bench_ruckig(3), bench_ruckig(6), bench_cms(2.0 if args.quick else 8.0),
-            bench_csv(60_000 if args.quick else 600_000),
+            bench_csv(100_000 if args.quick else 1_000_000),
             bench_tuning("pneumatic_3dof_tune", 8 if args.quick else 150),
             bench_tuning("cms_f1_lap_tune", 4 if args.quick else 24, repeat=1)]
     print(f"{'chain':34} {'samples/s':>12} {'baseline/s':>12} {'speedup':>8} {'peak MB':>8}")

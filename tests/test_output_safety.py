@@ -4,16 +4,21 @@ Every command (run, compare, omct, lap, tune) through the CLI as a subprocess: a
 owns is refused (exit 2, one message, nothing written), so are the current folder, a file and a
 parent that cannot be written; ``--force`` replaces a foreign folder; a rerun replaces (tune:
 resumes) its own output; the swap is atomic, also when two commands write one folder at once and
-when a command is killed while it writes.
+when a command is killed while it writes; what a killed command left is cleaned by the next
+write, and output folders follow the umask.
 """
 
+import errno
 import json
 import multiprocessing
 import os
 import shutil
 import signal
+import socket
+import stat
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -23,7 +28,7 @@ from conftest import ROOT
 from workbench import __version__, cli
 from workbench.errors import InputError
 from workbench.reports import output
-from workbench.reports.output import MARKER, atomic_directory, read_marker
+from workbench.reports.output import MARKER, atomic_directory, check_destination, claim_directory, read_marker
 
 STUDY = '''name = "{name}"
 [input]
@@ -350,10 +355,14 @@ def test_a_failing_body_leaves_the_old_folder_whole(exchange, tmp_path, monkeypa
 
 
 def test_a_temporary_folder_that_cannot_be_made_is_one_clear_error(tmp_path, monkeypatch):
-    def denied(*args, **kwargs):
-        raise PermissionError(13, "Permission denied")
+    real_mkdir = os.mkdir
 
-    monkeypatch.setattr(output.tempfile, "mkdtemp", denied)
+    def denied(path, *args, **kwargs):
+        if ".tmp-" in os.fspath(path):
+            raise PermissionError(13, "Permission denied")
+        return real_mkdir(path, *args, **kwargs)
+
+    monkeypatch.setattr(output.os, "mkdir", denied)
     with pytest.raises(InputError, match=r"out: cannot create output folder \(Permission denied\)"):
         with atomic_directory(tmp_path / "out", "run"):
             pass
@@ -432,3 +441,183 @@ def test_kill_9_while_writing_leaves_the_old_output_or_the_new_whole(tmp_path):
     assert json.loads((out / MARKER).read_text())["study"] == "old_one"
     # ... and removes what the killed run left (its process is gone)
     assert not [p for p in out.parent.iterdir() if p.name.startswith(".out.tmp-")]
+
+
+# ---------------------------------------------------------------------------- races, stale folders, umask
+
+
+def _write_repeatedly(out: Path, tag: str, n: int, outcome: list) -> None:
+    for _ in range(n):
+        try:
+            with atomic_directory(out, "run", tag) as tmp:
+                _write(tmp, tag, n=5)
+            outcome.append("ok")
+        except BaseException as exc:  # reported to the test
+            outcome.append(repr(exc))
+
+
+def _repeated_writer(out: str, tag: str, exchange: bool, n: int, results) -> None:
+    if not exchange:
+        output._renameat2 = lambda: None
+    outcome = []
+    _write_repeatedly(Path(out), tag, n, outcome)
+    results.put(outcome)
+
+
+@pytest.mark.parametrize("exchange", [True, False], ids=["renameat2", "two_renames"])
+def test_writers_racing_on_one_folder_all_succeed_one_after_the_other(exchange, tmp_path, monkeypatch):
+    """Two threads and two processes write one folder over and over (the audit: 242 of 600 writes
+    failed); every write succeeds, the last one wins whole, and a check of the folder made while
+    they swap it never mistakes a folder in mid-swap for a user's."""
+    if not exchange:
+        monkeypatch.setattr(output, "_renameat2", lambda: None)
+    out, n = tmp_path / "out", 75
+    ctx = multiprocessing.get_context("fork")
+    results = ctx.Queue()
+    procs = [ctx.Process(target=_repeated_writer, args=(str(out), f"p{i}", exchange, n, results))
+             for i in range(2)]
+    outcomes = [[], []]
+    threads = [threading.Thread(target=_write_repeatedly, args=(out, f"t{i}", n, outcomes[i]))
+               for i in range(2)]
+    checks, done = [], threading.Event()
+
+    def check():
+        while not done.is_set():
+            try:
+                check_destination(out, "run", "x")
+                checks.append("ok")
+            except InputError as exc:
+                checks.append(str(exc))
+
+    checker = threading.Thread(target=check)
+    for worker in (*procs, *threads, checker):
+        worker.start()
+    for t in threads:
+        t.join(timeout=120)
+    outcomes += [results.get(timeout=120) for _ in procs]
+    for p in procs:
+        p.join(timeout=60)
+    done.set()
+    checker.join(timeout=60)
+    everything = [x for o in outcomes for x in o]
+    assert len(everything) == 4 * n and set(everything) == {"ok"}, [x for x in everything if x != "ok"][:5]
+    assert checks and set(checks) == {"ok"}, [c for c in checks if c != "ok"][:5]
+    tag = read_marker(out)["study"]
+    assert _files(out) == {MARKER, *(f"{tag}-{k}.txt" for k in range(5))}  # one writer's, whole
+    assert _files(tmp_path) == {"out"}
+
+
+def _dead_pid() -> int:
+    proc = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                          text=True, check=True)
+    return int(proc.stdout)
+
+
+def _leftover(parent: Path, name: str) -> Path:
+    folder = parent / name
+    folder.mkdir()
+    (folder / "report.json").write_text("{}" * 1000)
+    (folder / "sub").mkdir()
+    (folder / "sub" / "plot.png").write_bytes(b"x" * 1000)
+    return folder
+
+
+def _holding_lock(folder: Path) -> subprocess.Popen:
+    """A live process holding ``folder``'s lock (a writer at work), until it is told to stop."""
+    code = ("import fcntl, os, sys; fd = os.open(sys.argv[1], os.O_RDONLY); fcntl.flock(fd, fcntl.LOCK_EX); "
+            "print('locked', flush=True); sys.stdin.read()")
+    proc = subprocess.Popen([sys.executable, "-c", code, str(folder)], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "locked"
+    return proc
+
+
+def test_the_next_write_removes_what_killed_writers_left_and_only_that(tmp_path):
+    """Temporary folders of writers that are gone (a dead pid, nobody holding the folder's lock;
+    also the old output a killed two-rename swap left) are removed at the next write to that
+    destination, even if that write fails; those of live writers, of other hosts and of other
+    destinations stay."""
+    host, dead = socket.gethostname(), _dead_pid()
+    out = tmp_path / "out"
+    stale = [_leftover(tmp_path, f".out.tmp-{dead}@{host}-0a1b2c3d"),
+             _leftover(tmp_path, f".out.tmp-{dead}@{host}-9f8e7d6c-old")]
+    live_pid = _leftover(tmp_path, f".out.tmp-{os.getpid()}@{host}-11111111")         # this process
+    locked = _leftover(tmp_path, f".out.tmp-{_dead_pid()}@{host}-22222222")          # a live lock holder
+    other_host = _leftover(tmp_path, f".out.tmp-{dead}@{host}-elsewhere.example-33333333")
+    other_dest = _leftover(tmp_path, f".other.tmp-{dead}@{host}-44444444")
+    user = _leftover(tmp_path, ".out.tmp-notes")                                     # not workbench's name
+    holder = _holding_lock(locked)
+    try:
+        with pytest.raises(RuntimeError, match="half way"):
+            with atomic_directory(out, "run", "one") as tmp:
+                _write(tmp, "one", n=2)
+                raise RuntimeError("half way")
+        assert not any(p.exists() for p in stale)  # removed although this write failed
+        kept = {p.name for p in (live_pid, locked, other_host, other_dest, user)}
+        assert _files(tmp_path) == kept
+        with atomic_directory(out, "run", "two") as tmp:
+            _write(tmp, "two")
+        assert _files(tmp_path) == kept | {"out"}
+    finally:
+        holder.stdin.close()
+        holder.wait(timeout=30)
+    with atomic_directory(out, "run", "three") as tmp:  # the lock holder has gone now
+        _write(tmp, "three")
+    assert not locked.exists() and live_pid.exists() and other_host.exists() and user.exists()
+
+
+def test_a_killed_writer_not_yet_reaped_is_gone_too(tmp_path):
+    """A writer killed by SIGKILL whose parent has not reaped it yet (a zombie) no longer writes."""
+    out = tmp_path / "out"
+    code = ("import sys, time\nfrom pathlib import Path\n"
+            "from workbench.reports.output import atomic_directory\n"
+            "with atomic_directory(Path(sys.argv[1]), 'run', 'killed') as tmp:\n"
+            "    (tmp / 'report.json').write_text('{}')\n"
+            "    print('writing', flush=True)\n"
+            "    time.sleep(600)\n")
+    proc = subprocess.Popen([sys.executable, "-c", code, str(out)], stdout=subprocess.PIPE, text=True,
+                            env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    try:
+        assert proc.stdout.readline().strip() == "writing"
+        left = [p for p in tmp_path.iterdir() if p.name.startswith(".out.tmp-")]
+        assert len(left) == 1 and (left[0] / "report.json").exists()
+        with atomic_directory(out, "run", "meanwhile") as tmp:  # the writer is alive: its folder stays
+            _write(tmp, "meanwhile")
+        assert left[0].exists()
+        os.kill(proc.pid, signal.SIGKILL)
+        deadline = time.monotonic() + 60
+        while output._alive(proc.pid):  # a zombie (not reaped until proc.wait()) is not alive
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+        with atomic_directory(out, "run", "after") as tmp:
+            _write(tmp, "after")
+        assert _files(tmp_path) == {"out"} and read_marker(out)["study"] == "after"
+    finally:
+        proc.kill()
+        proc.wait()
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o077, 0o002])
+def test_output_folders_follow_the_umask(umask, tmp_path):
+    """Like any folder the user creates: 0o777 less the umask (a temporary folder's 0o700 does not
+    survive into the output), for atomic outputs, a tuning's claimed folder and parents made."""
+    previous = os.umask(umask)
+    try:
+        with atomic_directory(tmp_path / "made" / "out", "run", "x") as tmp:
+            _write(tmp, "x", n=1)
+        claim_directory(tmp_path / "tune", "tune", "y")
+    finally:
+        os.umask(previous)
+    for folder in (tmp_path / "made", tmp_path / "made" / "out", tmp_path / "tune"):
+        assert stat.S_IMODE(folder.stat().st_mode) == 0o777 & ~umask, folder
+    assert stat.S_IMODE((tmp_path / "made" / "out" / MARKER).stat().st_mode) == 0o666 & ~umask
+
+
+def test_a_failing_write_leaves_no_folder_it_made(tmp_path):
+    out = tmp_path / "new" / "deeper" / "out"
+    with pytest.raises(InputError, match=r"out: cannot write the output \(No space left on device\); "
+                                         "nothing written"):
+        with atomic_directory(out, "run", "x") as tmp:
+            _write(tmp, "x", n=1)
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    assert list(tmp_path.iterdir()) == []

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from workbench.budget import check_samples
 from workbench.cueing.base import CueingResult
 from workbench.errors import InputError
 from workbench.evaluation.fidelity import AxisFidelity, cue_fidelity
@@ -115,10 +116,17 @@ def run_study(study: Study, signal: MotionSignal | None = None,
         platform = study.platform.build() if platform is None else platform
         period = platform.control_period_s
         if period is not None and abs(signal.period_s - period) > 1e-9 * period:
+            check_samples(signal.duration_s, period, "platform: at its control period",
+                          "lengthen the platform's control period or shorten the input")
             signal = signal.resampled(period)
         algorithm = study.cueing.build(platform)
         cueing = algorithm.run(signal)
+        m = cueing.motion
+        _finite(m.t_s, np.hstack([m.position_m, m.euler_rad, m.acceleration_mps2, m.euler_acc_radps2]),
+                "the cueing algorithm's command")
         real = platform.realise(cueing.motion, study.cueing.gravity_mps2)
+        _finite(real.motion.t_s, np.hstack([real.motion.position, real.motion.acceleration, real.felt_cues]),
+                f"the platform's motion ({platform.axis_kind}s and felt cues)")
     except InputError as exc:
         raise InputError(f"{study.path}: {exc}") from None
     dt = signal.period_s
@@ -136,6 +144,16 @@ def run_study(study: Study, signal: MotionSignal | None = None,
         None if real.reference is None else _check(platform, real.reference),
         cue_fidelity(cueing.desired_cues, felt, dt), cue_fidelity(vehicle, felt, dt), commanded, perception,
         checks)
+
+
+def _finite(t_s: np.ndarray, values: np.ndarray, what: str) -> None:
+    """InputError if ``values`` (N, k) is not finite: parameters beyond what the numerics can
+    represent, said where it first happens instead of a garbage report."""
+    bad = ~np.isfinite(values).all(axis=1)
+    if bad.any():
+        raise InputError(f"{what} is not finite from t = {t_s[np.argmax(bad)]:g} s: a parameter is out of "
+                         "the range the chain can compute (check the magnitudes of the cueing and platform "
+                         "parameters)")
 
 
 def _tolerance_check(name: str, deviation: Deviation, tolerance: float, t_s: np.ndarray) -> DeviationCheck:

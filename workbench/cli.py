@@ -13,19 +13,34 @@
 Exit codes: 0 done (``run``: every limit held and the motion within its tolerances; ``tune``: a
 feasible best was found), 1 ``run`` completed but a limit or a tolerance is exceeded / ``tune``
 found no feasible trial, 2 bad input (one message
-on stderr, nothing written), 130 interrupted (``tune``: every finished trial is kept).
+on stderr, nothing written; also an output that cannot be written, e.g. a full disk: the previous
+output is kept), 130 interrupted by SIGINT (Ctrl-C), 143 by SIGTERM (``tune``: every finished
+trial is kept, the same command resumes), each with one line on stderr.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import signal
 import sys
+import threading
 from pathlib import Path
 
 from workbench.errors import InputError
 
 __all__ = ["main"]
+
+
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where the command is (so that its clean-up runs), like Ctrl-C's KeyboardInterrupt."""
+
+    signum = signal.SIGTERM
+
+
+def _number(x: float | None, fmt: str, scale: float = 1.0) -> str:
+    """``x`` (times ``scale``) formatted, or "n/a" where there is none."""
+    return "n/a" if x is None else format(scale * x, fmt)
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -45,22 +60,22 @@ def _run(args: argparse.Namespace) -> int:
           f"{study.cueing.algorithm} cueing on {study.platform.type})")
     for check in result.limits.axes:
         lim, unit = check.axis.limits, check.axis.unit
-        shown = (lambda x: f"{math.degrees(x):.3f}") if unit == "rad" else (lambda x: f"{x:.4f}")
-        u = "deg" if unit == "rad" else unit
+        scale, fmt, u = (math.degrees(1.0), ".3f", "deg") if unit == "rad" else (1.0, ".4f", unit)
+        shown = (lambda x, fmt=fmt, scale=scale: _number(x, fmt, scale))
         print(f"  {check.name}: position {shown(check.lowest)} .. {shown(check.highest)} in "
               f"{shown(lim.min_position)} .. {shown(lim.max_position)} {u}, "
-              f"velocity {shown(check.peaks['velocity'])}/{shown(lim.max_velocity)} {u}/s, "
-              f"acceleration {shown(check.peaks['acceleration'])}/{shown(lim.max_acceleration)} {u}/s^2"
-              + ("" if check.passed else f"  <- exceeded from t = {check.first_violation:.2f} s"))
+              f"velocity {shown(check.peaks.get('velocity'))}/{shown(lim.max_velocity)} {u}/s, "
+              f"acceleration {shown(check.peaks.get('acceleration'))}/{shown(lim.max_acceleration)} {u}/s^2"
+              + ("" if check.passed else f"  <- exceeded from t = {_number(check.first_violation, '.2f')} s"))
     for name, check in result.phase_limits.items():
         if not check.passed:
             print(f"  {name} phase: a {kind} limit is exceeded")
     print(f"  limits: {'PASS' if result.limits_passed else 'FAIL'}")
     for c in result.tolerances:
         scale, u = (math.degrees(1.0), "deg") if c.unit == "rad" else (1.0, c.unit)
-        state = "PASS" if c.passed else f"FAIL from t = {c.first_exceeded_s:.2f} s"
-        print(f"  motion as commanded: {c.name} peak {scale * c.peak:.4g} {u}, tolerance "
-              f"{scale * c.tolerance:.4g} {u}: {state}")
+        state = "PASS" if c.passed else f"FAIL from t = {_number(c.first_exceeded_s, '.2f')} s"
+        print(f"  motion as commanded: {c.name} peak {_number(c.peak, '.4g', scale)} {u}, tolerance "
+              f"{_number(c.tolerance, '.4g', scale)} {u}: {state}")
     print(f"wrote {out}/ (report.md, report.json, timeseries.csv{'' if args.no_plots else ', plots'})")
     return 0 if result.passed else 1
 
@@ -102,27 +117,41 @@ def _ipopt_progress(iteration: int, objective: float, excess: float) -> None:
 
 
 def _tune(args: argparse.Namespace) -> int:
-    from workbench.reports.output import check_destination
     from workbench.reports.tune_report import write_tuning
-    from workbench.tuning.runner import load_spec, run_tuning
+    from workbench.tuning.runner import JOURNAL_FILE, check_output, load_spec, run_tuning
+    from workbench.tuning.stopping import Interrupted
 
     if args.out and len(args.studies) > 1:
         raise InputError("--out works with one study file; several studies write to results/<name>/ each")
+    if args.jobs < 1:
+        raise InputError(f"--jobs must be >= 1, got {args.jobs}")
+    if args.trials is not None and args.trials < 1:
+        raise InputError(f"--trials must be >= 1, got {args.trials}")
     specs = [load_spec(p) for p in args.studies]  # validate every file before the first trial
     outs = [Path(args.out) if args.out else Path("results") / spec.name for spec in specs]
-    for spec, out in zip(specs, outs):  # and every output folder
-        check_destination(out, "tune", spec.name, args.force)
+    for spec, out in zip(specs, outs):  # and every output folder, and what --refine needs
+        check_output(spec, out, args.storage, args.force)
+        if args.refine:
+            from workbench.tuning.refine import check_refinable
+
+            check_refinable(spec)
     status = 0
     for spec, out in zip(specs, outs):
         print(f"{spec.name}: tuning ({spec.sampler}, {args.trials or spec.trials} trials, "
               f"{args.jobs} job(s)) -> {out}/", file=sys.stderr)
+        where = f"{out}/{JOURNAL_FILE}" if args.storage is None else "the --storage"
         try:
             run = run_tuning(spec, out, trials=args.trials, jobs=args.jobs, storage=args.storage,
                              progress=_progress, force=args.force)
-        except KeyboardInterrupt:
-            print(f"workbench: interrupted; finished trials are kept in {out}/tune.log (or --storage): "
-                  "run the same command to resume", file=sys.stderr)
-            return 130
+        except Interrupted as exc:
+            kept = "the finished trials" if exc.finished is None else \
+                f"{exc.finished} finished trial{'' if exc.finished == 1 else 's'}"
+            print(f"workbench: interrupted; {kept} kept in {where}; run the same command to resume",
+                  file=sys.stderr)
+            return 128 + exc.signum
+        except OSError as exc:
+            raise InputError(f"{out}: cannot write the tuning ({exc.strerror or exc}); the finished trials "
+                             f"are kept in {where}") from None
         refinement = None
         if args.refine and run.best is not None:
             import dataclasses
@@ -139,7 +168,11 @@ def _tune(args: argparse.Namespace) -> int:
                   f"{refinement.refined_objective:.6g} "
                   f"({'accepted' if refinement.accepted else 'not better or not feasible: kept the trial'})",
                   file=sys.stderr)
-        summary = write_tuning(run, out, refinement)
+        try:
+            summary = write_tuning(run, out, refinement)
+        except OSError as exc:
+            raise InputError(f"{out}: cannot write the tuning outputs ({exc.strerror or exc}); the previous "
+                             f"ones are kept, the trials are in {where}") from None
         if run.best is None:
             c = summary.get("closest_to_feasible")
             closest = (f"; closest: {c['limit']} exceeded by {c['exceeded_by_pct']:.1f} % "
@@ -284,15 +317,25 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _terminated(signum, frame):
+    raise _Terminated
+
+
 def main(argv: list[str] | None = None) -> int:
     from workbench.native import NativeUnavailable
 
     args = _parser().parse_args(argv)
+    main_thread = threading.current_thread() is threading.main_thread()
+    # SIGTERM (a kill, a job scheduler) unwinds like Ctrl-C, so that temporary folders are removed
+    previous = signal.signal(signal.SIGTERM, _terminated) if main_thread else None
     try:
         return args.func(args)
     except (InputError, NativeUnavailable) as exc:
         print(f"workbench: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         print("workbench: interrupted; no output written", file=sys.stderr)
-        return 130
+        return 128 + int(getattr(exc, "signum", signal.SIGINT))
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)

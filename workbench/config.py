@@ -19,15 +19,62 @@ from collections.abc import Mapping
 
 from workbench.errors import InputError
 
-__all__ = ["build", "check_positive", "positive", "to_table"]
+__all__ = ["GRAVITY_RANGE_MPS2", "MAGNITUDES", "build", "check_positive", "check_range", "in_range",
+           "positive", "to_table"]
+
+MAGNITUDES = (1e-12, 1e9)
+"""Every finite number of a study other than 0 has a magnitude in this range (SI units): no
+parameter of a motion simulator is outside it, and numbers beyond it only overflow or underflow
+the numerics (a gravity of 1e300 m/s^2, a servo lag of 1e-300 s). Infinite values are left to
+the fields that mean "none" by them."""
+
+
+def in_range(value, where: str) -> float:
+    """``value`` (a number) as a float, InputError naming ``where`` and its unit if it is nan or
+    its magnitude is outside ``MAGNITUDES``."""
+    try:
+        number = float(value)
+    except OverflowError:
+        raise InputError(f"{where}: {_short(value)} is out of range (magnitudes "
+                         f"{MAGNITUDES[0]:g} .. {MAGNITUDES[1]:g}{_unit(where)})") from None
+    if math.isnan(number):
+        raise InputError(f"{where}: expected a number, got nan")
+    size = abs(number)
+    if math.isfinite(number) and size != 0 and not MAGNITUDES[0] <= size <= MAGNITUDES[1]:
+        raise InputError(f"{where}: {number:g}{_unit(where)} is out of range (magnitudes "
+                         f"{MAGNITUDES[0]:g} .. {MAGNITUDES[1]:g}{_unit(where)})")
+    return number
+
+
+def _unit(where: str) -> str:
+    from workbench.keys import unit_of
+
+    unit = unit_of(where.rsplit(".", 1)[-1].split("[", 1)[0].strip())
+    return f" {unit}" if unit else ""
+
+
+def _short(value) -> str:
+    text = repr(value)
+    return text if len(text) <= 20 else f"{text[:8]}...({len(text)} digits)"
 
 
 def positive(value, where: str) -> float:
     """``value`` as a float if it is a positive finite number, else InputError naming ``where``."""
     number = not isinstance(value, bool) and isinstance(value, (int, float))
-    if not (number and math.isfinite(value) and value > 0):
-        raise InputError(f"{where} must be a positive finite number, got {value!r}")
+    if not (number and in_range(value, where) > 0 and math.isfinite(value)):
+        raise InputError(f"{where} must be a positive finite number, got {_short(value)}")
     return float(value)
+
+
+GRAVITY_RANGE_MPS2 = (1.0, 30.0)
+"""The gravity a study may give [m/s^2]: Earth's 9.81, or the Moon's 1.6 up to Jupiter's 24.8."""
+
+
+def check_range(obj, name: str, low: float, high: float) -> None:
+    """Field ``name`` of ``obj`` lies in [low, high] (InputError naming the field and its unit)."""
+    value = getattr(obj, name)
+    if not low <= value <= high:
+        raise InputError(f"{name}: {value:g}{_unit(name)} is outside [{low:g}, {high:g}]{_unit(name)}")
 
 
 def check_positive(obj, *names: str) -> None:
@@ -86,9 +133,7 @@ def _convert(tp, value, where: str):
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise InputError(f"{where}: expected a number, got {_describe(value)}")
-        if math.isnan(value):
-            raise InputError(f"{where}: expected a number, got nan")
-        return float(value)
+        return in_range(value, where)
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise InputError(f"{where}: expected an integer, got {_describe(value)}")

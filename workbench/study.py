@@ -32,11 +32,13 @@ spec classes that validate their own tables; nothing here computes.
 
 from __future__ import annotations
 
+import sys
 import tomllib
+import unicodedata
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from workbench import registry
+from workbench import registry, text
 from workbench.config import build, positive
 from workbench.errors import InputError
 from workbench.evaluation.perception import PerceptionModel
@@ -71,17 +73,66 @@ class Study:
         return self.input.load(self.path)
 
 
+MAX_STUDY_BYTES = 1_000_000
+"""The largest study file [B] (the studies in studies/ are a few kB)."""
+
+MAX_NAME_CHARS = 100
+"""The longest study name: it names the output folder, ``results/<name>/`` (and beside it the
+temporary ``.<name>-omct.tmp-<pid>@<host>-…`` folders, which must stay within a file name's 255 bytes,
+hence also at most ``MAX_NAME_BYTES`` in UTF-8)."""
+MAX_NAME_BYTES = 150
+
+_NOT_IN_NAMES = '/\\<>:"|?*'   # path separators and what Windows refuses in a file name
+
+
 def read_study_document(path: str | Path) -> dict:
-    """The raw TOML document of a study file (InputError if unreadable or not TOML)."""
+    """The raw TOML document of a study file (InputError if unreadable, not UTF-8 text as
+    ``workbench.text`` reads it, larger than ``MAX_STUDY_BYTES`` or not TOML)."""
     path = Path(path)
+    source = text.read_text(path, "study file", MAX_STUDY_BYTES)
     try:
-        text = path.read_text()
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read study file ({exc.strerror})") from None
-    try:
-        return tomllib.loads(text)
+        return tomllib.loads(source)
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"{path}: invalid TOML: {exc}") from None
+    except RecursionError:
+        raise InputError(f"{path}: invalid TOML: arrays or tables nested too deeply") from None
+    except ValueError:   # TOMLDecodeError is one; this is int()'s digit limit
+        raise InputError(f"{path}: invalid TOML: an integer of more than {sys.get_int_max_str_digits()} "
+                         "digits") from None
+
+
+def _is_control(c: str) -> bool:
+    return unicodedata.category(c) in ("Cc", "Cf", "Cs", "Zl", "Zp")
+
+
+def _name_problem(name: str) -> str | None:
+    """Why ``name`` cannot name the output folder ``results/<name>/`` on every system, or None.
+
+    The rule: 1 to ``MAX_NAME_CHARS`` characters (at most ``MAX_NAME_BYTES`` in UTF-8), none a
+    control or format character, a path separator or one of ``<>:"|?*``; not ``.`` or ``..``; no
+    blank at either end."""
+    if not name:
+        return "it is empty"
+    if len(name) > MAX_NAME_CHARS:
+        return f"{len(name)} characters, at most {MAX_NAME_CHARS}"
+    if len(name.encode("utf-8")) > MAX_NAME_BYTES:
+        return f"{len(name.encode('utf-8'))} bytes in UTF-8, at most {MAX_NAME_BYTES}"
+    for i, c in enumerate(name, start=1):
+        if _is_control(c):
+            return f"control character {c!r} at character {i}"
+        if c in _NOT_IN_NAMES:
+            return f"{c!r} at character {i} (not allowed: / \\ < > : \" | ? *)"
+    if name in (".", ".."):
+        return "it is a path"
+    if name != name.strip():
+        return "blank at its start or end"
+    return None
+
+
+def _shown(value, limit: int = 60) -> str:
+    """``repr(value)``, shortened to about ``limit`` characters (one line, whatever the value)."""
+    text_ = repr(value)
+    return text_ if len(text_) <= limit else f"{text_[:limit]}... ({len(text_)} characters)"
 
 
 def load_study(path: str | Path) -> Study:
@@ -114,9 +165,15 @@ def parse_study(doc: dict, path: Path) -> Study:
     description = doc.get("description", "")
     for key, value in (("name", name), ("description", description)):
         if not isinstance(value, str):
-            raise InputError(f"{where}: {key}: expected a string, got {value!r}")
-    if not name or any(c in name for c in "/\\") or name in (".", ".."):
-        raise InputError(f"{where}: name: {name!r} is not usable as a folder name")
+            raise InputError(f"{where}: {key}: expected a string, got {_shown(value)}")
+    problem = _name_problem(name)
+    if problem:
+        given = "name" if "name" in doc else "name (the file's name, as the study sets none)"
+        raise InputError(f"{where}: {given}: {_shown(name)} is not usable as a folder name: {problem}")
+    bad = next((c for c in description if _is_control(c) and c not in "\t\n\r"), None)
+    if bad is not None:
+        raise InputError(f"{where}: description: control character {bad!r} at character "
+                         f"{description.index(bad) + 1}")
 
     input_spec = build(InputSpec, doc["input"], f"{where}: input")
     telemetry = input_spec.telemetry.file if input_spec.telemetry is not None else None

@@ -43,7 +43,7 @@ from typing import Literal
 import casadi
 import numpy as np
 
-from workbench.config import check_positive
+from workbench.config import GRAVITY_RANGE_MPS2, check_positive, check_range
 from workbench.cueing.base import CueingAlgorithm, CueingResult, PlatformMotion
 from workbench.cueing.filters import FirstOrderHold, HighPass2, HighPass3, LowPass2, block_diag_companion
 from workbench.errors import InputError
@@ -172,7 +172,7 @@ class ClassicalWashoutParams:
     algorithm = "classical"
 
     def __post_init__(self) -> None:
-        check_positive(self, "gravity_mps2")
+        check_range(self, "gravity_mps2", *GRAVITY_RANGE_MPS2)
 
     def build(self, platform=None) -> ClassicalWashout:
         """The washout for any platform (its command is relative to the neutral pose)."""

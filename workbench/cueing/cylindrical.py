@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 import casadi
 import numpy as np
 
-from workbench.config import check_positive
+from workbench.config import GRAVITY_RANGE_MPS2, check_positive, check_range
 from workbench.cueing.base import CueingAlgorithm, CueingResult, PlatformMotion
 from workbench.cueing.classical import AngularVelocityShaping, Axes, RotationalChannel, check_scale_and_limit
 from workbench.cueing.filters import FirstOrderHold, HighPass3, block_diag_companion
@@ -87,7 +87,9 @@ class CylindricalWashoutParams:
     algorithm = "cylindrical"
 
     def __post_init__(self) -> None:
-        check_positive(self, "gravity_mps2", *(() if self.start_radius_m is None else ("start_radius_m",)))
+        check_range(self, "gravity_mps2", *GRAVITY_RANGE_MPS2)
+        if self.start_radius_m is not None:
+            check_positive(self, "start_radius_m")
 
     def resolved(self, neutral_position_m=(2.5, 0.0, 0.0)) -> CylindricalWashoutParams:
         """The parameters with the start position taken from ``neutral_position_m`` (3,) in F_0

@@ -57,8 +57,13 @@ class Pneumatic3DofGeometry:
         if a.shape != (3, 3) or b.shape != (3, 3) or not (np.isfinite(a).all() and np.isfinite(b).all()):
             raise InputError("platform joints must be three finite [x, y, z] points each")
         if np.any(np.hypot(a[:, 0], a[:, 1]) < 1e-6):
-            raise InputError("platform.base_joints_m: a base joint on the z axis leaves its leg plane "
+            raise InputError("base_joints_m: a base joint on the z axis leaves its leg plane "
                              "undefined")
+        for name, joints in (("base_joints_m", a), ("platform_joints_m", b)):
+            gaps = np.linalg.norm(joints[:, None] - joints[None], axis=2) + np.eye(3)
+            if gaps.min() < 1e-3:
+                i, j = np.unravel_index(np.argmin(gaps), gaps.shape)
+                raise InputError(f"{name}: joints {i + 1} and {j + 1} coincide (less than 1 mm apart)")
         check_positive(self, "rest_heave_m")
 
 
@@ -77,8 +82,11 @@ class Pneumatic3Dof(LegKinematics):
         n = np.cross(_EZ, self._a)
         self._n = n / np.linalg.norm(n, axis=1, keepdims=True)
         self._n_dot_a = np.einsum("ij,ij->i", self._n, self._a)
-        rest = self.legs(np.zeros((1, 3)))
-        self._rest = rest[0]
+        try:
+            self._rest = self.legs(np.zeros((1, 3)))[0]
+        except np.linalg.LinAlgError:
+            raise InputError("base_joints_m: the three leg planes do not fix the platform's surge, "
+                             "sway and yaw (two of them are parallel)") from None
 
     @property
     def rest_actuator_m(self) -> np.ndarray:

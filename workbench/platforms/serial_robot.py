@@ -31,7 +31,7 @@ from typing import ClassVar
 import casadi as ca
 import numpy as np
 
-from workbench.config import build, check_positive, to_table
+from workbench.config import build, check_positive, check_range, to_table
 from workbench.cueing.base import PlatformMotion
 from workbench.errors import InputError
 from workbench.evaluation.limits import Axis, AxisLimits
@@ -47,6 +47,12 @@ __all__ = ["HeadState", "IkParams", "JointLimits", "JointMotion", "SerialRobot",
 
 Vec3 = tuple[float, float, float]
 Vec6 = tuple[float, float, float, float, float, float]
+
+
+MAX_LINK_M = 20.0
+"""The longest link or offset a robot geometry may give [m] (a KR 500 reaches 2.8 m)."""
+MIN_ARM_M = 0.05
+"""The shortest upper arm (a2) and forearm (d4) [m]: shorter, the arm has no workspace for a cabin."""
 
 
 @dataclass(frozen=True)
@@ -65,6 +71,10 @@ class SerialRobotGeometry:
 
     def __post_init__(self) -> None:
         check_positive(self, "axis2_height_m", "a1_m", "a2_m", "d4_m", "d6_m")
+        for name in ("axis2_height_m", "a1_m", "a2_m", "a3_m", "d4_m", "d6_m", "home_head_height_m"):
+            check_range(self, name, -MAX_LINK_M, MAX_LINK_M)
+        for name in ("a2_m", "d4_m"):   # the upper arm and the forearm carry the reach
+            check_range(self, name, MIN_ARM_M, MAX_LINK_M)
 
 
 # Joint limits (docs/reference.md §1): position ranges of the CMS MPC code where given, else the data
@@ -90,6 +100,9 @@ class JointLimits:
         lo, hi = np.array(self.min_position_rad), np.array(self.max_position_rad)
         if not np.all(lo < hi):
             raise InputError("robot joint limits: every min_position_rad must be below max_position_rad")
+        if not np.all(np.abs(np.concatenate([lo, hi])) <= 2 * math.pi):
+            raise InputError("robot joint limits: min_position_rad and max_position_rad must lie within "
+                             "+-2 pi rad (one turn each way)")
         check_positive(self, "max_velocity_radps", "max_acceleration_radps2",
                        "max_jerk_radps3")
 

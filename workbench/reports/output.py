@@ -15,6 +15,12 @@ the two renames only) absent — never a mix. The swap is serialised by an ``flo
 ``.<name>.workbench-lock`` beside the folder, so two commands writing one folder at once end with
 one complete output of one of them. ``tune`` writes into its folder as it goes and claims it
 first (:func:`claim_directory`).
+
+A temporary folder is named ``.<name>.tmp-<pid>@<host>-<random>`` and locked (``flock`` on the
+folder) by its writer while it writes; one whose writer is gone (killed, so no clean-up ran) is
+removed by the next command writing that destination, never one a live process holds. Folders are
+created with mode 0o777 less the umask, like any folder the user creates. An ``OSError`` while
+writing (a full disk) is one ``InputError`` naming the folder; the previous output stays as it was.
 """
 
 from __future__ import annotations
@@ -24,10 +30,13 @@ import errno
 import json
 import os
 import platform
+import re
+import secrets
 import shutil
 import socket
+import stat
 import sys
-import tempfile
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -81,24 +90,62 @@ def _check_parent(final: Path) -> None:
         raise InputError(f"{final}: cannot create output folder ({parent} is not writable)")
 
 
+class _Moved(Exception):
+    """The destination changed while it was being checked (another command swapped it)."""
+
+
 def check_destination(final: str | Path, kind: str, study: str | None = None, force: bool = False) -> None:
-    """Raise one ``InputError`` unless a ``kind`` output of ``study`` may replace ``final``."""
+    """Raise one ``InputError`` unless a ``kind`` output of ``study`` may replace ``final``.
+
+    The folder is read as one snapshot: if another command swaps it meanwhile (the folder at
+    ``final`` is no longer the one read), the check is made again."""
     final = _real(Path(final))
     resolved, cwd = final.resolve(), Path.cwd().resolve()
     if resolved == cwd or resolved in cwd.parents:
         raise InputError(f"{final}: is the current folder or contains it; give another --out")
-    if final.exists() and not final.is_dir():
+    for _ in range(200):
+        try:
+            return _check_once(final, kind, study, force)
+        except _Moved:
+            time.sleep(0.005)
+    return _check_once(final, kind, study, force, settled=True)
+
+
+def _identity(path: Path):
+    try:
+        st = os.stat(path)
+    except (FileNotFoundError, NotADirectoryError):  # absent (a parent that is a file: _check_parent)
+        return None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read the output folder ({_reason(exc)})") from None
+    return st.st_dev, st.st_ino, stat.S_ISDIR(st.st_mode)
+
+
+def _check_once(final: Path, kind: str, study: str | None, force: bool, settled: bool = False) -> None:
+    def same_folder() -> None:
+        if not settled and _identity(final) != before:
+            raise _Moved
+
+    before = _identity(final)
+    if before is not None and not before[2]:
         raise InputError(f"{final}: output path exists and is not a folder; give another --out")
     _check_parent(final)
-    if not final.exists():
+    if before is None:
         return
     try:
         empty = not os.listdir(final)
+    except FileNotFoundError:
+        same_folder()
+        raise InputError(f"{final}: cannot read the output folder (it vanished)") from None
     except OSError as exc:
         raise InputError(f"{final}: cannot read the output folder ({exc.strerror})") from None
+    writable = os.access(final, os.W_OK | os.X_OK)
+    marker = None if empty or force else read_marker(final)
+    same_folder()  # what was read is the folder at ``final``, not one a swap moved away meanwhile
+    if not writable:
+        raise InputError(f"{final}: the output folder is not writable; give another --out")
     if empty or force:
         return
-    marker = read_marker(final)
     if marker is None:
         raise InputError(f"{final} holds files workbench did not write (no {MARKER}); {_ADVICE}")
     if marker["kind"] is None:
@@ -119,28 +166,106 @@ def atomic_directory(final: str | Path, kind: str, study: str | None = None,
     replaces ``final`` in one step.
 
     ``final`` is checked first (:func:`check_destination`; again under the lock just before the
-    swap). If the body raises (or is interrupted), the temporary folder is removed and ``final`` is
-    left exactly as it was.
+    swap). If the body raises (or is interrupted), the temporary folder and any parent folder made
+    for it are removed and ``final`` is left exactly as it was; an ``OSError`` (a full disk) becomes
+    one ``InputError`` naming ``final``.
     """
     if kind not in KINDS:
         raise ValueError(f"unknown output kind {kind!r}")
     final = _real(Path(final))
     check_destination(final, kind, study, force)
+    made = _make_parents(final)
+    try:
+        with _swap_lock(final):
+            _remove_stale(final)  # what a killed command left here, before this one needs the space
+        with _temporary(final) as tmp:
+            try:
+                (tmp / MARKER).write_text(_marker_text(kind, study))
+                yield tmp
+            except OSError as exc:
+                raise InputError(f"{final}: cannot write the output ({_reason(exc)}); "
+                                 f"{'the previous output is kept' if final.exists() else 'nothing written'}"
+                                 ) from None
+            with _swap_lock(final):
+                check_destination(final, kind, study, force)  # another command may have written it meanwhile
+                _swap(tmp, final)
+    except BaseException:
+        _remove_made(made)
+        raise
+
+
+def _reason(exc: OSError) -> str:
+    return exc.strerror or str(exc) or type(exc).__name__
+
+
+def _make_parents(final: Path) -> list[Path]:
+    """Create the missing parents of ``final``; return them, innermost first."""
+    made, parent = [], final.absolute().parent
+    while not parent.exists():
+        made.append(parent)
+        parent = parent.parent
     try:
         final.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.tmp-{_owner()}-", dir=final.parent))
     except OSError as exc:
-        raise InputError(f"{final}: cannot create output folder ({exc.strerror})") from None
+        _remove_made(made)
+        raise InputError(f"{final}: cannot create output folder ({_reason(exc)})") from None
+    return made
+
+
+def _remove_made(made: list[Path]) -> None:
+    """Remove the parent folders :func:`_make_parents` made, as far as they are still empty."""
+    for folder in made:
+        try:
+            folder.rmdir()
+        except OSError:
+            return
+
+
+@contextmanager
+def _temporary(final: Path) -> Iterator[Path]:
+    """A new folder ``.<name>.tmp-<pid>@<host>-<random>`` beside ``final`` (mode 0o777 less the
+    umask), locked while the body runs, removed unless the body moved it away."""
+    prefix = f".{final.name}.tmp-{_owner()}-"
+    for _ in range(100):
+        tmp = final.with_name(prefix + secrets.token_hex(4))  # 8 characters, as _remove_stale reads
+        try:
+            os.mkdir(tmp, 0o777)
+            break
+        except FileExistsError:
+            continue
+        except OSError as exc:
+            raise InputError(f"{final}: cannot create output folder ({_reason(exc)})") from None
+    else:
+        raise InputError(f"{final}: cannot create output folder (no free temporary name)")
+    fd = _lock_folder(tmp)
     try:
-        (tmp / MARKER).write_text(_marker_text(kind, study))
         yield tmp
-        with _swap_lock(final):
-            check_destination(final, kind, study, force)  # another command may have written it meanwhile
-            _swap(tmp, final)
-            _remove_stale(final)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+    finally:
+        try:
+            shutil.rmtree(tmp, ignore_errors=True)  # after a swap: the old output, or nothing
+        finally:
+            if fd is not None:
+                os.close(fd)
+
+
+def _lock_folder(folder: Path, blocking: bool = True) -> int | None:
+    """An open descriptor of ``folder`` holding an exclusive ``flock`` on it (the writer's mark: a
+    killed writer's lock is gone with it); None where folders cannot be locked or, not blocking,
+    when another process holds the lock."""
+    try:
+        import fcntl
+    except ImportError:
+        return None
+    try:
+        fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    except OSError:
+        return None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB))
+    except OSError:
+        os.close(fd)
+        return None
+    return fd
 
 
 def claim_directory(final: str | Path, kind: str, study: str | None = None, force: bool = False) -> Path:
@@ -158,13 +283,20 @@ def claim_directory(final: str | Path, kind: str, study: str | None = None, forc
             pass
         return final
     if read_marker(final) is None:
+        made = _make_parents(final)
+        part = final / f"{MARKER}.tmp-{os.getpid()}"
         try:
-            final.mkdir(parents=True, exist_ok=True)
-            part = final / f"{MARKER}.tmp-{os.getpid()}"
+            if not final.exists():
+                final.mkdir()
+                made.insert(0, final)
             part.write_text(_marker_text(kind, study))
             os.replace(part, final / MARKER)
         except OSError as exc:
-            raise InputError(f"{final}: cannot create output folder ({exc.strerror})") from None
+            part.unlink(missing_ok=True)
+            _remove_made(made)
+            raise InputError(f"{final}: cannot create output folder ({_reason(exc)})") from None
+    with _swap_lock(final):
+        _remove_stale(final)
     return final
 
 
@@ -174,21 +306,58 @@ def _owner() -> str:
 
 
 def _remove_stale(final: Path) -> None:
-    """Remove the temporary folders beside ``final`` that a killed command of this host left
-    (its process no longer exists); those of running commands and other hosts stay."""
-    prefix = f".{final.name}.tmp-"
-    host = socket.gethostname()
-    for tmp in final.parent.glob(prefix + "*"):
-        owner = tmp.name[len(prefix):].rpartition("-")[0]
-        pid, _, where = owner.partition("@")
-        if where != host or not pid.isdigit() or not tmp.is_dir():
+    """Remove the temporary folders beside ``final`` that a killed command of this host left: its
+    process is gone (or a zombie) and nobody holds the folder's lock. Those of running commands
+    and of other hosts stay. Call it holding the swap lock."""
+    ours = re.compile(re.escape(f".{final.name}.tmp-") + r"(\d+)@" + re.escape(socket.gethostname())
+                      + r"-[a-z0-9_]{8}(?:-old)?")
+    try:
+        names = os.listdir(final.parent)
+    except OSError:
+        return
+    for name in names:
+        match = ours.fullmatch(name)
+        tmp = final.parent / name
+        if match is None or _alive(int(match[1])) or tmp.is_symlink() or not tmp.is_dir():
             continue
+        fd = _lock_folder(tmp, blocking=False)
+        if fd is None and _can_lock_folders():
+            continue  # someone holds it after all
         try:
-            os.kill(int(pid), 0)
-        except ProcessLookupError:
             shutil.rmtree(tmp, ignore_errors=True)
-        except OSError:   # alive, but not ours to signal
-            pass
+        finally:
+            if fd is not None:
+                os.close(fd)
+    if final.is_dir() and not final.is_symlink():  # a killed claim's marker part (tune)
+        for part in final.glob(f"{MARKER}.tmp-*"):
+            pid = part.name.rpartition("-")[2]
+            if pid.isdigit() and not _alive(int(pid)):
+                part.unlink(missing_ok=True)
+
+
+def _alive(pid: int) -> bool:
+    """True if process ``pid`` exists on this host and is not a zombie."""
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:   # alive, but not ours to signal
+        return True
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rpartition(")")[2].split()[0] != "Z"
+    except (OSError, IndexError):
+        return True
+
+
+def _can_lock_folders() -> bool:
+    try:
+        import fcntl  # noqa: F401
+    except ImportError:
+        return False
+    return True
 
 
 @contextmanager
@@ -205,7 +374,7 @@ def _swap_lock(final: Path) -> Iterator[None]:
         try:
             fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
         except OSError as exc:
-            raise InputError(f"{final}: cannot lock the output folder ({exc.strerror})") from None
+            raise InputError(f"{final}: cannot lock the output folder ({_reason(exc)})") from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX)
             mine = os.fstat(fd)
@@ -236,8 +405,7 @@ def _swap(tmp: Path, final: Path) -> None:
             os.rename(tmp, final)
             return
         if _exchange(tmp, final):
-            shutil.rmtree(tmp, ignore_errors=True)  # tmp's name now holds the old folder
-            return
+            return  # tmp's name now holds the old folder, which _temporary removes
         old = tmp.with_name(tmp.name + "-old")
         os.rename(final, old)
         try:
@@ -247,7 +415,7 @@ def _swap(tmp: Path, final: Path) -> None:
             raise
         shutil.rmtree(old, ignore_errors=True)
     except OSError as exc:
-        raise InputError(f"{final}: cannot replace the output folder ({exc.strerror})") from None
+        raise InputError(f"{final}: cannot replace the output folder ({_reason(exc)})") from None
 
 
 _AT_FDCWD = -100

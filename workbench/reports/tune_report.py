@@ -17,7 +17,7 @@ import tomli_w
 
 from workbench.reports.plots import figure, save
 from workbench.tuning.evaluate import TILT_RATE, TrialOutcome, evaluate, headroom, is_axis_limit
-from workbench.tuning.runner import TuneRun, is_feasible, validate
+from workbench.tuning.runner import TuneRun, interrupted, is_feasible, validate
 from workbench.tuning.space import METRICS
 
 __all__ = ["ON_LIMIT_PCT", "conclusions", "write_tuning"]
@@ -111,6 +111,7 @@ def _summary(run: TuneRun, trials) -> dict:
     spec = run.spec
     complete = [t for t in trials if t.state == optuna.trial.TrialState.COMPLETE]
     feasible = [t for t in complete if is_feasible(t)]
+    cut = interrupted(trials)
     summary = {
         "study": spec.name,
         "study_file": str(spec.path),
@@ -122,9 +123,10 @@ def _summary(run: TuneRun, trials) -> dict:
         "max_tilt_rate_radps": spec.max_tilt_rate_radps,
         "training_inputs": len(spec.training_inputs),
         "validation_inputs": len(spec.validation_inputs),
-        "trials_finished": len([t for t in trials if t.state.is_finished()]),
+        "trials_finished": len([t for t in trials if t.state.is_finished() and t.number not in cut]),
         "trials_complete": len(complete),
-        "trials_failed": len([t for t in trials if t.state == optuna.trial.TrialState.FAIL]),
+        "trials_failed": len([t for t in trials if t.state == optuna.trial.TrialState.FAIL
+                              and t.number not in cut]),
         "trials_feasible": len(feasible),
         "trials_run_now": run.trials_run,
         "elapsed_s": run.elapsed_s,

@@ -20,7 +20,7 @@ from typing import Literal
 
 import numpy as np
 
-from workbench.config import check_positive
+from workbench.config import GRAVITY_RANGE_MPS2, check_positive, check_range
 from workbench.errors import InputError
 from workbench.sources.motion import GRAVITY_MPS2, MotionSignal
 
@@ -80,6 +80,7 @@ class DriveSpec:
         if not (math.isfinite(self.initial_speed_mps) and self.initial_speed_mps >= _MIN_SPEED_MPS):
             raise InputError(f"drive initial_speed_mps must be >= {_MIN_SPEED_MPS}, "
                              f"got {self.initial_speed_mps!r}")
+        check_range(self, "gravity_mps2", *GRAVITY_RANGE_MPS2)
         object.__setattr__(self, "maneuvers", tuple(self.maneuvers))
 
     @property

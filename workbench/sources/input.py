@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from workbench.budget import check_samples
 from workbench.config import check_positive
 from workbench.errors import InputError
 from workbench.sources.car import CARS
@@ -21,7 +22,26 @@ from workbench.sources.motion import MotionSignal, read_motion_csv
 from workbench.sources.telemetry import TelemetrySpec, import_telemetry
 from workbench.sources.tracks import available_tracks
 
-__all__ = ["InputSpec", "StepInput"]
+__all__ = ["MAX_ANGULAR_VELOCITY_RADPS", "MAX_SPECIFIC_FORCE_MPS2", "InputSpec", "StepInput", "check_cues"]
+
+MAX_SPECIFIC_FORCE_MPS2 = 1000.0
+"""The largest specific force a vehicle input may carry (about 100 g; a crash pulse reaches it)."""
+MAX_ANGULAR_VELOCITY_RADPS = 100.0
+"""The largest angular velocity a vehicle input may carry (about 16 revolutions per second)."""
+
+
+def check_cues(signal: MotionSignal, where: str) -> None:
+    """InputError naming ``where``, the sample time and the axis if a cue is not finite or beyond
+    ``MAX_SPECIFIC_FORCE_MPS2`` / ``MAX_ANGULAR_VELOCITY_RADPS`` (a unit mistake, or garbage)."""
+    cues = ((signal.specific_force_mps2, MAX_SPECIFIC_FORCE_MPS2, "f", "m/s^2"),
+            (signal.angular_velocity_radps, MAX_ANGULAR_VELOCITY_RADPS, "w", "rad/s"))
+    for values, limit, symbol, unit in cues:
+        bad = ~(np.abs(values) <= limit)
+        if bad.any():
+            k, j = np.argwhere(bad)[0]
+            name = f"{symbol}{'xyz'[j]}"
+            raise InputError(f"{where}: {name} = {values[k, j]:g} {unit} at t = {signal.t_s[k]:g} s is "
+                             f"beyond {limit:g} {unit}, more than any vehicle gives (a unit mistake?)")
 
 
 @dataclass(frozen=True)
@@ -76,19 +96,31 @@ class InputSpec:
             raise InputError("a drive or step input needs 'sample_rate_hz'")
 
     def load(self, study_path: Path) -> MotionSignal:
-        """The uniformly sampled signal (InputError naming the study or CSV file)."""
+        """The uniformly sampled signal (InputError naming the study or CSV file; also if it is
+        too long to run in this machine's memory, ``budget``)."""
+        signal = self._load(study_path)
+        check_cues(signal, f"{study_path}: input")
+        return signal
+
+    def _load(self, study_path: Path) -> MotionSignal:
+        rate = self.sample_rate_hz
+        resample = lambda s: s if rate is None else self._resampled(s, study_path)
         if self.lap is not None:
             from workbench.sources.lap import (
                 LapSpec,  # CasADi and toppra only when a lap is used
             )
 
-            signal = LapSpec(self.lap, self.car or "f1_2019").lap().motion
-            return signal if self.sample_rate_hz is None else signal.resampled(1.0 / self.sample_rate_hz)
+            return resample(LapSpec(self.lap, self.car or "f1_2019").lap().motion)
+        if self.step is not None or self.drive is not None:
+            duration = (self.step or self.drive).duration_s
+            self._check_rate(duration, study_path)
+            check_samples(duration, 1.0 / rate, f"{study_path}: input.sample_rate_hz",
+                          "lower input.sample_rate_hz or shorten the input")
         if self.step is not None:
-            return self.step.signal(1.0 / self.sample_rate_hz)
+            return self.step.signal(1.0 / rate)
         if self.drive is not None:
             try:
-                return synthesize_drive(self.drive, 1.0 / self.sample_rate_hz)
+                return synthesize_drive(self.drive, 1.0 / rate)
             except InputError as exc:
                 raise InputError(f"{study_path}: input.drive: {exc}") from None
         if self.telemetry is not None:
@@ -97,9 +129,22 @@ class InputSpec:
         else:
             source = study_path.parent / self.csv
             signal = read_motion_csv(source)
-        if self.sample_rate_hz is not None:
-            return signal.resampled(1.0 / self.sample_rate_hz)
+        if rate is not None:
+            return resample(signal)
         if not signal.is_uniform:
             raise InputError(f"{source}: sample times are not uniform; set input.sample_rate_hz in "
                              f"{study_path}")
+        check_samples(signal.duration_s, signal.period_s, str(source), "run a shorter part of it")
         return signal
+
+    def _check_rate(self, duration_s: float, study_path: Path) -> None:
+        if not 1.0 / self.sample_rate_hz <= duration_s / 2:
+            raise InputError(f"{study_path}: input.sample_rate_hz: {self.sample_rate_hz:g} Hz gives fewer "
+                             f"than 3 samples over the input's {duration_s:g} s")
+
+    def _resampled(self, signal: MotionSignal, study_path: Path) -> MotionSignal:
+        period = 1.0 / self.sample_rate_hz
+        self._check_rate(signal.duration_s, study_path)
+        check_samples(signal.duration_s, period, f"{study_path}: input.sample_rate_hz",
+                      "lower input.sample_rate_hz or shorten the input")
+        return signal.resampled(period)

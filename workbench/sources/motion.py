@@ -9,16 +9,21 @@ frame, expressed in the vehicle frame [rad/s].
 from __future__ import annotations
 
 import csv
+import io
 import math
+import os
+from array import array
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from workbench import text
 from workbench.config import positive
 from workbench.errors import InputError
 
-__all__ = ["CSV_COLUMNS", "GRAVITY_MPS2", "MotionSignal", "read_motion_csv", "write_motion_csv"]
+__all__ = ["CSV_COLUMNS", "GRAVITY_MPS2", "MAX_ROWS", "MAX_TIME_S", "MotionSignal", "read_motion_csv",
+           "read_numeric_columns", "write_motion_csv"]
 
 GRAVITY_MPS2 = 9.81
 """Standard gravity used throughout [m/s^2] (the value seed 001 and seed 000 use)."""
@@ -141,89 +146,186 @@ def write_motion_csv(signal: MotionSignal, path: str | Path) -> None:
         np.savetxt(fh, data, delimiter=",", fmt="%.17g")
 
 
+MAX_ROWS = 20_000_000
+"""The most data rows a CSV may have (5.6 h at 1 kHz; 160 MB per column read), so that reading
+cannot exhaust memory; whether a run of them fits is ``workbench.budget``'s to say."""
+
+MAX_TIME_S = 1e9
+"""The largest |time| a CSV may give [s] (32 years; durations and sample counts stay finite)."""
+
+_COMPRESSED = (".gz", ".bz2", ".xz", ".lzma", ".zip")   # numpy's reader would decompress these
+
+
 def read_numeric_columns(path: str | Path, wanted: list[str],
                          what: str = "CSV") -> tuple[np.ndarray, np.ndarray]:
     """Read the ``wanted`` columns of a CSV with a header line (any order, extra columns ignored,
-    ``#`` lines are comments, blank lines skipped).
+    ``#`` lines are comments, blank lines skipped; the text as ``workbench.text`` reads it).
 
     Returns (values (rows, len(wanted)), file line number of each row). Raises ``InputError``
-    naming the file and, where it applies, the line and column: unreadable or empty file,
-    missing columns (listing what the file has), short rows, values that are not finite numbers,
-    fewer than 2 rows.
+    naming the file and, where it applies, the line and column: unreadable file, not UTF-8 text,
+    empty file, missing columns (listing what the file has), short rows, values that are not finite
+    numbers (``1_0``, other scripts' digits, ``nan``, ``1e400``), fewer than 2 or more than
+    ``MAX_ROWS`` rows. Memory: the values and line numbers, 8 bytes each, and one block of text.
     """
     path = Path(path)
     fast = _read_fast(path, wanted)
     if fast is not None:
         return fast
+    return _read_precise(path, wanted, what)
+
+
+def _too_many(path: Path) -> InputError:
+    return InputError(f"{path}: more than {MAX_ROWS:,} data rows; split the file or resample it to "
+                      "a lower rate")
+
+
+def _text_lines(path: Path, what: str):
+    """The file's lines as text (universal line ends), streamed."""
+    for _, block in text.utf8_blocks(path, what):
+        yield from io.StringIO(block.decode("utf-8"), newline=None)
+
+
+def _read_precise(path: Path, wanted: list[str], what: str) -> tuple[np.ndarray, np.ndarray]:
+    """``read_numeric_columns`` cell by cell: accepts what it documents and names the first fault."""
+    reader = csv.reader(_text_lines(path, what))
     try:
-        fh = open(path, newline="")
-    except OSError as exc:
-        raise InputError(f"{path}: cannot open {what} ({exc.strerror})") from None
-    with fh:
-        reader = csv.reader(fh)
-        lines = ((reader.line_num, row) for row in reader if row and not row[0].lstrip().startswith("#"))
+        lines = ((reader.line_num, row) for row in reader
+                 if any(cell.strip() for cell in row) and not row[0].lstrip().startswith("#"))
         first = next(lines, None)
         if first is None:
             raise InputError(f"{path}: empty file, expected a header with {', '.join(wanted)}")
         header_line, header = first[0], [h.strip() for h in first[1]]
         missing = [c for c in wanted if c not in header]
         if missing:
+            shown = ", ".join(h if h.isprintable() else repr(h) for h in header)   # one line, always
             raise InputError(f"{path} line {header_line}: missing column(s) {', '.join(missing)} "
-                             f"(the file has: {', '.join(header)})")
+                             f"(the file has: {shown})")
         index = [header.index(c) for c in wanted]
-        rows: list[list[float]] = []
-        numbers: list[int] = []
+        values, numbers = array("d"), array("q")
         for lineno, row in lines:
-            if all(not cell.strip() for cell in row):
-                continue
             if len(row) < len(header):
                 raise InputError(f"{path} line {lineno}: {len(row)} fields, header has {len(header)}")
-            values = []
             for col, i in zip(wanted, index):
-                text = row[i].strip()
+                cell = row[i].strip()
                 try:
-                    if "_" in text or not text.isascii():   # float() takes 1_000 and other scripts' digits
-                        raise ValueError(text)
-                    v = float(text)
+                    if "_" in cell or not cell.isascii():   # float() takes 1_000 and other scripts' digits
+                        raise ValueError(cell)
+                    v = float(cell)
                 except ValueError:
-                    raise InputError(f"{path} line {lineno}: column {col}: not a number ({text!r})") from None
+                    raise InputError(f"{path} line {lineno}: column {col}: not a number ({cell!r})") from None
                 if not math.isfinite(v):
-                    raise InputError(f"{path} line {lineno}: column {col}: not a finite number ({text!r})")
+                    raise InputError(f"{path} line {lineno}: column {col}: not a finite number ({cell!r})")
                 values.append(v)
-            rows.append(values)
             numbers.append(lineno)
-    if len(rows) < 2:
-        raise InputError(f"{path}: needs at least 2 data rows, found {len(rows)}")
-    return np.array(rows), np.array(numbers)
+            if len(numbers) > MAX_ROWS:
+                raise _too_many(path)
+    except csv.Error as exc:
+        raise InputError(f"{path} line {reader.line_num}: {exc}") from None
+    if len(numbers) < 2:
+        raise InputError(f"{path}: needs at least 2 data rows, found {len(numbers)}")
+    return np.frombuffer(values).reshape(-1, len(wanted)).copy(), np.frombuffer(numbers, np.int64).copy()
 
 
 def _read_fast(path: Path, wanted: list[str]) -> tuple[np.ndarray, np.ndarray] | None:
-    """``read_numeric_columns`` for a well-formed file in one C pass (numpy's reader), or None
-    when anything is off (the precise reader then finds and names it)."""
-    kept, header, header_line = [], None, 0
+    """``read_numeric_columns`` for a well-formed file: one vectorised pass over the text's blocks
+    (header, comment and blank lines, line ends, field counts), then numpy's C reader for the
+    numbers; None when anything is off (the precise reader then finds and names it)."""
+    if path.suffix.lower() in _COMPRESSED:
+        return None
+    header, rows, skipped, last_line, too_many = None, 0, [], 0, False
     try:
-        with open(path) as fh:   # one pass for the header, the data lines' numbers and their shape
-            for number, line in enumerate(fh, start=1):
-                text = line.strip()
-                if not text or text.startswith("#"):
+        for first, block in text.utf8_blocks(path, "CSV"):
+            if b'"' in block:
+                return None
+            start = 0
+            if header is None:   # the header: the first line that is neither blank nor a comment
+                found = _header_line(block)
+                if found is None:
                     continue
-                if header is None:
-                    header, header_line = [h.strip() for h in text.split(",")], number
-                    if any(c not in header for c in wanted):
-                        return None
-                    continue
-                if '"' in text or "#" in text or text.count(",") < len(header) - 1:
+                header_line = first + block.count(b"\n", 0, found[0])
+                header = [h.strip() for h in found[1].decode("utf-8").split(",")]
+                start = found[0] + len(found[1]) + 1
+                if any(c not in header for c in wanted):
                     return None
-                kept.append(number)
-        if len(kept) < 2:
+                index = [header.index(c) for c in wanted]
+                check_fields = max(index) < len(header) - 1   # numpy checks the fields up to the last read
+            body = block[start:]
+            if not body:
+                continue
+            counted = _scan_body(body, first + block.count(b"\n", 0, start), len(header), check_fields)
+            if counted is None:
+                return None
+            rows += counted[0]
+            skipped.extend(counted[1])
+            last_line = first + block.count(b"\n", 0, start) + counted[2] - 1
+            if rows > MAX_ROWS:
+                too_many = True
+                break
+        if too_many or header is None or rows < 2:
+            values = None
+        else:
+            values = np.loadtxt(os.path.abspath(path), delimiter=",", comments="#", skiprows=header_line,
+                                usecols=index, ndmin=2, encoding=text.reading_codec(path, "CSV"))
+    except (InputError, OSError, ValueError):
+        return None   # e.g. not text: the precise reader says so, naming the file as the caller does
+    if too_many:
+        raise _too_many(path)
+    if values is None:
+        return None
+    numbers = np.arange(header_line + 1, last_line + 1)
+    if skipped:
+        numbers = numbers[~np.isin(numbers, skipped)]
+    if values.shape[0] != rows or numbers.size != rows or not np.isfinite(values).all():
+        return None
+    return values, numbers
+
+
+def _header_line(block: bytes) -> tuple[int, bytes] | None:
+    """(offset, text) of the first line of ``block`` that is neither blank nor a comment, or None."""
+    pos = 0
+    while pos < len(block):
+        end = block.find(b"\n", pos)
+        end = len(block) if end < 0 else end
+        line = block[pos:end]
+        if line.strip() and not line.lstrip().startswith(b"#"):
+            return pos, line
+        pos = end + 1
+    return None
+
+
+def _scan_body(body: bytes, first: int, fields: int, check_fields: bool) -> tuple[int, list[int], int] | None:
+    """(data rows, numbers of the blank and comment lines, lines) of a block of lines after the header, or
+    None if numpy's reader would read it otherwise than the precise reader: a bare carriage return,
+    a comment after data or indented, a line of blanks, fewer fields than the header (checked if
+    ``check_fields``; numpy checks those up to the last column it reads)."""
+    buf = np.frombuffer(body, np.uint8)
+    ends = np.flatnonzero(buf == 10)
+    if ends.size == 0 or ends[-1] != buf.size - 1:
+        ends = np.append(ends, buf.size)   # the last line, without its line end
+    if b"\r" in body:
+        cr = np.flatnonzero(buf == 13)
+        if cr[-1] == buf.size - 1 or (buf[cr + 1] != 10).any():
+            return None   # a bare carriage return: numpy would end a line there
+    heads = buf[np.concatenate(([0], ends[:-1] + 1))]
+    if b"#" not in body and (heads > 35).all():   # no line starts with a blank, "#" or a control
+        if check_fields:
+            commas = np.searchsorted(np.flatnonzero(buf == 44), ends)
+            if np.diff(commas, prepend=0).min() < fields - 1:
+                return None
+        return ends.size, [], ends.size
+    rows, skipped = 0, []
+    lines = body.split(b"\n")
+    if body.endswith(b"\n"):
+        lines.pop()
+    for k, line in enumerate(lines):
+        line = line.removesuffix(b"\r")
+        if not line or line.startswith(b"#"):
+            skipped.append(first + k)
+        elif not line.strip() or b"#" in line or (check_fields and line.count(b",") < fields - 1):
             return None
-        values = np.loadtxt(path, delimiter=",", comments="#", skiprows=header_line, ndmin=2,
-                            usecols=[header.index(c) for c in wanted])
-    except (OSError, UnicodeDecodeError, ValueError):
-        return None
-    if values.shape[0] != len(kept) or not np.isfinite(values).all():
-        return None
-    return values, np.array(kept)
+        else:
+            rows += 1
+    return rows, skipped, len(lines)
 
 
 def read_motion_csv(path: str | Path) -> MotionSignal:
@@ -232,7 +334,12 @@ def read_motion_csv(path: str | Path) -> MotionSignal:
     Raises ``InputError`` naming the file, line and column, also when time does not increase.
     """
     data, lines = read_numeric_columns(path, list(CSV_COLUMNS), "motion CSV")
-    bad = np.diff(data[:, 0]) <= 0
+    far = np.abs(data[:, 0]) > MAX_TIME_S
+    if far.any():
+        k = int(np.argmax(far))
+        raise InputError(f"{path} line {lines[k]}: column t_s: {float(data[k, 0])!r} s is beyond "
+                         f"±{MAX_TIME_S:g} s")
+    bad = data[1:, 0] <= data[:-1, 0]
     if bad.any():
         k = int(np.argmax(bad)) + 1
         raise InputError(f"{path} line {lines[k]}: t_s = {float(data[k, 0])!r} does not increase "

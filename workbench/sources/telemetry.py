@@ -32,7 +32,7 @@ from scipy import signal as sps
 
 from workbench.config import check_positive
 from workbench.errors import InputError
-from workbench.sources.motion import MotionSignal, read_numeric_columns
+from workbench.sources.motion import MAX_TIME_S, MotionSignal, read_numeric_columns
 
 __all__ = ["STANDARD_GRAVITY_MPS2", "TelemetryColumns", "TelemetrySpec", "import_telemetry"]
 
@@ -82,7 +82,12 @@ def import_telemetry(spec: TelemetrySpec, base_dir: Path) -> MotionSignal:
     n = values.shape[0]
     if spec.time_column:
         t = data[spec.time_column] * (1e-3 if spec.time_unit == "ms" else 1.0)
-        bad = np.diff(t) <= 0
+        far = np.abs(t) > MAX_TIME_S
+        if far.any():
+            k = int(np.argmax(far))
+            raise InputError(f"{path} line {lines[k]}: column {spec.time_column}: {float(t[k])!r} s is "
+                             f"beyond ±{MAX_TIME_S:g} s")
+        bad = t[1:] <= t[:-1]
         if bad.any():
             k = int(np.argmax(bad)) + 1
             raise InputError(f"{path} line {lines[k]}: column {spec.time_column}: time does not increase "
@@ -94,15 +99,20 @@ def import_telemetry(spec: TelemetrySpec, base_dir: Path) -> MotionSignal:
     sign = np.array([1.0, -1.0, -1.0]) if spec.frame == "z_down_y_right" else np.ones(3)
     f = np.zeros((n, 3))
     w = np.zeros((n, 3))
-    for j, axis in enumerate("xyz"):
-        if f"f{axis}" in mapping:
-            f[:, j] = sign[j] * acc * data[mapping[f"f{axis}"]]
-        if f"w{axis}" in mapping:
-            w[:, j] = sign[j] * ang * data[mapping[f"w{axis}"]]
-    if "fz" not in mapping:  # level road: the vertical cue is gravity alone
-        f[:, 2] = spec.gravity_mps2 if spec.includes_gravity else 0.0
-    if not spec.includes_gravity:
-        f[:, 2] += spec.gravity_mps2  # f = a - g with g = (0, 0, -g), vehicle level
+    with np.errstate(over="ignore"):   # 1e308 g is finite in the file, not in m/s^2: refused below
+        for j, axis in enumerate("xyz"):
+            if f"f{axis}" in mapping:
+                f[:, j] = sign[j] * acc * data[mapping[f"f{axis}"]]
+            if f"w{axis}" in mapping:
+                w[:, j] = sign[j] * ang * data[mapping[f"w{axis}"]]
+        if "fz" not in mapping:  # level road: the vertical cue is gravity alone
+            f[:, 2] = spec.gravity_mps2 if spec.includes_gravity else 0.0
+        if not spec.includes_gravity:
+            f[:, 2] += spec.gravity_mps2  # f = a - g with g = (0, 0, -g), vehicle level
+    finite = np.isfinite(f).all(axis=1) & np.isfinite(w).all(axis=1)
+    if not finite.all():
+        raise InputError(f"{path} line {lines[int(np.argmin(finite))]}: a value is too large to convert to "
+                         "SI units (check the column mapping and units)")
     if spec.lowpass_hz is not None:
         fs = (n - 1) / (t[-1] - t[0])
         if spec.lowpass_hz >= fs / 2:

@@ -22,7 +22,7 @@ from workbench.tuning.casadi_model import PARAMETER_PATHS, ChainModel, covers
 from workbench.tuning.runner import _objective, best_feasible, is_feasible
 from workbench.tuning.space import TuneSpec
 
-__all__ = ["Refinement", "refine"]
+__all__ = ["Refinement", "check_refinable", "refine"]
 
 
 @dataclass(frozen=True)
@@ -74,22 +74,53 @@ class _Progress(ca.Callback):
         return [0]
 
 
+def _free(spec: TuneSpec) -> list:
+    """The tuned continuous parameters the CasADi model has."""
+    return [p for p in spec.parameters
+            if p.choices is None and all(path in PARAMETER_PATHS for path in p.paths)]
+
+
+def _check_objective(spec: TuneSpec) -> None:
+    if len(spec.objectives) != 1:
+        raise InputError(f"{spec.path}: --refine works on one objective; this study has "
+                         f"{len(spec.objectives)}")
+    metric = spec.objectives[0].metric
+    if not metric.endswith(".rms_error"):
+        raise InputError(f"{spec.path}: --refine needs a smooth objective (an rms_error metric), "
+                         f"not '{metric}'")
+
+
+def check_refinable(spec: TuneSpec) -> None:
+    """Raise the ``InputError`` :func:`refine` would raise for ``spec`` whatever its trials find;
+    called before the search: one smooth objective (an ``rms_error`` metric), a study the CasADi
+    model covers (with the study file's values, a parameter it does not give at its lower bound or
+    first choice) and tuned parameters the model has."""
+    _check_objective(spec)
+    values = {name: v if v is not None else (p.choices[0] if p.choices is not None else p.low)
+              for p, (name, v) in zip(spec.parameters, spec.baseline_values().items())}
+    try:
+        study = spec.study_with(values)
+    except InputError:  # not a study with these values: the trials will say why
+        study = None
+    reason = None if study is None else covers(study)
+    if reason is not None:
+        raise InputError(f"{spec.path}: --refine: {reason}")
+    if not _free(spec):
+        raise InputError(f"{spec.path}: --refine: none of the tuned parameters is in the CasADi model")
+
+
 def refine(spec: TuneSpec, study: optuna.Study, max_iter: int = 60, progress=None) -> Refinement:
     """Refine the best feasible trial of ``study``; the refined set is added as a trial.
     ``progress(iteration, objective, worst constraint excess)`` is called every IPOPT iteration."""
-    if len(spec.objectives) != 1:
-        raise InputError("--refine works on one objective; this study has two")
+    _check_objective(spec)
     objective = spec.objectives[0]
-    if not objective.metric.endswith(".rms_error"):
-        raise InputError(f"--refine needs a smooth objective (an rms_error metric), not '{objective.metric}'")
     best = best_feasible(study)
     if best is None:
         raise InputError("--refine needs a feasible trial to start from; none was found")
     reason = covers(spec.study_with(best.params))
     if reason is not None:
         raise InputError(f"--refine: {reason}")
-    free = [p for p in spec.parameters
-            if p.choices is None and all(path in PARAMETER_PATHS for path in p.paths)]
+    free = _free(spec)
     if not free:
         raise InputError("--refine: none of the tuned parameters is in the CasADi model")
     x0 = np.array([best.params[p.name] for p in free])
