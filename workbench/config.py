@@ -61,9 +61,11 @@ def _short(value) -> str:
 def positive(value, where: str) -> float:
     """``value`` as a float if it is a positive finite number, else InputError naming ``where``."""
     number = not isinstance(value, bool) and isinstance(value, (int, float))
-    if not (number and in_range(value, where) > 0 and math.isfinite(value)):
-        raise InputError(f"{where} must be a positive finite number, got {_short(value)}")
-    return float(value)
+    if number and not (isinstance(value, float) and math.isnan(value)):
+        value = in_range(value, where)
+        if value > 0 and math.isfinite(value):
+            return value
+    raise InputError(f"{where} must be a positive finite number, got {_short(value)}")
 
 
 GRAVITY_RANGE_MPS2 = (1.0, 30.0)

@@ -321,6 +321,11 @@ def _remove_stale(final: Path) -> None:
         if match is None or _alive(int(match[1])) or tmp.is_symlink() or not tmp.is_dir():
             continue
         fd = _lock_folder(tmp, blocking=False)
+        for _ in range(20):   # a killed writer's lock goes with its last file reference, which the
+            if fd is not None or not _can_lock_folders():   # kernel may drop a little after its exit
+                break
+            time.sleep(0.05)
+            fd = _lock_folder(tmp, blocking=False)
         if fd is None and _can_lock_folders():
             continue  # someone holds it after all
         try:
