@@ -28,7 +28,14 @@ from conftest import ROOT
 from workbench import __version__, cli
 from workbench.errors import InputError
 from workbench.reports import output
-from workbench.reports.output import MARKER, atomic_directory, check_destination, claim_directory, read_marker
+from workbench.reports.output import (
+    MARKER,
+    atomic_directory,
+    check_destination,
+    claim_directory,
+    private_folder,
+    read_marker,
+)
 
 STUDY = '''name = "{name}"
 [input]
@@ -621,3 +628,15 @@ def test_a_failing_write_leaves_no_folder_it_made(tmp_path):
             _write(tmp, "x", n=1)
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_private_working_folder_replaces_what_a_killed_command_left(tmp_path):
+    """The folder a tuning writes its files in before renaming them (``write_tuning``): one a killed
+    command left (its pid gone) is removed when the next one is made; a live command's stays."""
+    host = socket.gethostname()
+    dead = _leftover(tmp_path, f".tune.tmp-{_dead_pid()}@{host}-abc123")
+    live = _leftover(tmp_path, f".tune.tmp-{os.getpid()}@{host}-def456")
+    other_host = _leftover(tmp_path, f".tune.tmp-{_dead_pid()}@elsewhere.example-0")
+    made = private_folder(tmp_path, ".tune.tmp-")
+    assert made.name.startswith(f".tune.tmp-{os.getpid()}@{host}-") and made.is_dir()
+    assert not dead.exists() and live.exists() and other_host.exists()

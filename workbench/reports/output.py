@@ -36,6 +36,7 @@ import shutil
 import socket
 import stat
 import sys
+import tempfile
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -43,8 +44,8 @@ from pathlib import Path
 
 from workbench.errors import InputError
 
-__all__ = ["KINDS", "MARKER", "atomic_directory", "check_destination", "claim_directory", "read_marker",
-           "write_columns"]
+__all__ = ["KINDS", "MARKER", "atomic_directory", "check_destination", "claim_directory", "private_folder",
+           "read_marker", "write_columns"]
 
 MARKER = ".workbench-output"
 KINDS = ("run", "tune", "compare", "omct", "lap")
@@ -298,6 +299,18 @@ def claim_directory(final: str | Path, kind: str, study: str | None = None, forc
     with _swap_lock(final):
         _remove_stale(final)
     return final
+
+
+def private_folder(parent: Path, prefix: str) -> Path:
+    """A new working folder ``<prefix><pid>@<host>-<random>`` in ``parent``, after removing those of
+    this host whose process is gone (what a killed command left there)."""
+    ours = re.compile(re.escape(prefix) + r"(\d+)@" + re.escape(socket.gethostname()) + r"-.+")
+    for entry in os.listdir(parent):
+        match = ours.fullmatch(entry)
+        path = parent / entry
+        if match and not _alive(int(match[1])) and path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path, ignore_errors=True)
+    return Path(tempfile.mkdtemp(prefix=f"{prefix}{_owner()}-", dir=parent))
 
 
 def _owner() -> str:

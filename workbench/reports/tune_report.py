@@ -8,13 +8,13 @@ import json
 import math
 import os
 import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import optuna
 import tomli_w
 
+from workbench.reports.output import private_folder
 from workbench.reports.plots import figure, save
 from workbench.tuning.evaluate import TILT_RATE, TrialOutcome, evaluate, headroom, is_axis_limit
 from workbench.tuning.runner import TuneRun, interrupted, is_feasible, validate
@@ -28,7 +28,7 @@ ON_LIMIT_PCT = 2.0
 
 def write_tuning(run: TuneRun, out_dir: Path, refinement=None) -> dict:
     """Write every output file into ``out_dir`` (each replaced whole); return the summary."""
-    tmp = Path(tempfile.mkdtemp(prefix=".tune.tmp-", dir=out_dir))
+    tmp = private_folder(out_dir, ".tune.tmp-")
     try:
         trials = run.study.get_trials(deepcopy=False)
         _trials_csv(run, trials, tmp / "trials.csv")
