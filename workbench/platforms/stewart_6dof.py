@@ -260,13 +260,13 @@ class Stewart6Dof(LegKinematics):
         jac = np.concatenate([u, np.cross(r, u) / self.characteristic_length_m], axis=2)
         return np.linalg.cond(jac)
 
-    def forward(self, actuator_m: np.ndarray, guess: np.ndarray | None = None, tol_m: float = 1e-13,
+    def forward(self, actuator_m: np.ndarray, tol_m: float = 1e-13,
                 max_iterations: int = 30) -> ForwardKinematics:
-        """Legs (N, 6) [m] -> pose by Newton from ``guess`` (N, 6) (default: neutral), steps
-        damped to 0.1 m / 0.1 rad; samples that do not converge keep their best iterate."""
+        """Legs (N, 6) [m] -> pose by Newton from the neutral pose, steps damped to 0.1 m /
+        0.1 rad; samples that do not converge keep their last iterate."""
         target = np.atleast_2d(np.asarray(actuator_m, dtype=float))
         n = len(target)
-        q = np.zeros((n, 6)) if guess is None else np.array(guess, dtype=float, copy=True)
+        q = np.zeros((n, 6))
         iterations = np.zeros(n, dtype=int)
         residual = np.full(n, np.inf)
         active = np.arange(n)
