@@ -2,6 +2,8 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import shutil
+import subprocess
 import tempfile
 from pathlib import Path
 
@@ -26,3 +28,15 @@ def paper_study() -> Study:
 def with_input(study: Study, **changes) -> Study:
     """A copy of ``study`` with fields of its InputSpec replaced."""
     return dataclasses.replace(study, input=dataclasses.replace(study.input, **changes))
+
+
+def without_root_override() -> list[str]:
+    """A command prefix under which chmod 0o555 stops this process: none for a normal user; for
+    root, setpriv dropping CAP_DAC_OVERRIDE (root may write anywhere with it). Skips where neither
+    works."""
+    if os.geteuid() != 0:
+        return []
+    prefix = ["setpriv", "--bounding-set", "-dac_override,-dac_read_search"]
+    if shutil.which("setpriv") is None or subprocess.run([*prefix, "true"], capture_output=True).returncode:
+        pytest.skip("running as root without setpriv: a read-only folder does not stop root")
+    return prefix

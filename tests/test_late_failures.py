@@ -11,14 +11,13 @@ robot at rest passes, exit 0.
 import errno
 import json
 import os
-import shutil
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
-from conftest import ROOT
+from conftest import ROOT, without_root_override
 from test_interrupts import _small_tuning
 
 from workbench import cli
@@ -79,17 +78,6 @@ def _listing(folder: Path) -> dict[str, bytes]:
             for p in sorted(folder.rglob("*"))}
 
 
-def _without_root_override() -> list[str]:
-    """A prefix under which chmod 0o555 stops this process (root: setpriv dropping
-    CAP_DAC_OVERRIDE); skips where there is none."""
-    if os.geteuid() != 0:
-        return []
-    prefix = ["setpriv", "--bounding-set", "-dac_override,-dac_read_search"]
-    if shutil.which("setpriv") is None or subprocess.run([*prefix, "true"], capture_output=True).returncode:
-        pytest.skip("running as root without setpriv: a read-only folder does not stop root")
-    return prefix
-
-
 def test_tune_into_a_file_is_refused(tuning, tmp_path):
     target = tmp_path / "notes.txt"
     target.write_text("notes\n")
@@ -99,7 +87,7 @@ def test_tune_into_a_file_is_refused(tuning, tmp_path):
 
 @pytest.mark.parametrize("what", ["empty_folder", "own_tuning", "journal", "parent"])
 def test_tune_where_it_cannot_write_is_refused_before_the_first_trial(what, tuning, tmp_path):
-    prefix = _without_root_override()
+    prefix = without_root_override()
     out = tmp_path / "out"
     if what != "parent":
         out.mkdir()
@@ -130,7 +118,7 @@ def test_a_read_only_tuning_folder_is_refused_in_process(tuning, tmp_path, monke
 
 
 def test_run_into_a_read_only_parent_is_refused(tmp_path):
-    prefix = _without_root_override()
+    prefix = without_root_override()
     parent = tmp_path / "readonly"
     parent.mkdir()
     (tmp_path / "robot.toml").write_text(ROBOT_AT_REST)

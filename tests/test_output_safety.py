@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import ROOT
+from conftest import ROOT, without_root_override
 
 from workbench import __version__, cli
 from workbench.errors import InputError
@@ -195,20 +195,9 @@ def test_a_read_only_parent_is_refused_before_any_work(kind, studies, tmp_path, 
     assert list(parent.iterdir()) == []
 
 
-def _without_root_override() -> list[str]:
-    """A command prefix under which chmod 0o555 stops this process: none for a normal user; for root,
-    setpriv dropping CAP_DAC_OVERRIDE (root may write anywhere with it). Skips where neither works."""
-    if os.geteuid() != 0:
-        return []
-    prefix = ["setpriv", "--bounding-set", "-dac_override,-dac_read_search"]
-    if shutil.which("setpriv") is None or subprocess.run([*prefix, "true"], capture_output=True).returncode:
-        pytest.skip("running as root without setpriv: a read-only folder does not stop root")
-    return prefix
-
-
 @pytest.mark.parametrize("kind", KINDS)
 def test_a_really_read_only_parent_is_refused(kind, studies, tmp_path):
-    prefix = _without_root_override()
+    prefix = without_root_override()
     parent = tmp_path / "readonly"
     parent.mkdir()
     parent.chmod(0o555)
