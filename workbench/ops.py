@@ -10,6 +10,8 @@ from __future__ import annotations
 import casadi
 import numpy as np
 
+from workbench.rotations import rotation_zyx, rotation_zyx_sx
+
 __all__ = ["CasadiOps", "NumpyOps"]
 
 
@@ -23,6 +25,12 @@ class NumpyOps:
     sin = staticmethod(np.sin)
     cos = staticmethod(np.cos)
 
+    @staticmethod
+    def rotation(euler):
+        """R = Rz(yaw) Ry(pitch) Rx(roll) of (roll, pitch, yaw) arrays (N,): R[i][j] (N,) each."""
+        r = rotation_zyx(np.stack(euler, axis=-1))
+        return tuple(tuple(r[:, i, j] for j in range(3)) for i in range(3))
+
 
 class CasadiOps:
     where = staticmethod(casadi.if_else)
@@ -33,3 +41,9 @@ class CasadiOps:
     asin = staticmethod(casadi.asin)
     sin = staticmethod(casadi.sin)
     cos = staticmethod(casadi.cos)
+
+    @staticmethod
+    def rotation(euler):
+        """R = Rz(yaw) Ry(pitch) Rx(roll) of (roll, pitch, yaw) scalars: R[i][j] each."""
+        r = rotation_zyx_sx(*euler)
+        return tuple(tuple(r[i, j] for j in range(3)) for i in range(3))

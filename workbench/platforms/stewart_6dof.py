@@ -40,7 +40,7 @@ from workbench.cueing.base import PlatformMotion
 from workbench.errors import InputError
 from workbench.ops import CasadiOps, NumpyOps
 from workbench.platforms.parallel import LegKinematics, ParallelPlatformSpec, PlatformTrajectory
-from workbench.rotations import rotation_zyx_sx
+from workbench.rotations import rotation_zyx, rotation_zyx_sx
 
 __all__ = ["ForwardKinematics", "Stewart6Dof", "Stewart6DofGeometry", "Stewart6DofSpec", "leg_jets"]
 
@@ -126,15 +126,6 @@ def _add(*vs):
     return tuple(sum(c) for c in zip(*vs))
 
 
-def rotation_columns(euler, ops=NumpyOps):
-    """Columns (R e_x, R e_y, R e_z) of R = Rz(yaw) Ry(pitch) Rx(roll), each a 3-tuple."""
-    sa, ca, sb = ops.sin(euler[0]), ops.cos(euler[0]), ops.sin(euler[1])
-    cb, sg, cg = ops.cos(euler[1]), ops.sin(euler[2]), ops.cos(euler[2])
-    return ((cg * cb, sg * cb, -sb),
-            (cg * sb * sa - sg * ca, sg * sb * sa + cg * ca, cb * sa),
-            (cg * sb * ca + sg * sa, sg * sb * ca - cg * sa, cb * ca))
-
-
 def angular_jets(euler, rate, acc, ops=NumpyOps):
     """(omega, alpha) in frame A from the Euler angles, rates and accelerations (3-tuples):
     omega = yaw' k1 + pitch' k2 + roll' k3, k1 = e_z, k2 = Rz e_y, k3 = Rz Ry e_x; alpha its
@@ -162,11 +153,11 @@ def leg_jets(position, velocity, acceleration, euler, euler_rate, euler_acc, bas
     base_m, top_m: (6, 3) joints. Returns (lengths, rates, accelerations, omega, alpha): lists of
     six, and the top's angular velocity and acceleration in A as 3-tuples.
     """
-    cols = rotation_columns(euler, ops)
+    rot = ops.rotation(euler)
     omega, alpha = angular_jets(euler, euler_rate, euler_acc, ops)
     lengths, rates, accs = [], [], []
     for a_i, b_i in zip(base_m, top_m):
-        r = tuple(cols[0][k] * b_i[0] + cols[1][k] * b_i[1] + cols[2][k] * b_i[2] for k in range(3))
+        r = tuple(rot[k][0] * b_i[0] + rot[k][1] * b_i[1] + rot[k][2] * b_i[2] for k in range(3))
         s = tuple(position[k] + r[k] - a_i[k] for k in range(3))
         w_x_r = _cross(omega, r)
         ds = _add(velocity, w_x_r)
@@ -251,10 +242,7 @@ class Stewart6Dof(LegKinematics):
         angular columns divided by the top joints' mean radius L to make it dimensionless):
         1 is isotropic, infinite is singular (a pose the legs cannot hold or control)."""
         q = np.atleast_2d(np.asarray(q, dtype=float))
-        euler = q[:, 3:]
-        cols = np.stack(rotation_columns(_columns(euler)), axis=-1)   # (3, N, 3): [k][n][column]
-        rot = np.moveaxis(cols, 0, 1)                                  # (N, 3, 3)
-        r = np.einsum("nij,kj->nki", rot, self.top_m)                  # (N, 6, 3)
+        r = np.einsum("nij,kj->nki", rotation_zyx(q[:, 3:]), self.top_m)   # (N, 6 joints, 3)
         s = (q[:, None, :3] + self._neutral) + r - self.base_m
         u = s / np.linalg.norm(s, axis=2, keepdims=True)
         jac = np.concatenate([u, np.cross(r, u) / self.characteristic_length_m], axis=2)
