@@ -122,10 +122,10 @@ def run_study(study: Study, signal: MotionSignal | None = None,
         algorithm = study.cueing.build(platform)
         cueing = algorithm.run(signal)
         m = cueing.motion
-        _finite(m.t_s, np.hstack([m.position_m, m.euler_rad, m.acceleration_mps2, m.euler_acc_radps2]),
+        _finite(m.t_s, (m.position_m, m.euler_rad, m.acceleration_mps2, m.euler_acc_radps2),
                 "the cueing algorithm's command")
         real = platform.realise(cueing.motion, study.cueing.gravity_mps2)
-        _finite(real.motion.t_s, np.hstack([real.motion.position, real.motion.acceleration, real.felt_cues]),
+        _finite(real.motion.t_s, (real.motion.position, real.motion.acceleration, real.felt_cues),
                 f"the platform's motion ({platform.axis_kind}s and felt cues)")
     except InputError as exc:
         raise InputError(f"{study.path}: {exc}") from None
@@ -146,12 +146,13 @@ def run_study(study: Study, signal: MotionSignal | None = None,
         checks)
 
 
-def _finite(t_s: np.ndarray, values: np.ndarray, what: str) -> None:
-    """InputError if ``values`` (N, k) is not finite: parameters beyond what the numerics can
-    represent, said where it first happens instead of a garbage report."""
-    bad = ~np.isfinite(values).all(axis=1)
-    if bad.any():
-        raise InputError(f"{what} is not finite from t = {t_s[np.argmax(bad)]:g} s: a parameter is out of "
+def _finite(t_s: np.ndarray, arrays, what: str) -> None:
+    """InputError if any of ``arrays`` (each (N, k)) is not finite: parameters beyond what the
+    numerics can represent, said where it first happens instead of a garbage report (checked in
+    place: no copy of the run's arrays)."""
+    firsts = [int(np.argmax(~np.isfinite(a).all(axis=1))) for a in arrays if not np.isfinite(a).all()]
+    if firsts:
+        raise InputError(f"{what} is not finite from t = {t_s[min(firsts)]:g} s: a parameter is out of "
                          "the range the chain can compute (check the magnitudes of the cueing and platform "
                          "parameters)")
 
