@@ -5,8 +5,11 @@ import os
 import shutil
 import subprocess
 import tempfile
+import uuid
+import warnings
 from pathlib import Path
 
+import pgserver
 import pytest
 
 from workbench.study import Study, load_study
@@ -40,3 +43,53 @@ def without_root_override() -> list[str]:
     if shutil.which("setpriv") is None or subprocess.run([*prefix, "true"], capture_output=True).returncode:
         pytest.skip("running as root without setpriv: a read-only folder does not stop root")
     return prefix
+
+
+# --- PostgreSQL: a real server for the RDB-storage tests (tests/pgserver.py) ---------------------
+
+def _no_postgres(reason: str):
+    """Skip a test that needs PostgreSQL, except on CI (CI=true), where those tests must run: fail."""
+    if os.environ.get("CI") == "true":
+        pytest.fail(f"CI=true, and the PostgreSQL tests may not be skipped there: {reason}", pytrace=False)
+    pytest.skip(reason)
+
+
+@pytest.fixture(scope="session")
+def postgres_server_url():
+    """A PostgreSQL superuser's URL, postgresql://user:password@host:port/postgres: the server in
+    $WORKBENCH_TEST_POSTGRES_URL (CI starts one), else a private one started for this session."""
+    try:
+        import psycopg  # noqa: F401
+    except ImportError:
+        psycopg = None
+    if psycopg is None:
+        _no_postgres("psycopg, the PostgreSQL driver, is not installed (pip install -e '.[test]')")
+    url = os.environ.get("WORKBENCH_TEST_POSTGRES_URL")
+    if url:
+        yield url
+        return
+    folder = tempfile.mkdtemp(prefix="workbench-test-pg-")
+    try:
+        url, failure = pgserver.start(folder), None
+    except pgserver.PgServerError as exc:
+        url, failure = None, str(exc)
+    if failure is not None:
+        shutil.rmtree(folder, ignore_errors=True)
+        _no_postgres(f"no PostgreSQL server for the tests (or set WORKBENCH_TEST_POSTGRES_URL): {failure}")
+    try:
+        yield url
+    finally:
+        pgserver.stop(folder)
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+@pytest.fixture
+def postgres_url(postgres_server_url):
+    """The URL (password included) of a fresh, empty database of its own for this test; dropped after."""
+    name = f"workbench_test_{uuid.uuid4().hex[:12]}"
+    url = pgserver.create_database(postgres_server_url, name)
+    yield url
+    try:
+        pgserver.drop_database(postgres_server_url, name)
+    except Exception as exc:   # a database left on a test server is harmless
+        warnings.warn(f"could not drop test database {name}: {exc}", stacklevel=1)

@@ -194,7 +194,7 @@ def test_a_full_disk_while_a_tuning_writes_keeps_its_previous_outputs(tuning, tm
     monkeypatch.undo()
     monkeypatch.chdir(tmp_path)
     assert cli.main(["tune", str(tuning), "--out", str(out), "--trials", "3"]) in (0, 1)  # kept trials
-    assert json.loads((out / "summary.json").read_text())["trials_run_now"] == 0
+    assert "this call ran 0 trials" in capsys.readouterr().err
 
 
 def test_a_serial_robot_at_rest_passes(tmp_path):

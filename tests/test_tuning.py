@@ -445,10 +445,14 @@ ramp_s = 2.0
 
 
 def test_a_tuned_set_worse_on_a_held_out_input_is_said_with_numbers(tmp_path):
-    # The search trades scale for faster tilt: better on the training drive, worse on a gentle
-    # sustained acceleration (more scale lost) and beyond a limit on a sharper drive.
-    spec = load_spec(_tune_study(tmp_path, name="heldout", extra=HARD_AND_GENTLE_VALIDATION))
+    # A set that trades scale for faster tilt (omega 6.45 rad/s, scale 0.4, queued as the second
+    # trial so that the test does not hang on what a sampler draws): better on the training
+    # drive, worse on the gentle sustained acceleration (more scale lost) and beyond a limit on
+    # the sharper drive.
+    spec = load_spec(_tune_study(tmp_path, name="heldout", trials=1, extra=HARD_AND_GENTLE_VALIDATION))
     run = run_tuning(spec, tmp_path / "out")
+    run.study.enqueue_trial({"cueing.tilt.x.omega_n_radps": 6.45, "cueing.specific_force.scale.x": 0.4})
+    run = run_tuning(spec, tmp_path / "out", trials=2)
     summary = write_tuning(run, tmp_path / "out")
     best, base = summary["best"], summary["baseline"]
     assert best["trial"] != 0 and best["objectives"][0] < base["objectives"][0]

@@ -4,6 +4,8 @@
     workbench omct STUDY.toml [--out DIR]    objective motion cueing test of the study's chain
     workbench tune STUDY.toml [...] [--trials N] [--jobs J] [--storage URL]
                                              search the study's [tune] space against its limits
+    workbench storage-proxy --storage URL [--host H] [--port P]
+                                             Optuna's gRPC proxy in front of a PostgreSQL storage
     workbench compare A.toml B.toml [...]    side-by-side report of several studies
     workbench lap TRACK [--car CAR] [--out DIR] [--rate-hz R]
                                              simulate a flying lap (database name or track CSV)
@@ -117,16 +119,11 @@ def _ipopt_progress(iteration: int, objective: float, excess: float) -> None:
 
 
 def _tune(args: argparse.Namespace) -> int:
-    from workbench.reports.tune_report import write_tuning
-    from workbench.tuning.runner import JOURNAL_FILE, check_output, load_spec, run_tuning
-    from workbench.tuning.stopping import Interrupted
+    from workbench.tuning.runner import check_counts, check_output, load_spec
 
     if args.out and len(args.studies) > 1:
         raise InputError("--out works with one study file; several studies write to results/<name>/ each")
-    if args.jobs < 1:
-        raise InputError(f"--jobs must be >= 1, got {args.jobs}")
-    if args.trials is not None and args.trials < 1:
-        raise InputError(f"--trials must be >= 1, got {args.trials}")
+    check_counts(args.trials, args.jobs)
     specs = [load_spec(p) for p in args.studies]  # validate every file before the first trial
     outs = [Path(args.out) if args.out else Path("results") / spec.name for spec in specs]
     for spec, out in zip(specs, outs):  # and every output folder, and what --refine needs
@@ -137,56 +134,90 @@ def _tune(args: argparse.Namespace) -> int:
             check_refinable(spec)
     status = 0
     for spec, out in zip(specs, outs):
-        print(f"{spec.name}: tuning ({spec.sampler}, {args.trials or spec.trials} trials, "
-              f"{args.jobs} job(s)) -> {out}/", file=sys.stderr)
-        where = f"{out}/{JOURNAL_FILE}" if args.storage is None else "the --storage"
-        try:
-            run = run_tuning(spec, out, trials=args.trials, jobs=args.jobs, storage=args.storage,
-                             progress=_progress, force=args.force)
-        except Interrupted as exc:
-            kept = "the finished trials" if exc.finished is None else \
-                f"{exc.finished} finished trial{'' if exc.finished == 1 else 's'}"
-            print(f"workbench: interrupted; {kept} kept in {where}; run the same command to resume",
-                  file=sys.stderr)
-            return 128 + exc.signum
-        except OSError as exc:
-            raise InputError(f"{out}: cannot write the tuning ({exc.strerror or exc}); the finished trials "
-                             f"are kept in {where}") from None
-        refinement = None
-        if args.refine and run.best is not None:
-            import dataclasses
-
-            from workbench.tuning.refine import refine
-            from workbench.tuning.runner import best_feasible
-
-            print(f"{spec.name}: refining trial {run.best.number} with IPOPT on the CasADi model ...",
-                  file=sys.stderr)
-            refinement = refine(spec, run.study, progress=_ipopt_progress)
-            run = dataclasses.replace(run, best=best_feasible(run.study))
-            print(f"{spec.name}: refinement {refinement.ipopt_status} after {refinement.iterations} "
-                  f"iterations: objective {refinement.start_objective:.6g} -> "
-                  f"{refinement.refined_objective:.6g} "
-                  f"({'accepted' if refinement.accepted else 'not better or not feasible: kept the trial'})",
-                  file=sys.stderr)
-        try:
-            summary = write_tuning(run, out, refinement)
-        except OSError as exc:
-            raise InputError(f"{out}: cannot write the tuning outputs ({exc.strerror or exc}); the previous "
-                             f"ones are kept, the trials are in {where}") from None
-        if run.best is None:
-            c = summary.get("closest_to_feasible")
-            closest = (f"; closest: {c['limit']} exceeded by {c['exceeded_by_pct']:.1f} % "
-                       f"(trial {c['trial']})" if c else "")
-            print(f"{spec.name}: NO FEASIBLE TRIAL in {summary['trials_complete']} trials{closest}")
-            status = 1
-        else:
-            best = summary["best"]
-            pct = summary.get("improvement_pct")
-            gain = "" if pct is None else (f", {pct:.1f} % better than the study file" if pct >= 0
-                                           else f", {-pct:.1f} % worse than the study file")
-            print(f"{spec.name}: best feasible trial {best['trial']}: objective "
-                  + ", ".join(f"{v:.6g}" for v in best["objectives"]) + gain + f"; wrote {out}/tuned.toml")
+        status = max(status, _tune_one(args, spec, out))
+        if status > 1:
+            return status
     return status
+
+
+def _tune_one(args: argparse.Namespace, spec, out: Path) -> int:
+    from workbench.reports.tune_report import write_tuning
+    from workbench.tuning.runner import JOURNAL_FILE, redact, run_tuning, storage_failure, tuning_folder
+    from workbench.tuning.stopping import Interrupted
+
+    print(f"{spec.name}: tuning ({spec.sampler}, {args.trials or spec.trials} trials, "
+          f"{args.jobs} job(s)) -> {out}/", file=sys.stderr)
+    where = f"{out}/{JOURNAL_FILE}" if args.storage is None else redact(args.storage)
+    note = lambda text: print(f"workbench: {text}", file=sys.stderr)
+    try:
+        with storage_failure(args.storage, where), \
+                tuning_folder(spec, out, args.storage, args.force, args.repair, note) as study:
+            try:
+                run = run_tuning(spec, out, trials=args.trials, jobs=args.jobs, storage=args.storage,
+                                 progress=_progress, study=study)
+            except Interrupted as exc:
+                kept = "the finished trials" if exc.finished is None else \
+                    f"{exc.finished} finished trial{'' if exc.finished == 1 else 's'}"
+                print(f"workbench: interrupted; {kept} kept in {where}; run the same command to resume",
+                      file=sys.stderr)
+                return 128 + exc.signum
+            except OSError as exc:
+                raise InputError(f"{out}: cannot write the tuning ({exc.strerror or exc}); the finished "
+                                 f"trials are kept in {where}") from None
+            print(f"{spec.name}: this call ran {run.trials_run} trial{'' if run.trials_run == 1 else 's'} "
+                  f"in {run.elapsed_s:.1f} s", file=sys.stderr)
+            run, refinement = _refine(spec, run) if args.refine and run.best is not None else (run, None)
+            try:
+                summary = write_tuning(run, out, refinement)
+            except OSError as exc:
+                raise InputError(f"{out}: cannot write the tuning outputs ({exc.strerror or exc}); the "
+                                 f"previous ones are kept, the trials are in {where}") from None
+    except KeyboardInterrupt as exc:   # outside the trials (opening the storage, writing outputs)
+        print(f"workbench: interrupted; the finished trials are kept in {where}", file=sys.stderr)
+        return 128 + int(getattr(exc, "signum", signal.SIGINT))
+    if run.best is None:
+        c = summary.get("closest_to_feasible")
+        closest = (f"; closest: {c['limit']} exceeded by {c['exceeded_by_pct']:.1f} % "
+                   f"(trial {c['trial']})" if c else "")
+        print(f"{spec.name}: NO FEASIBLE TRIAL in {summary['trials_complete']} trials{closest}")
+        return 1
+    best = summary["best"]
+    pct = summary.get("improvement_pct")
+    gain = "" if pct is None else (f", {pct:.1f} % better than the study file" if pct >= 0
+                                   else f", {-pct:.1f} % worse than the study file")
+    print(f"{spec.name}: best feasible trial {best['trial']}: objective "
+          + ", ".join(f"{v:.6g}" for v in best["objectives"]) + gain + f"; wrote {out}/tuned.toml")
+    return 0
+
+
+def _refine(spec, run):
+    """The tuning ``run`` with its best trial refined by IPOPT (and the refinement's record)."""
+    import dataclasses
+
+    from workbench.tuning.refine import refine
+    from workbench.tuning.runner import best_feasible
+
+    print(f"{spec.name}: refining trial {run.best.number} with IPOPT on the CasADi model ...",
+          file=sys.stderr)
+    refinement = refine(spec, run.study, progress=_ipopt_progress)
+    verdict = "accepted" if refinement.accepted else "not better or not feasible: kept the trial"
+    print(f"{spec.name}: refinement {refinement.ipopt_status} after {refinement.iterations} iterations: "
+          f"objective {refinement.start_objective:.6g} -> {refinement.refined_objective:.6g} ({verdict})",
+          file=sys.stderr)
+    return dataclasses.replace(run, best=best_feasible(run.study)), refinement
+
+
+def _storage_proxy(args: argparse.Namespace) -> int:
+    from workbench.tuning.runner import serve_storage_proxy
+
+    if not 1 <= args.port <= 65535:
+        raise InputError(f"--port must be in 1..65535, got {args.port}")
+    try:
+        serve_storage_proxy(args.storage, args.host, args.port)
+    except KeyboardInterrupt:
+        print("workbench: storage proxy stopped", file=sys.stderr)
+        return 0
+    return 0
 
 
 def _compare(args: argparse.Namespace) -> int:
@@ -288,14 +319,23 @@ def _parser() -> argparse.ArgumentParser:
     tu.add_argument("--jobs", type=int, default=1, help="worker processes on this machine (default 1)")
     tu.add_argument("--storage", help="Optuna storage URL (default: the journal file tune.log in the "
                                       "output folder, results/<study name>/tune.log), "
-                                      "e.g. postgresql://user:pw@host/db for workers on several machines")
+                                      "postgresql://user:pw@host/db for workers on several machines, "
+                                      "or grpc://host:port for a storage-proxy in front of one")
     tu.add_argument("--out", metavar="DIR",
                     help="output folder (one study only; default: results/<study name>/)")
     tu.add_argument("--force", action="store_true", help=FORCE_HELP)
     tu.add_argument("--refine", action="store_true",
                     help="refine the best trial with IPOPT on the CasADi model of the chain "
                          "(rms_error objectives)")
+    tu.add_argument("--repair", action="store_true",
+                    help="cut a corrupt tune.log at its first bad record (what is cut is saved beside it)")
     tu.set_defaults(func=_tune)
+    sp = sub.add_parser("storage-proxy",
+                        help="serve an RDB tuning storage to many workers through Optuna's gRPC proxy")
+    sp.add_argument("--storage", required=True, help="the RDB URL, e.g. postgresql://user:pw@host/db")
+    sp.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
+    sp.add_argument("--port", type=int, default=13000, help="port (default 13000)")
+    sp.set_defaults(func=_storage_proxy)
     co = sub.add_parser("compare", help="run several studies and report them side by side")
     co.add_argument("studies", nargs="+", help="two or more study files")
     co.add_argument("--out", metavar="DIR", help="output folder (default: results/compare-<A>-vs-<B>/)")

@@ -16,7 +16,9 @@ import tomli_w
 
 from workbench.reports.output import private_folder
 from workbench.reports.plots import figure, save
+from workbench.tuning import ledger
 from workbench.tuning.evaluate import TILT_RATE, TrialOutcome, evaluate, headroom, is_axis_limit
+from workbench.tuning.ledger import census
 from workbench.tuning.runner import TuneRun, interrupted, is_feasible, validate
 from workbench.tuning.space import METRICS
 
@@ -64,6 +66,8 @@ def _trials_csv(run: TuneRun, trials, path: Path) -> None:
                    + [f"objective_{k}" for k in range(len(spec.objectives))]
                    + names + [f"constraint_{c}" for c in cnames] + ["duration_s"])
         for t in trials:
+            if ledger.SURPLUS in t.user_attrs:
+                continue   # pruned before it sampled anything: not a trial of the search
             values = list(t.values) if t.values else [""] * len(spec.objectives)
             cons = t.constraints
             dur = t.duration.total_seconds() if t.duration else ""
@@ -112,6 +116,7 @@ def _summary(run: TuneRun, trials) -> dict:
     complete = [t for t in trials if t.state == optuna.trial.TrialState.COMPLETE]
     feasible = [t for t in complete if is_feasible(t)]
     cut = interrupted(trials)
+    counted = census(trials).counted
     summary = {
         "study": spec.name,
         "study_file": str(spec.path),
@@ -123,13 +128,12 @@ def _summary(run: TuneRun, trials) -> dict:
         "max_tilt_rate_radps": spec.max_tilt_rate_radps,
         "training_inputs": len(spec.training_inputs),
         "validation_inputs": len(spec.validation_inputs),
-        "trials_finished": len([t for t in trials if t.state.is_finished() and t.number not in cut]),
+        "trials_finished": len(counted),
         "trials_complete": len(complete),
         "trials_failed": len([t for t in trials if t.state == optuna.trial.TrialState.FAIL
                               and t.number not in cut]),
         "trials_feasible": len(feasible),
-        "trials_run_now": run.trials_run,
-        "elapsed_s": run.elapsed_s,
+        "trial_time_s": sum(t.duration.total_seconds() for t in counted if t.duration),
         "baseline": (_outcome_dict(run.baseline, spec, validate(spec, run.baseline))
                      if run.baseline and run.baseline.values else None),
         "best": _outcome_dict(run.best, spec, validate(spec, run.best)) if run.best else None,
@@ -335,13 +339,13 @@ def _plots(run: TuneRun, trials, folder: Path) -> list[str]:
     varied = [p.name for p in run.spec.parameters if len({t.params.get(p.name) for t in complete}) > 1]
     if len(complete) >= 4 and varied and n_obj == 1:
         try:
-            imp = optuna.importance.get_param_importances(run.study, params=varied)
+            imp = optuna.importance.get_param_importances(run.study, params=varied)  # PED-ANOVA: no RNG
         except (RuntimeError, ValueError):
             imp = {}
         if imp:
             fig, ax = figure(figsize=(8, 0.5 * len(imp) + 1.5))
             ax.barh(list(imp)[::-1], list(imp.values())[::-1])
-            ax.set_xlabel("importance (fANOVA)")
+            ax.set_xlabel("importance (PED-ANOVA)")
             ax.set_title(f"{run.spec.name}: parameter importances")
             save(fig, folder / "importances.png", dpi=110)
             files.append("importances.png")
@@ -371,8 +375,7 @@ def _markdown(run: TuneRun, s: dict) -> str:
         "",
         f"Study file `{spec.path}`; sampler `{spec.sampler}`; {s['trials_finished']} trials finished "
         f"({s['trials_feasible']} feasible, {s['trials_failed']} failed), "
-        f"{s['trials_run_now']} of them in this call "
-        f"({s['elapsed_s']:.1f} s).",
+        f"{s['trial_time_s']:.1f} s of trial time.",
         "",
         "Objective" + ("s" if len(spec.objectives) > 1 else "") + " (minimised, aggregated by "
         f"{spec.aggregate} over {s['training_inputs']} training input(s)):",

@@ -2,30 +2,36 @@
 
 Default storage: Optuna's journal file ``tune.log`` in the output folder, an append-only log
 with file locks, which several worker processes on one machine share safely and which keeps
-every finished trial when a run is killed. ``--storage URL`` takes an RDB storage instead
-(e.g. PostgreSQL, so that workers on several machines join one study), with heartbeats that mark
-a killed worker's unfinished trial as failed. Running the same command again resumes: it runs
-only the trials still missing to reach the requested total (unfinished trials do not count).
+every finished trial when a run is killed (a torn last record is cut off, ``tuning.journal``).
+``--storage URL`` takes PostgreSQL (any SQLAlchemy URL), so that workers on several machines join
+one study, or ``grpc://HOST:PORT``, Optuna's gRPC proxy in front of one (``workbench
+storage-proxy``). Running the same command again resumes: it runs only the trials still missing.
+
+The total is exact whatever shares the storage (``tuning.ledger``): a trial is admitted only if
+fewer than the total of live trials precede it; a dead worker's trial (heartbeat) is failed and
+queued again. Each trial's sampler is seeded from the study's seed and the trial's number, so
+no two workers anywhere draw from the same seed, and ``--jobs 1`` repeats itself exactly.
 
 SIGINT and SIGTERM stop a tuning cleanly (``tuning.stopping``): the trial they cut short is
-marked failed with the user attribute ``interrupted`` (so it does not count toward the total)
-and its parameters are queued to run first on resume; :func:`run_tuning` then raises
-``workers.Interrupted``. A trial a kill left RUNNING in the local journal is treated alike on the
-next run.
+marked failed and replaced (it does not count toward the total), and :func:`run_tuning` raises
+``workers.Interrupted``. One ``workbench tune`` at a time may use an output folder (a lock).
 """
 
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import math
 import multiprocessing
 import multiprocessing.connection
 import os
+import re
 import signal
+import socket
 import sys
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -35,6 +41,7 @@ import optuna
 from workbench.errors import InputError
 from workbench.reports.output import claim_directory
 from workbench.study import read_study_document
+from workbench.tuning import ledger
 from workbench.tuning.evaluate import TrialOutcome, evaluate
 from workbench.tuning.space import TuneSpec, parse_tune
 from workbench.tuning.stopping import (
@@ -49,11 +56,17 @@ from workbench.tuning.stopping import (
 )
 from workbench.workers import one_blas_thread
 
-__all__ = ["INTERRUPTED", "JOURNAL_FILE", "TuneRun", "best_feasible", "check_output", "interrupted",
-           "is_feasible", "load_spec", "open_storage", "run_tuning", "validate"]
+__all__ = ["INTERRUPTED", "JOURNAL_FILE", "MAX_JOBS", "MAX_TRIALS", "TuneRun", "best_feasible",
+           "check_counts", "check_output", "folder_lock", "interrupted", "is_feasible", "load_spec",
+           "open_storage", "redact", "run_tuning", "serve_storage_proxy", "storage_failure",
+           "tuning_folder", "validate"]
 
 optuna.logging.set_verbosity(optuna.logging.WARNING)
-warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)  # RDB heartbeats
+warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
+warnings.filterwarnings("ignore", message="Constraints have been set, but CmaEsSampler")  # they pick the best
+
+INTERRUPTED = ledger.INTERRUPTED
+interrupted = ledger.interrupted
 
 
 def load_spec(path: str | Path) -> TuneSpec:
@@ -62,34 +75,205 @@ def load_spec(path: str | Path) -> TuneSpec:
 
 
 JOURNAL_FILE = "tune.log"
-INTERRUPTED = "interrupted"
-"""User attribute of a trial queued again after a signal or a kill cut one short: the number of
-the trial it replaces (failed, but not counted as finished)."""
+LOCK_FILE = ".workbench-tune.lock"
+"""Held (``flock``) by the ``workbench tune`` using the folder; it names that command."""
+WORKERS_LOCK_FILE = ".workbench-tune.workers"
+"""Held shared by that command's worker processes, so that a next command waits for them."""
+MAX_TRIALS = 1_000_000
+MAX_JOBS = 64
+WORKER_MEMORY_B = 256 * 2**20
+"""What one worker process may need (about 130 MB measured on the reference studies), x2."""
 STOP_GRACE_S = 60.0
 """How long stopped workers may take to mark their trial and exit before they are killed."""
+POLL_S = 0.5
+"""How often a worker with nothing to start looks again (the live trials fill the total)."""
+
+
+def check_counts(trials: int | None, jobs: int) -> None:
+    """One ``InputError`` unless ``--trials`` and ``--jobs`` are in range for this machine."""
+    from workbench.budget import available_memory_bytes
+
+    if trials is not None and not 1 <= trials <= MAX_TRIALS:
+        raise InputError(f"--trials must be in 1..{MAX_TRIALS:,}, got {trials}")
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    most = max(1, min(MAX_JOBS, 4 * cores, available_memory_bytes() // WORKER_MEMORY_B))
+    if not 1 <= jobs <= most:
+        raise InputError(f"--jobs must be in 1..{most} on this machine ({cores} cores; each worker "
+                         f"needs up to {WORKER_MEMORY_B >> 20} MB), got {jobs}")
 
 
 def check_output(spec: TuneSpec, out_dir: Path, storage: str | None = None, force: bool = False) -> None:
     """Raise one ``InputError`` unless ``spec``'s tuning may be written to ``out_dir`` (the check
-    before any trial: the folder, and the journal file a resume appends to)."""
+    before any trial: the folder, no other tuning running on it, the journal a resume appends to)."""
     from workbench.reports.output import check_destination
 
     check_destination(out_dir, "tune", spec.name, force)
+    _check_unlocked(Path(out_dir))
     journal = Path(out_dir) / JOURNAL_FILE
-    if storage is None and journal.exists() and not force and not os.access(journal, os.R_OK | os.W_OK):
-        raise InputError(f"{journal}: the tuning journal is not writable; give another --out")
+    if storage is None and (journal.exists() or journal.is_symlink()) and not force:
+        if not journal.is_file():
+            raise InputError(f"{journal}: the tuning journal is not a file; give another --out")
+        if not os.access(journal, os.R_OK | os.W_OK):
+            raise InputError(f"{journal}: the tuning journal is not writable; give another --out")
+
+
+# --- one tuning per output folder ---------------------------------------------------------------
+
+def _check_unlocked(out_dir: Path) -> None:
+    path = out_dir / LOCK_FILE
+    if not path.is_file():
+        return
+    with open(path, "rb") as f:
+        if not _try_lock(f):
+            raise InputError(_held_message(out_dir, f))
+
+
+def _try_lock(f, mode: int = fcntl.LOCK_EX) -> bool:
+    try:
+        fcntl.flock(f, mode | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return False
+    return True
+
+
+def _held_message(out_dir: Path, f) -> str:
+    f.seek(0)
+    holder = f.read(400).decode("utf-8", "replace").strip() or "another process"
+    return (f"{out_dir}: another `workbench tune` is running on this folder ({holder}); wait for it, "
+            "stop it, or give another --out")
+
+
+@contextlib.contextmanager
+def folder_lock(out_dir: Path) -> Iterator[None]:
+    """Hold ``out_dir`` for this command (``InputError`` if another holds it); first wait, up to
+    ``STOP_GRACE_S``, for the workers of an earlier command on it to exit."""
+    try:
+        f = open(out_dir / LOCK_FILE, "a+b")
+    except OSError as exc:
+        raise InputError(f"{out_dir}: cannot lock the tuning folder ({exc.strerror})") from None
+    with f:
+        if not _try_lock(f):
+            raise InputError(_held_message(out_dir, f))
+        with open(out_dir / WORKERS_LOCK_FILE, "a+b") as workers:
+            end = time.monotonic() + STOP_GRACE_S
+            while not _try_lock(workers):
+                if time.monotonic() > end:
+                    raise InputError(f"{out_dir}: worker processes of an earlier `workbench tune` on "
+                                     f"this folder are still running after {STOP_GRACE_S:.0f} s")
+                time.sleep(0.2)
+            fcntl.flock(workers, fcntl.LOCK_UN)
+        f.truncate(0)
+        f.write(f"pid {os.getpid()} on {socket.gethostname()}, started "
+                f"{time.strftime('%Y-%m-%d %H:%M:%S %Z')}: {' '.join(sys.argv)[:200]}\n".encode())
+        f.flush()
+        try:
+            yield
+        finally:
+            with contextlib.suppress(OSError):
+                f.truncate(0)
+
+
+def _hold_workers_lock(out_dir: str) -> None:
+    """In a worker: hold the folder's workers lock (shared) until this process exits."""
+    f = open(Path(out_dir) / WORKERS_LOCK_FILE, "a+b")  # kept open: released by the exit
+    fcntl.flock(f, fcntl.LOCK_SH)
+    _hold_workers_lock.file = f
+
+
+# --- storages -------------------------------------------------------------------------------------
+
+def redact(url: str) -> str:
+    """``url`` with its password replaced by ``***``."""
+    return re.sub(r"(://[^/@:]*:)[^/@]*@", r"\1***@", url)
+
+
+def _storage_error(url: str, exc: BaseException) -> InputError:
+    text = " ".join(str(exc).split("\n")[0].split()) or type(exc).__name__
+    password = re.search(r"://[^/@:]*:([^/@]*)@", url)
+    if password and password[1]:
+        text = text.replace(password[1], "***")
+    return InputError(f"--storage {redact(url)}: {text[:300]}")
+
+
+def _is_storage_error(exc: BaseException) -> bool:
+    kinds = [optuna.exceptions.StorageInternalError]
+    with contextlib.suppress(ImportError):
+        from sqlalchemy.exc import SQLAlchemyError
+
+        kinds.append(SQLAlchemyError)
+    with contextlib.suppress(ImportError):
+        import grpc
+
+        kinds.append(grpc.RpcError)
+    return isinstance(exc, tuple(kinds))
+
+
+@contextlib.contextmanager
+def storage_failure(url: str | None, where: str) -> Iterator[None]:
+    """Turn a storage that fails mid-run (server gone, connection lost) into one ``InputError``
+    without the password; the finished trials stay in it."""
+    try:
+        yield
+    except Exception as exc:
+        if url is None or not _is_storage_error(exc):
+            raise
+        raise InputError(f"{_storage_error(url, exc)}; the finished trials are kept in {where}, "
+                         "run the same command to resume") from None
 
 
 def open_storage(out_dir: Path, url: str | None) -> optuna.storages.BaseStorage:
-    """The journal file in ``out_dir``, or the RDB storage at ``url``."""
+    """The journal file in ``out_dir``, Optuna's gRPC proxy (``grpc://HOST:PORT``), or the RDB
+    storage at ``url`` (PostgreSQL: ``postgresql://USER:PASSWORD@HOST/DB``, driver psycopg)."""
     if url is None:
         return optuna.storages.JournalStorage(
             optuna.storages.journal.JournalFileBackend(str((out_dir / JOURNAL_FILE).resolve())))
-    try:
-        return optuna.storages.RDBStorage(url, heartbeat_interval=5, grace_period=20)
-    except Exception as exc:  # bad URL, missing driver, unreachable server
-        raise InputError(f"--storage {url!r}: {exc}") from None
+    if url.startswith("grpc://"):
+        return _grpc_storage(url)
+    kwargs = {"pool_pre_ping": True}
+    if url.startswith("postgresql"):
+        kwargs["connect_args"] = {"connect_timeout": 10}
+    for attempt in range(6):
+        try:
+            return optuna.storages.RDBStorage(url, engine_kwargs=kwargs)
+        except Exception as exc:  # bad URL, missing driver, unreachable server, a racing first start
+            from sqlalchemy.exc import IntegrityError, ProgrammingError
 
+            racing = isinstance(exc, (IntegrityError, ProgrammingError)) or "already exists" in str(exc)
+            if not racing or attempt == 5:
+                raise _storage_error(url, exc) from None
+            time.sleep(0.2 + 0.3 * attempt)   # another machine is creating the tables: use them
+    raise AssertionError("not reached")
+
+
+def _grpc_storage(url: str) -> optuna.storages.BaseStorage:
+    match = re.fullmatch(r"grpc://([^:/]+):(\d{1,5})/?", url)
+    if match is None:
+        raise InputError(f"--storage {url!r}: expected grpc://HOST:PORT")
+    try:
+        import grpc
+
+        channel = grpc.insecure_channel(f"{match[1]}:{match[2]}")
+        grpc.channel_ready_future(channel).result(timeout=10)
+        channel.close()
+        return optuna.storages.GrpcStorageProxy(host=match[1], port=int(match[2]))
+    except ImportError:
+        raise InputError(f"--storage {url}: the gRPC client is not installed "
+                         "(python3 -m pip install grpcio protobuf)") from None
+    except Exception as exc:  # grpc.FutureTimeoutError: nothing answers there
+        raise InputError(f"--storage {url}: no storage proxy answers there within 10 s "
+                         f"({type(exc).__name__}); start one with `workbench storage-proxy`") from None
+
+
+def serve_storage_proxy(url: str, host: str, port: int) -> None:
+    """Run Optuna's gRPC storage proxy for the RDB storage ``url`` on ``host:port`` until stopped."""
+    storage = open_storage(Path("."), url)
+    if not isinstance(storage, optuna.storages.RDBStorage):
+        raise InputError("storage-proxy: --storage must be an RDB URL such as postgresql://...")
+    print(f"workbench: storage proxy for {redact(url)} on grpc://{host}:{port}", file=sys.stderr, flush=True)
+    optuna.storages.run_grpc_proxy_server(storage, host=host, port=port)
+
+
+# --- samplers and the objective -------------------------------------------------------------------
 
 def _sampler(spec: TuneSpec, seed: int) -> optuna.samplers.BaseSampler:
     if spec.sampler == "tpe":
@@ -101,6 +285,34 @@ def _sampler(spec: TuneSpec, seed: int) -> optuna.samplers.BaseSampler:
     return optuna.samplers.RandomSampler(seed=seed)
 
 
+class _SeededPerTrial(optuna.samplers.BaseSampler):
+    """The study's sampler, made anew before each trial with a seed from the study's seed and the
+    trial's number: workers anywhere draw different candidates, and the same history with the
+    same seed gives the same trial (the samplers keep no state between trials but their RNG)."""
+
+    def __init__(self, spec: TuneSpec):
+        self._spec, self._inner = spec, _sampler(spec, spec.seed)
+
+    def before_trial(self, study, trial) -> None:
+        self._inner = _sampler(self._spec, (self._spec.seed * 1_000_003 + trial.number) % 2**32)
+        self._inner.before_trial(study, trial)
+
+    def infer_relative_search_space(self, study, trial):
+        return self._inner.infer_relative_search_space(study, trial)
+
+    def sample_relative(self, study, trial, search_space):
+        return self._inner.sample_relative(study, trial, search_space)
+
+    def sample_independent(self, study, trial, param_name, param_distribution):
+        return self._inner.sample_independent(study, trial, param_name, param_distribution)
+
+    def after_trial(self, study, trial, state, values) -> None:
+        self._inner.after_trial(study, trial, state, values)
+
+    def reseed_rng(self) -> None:
+        self._inner.reseed_rng()
+
+
 def _space_signature(spec: TuneSpec) -> str:
     """What a stored study must have been made with to be resumed (the margin and the tilt-rate
     bound only where set, so that storages made before they existed still resume)."""
@@ -110,9 +322,9 @@ def _space_signature(spec: TuneSpec) -> str:
                 + [o.label for o in spec.objectives] + [spec.aggregate, len(spec.training_inputs)] + bounds)
 
 
-def _open(spec: TuneSpec, storage: optuna.storages.BaseStorage, seed: int) -> optuna.Study:
+def _open(spec: TuneSpec, storage: optuna.storages.BaseStorage) -> optuna.Study:
     study = optuna.create_study(
-        study_name=spec.name, storage=storage, load_if_exists=True, sampler=_sampler(spec, seed),
+        study_name=spec.name, storage=storage, load_if_exists=True, sampler=_SeededPerTrial(spec),
         directions=["minimize"] * len(spec.objectives),
     )
     signature = _space_signature(spec)
@@ -137,12 +349,19 @@ def _suggest(trial: optuna.Trial, spec: TuneSpec) -> dict[str, Any]:
     return values
 
 
-def _objective(spec: TuneSpec, stop: StopSignals | None = None):
-    """The Optuna objective; with ``stop``, a stop signal ends the simulation at once."""
+def _objective(spec: TuneSpec, stop: StopSignals | None = None, total: int | None = None):
+    """The Optuna objective; with ``stop``, a stop signal ends the simulation at once; with
+    ``total``, a trial that ``ledger.admitted`` refuses is pruned before it samples anything."""
     def objective(trial: optuna.Trial):
-        values = _suggest(trial, spec)
-        with stop.trial(trial) if stop is not None else contextlib.nullcontext():
-            outcome = evaluate(spec, values)
+        if total is not None:
+            why = ledger.admitted(trial.study.get_trials(deepcopy=False), trial.number, total)
+            if why is not None:
+                trial.set_user_attr(ledger.SURPLUS, why)
+                raise optuna.TrialPruned(why)
+        with ledger.heartbeat(trial):
+            values = _suggest(trial, spec)
+            with stop.trial(trial) if stop is not None else contextlib.nullcontext():
+                outcome = evaluate(spec, values)
         for name, value in outcome.constraints.items():
             trial.set_constraint(name, value)
         trial.set_user_attr("per_input", [list(x) for x in outcome.per_input])
@@ -151,18 +370,9 @@ def _objective(spec: TuneSpec, stop: StopSignals | None = None):
     return objective
 
 
-def interrupted(trials) -> set[int]:
-    """Numbers of the trials an interrupt cut short: each is named (user attribute ``INTERRUPTED``)
-    by the trial that was queued again in its place."""
-    return {t.user_attrs[INTERRUPTED] for t in trials if INTERRUPTED in t.user_attrs}
-
-
 def _finished(study: optuna.Study) -> list[optuna.trial.FrozenTrial]:
-    """The trials that count toward the total: complete, or failed other than by an interrupt."""
-    trials = study.get_trials(deepcopy=False)
-    cut = interrupted(trials)
-    return [t for t in trials if t.state in (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.FAIL)
-            and t.number not in cut]
+    """The trials that count toward the total (``ledger``)."""
+    return ledger.census(study.get_trials(deepcopy=False)).counted
 
 
 def is_feasible(trial: optuna.trial.FrozenTrial) -> bool:
@@ -185,63 +395,65 @@ def best_feasible(study: optuna.Study) -> optuna.trial.FrozenTrial | None:
     return min(front, key=lambda t: (sum((t.values[k] - lo[k]) / span[k] for k in range(2)), t.number))
 
 
-class _Count:
-    """The ticket count of a tuning in one process (the ``multiprocessing.Value`` interface)."""
+# --- workers ----------------------------------------------------------------------------------------
 
-    def __init__(self, value: int):
-        self.value = value
-
-    def get_lock(self):
-        return contextlib.nullcontext()
-
-
-def _run_tickets(study: optuna.Study, objective, tickets, deadline: float | None, stop: StopSignals,
-                 callbacks=(), parent_pid: int | None = None) -> None:
-    """Run one trial per ticket taken from the shared counter until none are left (or the
-    deadline, a ``time.time()`` instant, has passed); raise ``Interrupted`` once ``stop`` saw a
-    signal (or the parent ``parent_pid`` is gone)."""
+def _run_trials(study: optuna.Study, objective, total: int, deadline: float | None, stop: StopSignals,
+                callbacks=(), parent_pid: int | None = None) -> None:
+    """Start trials until ``total`` count in the storage (waiting while the live ones fill it), or
+    the deadline (a ``time.time()`` instant) has passed after this worker started one; raise
+    ``Interrupted`` once ``stop`` saw a signal (or the parent ``parent_pid`` is gone)."""
+    watch, started = ledger.StaleWatch(), False
     while True:
         if parent_pid is not None and not parent_alive(parent_pid):
             stop.request(signal.SIGTERM)
         if stop.signum is not None:
             raise Interrupted(stop.signum)
-        if deadline is not None and time.time() >= deadline:
+        late = deadline is not None and time.time() >= deadline
+        if late and started:
             return
-        with tickets.get_lock():
-            if tickets.value <= 0:
+        state = ledger.census(study.get_trials(deepcopy=False))
+        if len(state.counted) >= total:
+            return
+        dead = watch.dead(state.running)
+        for t in dead:
+            ledger.abandon(study, t)
+        if dead:
+            continue
+        if len(state.live) >= total and not state.waiting:
+            if late:
                 return
-            tickets.value -= 1
+            time.sleep(POLL_S)   # a live trial may still fail and be queued again
+            continue
+        started = True
         try:
             study.optimize(objective, n_trials=1, catch=(InputError,), callbacks=callbacks)
         except TrialStopped as exc:
             if exc.trial is not None:
-                _abandon(study, exc.trial.number, exc.trial.params, exc.trial.user_attrs)
+                ledger.abandon(study, exc.trial)
             raise Interrupted(stop.signum if stop.signum is not None else signal.SIGTERM) from None
+        except RuntimeError as exc:   # its trial was taken as dead (heartbeat) and replaced meanwhile
+            if not re.match(r"Cannot tell a (FAIL|COMPLETE|PRUNED) trial", str(exc)):
+                raise
 
 
-def _abandon(study: optuna.Study, number: int, params: dict, user_attrs: dict) -> None:
-    """Mark trial ``number`` (cut short) failed, and queue its parameters again in a trial that
-    names it as interrupted (``interrupted``; Optuna's public API only)."""
-    try:
-        study.tell(number, state=optuna.trial.TrialState.FAIL)
-    except (RuntimeError, ValueError):  # finished meanwhile (another process marked it)
-        return
-    keep = {k: v for k, v in user_attrs.items() if k in ("baseline", "refined_from")}
-    study.enqueue_trial(dict(params), user_attrs={**keep, INTERRUPTED: number})
-
-
-def _worker(spec_path: str, out_dir: str, url: str | None, tickets, seed: int,
-            deadline: float | None, parent_pid: int) -> None:
+def _worker(spec_path: str, out_dir: str, url: str | None, total: int, deadline: float | None,
+            parent_pid: int) -> None:
     """One worker process of ``--jobs J`` (started with the stop signals blocked, see workers)."""
     with StopSignals(handled=(signal.SIGTERM,), ignored=(signal.SIGINT,)) as stop:
         unblock_stop_signals()
         die_with_parent(parent_pid)
-        spec = load_spec(spec_path)
-        study = _open(spec, open_storage(Path(out_dir), url), seed)
+        _hold_workers_lock(out_dir)
         try:
-            _run_tickets(study, _objective(spec, stop), tickets, deadline, stop, parent_pid=parent_pid)
+            with storage_failure(url, "the storage"):
+                spec = load_spec(spec_path)
+                study = _open(spec, open_storage(Path(out_dir), url))
+                _run_trials(study, _objective(spec, stop, total), total, deadline, stop,
+                            parent_pid=parent_pid)
         except Interrupted as exc:
             sys.exit(exit_code(exc.signum))
+        except InputError as exc:
+            print(f"workbench: error in worker {os.getpid()}: {exc}", file=sys.stderr)
+            sys.exit(2)
 
 
 @dataclass(frozen=True)
@@ -256,44 +468,62 @@ class TuneRun:
     trials_run: int
 
 
+@contextlib.contextmanager
+def tuning_folder(spec: TuneSpec, out_dir: Path, storage: str | None = None, force: bool = False,
+                  repair: bool = False, note: Callable[[str], None] | None = None) -> Iterator[optuna.Study]:
+    """Claim ``out_dir`` and hold it while the block runs; yield the study, opened in its storage.
+
+    ``out_dir`` must be absent, empty or this study's tuning folder (``reports.output``'s marker,
+    written first), else ``force`` replaces it by an empty one; no other ``workbench tune`` may be
+    using it (:func:`folder_lock`). The journal is checked first (``tuning.journal``: a torn last
+    record is cut off and ``note`` told; ``repair`` also cuts at a corrupt record)."""
+    from workbench.tuning.journal import check_journal
+
+    out_dir = Path(out_dir)
+    store = None if storage is None else open_storage(out_dir, storage)  # a bad URL before the folder
+    _check_unlocked(out_dir)   # before --force may replace a folder in use
+    claim_directory(out_dir, "tune", spec.name, force)
+    with folder_lock(out_dir):
+        if store is None:
+            message = check_journal(out_dir / JOURNAL_FILE, repair=repair)
+            if message and note:
+                note(message)
+            store = open_storage(out_dir, None)
+        study = _open(spec, store)
+        if storage is None:
+            _fail_interrupted(study)
+        yield study
+
+
 def run_tuning(spec: TuneSpec, out_dir: Path, trials: int | None = None, jobs: int = 1,
                storage: str | None = None,
-               progress: Callable[[int, int, str], None] | None = None, force: bool = False) -> TuneRun:
-    """Run trials until ``trials`` (default: the spec's) have finished in the storage.
+               progress: Callable[[int, int, str], None] | None = None, force: bool = False,
+               study: optuna.Study | None = None) -> TuneRun:
+    """Run trials until ``trials`` (default: the spec's) count in the storage.
 
-    ``out_dir`` is claimed first (``reports.output.claim_directory``): it must be absent, empty or
-    this study's tuning folder (its ``.workbench-output`` marker, written first), else ``force``
-    replaces it by an empty one. SIGINT or SIGTERM stops it: the finished trials are kept, the
-    one running is marked interrupted, and ``workers.Interrupted`` is raised (its ``finished``:
-    the trials that count)."""
-    if jobs < 1:
-        raise InputError(f"--jobs must be >= 1, got {jobs}")
+    Without ``study`` (one opened by :func:`tuning_folder`, held by the caller) it holds
+    ``tuning_folder(spec, out_dir, storage, force)`` itself. SIGINT or SIGTERM stops it: the
+    finished trials are kept, the one running is replaced, and ``workers.Interrupted`` is raised
+    (its ``finished``: the trials that count)."""
     total = spec.trials if trials is None else trials
-    if total < 1:
-        raise InputError(f"--trials must be >= 1, got {total}")
+    check_counts(total, jobs)
     with StopSignals() as stop:
-        store = None if storage is None else open_storage(out_dir, storage)  # a bad URL before the folder
-        claim_directory(out_dir, "tune", spec.name, force)
-        store = open_storage(out_dir, None) if store is None else store
-        study = None
-        try:
-            done0 = len(_finished(optuna.load_study(study_name=spec.name, storage=store))) \
-                if spec.name in optuna.get_all_study_names(storage=store) else 0
-            study = _open(spec, store, spec.seed + done0)
-            if storage is None:
-                _fail_interrupted(study)
-            return _run(spec, study, out_dir, total, done0, jobs, storage, progress, stop)
-        except Interrupted as exc:
-            raise Interrupted(exc.signum, None if study is None else len(_finished(study))) from None
+        held = contextlib.nullcontext(study) if study is not None else \
+            tuning_folder(spec, out_dir, storage, force)
+        with held as study:
+            try:
+                return _run(spec, study, Path(out_dir), total, jobs, storage, progress, stop)
+            except Interrupted as exc:
+                raise Interrupted(exc.signum, len(_finished(study))) from None
 
 
-def _run(spec: TuneSpec, study: optuna.Study, out_dir: Path, total: int, done0: int, jobs: int,
+def _run(spec: TuneSpec, study: optuna.Study, out_dir: Path, total: int, jobs: int,
          storage: str | None, progress, stop: StopSignals) -> TuneRun:
     if not study.trials:
         baseline = spec.baseline_values()
         if all(v is not None for v in baseline.values()):
             study.enqueue_trial(baseline, user_attrs={"baseline": True})
-    todo = max(0, total - len(_finished(study)))
+    done0 = len(_finished(study))
     start = time.monotonic()
     shown = [-1]
 
@@ -305,7 +535,7 @@ def _run(spec: TuneSpec, study: optuna.Study, out_dir: Path, total: int, done0: 
             shown[0] = len(finished)
             best = best_feasible(study)
             rate = (len(finished) - done0) / max(time.monotonic() - start, 1e-9)
-            eta = (total - len(finished)) / rate if rate > 0 else math.inf
+            eta = max(0, total - len(finished)) / rate if rate > 0 else math.inf
             if best is None:
                 best_text = "no feasible trial yet"
             elif len(best.values) == 1:
@@ -314,19 +544,18 @@ def _run(spec: TuneSpec, study: optuna.Study, out_dir: Path, total: int, done0: 
                 best_text = f"feasible knee point: trial {best.number}"
             progress(len(finished), total, f"{best_text}, {rate:.2f} trials/s, ETA {eta:.0f} s")
 
-    # Work is shared by tickets, one per trial still to run: each worker takes the next ticket
-    # when its last trial is done, so a worker that starts late or runs slow trials simply runs
-    # fewer of them, and the total is exact.
+    # Every worker (here, on other machines) starts trials until the total counts in the storage;
+    # the admission rule of ``ledger`` keeps it exact, so a slow or late worker just runs fewer.
     deadline = None if spec.timeout_s is None else time.time() + spec.timeout_s
     procs = []
+    todo = max(0, total - done0)
     if todo and jobs == 1:
-        _run_tickets(study, _objective(spec, stop), _Count(todo), deadline, stop, [report])
+        _run_trials(study, _objective(spec, stop, total), total, deadline, stop, [report])
     elif todo:
         ctx = multiprocessing.get_context("spawn")
-        tickets = ctx.Value("i", todo)
-        procs = [ctx.Process(target=_worker, args=(str(spec.path), str(out_dir), storage, tickets,
-                                                   spec.seed + done0 + 7919 * (k + 1), deadline, os.getpid()))
-                 for k in range(min(jobs, todo))]
+        procs = [ctx.Process(target=_worker, args=(str(spec.path), str(out_dir), storage, total, deadline,
+                                                   os.getpid()))
+                 for _ in range(min(jobs, todo))]
         try:
             with block_stop_signals(), one_blas_thread():   # the workers start with them blocked
                 for p in procs:
@@ -338,15 +567,17 @@ def _run(spec: TuneSpec, study: optuna.Study, out_dir: Path, total: int, done0: 
             if storage is None:   # every worker of this command has exited: what is RUNNING is stale
                 _fail_interrupted(study)
             raise Interrupted(stop.signum)
-    if any(p.exitcode != 0 for p in procs):
-        raise RuntimeError("a tuning worker failed; see its message above")
+    failed = [p.exitcode for p in procs if p.exitcode != 0]
+    if failed:
+        raise InputError(f"a tuning worker failed (exit code {failed[0]}; its message is above); the "
+                         "finished trials are kept, run the same command to resume")
     if stop.signum is not None:
         raise Interrupted(stop.signum)
     report()
     trials_run = len(_finished(study)) - done0
     cut = interrupted(study.trials)
     base = next((t for t in study.trials if t.user_attrs.get("baseline") and t.state.is_finished()
-                 and t.number not in cut), None)
+                 and t.state != optuna.trial.TrialState.PRUNED and t.number not in cut), None)
     return TuneRun(spec, study, best_feasible(study), base, time.monotonic() - start, trials_run)
 
 
@@ -383,9 +614,9 @@ def _stop_workers(procs) -> None:
 
 def _fail_interrupted(study: optuna.Study) -> None:
     """Trials left RUNNING in the local journal by a killed earlier run (nothing else writes to it
-    while this command runs: one `workbench tune` per output folder) are marked interrupted."""
+    while this command holds the folder) are replaced."""
     for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
-        _abandon(study, t.number, t.params, t.user_attrs)
+        ledger.abandon(study, t)
 
 
 def validate(spec: TuneSpec, trial: optuna.trial.FrozenTrial) -> TrialOutcome | None:

@@ -220,9 +220,7 @@ def parse_tune(document: dict, path: Path) -> TuneSpec:
                    for i, t in enumerate(_array(table, "parameter", where)))
     if not params:
         raise InputError(f"{where}: give at least one [[tune.parameter]]")
-    names = [p.name for p in params]
-    if len(set(names)) != len(names):
-        raise InputError(f"{where}.parameter: the same path is tuned twice")
+    _check_paths_disjoint(params, where)
     objectives = tuple(_objective(t, f"{where}.objective[{i}]")
                        for i, t in enumerate(_array(table, "objective", where)))
     if not 1 <= len(objectives) <= 2:
@@ -285,6 +283,20 @@ def _parameter(t: dict, where: str) -> Parameter:
     if log and low <= 0:
         raise InputError(f"{where}: a log-scale range needs low > 0, got {low}")
     return Parameter(path, paths, float(low), float(high), log)
+
+
+def _check_paths_disjoint(params: tuple[Parameter, ...], where: str) -> None:
+    """Each key is set by one parameter: a path (``path`` or ``also``) given twice, or one inside
+    another, would make the trials record values that were not simulated."""
+    seen: dict[str, int] = {}
+    for i, p in enumerate(params):
+        for path in p.paths:
+            for other, j in seen.items():
+                if path == other or path.startswith(other + ".") or other.startswith(path + "."):
+                    first = f"parameter[{j}]" if j != i else "the same parameter"
+                    raise InputError(f"{where}.parameter[{i}]: '{path}' is already set by {first} "
+                                     f"('{other}'); each key may be tuned by one parameter only")
+            seen[path] = i
 
 
 def _objective(t: dict, where: str) -> Objective:
