@@ -6,18 +6,28 @@ repetitions on one core (the tuning rows run one and two worker processes).
 
 The chain rows time what the commands run: ``workbench.chain.run_study`` (as `workbench run`
 calls it, the platform built from the study each time), except the compiled-chain rows (3-DOF
-and hexapod), which time ``workbench.tuning.casadi_model.CompiledChain``.
+and hexapod), which time ``workbench.tuning.casadi_model.CompiledChain``. The tuning-storage rows
+(``tune_journal_*``, ``tune_postgresql_*``) run the `workbench tune` command itself as subprocesses,
+timed by the wall clock from their start until the last one exits, on the default journal file and
+on a fresh PostgreSQL database ($WORKBENCH_TEST_POSTGRES_URL's server, else a private one started
+with tests/pgserver.py; without one those rows have no rate and say why).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
+import importlib.util
 import json
+import os
 import shutil
+import subprocess
+import sys
 import tempfile
 import time
 import tracemalloc
+import uuid
 from pathlib import Path
 
 import numpy as np
@@ -366,6 +376,190 @@ def bench_tuning(study: str, trials: int, repeat: int = 2) -> dict:
                 f"best of {repeat}; {1 / rates[1]:.2f} s per trial")
 
 
+TUNE_STUDY = ROOT / "studies" / "pneumatic_3dof_tune.toml"
+TUNE_TIMEOUT_S = 900.0   # per measurement, for all of its processes together
+
+
+class _TuneFailed(RuntimeError):
+    """A `workbench tune` process failed or outran TUNE_TIMEOUT_S; the message has its output's tail."""
+
+
+def _complete_trials(storage_url: str | None, journal: Path) -> tuple[int, int]:
+    """How many trials of the tune study are COMPLETE in the storage at ``storage_url``, or in the
+    journal file ``journal`` if there is no URL, and how many worker processes ran them."""
+    import optuna
+
+    from workbench.tuning import load_spec
+
+    if storage_url is None:
+        storage = optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(str(journal)))
+    else:
+        storage = optuna.storages.RDBStorage(storage_url)
+    try:
+        study = optuna.load_study(study_name=load_spec(TUNE_STUDY).name, storage=storage)
+        complete = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
+        return len(complete), len({t.user_attrs.get("worker") for t in complete})
+    finally:
+        if storage_url is not None:
+            storage.engine.dispose()
+
+
+def _run_tunes(trials: int, jobs: int, machines: int = 1, storage_url: str | None = None) -> dict:
+    """``machines`` `workbench tune STUDY --trials trials --jobs jobs --out DIR [--storage URL]`
+    processes started together, each with a fresh output folder (its journal file the storage if
+    there is no URL): the wall-clock seconds until the last exits, then the COMPLETE trials in the
+    storage and the number of worker processes that ran them."""
+    from workbench.tuning.runner import JOURNAL_FILE
+
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    command = [sys.executable, "-m", "workbench", "tune", str(TUNE_STUDY), "--trials", str(trials),
+               "--jobs", str(jobs)] + (["--storage", storage_url] if storage_url else [])
+    folder = Path(tempfile.mkdtemp(prefix="bench-tune-storage-"))
+    procs = []
+    try:
+        with contextlib.ExitStack() as stack:
+            logs = [stack.enter_context(tempfile.TemporaryFile("w+")) for _ in range(machines)]
+            try:
+                t0 = time.perf_counter()
+                for k, log in enumerate(logs):
+                    procs.append(subprocess.Popen(command + ["--out", str(folder / f"out{k}")], cwd=ROOT,
+                                                  env=env, stdin=subprocess.DEVNULL, stdout=log,
+                                                  stderr=subprocess.STDOUT))
+                for proc in procs:
+                    proc.wait(timeout=max(t0 + TUNE_TIMEOUT_S - time.perf_counter(), 0.1))
+                seconds = time.perf_counter() - t0
+            except subprocess.TimeoutExpired:
+                seconds = None
+            finally:   # a timeout or an interrupted benchmark: stop what still runs (SIGTERM, then kill)
+                for proc in procs:
+                    if proc.poll() is None:
+                        proc.terminate()
+                        try:
+                            proc.wait(timeout=30)
+                        except subprocess.TimeoutExpired:
+                            proc.kill()
+                            proc.wait()
+            outputs = []
+            for log in logs:
+                log.seek(0)
+                outputs.append(log.read())
+        what = f"workbench tune --trials {trials} --jobs {jobs}" + (" --storage <PostgreSQL>" if storage_url
+                                                                     else "")
+        tail = lambda text: " | ".join(text.strip().splitlines()[-6:])
+        if seconds is None:
+            raise _TuneFailed(f"`{what}` still running after {TUNE_TIMEOUT_S:.0f} s (stopped); output ends: "
+                              + " || ".join(tail(o) for o in outputs))
+        for k, (proc, output) in enumerate(zip(procs, outputs)):
+            if proc.returncode not in (0, 1):   # 1: no feasible trial, but the trials ran
+                raise _TuneFailed(f"`{what}` (process {k + 1} of {machines}) exited {proc.returncode}: "
+                                  f"{tail(output)}")
+        complete, workers = _complete_trials(storage_url, folder / "out0" / JOURNAL_FILE)
+        return {"seconds": seconds, "complete": complete, "workers": workers}
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def _load_pgserver():
+    """tests/pgserver.py as a module (tests/ is no package)."""
+    spec = importlib.util.spec_from_file_location("_bench_pgserver", ROOT / "tests" / "pgserver.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@contextlib.contextmanager
+def _postgres_server():
+    """(pgserver module, superuser URL, what the server is): $WORKBENCH_TEST_POSTGRES_URL's, else a
+    private one in a temporary folder, stopped and removed afterwards. Raises if there is none."""
+    pgserver = _load_pgserver()
+    url = os.environ.get("WORKBENCH_TEST_POSTGRES_URL")
+    if url:
+        yield pgserver, url, "the server in $WORKBENCH_TEST_POSTGRES_URL"
+        return
+    folder = tempfile.mkdtemp(prefix="bench-pg-")
+    try:
+        url = pgserver.start(folder)
+        try:
+            yield pgserver, url, "a private server (tests/pgserver.py, fsync and synchronous_commit off)"
+        finally:
+            pgserver.stop(folder)
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def _run_tunes_on_fresh_database(pgserver, server_url: str, trials: int, machines: int) -> dict:
+    name = f"bench_tune_{uuid.uuid4().hex[:12]}"
+    url = pgserver.create_database(server_url, name)
+    try:
+        return _run_tunes(trials, 2, machines, url)
+    finally:
+        try:
+            pgserver.drop_database(server_url, name)
+        except Exception as exc:   # left on the server: harmless, but say so
+            print(f"benchmarks: could not drop database {name}: {exc}", file=sys.stderr)
+
+
+def _storage_row(chain: str, trials: int, run, baseline, note: str) -> dict:
+    """A trials/s row from ``run`` (a _run_tunes dict, or the reason there is none) against
+    ``baseline`` (the same, or None)."""
+    base_s = baseline["seconds"] if isinstance(baseline, dict) else None
+    if not isinstance(run, dict):
+        return {"chain": chain, "samples_per_s": None, "baseline_samples_per_s": trials / base_s if base_s
+                else None, "speedup": None, "peak_memory_mb": None, "note": f"FAILED: {run}; {note}"}
+    done = run["complete"]
+    total = (f"{done} trials COMPLETE in the storage (exact)" if done == trials else
+             f"{done} trials COMPLETE in the storage, not {trials}") + f", run by {run['workers']} workers"
+    note = f"{note}; {total}; {run['seconds']:.1f} s wall"
+    if done != trials:
+        note = f"TOTAL WRONG: {done} COMPLETE trials, not {trials}! {note}"
+    return _row(chain, trials, run["seconds"], trials, base_s, None, note)
+
+
+def bench_tuning_storage(trials: int) -> list[dict]:
+    """Trials/s of `workbench tune studies/pneumatic_3dof_tune.toml --trials trials` as the command
+    runs (subprocesses, wall clock from start to exit of all of them): --jobs 2 on the default
+    journal file (baseline --jobs 1), --jobs 2 on a fresh PostgreSQL database (baseline the
+    journal's --jobs 2), and two such commands at once on one fresh database sharing the total
+    (baseline one command on PostgreSQL). One run of each."""
+    def attempt(fn, *args):   # the result, or why there is none (one failure does not stop the others)
+        try:
+            return fn(*args)
+        except _TuneFailed as exc:
+            return str(exc)
+        except Exception as exc:   # e.g. the database cannot be created
+            return f"{type(exc).__name__}: {' '.join(str(exc).split())[:400]}"
+
+    journal1, journal2 = attempt(_run_tunes, trials, 1), attempt(_run_tunes, trials, 2)
+    rows = [_storage_row("tune_journal_1machine_jobs2", trials, journal2, journal1,
+                         f"`workbench tune --jobs 2`, {trials} trials, on its journal file (tune.log); "
+                         "baseline: the same with --jobs 1, so the speedup is the parallel gain")]
+    pg1_note = (f"`workbench tune --jobs 2 --storage postgresql://...`, {trials} trials, on a fresh "
+                "database of {server}; baseline: the journal row's --jobs 2 (speedup < 1: PostgreSQL "
+                "costs throughput)")
+    pg2_note = (f"two `workbench tune --jobs 2 --storage postgresql://...` started together on one fresh "
+                f"database of {{server}}, each with its own --out, --trials {trials} the shared total; "
+                f"trials/s = {trials} / the wall time until both exit; baseline: the 1-machine PostgreSQL "
+                f"row. Both 'machines' run on this one {os.cpu_count()}-core machine and share its cores "
+                "(4 workers on them), so ~1x is expected, not the gain of a real second machine")
+    pg1 = pg2 = server = None
+    try:
+        with _postgres_server() as (pgserver, server_url, server):
+            pg1 = attempt(_run_tunes_on_fresh_database, pgserver, server_url, trials, 1)
+            pg2 = attempt(_run_tunes_on_fresh_database, pgserver, server_url, trials, 2)
+    except Exception as exc:   # no server binaries, no psycopg, a server that does not start (or stop)
+        what = "the PostgreSQL server failed to stop" if pg2 is not None else "no PostgreSQL server"
+        print(f"benchmarks: {what}: {exc}", file=sys.stderr)
+        reason = f"{what} ({type(exc).__name__}: {' '.join(str(exc).split())[:400]})"
+        pg1, pg2 = pg1 or reason, pg2 or reason
+        server = server or ("a PostgreSQL server (none could be had: set WORKBENCH_TEST_POSTGRES_URL or "
+                            "install one)")
+    rows.append(_storage_row("tune_postgresql_1machine_jobs2", trials, pg1, journal2,
+                             pg1_note.format(server=server)))
+    rows.append(_storage_row("tune_postgresql_2machines_jobs2", trials, pg2, pg1,
+                             pg2_note.format(server=server)))
+    return rows
+
+
 def tracked_3dof(baseline_samples: int) -> dict:
     study = load_study(ROOT / "studies" / "pneumatic_3dof_tracked.toml")
     return bench_tracked("3dof_classical_ruckig", study, study.cueing, baseline_samples,
@@ -390,7 +584,8 @@ def main() -> None:
             bench_ruckig(3), bench_ruckig(6), bench_cms(2.0 if args.quick else 8.0),
             bench_csv(100_000 if args.quick else 1_000_000),
             bench_tuning("pneumatic_3dof_tune", 8 if args.quick else 150),
-            bench_tuning("cms_f1_lap_tune", 4 if args.quick else 24, repeat=1)]
+            bench_tuning("cms_f1_lap_tune", 4 if args.quick else 24, repeat=1),
+            *bench_tuning_storage(8 if args.quick else 60)]
     print(f"{'chain':34} {'samples/s':>12} {'baseline/s':>12} {'speedup':>8} {'peak MB':>8}")
     fmt = lambda x, width, spec: format(x, f"{width}{spec}") if x is not None else format("—", f">{width}")
     for r in rows:
