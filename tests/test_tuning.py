@@ -1,5 +1,6 @@
 """workbench tune / compare: search-space errors, constraints, resume, reproducibility, outputs."""
 
+import datetime
 import json
 import math
 import os
@@ -303,12 +304,14 @@ def test_timeout_stops_starting_trials_and_keeps_the_finished_ones(tmp_path, job
     study = tmp_path / "timed.toml"
     study.write_text(_tune_study(tmp_path, name="timed", trials=100000).read_text()
                      .replace("[tune]\n", "[tune]\ntimeout_s = 3.0\n"))
-    t0 = time.monotonic()
+    deadline = datetime.datetime.now() + datetime.timedelta(seconds=3.0)
     run = run_tuning(load_spec(study), tmp_path / "out", jobs=jobs)
-    elapsed = time.monotonic() - t0
     assert 1 <= run.trials_run < 100000
-    assert elapsed < 3.0 + 30.0   # one trial in flight per worker, plus the workers' start-up
     assert all(t.state != optuna.trial.TrialState.RUNNING for t in run.study.trials)
+    # After the deadline a worker starts a trial only if it has started none yet (a slow start-up
+    # on a busy machine): at most one per worker, however fast or slow the machine is.
+    late = [t for t in run.study.trials if t.datetime_start > deadline]
+    assert len(late) <= jobs
 
 
 # --- design margin, tilt-rate constraint, conclusions ------------------------------------------

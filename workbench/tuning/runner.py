@@ -20,6 +20,7 @@ marked failed and replaced (it does not count toward the total), and :func:`run_
 from __future__ import annotations
 
 import contextlib
+import datetime
 import fcntl
 import math
 import multiprocessing
@@ -524,7 +525,7 @@ def _run(spec: TuneSpec, study: optuna.Study, out_dir: Path, total: int, jobs: i
         if all(v is not None for v in baseline.values()):
             study.enqueue_trial(baseline, user_attrs={"baseline": True})
     done0 = len(_finished(study))
-    start = time.monotonic()
+    start, began = time.monotonic(), datetime.datetime.now()
     shown = [-1]
 
     def report(_study=None, _trial=None):
@@ -574,7 +575,10 @@ def _run(spec: TuneSpec, study: optuna.Study, out_dir: Path, total: int, jobs: i
     if stop.signum is not None:
         raise Interrupted(stop.signum)
     report()
-    trials_run = len(_finished(study)) - done0
+    host = socket.gethostname()
+    ours = {f"{pid}@{host}" for pid in [os.getpid()] + [p.pid for p in procs]}
+    trials_run = sum(t.user_attrs.get(ledger.WORKER) in ours and t.datetime_start >= began
+                     for t in _finished(study))
     cut = interrupted(study.trials)
     base = next((t for t in study.trials if t.user_attrs.get("baseline") and t.state.is_finished()
                  and t.state != optuna.trial.TrialState.PRUNED and t.number not in cut), None)
