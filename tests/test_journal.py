@@ -343,3 +343,13 @@ def test_a_record_for_a_trial_that_does_not_exist_is_what_optuna_ignores(journal
     journal.write_bytes(journal.read_bytes() + json.dumps(record).encode() + b"\n")
     assert check_journal(journal) is None
     assert _trials(journal) == complete
+
+
+def test_the_op_codes_checked_are_optunas():
+    """journal.py keeps the on-disk op codes itself (Optuna's enum is private): the same values."""
+    from optuna.storages.journal._storage import JournalOperation
+
+    from workbench.tuning import journal
+
+    assert journal._OP_CODES == {int(op) for op in JournalOperation}
+    assert journal._CREATE_TRIAL == JournalOperation.CREATE_TRIAL

@@ -22,13 +22,14 @@ from typing import Any, BinaryIO
 
 import optuna
 from optuna.storages.journal import BaseJournalBackend, JournalFileBackend
-from optuna.storages.journal._storage import JournalOperation
 
 from workbench.errors import InputError
 
 __all__ = ["check_journal"]
 
-_OP_CODES = frozenset(int(op) for op in JournalOperation)
+_OP_CODES = frozenset(range(11))
+"""The op codes of Optuna's journal format (0 CREATE_STUDY ... 10 DISCARD_TRIALS): on-disk values."""
+_CREATE_TRIAL = 4
 _COPY_CHUNK = 1 << 20
 _JSON_TYPES = {list: "array", str: "string", int: "number", float: "number", bool: "boolean",
                type(None): "null"}
@@ -154,7 +155,7 @@ def _replay(path: Path) -> None:
     try:
         storage = optuna.storages.JournalStorage(backend)
         for study in storage.get_all_studies():
-            storage.get_all_trials(study._study_id, deepcopy=False)
+            storage.get_all_trials(storage.get_study_id_from_name(study.study_name), deepcopy=False)
     except Exception as exc:
         where = f"line {backend.line}: " if backend.line is not None else ""
         raise InputError(f"{path}: {where}not a journal Optuna can replay: "
@@ -212,7 +213,7 @@ def check_journal(path: Path, repair: bool = False) -> str | None:
                     bad = (records + 1, problem)
                     break
                 records += 1
-                trials += op == JournalOperation.CREATE_TRIAL
+                trials += op == _CREATE_TRIAL
                 offset += len(line)
         except OSError as exc:
             raise InputError(f"{path}: cannot read the tuning journal ({exc.strerror or exc})") from None
