@@ -409,7 +409,7 @@ def _run_tunes(trials: int, jobs: int, machines: int = 1, storage_url: str | Non
     processes started together, each with a fresh output folder (its journal file the storage if
     there is no URL): the wall-clock seconds until the last exits, then the COMPLETE trials in the
     storage and the number of worker processes that ran them."""
-    from workbench.tuning.runner import JOURNAL_FILE
+    from workbench.tuning.storage import JOURNAL_FILE
 
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     command = [sys.executable, "-m", "workbench", "tune", str(TUNE_STUDY), "--trials", str(trials),

@@ -66,6 +66,14 @@ def _poll_complete(out: Path, name: str) -> int:
         return 0
 
 
+def _refused(*args, cwd=None) -> subprocess.CompletedProcess:
+    """``_cli`` for a command that must be refused at once: a short timeout, so that a command that
+    runs instead (thousands of trials) fails the test quickly rather than after ``_cli``'s 600 s."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.run([sys.executable, "-m", "workbench", *map(str, args)], capture_output=True,
+                          text=True, cwd=cwd, env=env, timeout=60)
+
+
 def _messages(stderr: str) -> list[str]:
     """The lines of stderr that are neither progress nor the "<name>: tuning (...)" header."""
     return [line for line in stderr.splitlines()
@@ -289,7 +297,7 @@ def test_a_second_tune_on_a_running_folder_is_refused_and_harms_nothing(tmp_path
     assert f"pid {first.proc.pid} " in lock.read_text()
 
     for extra in ((), ("--force",)):
-        proc = _cli("tune", study, "--out", out, "--trials", 2000, *extra)
+        proc = _refused("tune", study, "--out", out, "--trials", 2000, *extra)
         message = _assert_one_error(proc, str(out), f"pid {first.proc.pid}")
         assert "running" in message, message
         assert (out / "tune.log").is_file() and first.proc.poll() is None, extra
@@ -377,7 +385,7 @@ def test_interrupted_trials_do_not_count_toward_the_total(tmp_path, background):
 def test_trials_and_jobs_out_of_range_are_refused_before_anything_is_written(args, expect, tmp_path):
     study = _tune_study(tmp_path, name="bounds", trials=2)
     out = tmp_path / "out"
-    proc = _cli("tune", study, "--out", out, *args, cwd=tmp_path)
+    proc = _refused("tune", study, "--out", out, *args, cwd=tmp_path)
     _assert_one_error(proc, expect)
     assert proc.stderr.count("\n") == 1, proc.stderr   # not even the "tuning (...)" line
     assert not out.exists() and not (tmp_path / "results").exists()

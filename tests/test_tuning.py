@@ -22,7 +22,8 @@ from workbench.errors import InputError
 from workbench.reports.tune_report import conclusions, write_tuning
 from workbench.tuning import load_spec, run_tuning
 from workbench.tuning.evaluate import TILT_RATE, evaluate
-from workbench.tuning.runner import is_feasible, open_storage
+from workbench.tuning.runner import is_feasible
+from workbench.tuning.storage import open_storage
 
 BAD_TUNE = sorted((DATA / "bad_tune").glob("*.toml"))
 

@@ -142,16 +142,17 @@ def _tune(args: argparse.Namespace) -> int:
 
 def _tune_one(args: argparse.Namespace, spec, out: Path) -> int:
     from workbench.reports.tune_report import write_tuning
-    from workbench.tuning.runner import JOURNAL_FILE, redact, run_tuning, storage_failure, tuning_folder
+    from workbench.tuning.runner import run_tuning, tuning_folder
     from workbench.tuning.stopping import Interrupted
+    from workbench.tuning.storage import JOURNAL_FILE, redact, storage_failure
 
-    print(f"{spec.name}: tuning ({spec.sampler}, {args.trials or spec.trials} trials, "
-          f"{args.jobs} job(s)) -> {out}/", file=sys.stderr)
     where = f"{out}/{JOURNAL_FILE}" if args.storage is None else redact(args.storage)
     note = lambda text: print(f"workbench: {text}", file=sys.stderr)
     try:
         with storage_failure(args.storage, where), \
                 tuning_folder(spec, out, args.storage, args.force, args.repair, note) as study:
+            print(f"{spec.name}: tuning ({spec.sampler}, {args.trials or spec.trials} trials, "
+                  f"{args.jobs} job(s)) -> {out}/", file=sys.stderr)
             try:
                 run = run_tuning(spec, out, trials=args.trials, jobs=args.jobs, storage=args.storage,
                                  progress=_progress, study=study)
@@ -208,7 +209,7 @@ def _refine(spec, run):
 
 
 def _storage_proxy(args: argparse.Namespace) -> int:
-    from workbench.tuning.runner import serve_storage_proxy
+    from workbench.tuning.storage import serve_storage_proxy
 
     if not 1 <= args.port <= 65535:
         raise InputError(f"--port must be in 1..65535, got {args.port}")

@@ -1,11 +1,9 @@
-"""Optuna studies over a ``[tune]`` space: storage, samplers, workers, resume, best feasible trial.
+"""Optuna studies over a ``[tune]`` space: samplers, workers, resume, best feasible trial.
 
-Default storage: Optuna's journal file ``tune.log`` in the output folder, an append-only log
-with file locks, which several worker processes on one machine share safely and which keeps
-every finished trial when a run is killed (a torn last record is cut off, ``tuning.journal``).
-``--storage URL`` takes PostgreSQL (any SQLAlchemy URL), so that workers on several machines join
-one study, or ``grpc://HOST:PORT``, Optuna's gRPC proxy in front of one (``workbench
-storage-proxy``). Running the same command again resumes: it runs only the trials still missing.
+The trials live in a storage (``tuning.storage``): Optuna's journal file ``tune.log`` in the
+output folder by default (checked before it is opened, ``tuning.journal``), PostgreSQL or the
+gRPC proxy in front of it for workers on several machines. Running the same command again
+resumes: it runs only the trials still missing.
 
 The total is exact whatever shares the storage (``tuning.ledger``): a trial is admitted only if
 fewer than the total of live trials precede it; a dead worker's trial (heartbeat) is failed and
@@ -21,7 +19,6 @@ from __future__ import annotations
 
 import contextlib
 import datetime
-import fcntl
 import math
 import multiprocessing
 import multiprocessing.connection
@@ -55,12 +52,20 @@ from workbench.tuning.stopping import (
     parent_alive,
     unblock_stop_signals,
 )
+from workbench.tuning.storage import (
+    JOURNAL_FILE,
+    STOP_GRACE_S,
+    check_unlocked,
+    folder_lock,
+    hold_workers_lock,
+    open_storage,
+    storage_failure,
+)
 from workbench.workers import one_blas_thread
 
-__all__ = ["INTERRUPTED", "JOURNAL_FILE", "MAX_JOBS", "MAX_TRIALS", "TuneRun", "best_feasible",
-           "check_counts", "check_output", "folder_lock", "interrupted", "is_feasible", "load_spec",
-           "open_storage", "redact", "run_tuning", "serve_storage_proxy", "storage_failure",
-           "tuning_folder", "validate"]
+__all__ = ["INTERRUPTED", "MAX_JOBS", "MAX_TRIALS", "TuneRun", "best_feasible", "check_counts",
+           "check_output", "interrupted", "is_feasible", "load_spec", "run_tuning", "tuning_folder",
+           "validate"]
 
 optuna.logging.set_verbosity(optuna.logging.WARNING)
 warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
@@ -75,17 +80,10 @@ def load_spec(path: str | Path) -> TuneSpec:
     return parse_tune(read_study_document(path), path)
 
 
-JOURNAL_FILE = "tune.log"
-LOCK_FILE = ".workbench-tune.lock"
-"""Held (``flock``) by the ``workbench tune`` using the folder; it names that command."""
-WORKERS_LOCK_FILE = ".workbench-tune.workers"
-"""Held shared by that command's worker processes, so that a next command waits for them."""
 MAX_TRIALS = 1_000_000
 MAX_JOBS = 64
 WORKER_MEMORY_B = 256 * 2**20
 """What one worker process may need (about 130 MB measured on the reference studies), x2."""
-STOP_GRACE_S = 60.0
-"""How long stopped workers may take to mark their trial and exit before they are killed."""
 POLL_S = 0.5
 """How often a worker with nothing to start looks again (the live trials fill the total)."""
 
@@ -109,169 +107,13 @@ def check_output(spec: TuneSpec, out_dir: Path, storage: str | None = None, forc
     from workbench.reports.output import check_destination
 
     check_destination(out_dir, "tune", spec.name, force)
-    _check_unlocked(Path(out_dir))
+    check_unlocked(Path(out_dir))
     journal = Path(out_dir) / JOURNAL_FILE
     if storage is None and (journal.exists() or journal.is_symlink()) and not force:
         if not journal.is_file():
             raise InputError(f"{journal}: the tuning journal is not a file; give another --out")
         if not os.access(journal, os.R_OK | os.W_OK):
             raise InputError(f"{journal}: the tuning journal is not writable; give another --out")
-
-
-# --- one tuning per output folder ---------------------------------------------------------------
-
-def _check_unlocked(out_dir: Path) -> None:
-    path = out_dir / LOCK_FILE
-    if not path.is_file():
-        return
-    with open(path, "rb") as f:
-        if not _try_lock(f):
-            raise InputError(_held_message(out_dir, f))
-
-
-def _try_lock(f, mode: int = fcntl.LOCK_EX) -> bool:
-    try:
-        fcntl.flock(f, mode | fcntl.LOCK_NB)
-    except BlockingIOError:
-        return False
-    return True
-
-
-def _held_message(out_dir: Path, f) -> str:
-    f.seek(0)
-    holder = f.read(400).decode("utf-8", "replace").strip() or "another process"
-    return (f"{out_dir}: another `workbench tune` is running on this folder ({holder}); wait for it, "
-            "stop it, or give another --out")
-
-
-@contextlib.contextmanager
-def folder_lock(out_dir: Path) -> Iterator[None]:
-    """Hold ``out_dir`` for this command (``InputError`` if another holds it); first wait, up to
-    ``STOP_GRACE_S``, for the workers of an earlier command on it to exit."""
-    try:
-        f = open(out_dir / LOCK_FILE, "a+b")
-    except OSError as exc:
-        raise InputError(f"{out_dir}: cannot lock the tuning folder ({exc.strerror})") from None
-    with f:
-        if not _try_lock(f):
-            raise InputError(_held_message(out_dir, f))
-        with open(out_dir / WORKERS_LOCK_FILE, "a+b") as workers:
-            end = time.monotonic() + STOP_GRACE_S
-            while not _try_lock(workers):
-                if time.monotonic() > end:
-                    raise InputError(f"{out_dir}: worker processes of an earlier `workbench tune` on "
-                                     f"this folder are still running after {STOP_GRACE_S:.0f} s")
-                time.sleep(0.2)
-            fcntl.flock(workers, fcntl.LOCK_UN)
-        f.truncate(0)
-        f.write(f"pid {os.getpid()} on {socket.gethostname()}, started "
-                f"{time.strftime('%Y-%m-%d %H:%M:%S %Z')}: {' '.join(sys.argv)[:200]}\n".encode())
-        f.flush()
-        try:
-            yield
-        finally:
-            with contextlib.suppress(OSError):
-                f.truncate(0)
-
-
-def _hold_workers_lock(out_dir: str) -> None:
-    """In a worker: hold the folder's workers lock (shared) until this process exits."""
-    f = open(Path(out_dir) / WORKERS_LOCK_FILE, "a+b")  # kept open: released by the exit
-    fcntl.flock(f, fcntl.LOCK_SH)
-    _hold_workers_lock.file = f
-
-
-# --- storages -------------------------------------------------------------------------------------
-
-def redact(url: str) -> str:
-    """``url`` with its password replaced by ``***``."""
-    return re.sub(r"(://[^/@:]*:)[^/@]*@", r"\1***@", url)
-
-
-def _storage_error(url: str, exc: BaseException) -> InputError:
-    text = " ".join(str(exc).split("\n")[0].split()) or type(exc).__name__
-    password = re.search(r"://[^/@:]*:([^/@]*)@", url)
-    if password and password[1]:
-        text = text.replace(password[1], "***")
-    return InputError(f"--storage {redact(url)}: {text[:300]}")
-
-
-def _is_storage_error(exc: BaseException) -> bool:
-    kinds = [optuna.exceptions.StorageInternalError]
-    with contextlib.suppress(ImportError):
-        from sqlalchemy.exc import SQLAlchemyError
-
-        kinds.append(SQLAlchemyError)
-    with contextlib.suppress(ImportError):
-        import grpc
-
-        kinds.append(grpc.RpcError)
-    return isinstance(exc, tuple(kinds))
-
-
-@contextlib.contextmanager
-def storage_failure(url: str | None, where: str) -> Iterator[None]:
-    """Turn a storage that fails mid-run (server gone, connection lost) into one ``InputError``
-    without the password; the finished trials stay in it."""
-    try:
-        yield
-    except Exception as exc:
-        if url is None or not _is_storage_error(exc):
-            raise
-        raise InputError(f"{_storage_error(url, exc)}; the finished trials are kept in {where}, "
-                         "run the same command to resume") from None
-
-
-def open_storage(out_dir: Path, url: str | None) -> optuna.storages.BaseStorage:
-    """The journal file in ``out_dir``, Optuna's gRPC proxy (``grpc://HOST:PORT``), or the RDB
-    storage at ``url`` (PostgreSQL: ``postgresql://USER:PASSWORD@HOST/DB``, driver psycopg)."""
-    if url is None:
-        return optuna.storages.JournalStorage(
-            optuna.storages.journal.JournalFileBackend(str((out_dir / JOURNAL_FILE).resolve())))
-    if url.startswith("grpc://"):
-        return _grpc_storage(url)
-    kwargs = {"pool_pre_ping": True}
-    if url.startswith("postgresql"):
-        kwargs["connect_args"] = {"connect_timeout": 10}
-    for attempt in range(6):
-        try:
-            return optuna.storages.RDBStorage(url, engine_kwargs=kwargs)
-        except Exception as exc:  # bad URL, missing driver, unreachable server, a racing first start
-            from sqlalchemy.exc import IntegrityError, ProgrammingError
-
-            racing = isinstance(exc, (IntegrityError, ProgrammingError)) or "already exists" in str(exc)
-            if not racing or attempt == 5:
-                raise _storage_error(url, exc) from None
-            time.sleep(0.2 + 0.3 * attempt)   # another machine is creating the tables: use them
-    raise AssertionError("not reached")
-
-
-def _grpc_storage(url: str) -> optuna.storages.BaseStorage:
-    match = re.fullmatch(r"grpc://([^:/]+):(\d{1,5})/?", url)
-    if match is None:
-        raise InputError(f"--storage {url!r}: expected grpc://HOST:PORT")
-    try:
-        import grpc
-
-        channel = grpc.insecure_channel(f"{match[1]}:{match[2]}")
-        grpc.channel_ready_future(channel).result(timeout=10)
-        channel.close()
-        return optuna.storages.GrpcStorageProxy(host=match[1], port=int(match[2]))
-    except ImportError:
-        raise InputError(f"--storage {url}: the gRPC client is not installed "
-                         "(python3 -m pip install grpcio protobuf)") from None
-    except Exception as exc:  # grpc.FutureTimeoutError: nothing answers there
-        raise InputError(f"--storage {url}: no storage proxy answers there within 10 s "
-                         f"({type(exc).__name__}); start one with `workbench storage-proxy`") from None
-
-
-def serve_storage_proxy(url: str, host: str, port: int) -> None:
-    """Run Optuna's gRPC storage proxy for the RDB storage ``url`` on ``host:port`` until stopped."""
-    storage = open_storage(Path("."), url)
-    if not isinstance(storage, optuna.storages.RDBStorage):
-        raise InputError("storage-proxy: --storage must be an RDB URL such as postgresql://...")
-    print(f"workbench: storage proxy for {redact(url)} on grpc://{host}:{port}", file=sys.stderr, flush=True)
-    optuna.storages.run_grpc_proxy_server(storage, host=host, port=port)
 
 
 # --- samplers and the objective -------------------------------------------------------------------
@@ -443,7 +285,7 @@ def _worker(spec_path: str, out_dir: str, url: str | None, total: int, deadline:
     with StopSignals(handled=(signal.SIGTERM,), ignored=(signal.SIGINT,)) as stop:
         unblock_stop_signals()
         die_with_parent(parent_pid)
-        _hold_workers_lock(out_dir)
+        hold_workers_lock(out_dir)
         try:
             with storage_failure(url, "the storage"):
                 spec = load_spec(spec_path)
@@ -482,7 +324,7 @@ def tuning_folder(spec: TuneSpec, out_dir: Path, storage: str | None = None, for
 
     out_dir = Path(out_dir)
     store = None if storage is None else open_storage(out_dir, storage)  # a bad URL before the folder
-    _check_unlocked(out_dir)   # before --force may replace a folder in use
+    check_unlocked(out_dir)   # before --force may replace a folder in use
     claim_directory(out_dir, "tune", spec.name, force)
     with folder_lock(out_dir):
         if store is None:
@@ -537,13 +379,14 @@ def _run(spec: TuneSpec, study: optuna.Study, out_dir: Path, total: int, jobs: i
             best = best_feasible(study)
             rate = (len(finished) - done0) / max(time.monotonic() - start, 1e-9)
             eta = max(0, total - len(finished)) / rate if rate > 0 else math.inf
+            pace = "done" if len(finished) >= total else f"{rate:.2f} trials/s, ETA {eta:.0f} s"
             if best is None:
                 best_text = "no feasible trial yet"
             elif len(best.values) == 1:
                 best_text = f"best feasible {best.values[0]:.5g} (trial {best.number})"
             else:
                 best_text = f"feasible knee point: trial {best.number}"
-            progress(len(finished), total, f"{best_text}, {rate:.2f} trials/s, ETA {eta:.0f} s")
+            progress(len(finished), total, f"{best_text}, {pace}")
 
     # Every worker (here, on other machines) starts trials until the total counts in the storage;
     # the admission rule of ``ledger`` keeps it exact, so a slow or late worker just runs fewer.
