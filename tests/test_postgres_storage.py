@@ -1,67 +1,17 @@
 """`workbench tune --storage postgresql://...` against a real PostgreSQL server (conftest's postgres_url)."""
 
-import json
 import os
 import shutil
-import socket
 import subprocess
 import sys
 import time
-import urllib.request
 from pathlib import Path
 
 import optuna
 import pytest
 from conftest import ROOT
-
-# A tiny tune study: a few seconds of driving, two parameters (as tests/test_tuning.py's _tune_study).
-STUDY = '''name = "{name}"
-[input]
-sample_rate_hz = 50.0
-[input.drive]
-initial_speed_mps = 20.0
-[[input.drive.maneuvers]]
-kind = "cruise"
-duration_s = 1.0
-[[input.drive.maneuvers]]
-kind = "brake"
-duration_s = 3.0
-peak_mps2 = 5.0
-ramp_s = 0.6
-[cueing]
-[cueing.specific_force]
-scale = {{ x = 0.5, y = 0.5, z = 0.5 }}
-[cueing.tilt]
-max_angle_rad = 0.15
-x = {{ zeta = 1.0, omega_n_radps = 3.0 }}
-y = {{ zeta = 1.0, omega_n_radps = 3.0 }}
-[platform]
-type = "pneumatic_3dof"
-[tune]
-trials = {trials}
-seed = 3
-sampler = "tpe"
-[[tune.parameter]]
-path = "cueing.tilt.x.omega_n_radps"
-also = ["cueing.tilt.y.omega_n_radps"]
-low = 1.0
-high = 12.0
-log = true
-[[tune.parameter]]
-path = "cueing.specific_force.scale.x"
-also = ["cueing.specific_force.scale.y"]
-low = 0.2
-high = 1.0
-[[tune.objective]]
-metric = "vehicle.rms_error"
-weights = {{ fx = 1.0, fy = 1.0 }}
-'''
-
-
-def _tune_study(tmp_path: Path, name: str, trials: int = 3) -> Path:
-    path = tmp_path / f"{name}.toml"
-    path.write_text(STUDY.format(name=name, trials=trials))
-    return path
+from test_tune_robustness import _slow_study
+from test_tuning import _tune_study, dashboard_studies, free_port
 
 
 def _tune(study: Path, *args) -> subprocess.CompletedProcess:
@@ -88,32 +38,8 @@ def test_optuna_dashboard_lists_a_study_in_postgresql(tmp_path, postgres_url):
     proc = _tune(_tune_study(tmp_path, "pg_dash", trials=2), "--storage", postgres_url,
                  "--out", tmp_path / "out")
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
-    script = Path(sys.executable).with_name("optuna-dashboard")   # the package's console script
-    if not script.is_file():
-        script = Path(shutil.which("optuna-dashboard") or "optuna-dashboard")
-    command = [str(script), postgres_url, "--host", "127.0.0.1", "--port", str(port)]
     log = tmp_path / "dashboard.log"
-    with open(log, "w") as sink:
-        server = subprocess.Popen(command, stdout=sink, stderr=subprocess.STDOUT)
-    try:
-        deadline, names = time.monotonic() + 60, None
-        while names is None and time.monotonic() < deadline and server.poll() is None:
-            try:
-                with urllib.request.urlopen(f"http://127.0.0.1:{port}/api/studies", timeout=2) as reply:
-                    names = [s["study_name"] for s in json.load(reply)["study_summaries"]]
-            except OSError:
-                time.sleep(0.2)
-    finally:
-        server.terminate()
-        try:
-            server.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            server.kill()
-            server.wait(timeout=10)
-    assert names == ["pg_dash"], log.read_text()[-2000:]
+    assert dashboard_studies(postgres_url, log) == ["pg_dash"], log.read_text()[-2000:]
 
 
 # --- several machines on one storage --------------------------------------------------------------
@@ -195,7 +121,7 @@ def test_a_killed_machines_trials_are_failed_by_heartbeat_and_run_again(tmp_path
     failed once their heartbeat stands still, runs them again, and the total stays exact."""
     from workbench.tuning.ledger import HEARTBEAT, STALE_S, interrupted
 
-    study = _tune_study(tmp_path, "killed", trials=40)
+    study = _slow_study(tmp_path, "killed", trials=40)   # trials of tenths of a second: the kill lands in one
     hostname = "machine-b" if _unshare_works() else None
     b = _machine(study, tmp_path / "b", postgres_url, "--jobs", 2, hostname=hostname)
     deadline = time.monotonic() + 120
@@ -272,9 +198,7 @@ def test_four_workers_through_the_grpc_storage_proxy(tmp_path, postgres_url):
     """`workbench storage-proxy` in front of PostgreSQL, four `tune` workers connected to it
     (grpc://127.0.0.1:PORT): exactly the total, no parameter set twice."""
     pytest.importorskip("grpc")
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
+    port = free_port()
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     proxy = subprocess.Popen([sys.executable, "-m", "workbench", "storage-proxy", "--storage", postgres_url,
                               "--port", str(port)], env=env, stdout=subprocess.DEVNULL,

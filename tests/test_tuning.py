@@ -553,25 +553,29 @@ def test_conclusions_say_what_is_wrong_with_numbers():
         "design margin)."]
 
 
-def test_optuna_dashboard_serves_a_tunings_journal(tmp_path):
-    """The README's `optuna-dashboard results/<study>/tune.log`: started on a real tuning's journal,
-    it lists the study over HTTP on 127.0.0.1 and stops (bounded waits, loopback only)."""
-    import json as json_module
+def free_port() -> int:
+    """A TCP port free on 127.0.0.1 just now."""
     import socket
+
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+def dashboard_studies(storage: str, log: Path) -> list[str] | None:
+    """The study names optuna-dashboard, started on ``storage`` (a journal file or a database
+    URL) on 127.0.0.1, lists over HTTP; None if it gave none within 60 s (its output in ``log``)."""
+    import json as json_module
     import time
     import urllib.request
 
-    pytest.importorskip("optuna_dashboard")
-    out = tmp_path / "out"
-    assert _cli("tune", _tune_study(tmp_path, name="dash", trials=2), "--out", out).returncode == 0
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
+    port = free_port()
     script = Path(sys.executable).with_name("optuna-dashboard")   # the package's console script
     if not script.is_file():
         script = Path(shutil.which("optuna-dashboard") or "optuna-dashboard")
-    command = [str(script), str(out / "tune.log"), "--host", "127.0.0.1", "--port", str(port)]
-    server = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    with open(log, "w") as sink:
+        server = subprocess.Popen([str(script), storage, "--host", "127.0.0.1", "--port", str(port)],
+                                  stdout=sink, stderr=subprocess.STDOUT)
     try:
         deadline, names = time.monotonic() + 60, None
         while names is None and time.monotonic() < deadline and server.poll() is None:
@@ -580,7 +584,21 @@ def test_optuna_dashboard_serves_a_tunings_journal(tmp_path):
                     names = [s["study_name"] for s in json_module.load(reply)["study_summaries"]]
             except OSError:
                 time.sleep(0.2)
-        assert names == ["dash"]
+        return names
     finally:
         server.terminate()
-        server.wait(timeout=30)
+        try:
+            server.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            server.kill()
+            server.wait(timeout=10)
+
+
+def test_optuna_dashboard_serves_a_tunings_journal(tmp_path):
+    """The README's `optuna-dashboard results/<study>/tune.log`: started on a real tuning's journal,
+    it lists the study over HTTP on 127.0.0.1 and stops (bounded waits, loopback only)."""
+    pytest.importorskip("optuna_dashboard")
+    out = tmp_path / "out"
+    assert _cli("tune", _tune_study(tmp_path, name="dash", trials=2), "--out", out).returncode == 0
+    log = tmp_path / "dashboard.log"
+    assert dashboard_studies(str(out / "tune.log"), log) == ["dash"], log.read_text()[-2000:]
