@@ -80,3 +80,26 @@ def test_tilt_arcsin_identities(compensated):
     a_t = res.channels["tilt_acceleration_mps2"]
     g_p = np.einsum("nji,j->ni", rotation_zyx(eta), [0.0, 0.0, -G])
     np.testing.assert_allclose(g_p[:, :2], -a_t[:, :2], atol=1e-9)
+
+
+def test_desired_angular_velocity_is_the_rotation_rate_of_the_desired_orientation_over_a_lap():
+    """Over the whole Monza lap of `studies/cms_f1_lap.toml` (4 ms period), the washout's desired
+    angular velocity (head frame) equals the rotation rate of its own desired orientation, taken
+    by central differences of the rotation matrices: skew(w) = R^T dR/dt. Its fast tilt swings
+    (pitch rates up to ~13 rad/s where a braking onset passes LP = 1 - HP_A, whose bandwidth is
+    about omega_b + 2 zeta omega_n = 21 rad/s in x) are the orientation's own, not a wrong rate."""
+    from pathlib import Path
+
+    from workbench.study import load_study
+
+    study = load_study(Path(__file__).resolve().parents[1] / "studies" / "cms_f1_lap.toml")
+    signal = study.load_signal()
+    result = study.cueing.build().run(signal)
+    r = rotation_zyx(result.motion.euler_rad)
+    dr = (r[2:] - r[:-2]) / (2 * signal.period_s)
+    skew = np.einsum("nji,njk->nik", r[1:-1], dr)              # R^T dR/dt, head frame
+    w_fd = 0.5 * np.stack([skew[:, 2, 1] - skew[:, 1, 2], skew[:, 0, 2] - skew[:, 2, 0],
+                           skew[:, 1, 0] - skew[:, 0, 1]], axis=1)
+    w_desired = result.desired_cues[1:-1, 3:]
+    assert np.abs(w_desired).max() > 10.0           # the fast swings are there ...
+    np.testing.assert_allclose(w_desired, w_fd, atol=0.02)   # ... and are the pose's own rate

@@ -428,3 +428,27 @@ def test_a_rerun_with_fewer_trials_than_stored_runs_none(tmp_path):
     assert [(t.number, t.state, t.params) for t in after] == [(t.number, t.state, t.params) for t in before]
     assert len(ledger.census(after).counted) == 6
     assert json.loads((out / "summary.json").read_text())["trials_complete"] == 6
+
+
+def test_a_rerun_waits_for_the_workers_of_an_earlier_tune_to_exit(tmp_path):
+    """A process that holds the folder's workers lock (as a worker of a killed `tune` still
+    finishing its trial does) delays the next `tune` on the folder: its first trial starts only
+    after that process has let go."""
+    import datetime
+
+    from workbench.tuning.storage import WORKERS_LOCK_FILE
+
+    study, out = _tune_study(tmp_path, name="waits", trials=2), tmp_path / "out"
+    assert _cli("tune", study, "--out", out, "--trials", 1).returncode == 0
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import fcntl, time\n"
+         f"f = open({str(out / WORKERS_LOCK_FILE)!r}, 'a+b'); fcntl.flock(f, fcntl.LOCK_SH)\n"
+         "print('held', flush=True); time.sleep(3); t = time.time(); f.close(); print(t, flush=True)"],
+        stdout=subprocess.PIPE, text=True)
+    assert holder.stdout.readline().strip() == "held"
+    proc = _cli("tune", study, "--out", out, "--trials", 2)
+    released = datetime.datetime.fromtimestamp(float(holder.stdout.readline()))
+    assert holder.wait(timeout=60) == 0 and proc.returncode == 0, proc.stderr
+    second = optuna.load_study(study_name="waits", storage=optuna.storages.JournalStorage(
+        optuna.storages.journal.JournalFileBackend(str(out / "tune.log")))).trials[1]
+    assert second.datetime_start >= released
