@@ -219,3 +219,43 @@ def test_felt_cues_over_a_run_match_the_per_sample_head_state():
         np.testing.assert_allclose(felt[k],
                                    np.r_[st.felt_specific_force_mps2(9.81), st.felt_angular_velocity_radps()],
                                    atol=1e-10)
+
+
+def test_every_pose_the_joints_give_is_inside_the_reach_and_a_straight_arm_is_on_its_edge():
+    robot = SerialRobot()
+    rng = np.random.default_rng(5)
+    lo = np.array([lim.min_position for lim in robot.axis_limits])
+    hi = np.array([lim.max_position for lim in robot.axis_limits])
+    q = lo + (hi - lo) * rng.random((200, 6))
+    heads = [robot.head(qk) for qk in q]
+    excess = robot.reach_excess_m(np.array([h.position_m for h in heads]),
+                                  np.array([h.rotation for h in heads]))
+    assert excess.max() <= 1e-9 and excess.min() < -0.1
+    g = robot.geometry
+    straight = robot.home_q.copy()
+    straight[2] = math.atan2(g.a3_m, g.d4_m)   # the forearm in line with the upper arm
+    head = robot.head(straight)
+    assert abs(robot.reach_excess_m(head.position_m[None], head.rotation[None])[0]) < 1e-9
+
+
+def test_the_lateral_step_commands_a_head_path_beyond_the_arm_and_the_report_says_so(tmp_path):
+    """Issue finding on `studies/cms_lateral_step.toml` (seed 000 §II-C input, the washout as
+    printed): the desired head rises about 1 m and the wrist centre would have to be up to about
+    0.44 m beyond the arm's reach for about 4 s. The report gives that share and the worst excess."""
+    import json
+
+    from conftest import STUDIES
+
+    from workbench.chain import run_study
+    from workbench.reports.run_report import write_run
+    from workbench.study import load_study
+
+    study = load_study(STUDIES / "cms_lateral_step.toml")
+    result = run_study(study)
+    reach = result.realisation.diagnostics["reach"]
+    assert 3.5 < reach["commanded_outside_s"] < 6.0 and 0.35 < reach["worst_excess_m"] < 0.55
+    assert result.t_s[0] < reach["worst_at_s"] < result.t_s[-1]
+    out = write_run(result, tmp_path / "out", plots=False)
+    report = json.loads((out / "report.json").read_text())
+    assert report["diagnostics"]["reach"] == pytest.approx(reach)
+    assert "Reach: commanded outside s" in (out / "report.md").read_text()

@@ -208,6 +208,21 @@ class SerialRobot:
         f = np.einsum("nji,nj->ni", rot, acc + [0.0, 0.0, gravity_mps2])
         return pos, rot, np.hstack([f, np.einsum("nji,nj->ni", rot, w)])
 
+    def reach_excess_m(self, head_position_m: np.ndarray, head_rotation: np.ndarray) -> np.ndarray:
+        """How far (N,) head poses (positions (N, 3), rotations (N, 3, 3), F_0) put the wrist
+        centre outside the shell the upper arm and forearm can reach from axis A2 (radii
+        |a2 - L| .. a2 + L, L = hypot(d4, a3), A1 turned toward the wrist or away from it) [m];
+        <= 0 inside. Joint ranges aside: a pose outside cannot be reached by any joints."""
+        g = self.geometry
+        r_flange = head_rotation @ self._head_rot.T
+        wrist = head_position_m - np.einsum("nij,j->ni", r_flange, np.array([g.d6_m, 0, 0]) + self._head_off)
+        outer = g.a2_m + math.hypot(g.d4_m, g.a3_m)
+        inner = abs(g.a2_m - math.hypot(g.d4_m, g.a3_m))
+        horizontal, up = np.hypot(wrist[:, 0], wrist[:, 1]), wrist[:, 2] - g.axis2_height_m
+        excess = [np.maximum(d - outer, inner - d) for d in
+                  (np.hypot(horizontal - g.a1_m, up), np.hypot(horizontal + g.a1_m, up))]
+        return np.minimum(*excess)
+
     def _find_home(self) -> np.ndarray:
         """Joints that put the head at R = 2.5 m and the home height, level and facing +x."""
         q = np.radians([0.0, -83.0, 69.0, 0.0, 35.0, 0.0])
@@ -509,4 +524,15 @@ class SerialRobotPlatform(Platform):
         ik = "compiled (ik_loop.cpp)" if joints.compiled else "Python"
         return Realisation(AxisMotion(m.t_s, joints.q_rad, joints.dq_radps, joints.ddq_radps2), felt,
                            Pose(position, euler), target, deviations=lag, braking=joints.braked,
-                           code_path={"ik": f"best feasible motion every {self.ik.period_s:g} s, {ik}"})
+                           code_path={"ik": f"best feasible motion every {self.ik.period_s:g} s, {ik}"},
+                           diagnostics={"reach": self._reach(m.t_s, target.position_m, m.euler_rad)})
+
+    def _reach(self, t_s: np.ndarray, position_m: np.ndarray, euler_rad: np.ndarray) -> dict:
+        """Where the commanded head path leaves the arm's reach (``SerialRobot.reach_excess_m``)."""
+        excess = self.robot.reach_excess_m(position_m, rotation_zyx(euler_rad))
+        k = int(np.argmax(excess))
+        dt = float(t_s[-1] - t_s[0]) / max(len(t_s) - 1, 1)
+        figures = {"commanded_outside_s": float(np.count_nonzero(excess > 0) * dt),
+                   "commanded_outside_share": float(np.mean(excess > 0)),
+                   "worst_excess_m": max(float(excess[k]), 0.0)}
+        return figures | ({"worst_at_s": float(t_s[k])} if excess[k] > 0 else {})
