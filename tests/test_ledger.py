@@ -116,3 +116,31 @@ def test_a_running_trial_advances_its_heartbeat_and_names_its_worker(monkeypatch
             time.sleep(0.01)
     attrs = study.trials[0].user_attrs
     assert attrs[ledger.HEARTBEAT] >= 2 and attrs[ledger.WORKER] == ledger.worker_id()
+
+
+def test_a_trial_taken_as_dead_while_it_runs_is_replaced_and_the_total_stays_exact(tmp_path, monkeypatch):
+    """A live trial whose heartbeat another machine judged stale is failed and queued again under
+    it; when its simulation ends, its report is refused, and the worker goes on: exactly the total."""
+    from test_tuning import _tune_study
+
+    from workbench.tuning import runner
+    from workbench.tuning.stopping import StopSignals
+
+    spec = runner.load_spec(_tune_study(tmp_path, trials=4))
+    study = optuna.create_study(sampler=runner._SeededPerTrial(spec))
+    evaluate, taken = runner.evaluate, []
+
+    def judged_dead_once(*args, **kwargs):
+        outcome = evaluate(*args, **kwargs)
+        if not taken:   # what StaleWatch's observer on another machine does meanwhile
+            trial = study.get_trials(deepcopy=False, states=(State.RUNNING,))[0]
+            taken.append(trial.number)
+            ledger.abandon(study, trial)
+        return outcome
+
+    monkeypatch.setattr(runner, "evaluate", judged_dead_once)
+    with StopSignals() as stop:
+        runner._run_trials(study, runner._objective(spec, stop, 4), 4, None, stop)
+    state = ledger.census(study.get_trials(deepcopy=False))
+    assert len(state.counted) == 4 and all(t.state == State.COMPLETE for t in state.counted)
+    assert taken and taken[0] in ledger.interrupted(study.trials)

@@ -274,7 +274,7 @@ def _run_trials(study: optuna.Study, objective, total: int, deadline: float | No
             if exc.trial is not None:
                 ledger.abandon(study, exc.trial)
             raise Interrupted(stop.signum if stop.signum is not None else signal.SIGTERM) from None
-        except RuntimeError as exc:   # its trial was taken as dead (heartbeat) and replaced meanwhile
+        except ValueError as exc:   # its trial was taken as dead (heartbeat) and replaced meanwhile
             if not re.match(r"Cannot tell a (FAIL|COMPLETE|PRUNED) trial", str(exc)):
                 raise
 
