@@ -21,7 +21,7 @@ import optuna
 import pytest
 from conftest import ROOT
 
-from workbench.tuning.runner import interrupted
+from workbench.tuning.ledger import interrupted
 
 TOTAL = 400
 PROGRESS = re.compile(r"^\s+\[(\d+)/(\d+)\]")

@@ -19,7 +19,7 @@ from workbench.reports.plots import figure, save
 from workbench.tuning import ledger
 from workbench.tuning.evaluate import TILT_RATE, TrialOutcome, evaluate, headroom, is_axis_limit
 from workbench.tuning.ledger import census
-from workbench.tuning.runner import TuneRun, interrupted, is_feasible, validate
+from workbench.tuning.runner import TuneRun, is_feasible, validate
 from workbench.tuning.space import METRICS
 
 __all__ = ["ON_LIMIT_PCT", "conclusions", "write_tuning"]
@@ -115,7 +115,6 @@ def _summary(run: TuneRun, trials) -> dict:
     spec = run.spec
     complete = [t for t in trials if t.state == optuna.trial.TrialState.COMPLETE]
     feasible = [t for t in complete if is_feasible(t)]
-    cut = interrupted(trials)
     counted = census(trials).counted
     summary = {
         "study": spec.name,
@@ -130,8 +129,7 @@ def _summary(run: TuneRun, trials) -> dict:
         "validation_inputs": len(spec.validation_inputs),
         "trials_finished": len(counted),
         "trials_complete": len(complete),
-        "trials_failed": len([t for t in trials if t.state == optuna.trial.TrialState.FAIL
-                              and t.number not in cut]),
+        "trials_failed": len([t for t in counted if t.state == optuna.trial.TrialState.FAIL]),
         "trials_feasible": len(feasible),
         "trial_time_s": sum(t.duration.total_seconds() for t in counted if t.duration),
         "baseline": (_outcome_dict(run.baseline, spec, validate(spec, run.baseline))

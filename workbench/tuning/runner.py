@@ -63,16 +63,12 @@ from workbench.tuning.storage import (
 )
 from workbench.workers import one_blas_thread
 
-__all__ = ["INTERRUPTED", "MAX_JOBS", "MAX_TRIALS", "TuneRun", "best_feasible", "check_counts",
-           "check_output", "interrupted", "is_feasible", "load_spec", "run_tuning", "tuning_folder",
-           "validate"]
+__all__ = ["MAX_JOBS", "MAX_TRIALS", "TuneRun", "best_feasible", "check_counts", "check_output",
+           "is_feasible", "load_spec", "run_tuning", "tuning_folder", "validate"]
 
 optuna.logging.set_verbosity(optuna.logging.WARNING)
 warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
 warnings.filterwarnings("ignore", message="Constraints have been set, but CmaEsSampler")  # they pick the best
-
-INTERRUPTED = ledger.INTERRUPTED
-interrupted = ledger.interrupted
 
 
 def load_spec(path: str | Path) -> TuneSpec:
@@ -420,11 +416,9 @@ def _run(spec: TuneSpec, study: optuna.Study, out_dir: Path, total: int, jobs: i
     report()
     host = socket.gethostname()
     ours = {f"{pid}@{host}" for pid in [os.getpid()] + [p.pid for p in procs]}
-    trials_run = sum(t.user_attrs.get(ledger.WORKER) in ours and t.datetime_start >= began
-                     for t in _finished(study))
-    cut = interrupted(study.trials)
-    base = next((t for t in study.trials if t.user_attrs.get("baseline") and t.state.is_finished()
-                 and t.state != optuna.trial.TrialState.PRUNED and t.number not in cut), None)
+    finished = _finished(study)
+    trials_run = sum(t.user_attrs.get(ledger.WORKER) in ours and t.datetime_start >= began for t in finished)
+    base = next((t for t in finished if t.user_attrs.get("baseline")), None)
     return TuneRun(spec, study, best_feasible(study), base, time.monotonic() - start, trials_run)
 
 
