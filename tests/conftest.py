@@ -93,3 +93,11 @@ def postgres_url(postgres_server_url):
         pgserver.drop_database(postgres_server_url, name)
     except Exception as exc:   # a database left on a test server is harmless
         warnings.warn(f"could not drop test database {name}: {exc}", stacklevel=1)
+
+
+def deny_access(monkeypatch, path: Path) -> None:
+    """Make ``os.access`` say no for ``path`` (what a user meets in a read-only folder; chmod does
+    not stop root, who runs the tests in CI and containers)."""
+    real_access = os.access
+    monkeypatch.setattr(os, "access",
+                        lambda p, mode, **kw: False if Path(p) == path else real_access(p, mode, **kw))

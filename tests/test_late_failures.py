@@ -17,11 +17,11 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import ROOT, without_root_override
+from conftest import ROOT, deny_access, without_root_override
 from test_interrupts import _small_tuning
 
 from workbench import cli
-from workbench.reports import output, run_report, tune_report
+from workbench.reports import run_report, tune_report
 
 ENOSPC = OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
@@ -108,9 +108,7 @@ def test_a_read_only_tuning_folder_is_refused_in_process(tuning, tmp_path, monke
     """The same check as a user meets it (``os.access`` says no), where root cannot drop its override."""
     out = tmp_path / "out"
     out.mkdir()
-    real_access = os.access
-    monkeypatch.setattr(output.os, "access",
-                        lambda p, mode, **kw: False if Path(p) == out else real_access(p, mode, **kw))
+    deny_access(monkeypatch, out)
     monkeypatch.chdir(tmp_path)
     assert cli.main(["tune", str(tuning), "--out", str(out), "--trials", "3"]) == 2
     _one_error(capsys, f"{out}: the output folder is not writable")

@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import ROOT, without_root_override
+from conftest import ROOT, deny_access, without_root_override
 
 from workbench import __version__, cli
 from workbench.errors import InputError
@@ -184,9 +184,7 @@ def test_a_read_only_parent_is_refused_before_any_work(kind, studies, tmp_path, 
     containers, and setpriv (next test) may be missing. Refused before any simulation."""
     parent = tmp_path / "readonly"
     parent.mkdir()
-    real_access = os.access
-    monkeypatch.setattr(output.os, "access",
-                        lambda p, mode, **kw: False if Path(p) == parent else real_access(p, mode, **kw))
+    deny_access(monkeypatch, parent)
     monkeypatch.chdir(tmp_path)
     args, _ = COMMANDS[kind]
     assert cli.main([*map(str, args(studies)), "--out", str(parent / "out")]) == 2
