@@ -25,7 +25,7 @@ from optuna.storages.journal import BaseJournalBackend, JournalFileBackend
 
 from workbench.errors import InputError
 
-__all__ = ["check_journal"]
+__all__ = ["check_journal", "check_file"]
 
 _OP_CODES = frozenset(range(11))
 """The op codes of Optuna's journal format (0 CREATE_STUDY ... 10 DISCARD_TRIALS): on-disk values."""
@@ -182,6 +182,12 @@ def _open_journal(path: Path) -> BinaryIO:
         return open(path, "rb")
     except OSError as exc:
         raise InputError(f"{path}: cannot read the tuning journal ({exc.strerror or exc})") from None
+
+
+def check_file(path: Path) -> None:
+    """``InputError`` unless the journal ``path``, where present, is a readable regular file."""
+    if os.path.lexists(path):
+        _open_journal(Path(path)).close()
 
 
 def check_journal(path: Path, repair: bool = False) -> str | None:

@@ -41,6 +41,7 @@ from workbench.reports.output import claim_directory
 from workbench.study import read_study_document
 from workbench.tuning import ledger
 from workbench.tuning.evaluate import TrialOutcome, evaluate
+from workbench.tuning.journal import check_file, check_journal
 from workbench.tuning.space import TuneSpec, parse_tune
 from workbench.tuning.stopping import (
     Interrupted,
@@ -105,9 +106,8 @@ def check_output(spec: TuneSpec, out_dir: Path, storage: str | None = None, forc
     check_destination(out_dir, "tune", spec.name, force)
     check_unlocked(Path(out_dir))
     journal = Path(out_dir) / JOURNAL_FILE
-    if storage is None and (journal.exists() or journal.is_symlink()) and not force:
-        if not journal.is_file():
-            raise InputError(f"{journal}: the tuning journal is not a file; give another --out")
+    if storage is None and os.path.lexists(journal) and not force:
+        check_file(journal)
         if not os.access(journal, os.R_OK | os.W_OK):
             raise InputError(f"{journal}: the tuning journal is not writable; give another --out")
 
@@ -316,8 +316,6 @@ def tuning_folder(spec: TuneSpec, out_dir: Path, storage: str | None = None, for
     written first), else ``force`` replaces it by an empty one; no other ``workbench tune`` may be
     using it (:func:`folder_lock`). The journal is checked first (``tuning.journal``: a torn last
     record is cut off and ``note`` told; ``repair`` also cuts at a corrupt record)."""
-    from workbench.tuning.journal import check_journal
-
     out_dir = Path(out_dir)
     store = None if storage is None else open_storage(out_dir, storage)  # a bad URL before the folder
     check_unlocked(out_dir)   # before --force may replace a folder in use
