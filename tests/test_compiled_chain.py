@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from workbench.chain import run_study
+from workbench.cueing.classical import Axes
 from workbench.errors import InputError
 from workbench.platforms.pneumatic_3dof import Pneumatic3Dof
 from workbench.sources.motion import MotionSignal
@@ -31,8 +32,8 @@ def test_compiled_chain_reproduces_the_simulation(paper):
 
 def test_streaming_in_chunks_gives_the_one_shot_result(paper):
     study, signal, chain = paper
-    whole = CompiledChain(study, signal.period_s, jit=False, chunk=signal.n_samples).run(signal)
-    np.testing.assert_allclose(CompiledChain(study, signal.period_s, jit=False, chunk=777).run(signal), whole,
+    whole = CompiledChain(study, signal.period_s, chunk=signal.n_samples).run(signal)
+    np.testing.assert_allclose(CompiledChain(study, signal.period_s, chunk=777).run(signal), whole,
                                rtol=0, atol=1e-13)
     # A signal twice as long: its first half is the first signal's run, sample for sample.
     doubled = MotionSignal(np.arange(2 * signal.n_samples) * signal.period_s,
@@ -41,14 +42,33 @@ def test_streaming_in_chunks_gives_the_one_shot_result(paper):
     np.testing.assert_allclose(chain.run(doubled)[: signal.n_samples - 1], whole[:-1], rtol=0, atol=1e-12)
 
 
-def test_compiled_chain_scope(paper_study):
+def test_compiled_chain_covers_rate_and_input_limits_and_takes_parameters_as_inputs(paper_study):
+    """The compiled chain's whole scope equals the run: the tilt-rate limit, the input limits, and
+    a parameter set other than the study's passed to the same build."""
+    from workbench.cueing import classical_step as cs
+
+    c = paper_study.cueing
     limited = dataclasses.replace(paper_study, cueing=dataclasses.replace(
-        paper_study.cueing, tilt=dataclasses.replace(paper_study.cueing.tilt, max_rate_radps=0.1)))
-    with pytest.raises(InputError, match="tilt-rate limit"):
-        CompiledChain(limited, 0.01)
-    chain = CompiledChain(paper_study, 0.01, jit=False)
+        c, tilt=dataclasses.replace(c.tilt, max_rate_radps=0.05),
+        specific_force=dataclasses.replace(c.specific_force, limit_mps2=Axes(1.0, 1.0, 1.5))))
+    signal = limited.load_signal()
+    chain = CompiledChain(limited, signal.period_s)
+    r = run_study(limited, signal)
+    assert np.max(np.abs(r.cueing.channels["tilt_euler_rate_radps"])) <= 0.05 + 1e-9
+    np.testing.assert_allclose(chain.run(signal)[:, 9:15], r.felt_cues, atol=1e-9)
+    # Other parameters through the same build: the study with them, run.
+    other = dataclasses.replace(limited.cueing,
+                                tilt=dataclasses.replace(limited.cueing.tilt, max_rate_radps=0.02))
+    out = chain.run(signal, cs.parameter_vector(other, signal.period_s))
+    r2 = run_study(dataclasses.replace(limited, cueing=other), signal)
+    np.testing.assert_allclose(out[:, 9:15], r2.felt_cues, atol=1e-9)
+    assert np.max(np.abs(out[:, 9:15] - r.felt_cues)) > 1e-3
     with pytest.raises(InputError, match="built for 0.01 s"):
         chain.run(MotionSignal.at_rest(1.0, 0.02))
+    tracked = dataclasses.replace(paper_study, platform=dataclasses.replace(
+        paper_study.platform, tracking=dataclasses.replace(paper_study.platform.tracking, tracker="ruckig")))
+    with pytest.raises(InputError, match="ideal tracking"):
+        CompiledChain(tracked, 0.01)
 
 
 def test_model_newton_solve_converges_over_the_tilt_range(paper_study):

@@ -10,9 +10,10 @@ from scipy.linalg import expm as scipy_expm
 from test_tuning import _cli, _tune_study
 
 from workbench.chain import run_study
+from workbench.cueing.filters import expm_taylor as expm
 from workbench.study import load_study, parse_study, read_study_document
 from workbench.tuning import load_spec, metric_values, run_tuning
-from workbench.tuning.casadi_model import ChainModel, expm
+from workbench.tuning.casadi_model import ChainModel
 from workbench.tuning.refine import refine
 from workbench.tuning.runner import best_feasible, is_feasible
 

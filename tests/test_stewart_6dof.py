@@ -225,7 +225,7 @@ def test_the_compiled_chain_is_the_numpy_chain(hobby):
     unlimited = SpecificForceShaping(study.cueing.specific_force.scale)   # the model has no input limiting
     study = dataclasses.replace(study, cueing=dataclasses.replace(study.cueing, specific_force=unlimited))
     result = run_study(study)
-    out = CompiledChain(study, result.signal.period_s, jit=False).run(result.signal)
+    out = CompiledChain(study, result.signal.period_s).run(result.signal)
     m = result.realisation.motion
     for got, want in ((out[:, 0:6], m.position), (out[:, 6:12], m.velocity), (out[:, 12:18], m.acceleration),
                       (out[:, 18:24], result.realisation.felt_cues), (out[:, 24:30], result.desired_cues)):

@@ -8,6 +8,7 @@ perceived cues) -> ``RunResult``.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -51,11 +52,12 @@ class RunResult:
     limits: the axes' motion against their limits over the run; phase_limits: the same for the
     motions before and after the run; reference_limits: the axes' wish, where a tracker stands
     between (information: how feasible the wish was).
+    tolerances: every deviation the platform bounds, against the study's tolerance for it.
+    Computed when first read (a tuning trial reads only what its objectives need):
     fidelity: felt versus desired cues; vehicle_fidelity: felt versus the unscaled vehicle cues
     (what a tuning that also moves the scale factors compares with); commanded_fidelity: felt
-    versus the cues of the commanded motion on ideal axes, where they differ.
-    perception: vehicle and felt cues through the study's vestibular models.
-    tolerances: every deviation the platform bounds, against the study's tolerance for it.
+    versus the cues of the commanded motion on ideal axes, where they differ; perception:
+    vehicle and felt cues through the study's vestibular models.
     """
 
     study: Study
@@ -67,11 +69,30 @@ class RunResult:
     limits: LimitCheck
     phase_limits: dict[str, LimitCheck]
     reference_limits: LimitCheck | None
-    fidelity: tuple[AxisFidelity, ...]
-    vehicle_fidelity: tuple[AxisFidelity, ...]
-    commanded_fidelity: tuple[AxisFidelity, ...] | None
-    perception: PerceptionResult
     tolerances: tuple[DeviationCheck, ...]
+
+    @functools.cached_property
+    def vehicle_cues(self) -> np.ndarray:
+        """(N, 6) the unscaled vehicle cues (specific force, angular velocity)."""
+        return np.hstack([self.signal.specific_force_mps2, self.signal.angular_velocity_radps])
+
+    @functools.cached_property
+    def fidelity(self) -> tuple[AxisFidelity, ...]:
+        return cue_fidelity(self.desired_cues, self.felt_cues, self.signal.period_s)
+
+    @functools.cached_property
+    def vehicle_fidelity(self) -> tuple[AxisFidelity, ...]:
+        return cue_fidelity(self.vehicle_cues, self.felt_cues, self.signal.period_s)
+
+    @functools.cached_property
+    def commanded_fidelity(self) -> tuple[AxisFidelity, ...] | None:
+        commanded = self.realisation.commanded_cues
+        return None if commanded is None else cue_fidelity(commanded, self.felt_cues, self.signal.period_s)
+
+    @functools.cached_property
+    def perception(self) -> PerceptionResult:
+        return evaluate_perception(self.study.perception, self.vehicle_cues, self.felt_cues,
+                                   self.cueing.channels["tilt_euler_rate_radps"], self.signal.period_s)
 
     @property
     def t_s(self) -> np.ndarray:
@@ -129,21 +150,13 @@ def run_study(study: Study, signal: MotionSignal | None = None,
                 f"the platform's motion ({platform.axis_kind}s and felt cues)")
     except InputError as exc:
         raise InputError(f"{study.path}: {exc}") from None
-    dt = signal.period_s
-    vehicle = np.hstack([signal.specific_force_mps2, signal.angular_velocity_radps])
-    felt = real.felt_cues
-    tilt_rate = cueing.channels["tilt_euler_rate_radps"]
-    perception = evaluate_perception(study.perception, vehicle, felt, tilt_rate, dt)
-    commanded = None if real.commanded_cues is None else cue_fidelity(real.commanded_cues, felt, dt)
     tolerances = {**study.platform.tolerances, **study.tolerances}
     checks = tuple(_tolerance_check(name, d, tolerances[d.tolerance], signal.t_s)
                    for name, d in real.deviations.items() if d.tolerance is not None)
     return RunResult(
         study, signal, platform, cueing, algorithm.params, real, _check(platform, real.motion),
         {name: _check(platform, m) for name, m in real.phases.items()},
-        None if real.reference is None else _check(platform, real.reference),
-        cue_fidelity(cueing.desired_cues, felt, dt), cue_fidelity(vehicle, felt, dt), commanded, perception,
-        checks)
+        None if real.reference is None else _check(platform, real.reference), checks)
 
 
 def _finite(t_s: np.ndarray, arrays, what: str) -> None:

@@ -1,5 +1,6 @@
-"""Running CasADi step functions fast: over a long input (``run_steps``) and call by call on
-fixed numpy buffers (``InPlaceCall``).
+"""Running CasADi step functions fast: compiled over a whole input (``StepLoop``), over a long
+input in CasADi's virtual machine (``run_steps``) and call by call on fixed numpy buffers
+(``InPlaceCall``).
 
 ``f.mapaccum(N)`` costs time to build that grows faster than N (0.04 s for 4096 steps, 0.5 s
 for 20,000 with the cylindrical washout's step), so long runs are cut into chunks of one
@@ -8,10 +9,16 @@ mapaccum each, the state carried from chunk to chunk: the same arithmetic, the s
 
 from __future__ import annotations
 
+import ctypes
+import functools
+from pathlib import Path
+
 import casadi as ca
 import numpy as np
 
-__all__ = ["InPlaceCall", "run_steps"]
+from workbench import native
+
+__all__ = ["InPlaceCall", "StepLoop", "run_steps"]
 
 CHUNK = 4096
 
@@ -56,3 +63,60 @@ class InPlaceCall:
 
     def __call__(self) -> None:
         self._evaluate()
+
+
+_LOOP_SOURCE = Path(__file__).with_name("step_loop.cpp")
+
+
+@functools.lru_cache(maxsize=32)
+def _build_loop(generated: str, name: str) -> ctypes.CDLL | None:
+    folder = native.write_source(generated, "step_generated.c")
+    if folder is None:
+        return None
+    lib = native.build(_LOOP_SOURCE, (f"-I{folder}", f"-DWB_STEP={name}", f"-DWB_STEP_WORK={name}_work"),
+                       key=generated.encode(), name=f"steps_{name}")
+    if lib is not None:
+        lib.wb_steps.restype = ctypes.c_int64
+        lib.wb_steps.argtypes = [ctypes.c_int64] * 4 + [ctypes.c_void_p] * 4
+    return lib
+
+
+class StepLoop:
+    """``step(x (nx,), u (nu,), c (nc,)) -> (x_next (nx,), y (ny,))`` iterated over a whole input:
+    compiled (CasADi's generated C code of the step in a C++ loop, ``step_loop.cpp``, built once
+    per step by ``workbench.native`` and cached on disk) where it can be built, else in CasADi's
+    virtual machine (``run_steps``, the same arithmetic). ``c`` holds the coefficients that stay
+    fixed over a run (parameters as inputs: one build serves every parameter set)."""
+
+    def __init__(self, step: ca.Function):
+        self.step = step
+        self.nx, self.nu, self.nc = (step.numel_in(i) for i in range(3))
+        self.ny = step.numel_out(1)
+        generator = ca.CodeGenerator("step_generated.c", {"with_header": False})
+        generator.add(step)
+        self._lib = _build_loop(generator.dump(), step.name())
+
+    @property
+    def compiled(self) -> bool:
+        return self._lib is not None
+
+    def run(self, x0: np.ndarray, u: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(x after the last sample (nx,), y (n, ny)) for inputs u (n, nu) from state x0."""
+        u = np.ascontiguousarray(u, dtype=np.float64).reshape(-1, self.nu)
+        c = np.ascontiguousarray(c, dtype=np.float64).ravel()
+        x = np.array(x0, dtype=np.float64).ravel()
+        n = len(u)
+        if self._lib is None:
+            if n == 0:
+                return x, np.empty((0, self.ny))
+            xs, us, cs = (ca.SX.sym(name, size) for name, size in (("x", self.nx), ("u", self.nu),
+                                                                     ("c", self.nc)))
+            fixed = ca.Function(self.step.name(), [xs, us], self.step(xs, us, ca.DM(c)))
+            states, y = run_steps(fixed, x, (u.T,), n)
+            return states[:, -1].copy(), np.ascontiguousarray(y.T)
+        y = np.empty((n, self.ny))
+        done = self._lib.wb_steps(n, self.nx, self.nu, self.ny, x.ctypes.data, u.ctypes.data, c.ctypes.data,
+                                  y.ctypes.data)
+        if done != n:
+            raise RuntimeError(f"{self.step.name()}: the compiled step failed at sample {done}")
+        return x, y

@@ -29,9 +29,10 @@ hard clip would hide an infinite acceleration from the limit check): the angle l
 C2 soft saturation, linear up to 80 % of the limit and approaching the limit as a tanh; the rate
 limit is a saturated first-order tracker  x' = r tanh(K (target - x) / r)  with bandwidth K.
 
-Discretisation: every linear part is advanced exactly for inputs linear between samples
-(``filters.FirstOrderHold``); the nonlinear loop through T(phi) is solved implicitly at each
-sample. Results converge as the sample period shrinks (tests/test_classical.py).
+Discretisation (``cueing.classical_step``, the recursion's one definition, compiled): every
+linear part is advanced exactly for inputs linear between samples (first-order hold); the
+nonlinear loop through T(phi) is solved implicitly at each sample. Results converge as the
+sample period shrinks (tests/test_classical.py).
 """
 
 from __future__ import annotations
@@ -40,17 +41,13 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal
 
-import casadi
 import numpy as np
 
 from workbench.config import GRAVITY_RANGE_MPS2, check_positive, check_range
 from workbench.cueing.base import CueingAlgorithm, CueingResult, PlatformMotion
-from workbench.cueing.filters import FirstOrderHold, HighPass2, HighPass3, LowPass2, block_diag_companion
+from workbench.cueing.filters import HighPass2, HighPass3, LowPass2
 from workbench.errors import InputError
-from workbench.ops import NumpyOps
-from workbench.rotations import euler_rates_from_body_rates, euler_rates_sx, rotation_zyx
 from workbench.sources.motion import GRAVITY_MPS2, MotionSignal
-from workbench.steps import run_steps
 
 __all__ = [
     "AngularVelocityShaping",
@@ -62,9 +59,6 @@ __all__ = [
     "TiltCoordination",
     "TranslationalChannel",
 ]
-
-_SOFT_KNEE = 0.8
-
 
 @dataclass(frozen=True)
 class Axes:
@@ -231,35 +225,6 @@ def _freqresp(num, den, omega: float) -> complex:
     return complex(np.polyval(num, s) / np.polyval(den, s))
 
 
-# --- small helpers: a "jet" is (value, first derivative, second derivative) of (N,) arrays ---
-# They take an ``ops`` namespace (``workbench.ops``, numpy by default) so that the CasADi model of
-# the washout (workbench.tuning.casadi_model) evaluates the very same formulas on symbols.
-
-
-def jet_soft_limit(j, limit: float, ops=NumpyOps):
-    """C2 soft saturation: identity up to knee*limit, then tanh approach to +-limit."""
-    u, du, ddu = j
-    if math.isinf(limit):
-        return j
-    knee = _SOFT_KNEE * limit
-    span = limit - knee
-    a = ops.abs(u)
-    over = a > knee
-    th = ops.tanh(ops.where(over, a - knee, 0.0) / span)
-    sech2 = 1.0 - th * th
-    s = ops.sign(u)
-    y = ops.where(over, s * (knee + span * th), u)
-    d1 = ops.where(over, sech2, 1.0)
-    d2 = ops.where(over, -2.0 * sech2 * th / span * s, 0.0)
-    return y, d1 * du, d2 * du * du + d1 * ddu
-
-
-def jet_asin(j, ops=NumpyOps):
-    u, du, ddu = j
-    c = ops.sqrt(1.0 - u * u)
-    return ops.asin(u), du / c, ddu / c + u * du * du / c**3
-
-
 def _check_asin(u: np.ndarray, where: str) -> None:
     if np.any(np.abs(u) >= 1.0):
         k = int(np.argmax(np.abs(u) >= 1.0))
@@ -269,84 +234,6 @@ def _check_asin(u: np.ndarray, where: str) -> None:
         )
 
 
-def jet_div_by_cos(num, ang, ops=NumpyOps):
-    """num / cos(ang) for jets."""
-    n, dn, ddn = num
-    b, db, ddb = ang
-    c = ops.cos(b)
-    dc = -ops.sin(b) * db
-    ddc = -ops.cos(b) * db * db - ops.sin(b) * ddb
-    w = n / c
-    dw = (dn - w * dc) / c
-    ddw = (ddn - 2 * dw * dc - w * ddc) / c
-    return w, dw, ddw
-
-
-def tilt_jets(ux, uy, tilt: TiltCoordination, ops=NumpyOps, check=None):
-    """(roll, pitch) jets of the tilt coordination from the jets of f_Lx / g and f_Ly / g."""
-    lim = tilt.max_angle_rad
-    if tilt.mode == "small_angle":
-        pitch = tuple(-v for v in jet_soft_limit(ux, lim, ops))
-        roll = jet_soft_limit(uy, lim, ops)
-        return roll, pitch
-    sin_lim = math.sin(lim) if math.isfinite(lim) else math.inf
-    sx = jet_soft_limit(ux, sin_lim, ops)
-    if check:
-        check(sx[0], "pitch")
-    pitch = tuple(-v for v in jet_asin(sx, ops))
-    sy = jet_soft_limit(jet_div_by_cos(uy, pitch, ops), sin_lim, ops)
-    if check:
-        check(sy[0], "roll")
-    return jet_asin(sy, ops), pitch
-
-
-def _rate_limited(target, rate: float, bandwidth: float, dt: float):
-    """Track a jet with x' = rate * tanh(K (target - x) / rate), RK4 with linear target."""
-    y, dy, _ = target
-    n = y.size
-    x = np.empty(n)
-    dx = np.empty(n)
-    ddx = np.empty(n)
-    k_over_r = bandwidth / rate
-    f = lambda xx, tt: rate * math.tanh(k_over_r * (tt - xx))
-    xi = float(y[0])
-    for k in range(n):
-        x[k] = xi
-        th = math.tanh(k_over_r * (y[k] - xi))
-        dx[k] = rate * th
-        ddx[k] = bandwidth * (1.0 - th * th) * (dy[k] - dx[k])
-        if k + 1 < n:
-            t0, t1 = float(y[k]), float(y[k + 1])
-            tm = 0.5 * (t0 + t1)
-            k1 = f(xi, t0)
-            k2 = f(xi + 0.5 * dt * k1, tm)
-            k3 = f(xi + 0.5 * dt * k2, tm)
-            k4 = f(xi + dt * k3, t1)
-            xi += dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return x, dx, ddx
-
-
-def _rotational_step(phi_mat, gam_mat, two_zw, w2, dt: float) -> casadi.Function:
-    """One period of the rotational channel, (x_k, tilt_{k+1}, omega1_{k+1}) -> (x_{k+1}, u'_k).
-
-    u_{k+1} = T(phi_L[k+1] + phi_H[k+1](u_{k+1})) omega1[k+1] is solved by fixed point: the map
-    contracts by ~|omega| dt^2, so two passes after an Euler guess reach round-off. Compiled once
-    per call of the washout and iterated over the signal in CasADi (``run_steps``, no Python per sample).
-    """
-    x, tilt, w = casadi.SX.sym("x", 9), casadi.SX.sym("tilt", 2), casadi.SX.sym("w", 3)
-    phi_mat, gam_mat, two_zw, w2 = (casadi.DM(a) for a in (phi_mat, gam_mat, two_zw, w2))
-    dz, u = x[1:6:2], x[6:]
-    rate = u - two_zw * dz - w2 * x[0:6:2]
-    guess = dz + dt * rate
-    u_next = euler_rates_sx(tilt[0] + guess[0], tilt[1] + guess[1], w)
-    for _ in range(2):
-        x_next = phi_mat @ x + gam_mat @ ((u_next - u) / dt)
-        u_next = euler_rates_sx(tilt[0] + x_next[1], tilt[1] + x_next[3], w)
-    v = (u_next - u) / dt
-    x_next = phi_mat @ x + gam_mat @ v
-    return casadi.Function("rotational_step", [x, tilt, w], [casadi.vertcat(x_next[:6], u_next), v])
-
-
 class ClassicalWashout(CueingAlgorithm):
     """Classical washout of seed 001 §3; ``run`` returns the desired centroid motion."""
 
@@ -354,105 +241,27 @@ class ClassicalWashout(CueingAlgorithm):
         self.params = params or ClassicalWashoutParams()
 
     def run(self, signal: MotionSignal) -> CueingResult:
-        p = self.params
-        dt = signal.period_s
-        g = p.gravity_mps2
-        g_rest = np.array([0.0, 0.0, g])
+        """The desired motion, through the washout's one definition (``classical_step``)."""
+        from workbench.cueing import classical_step as cs
 
-        f1 = g_rest + np.clip(
-            p.specific_force.scale.as_array() * (signal.specific_force_mps2 - g_rest),
-            -p.specific_force.limit_mps2.as_array(),
-            p.specific_force.limit_mps2.as_array(),
-        )
-        w1 = np.clip(
-            p.angular_velocity.scale.as_array() * signal.angular_velocity_radps,
-            -p.angular_velocity.limit_radps.as_array(),
-            p.angular_velocity.limit_radps.as_array(),
-        )
-
-        tilt = self._tilt(f1, dt)
-        phi_h = self._rotational_high_pass(w1, tilt, dt)
-        euler = tilt[0] + phi_h[0]
-        euler_rate = tilt[1] + phi_h[1]
-        euler_acc = tilt[2] + phi_h[2]
-
-        # Translational channel: a2 = R (f1 + g1) = R f1 + (0, 0, -g), eqs. 14 and Fig. 3.
-        a2 = np.einsum("nij,nj->ni", rotation_zyx(euler), f1) - g_rest
-        pos, vel, acc = self._translational_high_pass(a2, dt)
-
-        motion = PlatformMotion(signal.t_s, pos, vel, acc, euler, euler_rate, euler_acc)
+        p, tc = self.params, self.params.tilt
+        model = cs.washout_model(tc.mode, math.isfinite(tc.max_angle_rad), math.isfinite(tc.max_rate_radps))
+        y = model.run(signal.specific_force_mps2, signal.angular_velocity_radps,
+                      cs.parameter_vector(p, signal.period_s))
+        out = {name: y[:, part] for name, part in cs.OUTPUTS.items()}
+        if tc.mode == "exact":
+            for j, which in enumerate(("pitch", "roll")):
+                _check_asin(out["tilt_asin_arguments"][:, j], which)
+        zero = np.zeros((len(y), 1))
+        motion = PlatformMotion(signal.t_s, *(np.ascontiguousarray(out[k]) for k in (
+            "position_m", "velocity_mps", "acceleration_mps2", "euler_rad", "euler_rate_radps",
+            "euler_acc_radps2")))
         channels = {
-            "tilt_euler_rad": tilt[0],
-            "tilt_euler_rate_radps": tilt[1],
-            "high_pass_euler_rad": phi_h[0],
-            "base_frame_acceleration_mps2": a2,
+            "tilt_euler_rad": np.hstack([out["tilt_rad"], zero]),
+            "tilt_euler_rate_radps": np.hstack([out["tilt_rate_radps"], zero]),
+            "high_pass_euler_rad": np.ascontiguousarray(out["high_pass_euler_rad"]),
+            "base_frame_acceleration_mps2": np.ascontiguousarray(out["base_frame_acceleration_mps2"]),
         }
-        columns = {"tilt_roll_rad": tilt[0][:, 0], "tilt_pitch_rad": tilt[0][:, 1]}
-        return CueingResult(motion, np.hstack([f1, w1]), channels, columns)
-
-    # -- channels ---------------------------------------------------------------------------
-
-    def _tilt(self, f1: np.ndarray, dt: float):
-        """Tilt angles (roll_L, pitch_L, yaw_L = 0) as (value, rate, acc), each (N, 3)."""
-        tc = self.params.tilt
-        g = self.params.gravity_mps2
-        lps = (tc.x, tc.y)
-        a, b, slices = block_diag_companion([lp.denominator for lp in lps])
-        states = FirstOrderHold(a, b, dt).run(f1[:, :2])
-        jets = []
-        for j, (lp, sl) in enumerate(zip(lps, slices)):
-            z, dz = states[:, sl][:, 0], states[:, sl][:, 1]
-            w2 = lp.omega_n_radps**2
-            ddz = f1[:, j] - 2 * lp.zeta * lp.omega_n_radps * dz - w2 * z
-            jets.append((w2 * z / g, w2 * dz / g, w2 * ddz / g))  # f_L / g and derivatives
-        roll, pitch = tilt_jets(*jets, tc, check=_check_asin)
-        if math.isfinite(tc.max_rate_radps):
-            roll = _rate_limited(roll, tc.max_rate_radps, tc.rate_limit_bandwidth_radps, dt)
-            pitch = _rate_limited(pitch, tc.max_rate_radps, tc.rate_limit_bandwidth_radps, dt)
-        zero = np.zeros_like(roll[0])
-        return tuple(np.column_stack([r, q, zero]) for r, q in zip(roll, pitch))
-
-    def _rotational_high_pass(self, w1: np.ndarray, tilt, dt: float):
-        """phi_H = integral of HP2(T(phi) omega1), with phi = phi_L + phi_H solved per sample."""
-        hps = (self.params.rotational.x, self.params.rotational.y, self.params.rotational.z)
-        # Per axis: z'' + 2 zeta w z' + w^2 z = u (u = Euler rate), phi_H = z', phi_H' = z''.
-        a, b, _ = block_diag_companion([hp.denominator for hp in hps])
-        foh = FirstOrderHold(a, b, dt)
-        phi_mat, gam_mat = foh.phi, foh.gamma
-        two_zw = np.array([2 * hp.zeta * hp.omega_n_radps for hp in hps])
-        w2 = np.array([hp.omega_n_radps**2 for hp in hps])
-        tilt_angle = tilt[0]
-        n = w1.shape[0]
-        x0 = np.zeros(9)  # (z_r, z_r', z_p, z_p', z_y, z_y', u_r, u_p, u_y)
-        x0[6:] = euler_rates_from_body_rates(tilt_angle[0], w1[0])
-        states = np.empty((n, 9))
-        states[0] = x0
-        v_all = np.zeros((n, 3))  # u' on each period [k, k+1]
-        if n > 1:
-            x_all, v = run_steps(_rotational_step(phi_mat, gam_mat, two_zw, w2, dt), x0,
-                                 (tilt_angle[1:, :2].T, w1[1:].T), n - 1)
-            states[1:], v_all[:-1] = x_all.T, v.T
-        out = states[:, 1:6:2]
-        out_rate = states[:, 6:] - two_zw * out - w2 * states[:, 0:6:2]
-        # phi_H'' = u' - 2 zeta w phi_H' - w^2 phi_H. u' jumps at samples (u is linear between
-        # them); the sample value is the mean of its left and right limits, which converges as dt^2.
-        v_mid = np.empty_like(v_all)
-        v_mid[0] = v_all[0]
-        v_mid[1:-1] = 0.5 * (v_all[:-2] + v_all[1:-1])
-        v_mid[-1] = v_all[-2] if n > 1 else 0.0
-        out_acc = v_mid - w2 * out - two_zw * out_rate
-        return out, out_rate, out_acc
-
-    def _translational_high_pass(self, a2: np.ndarray, dt: float):
-        """Per axis z''' + a2 z'' + a1 z' + a0 z = u: P = z', P' = z'', P'' = z'''."""
-        hps = (self.params.translational.x, self.params.translational.y, self.params.translational.z)
-        dens = [hp.denominator for hp in hps]
-        a, b, slices = block_diag_companion(dens)
-        states = FirstOrderHold(a, b, dt).run(a2)
-        pos, vel, acc = (np.empty_like(a2) for _ in range(3))
-        for j, (den, sl) in enumerate(zip(dens, slices)):
-            s = states[:, sl]
-            pos[:, j] = s[:, 1]
-            vel[:, j] = s[:, 2]
-            acc[:, j] = a2[:, j] - s @ den[:0:-1]
-        return pos, vel, acc
+        tilt = out["tilt_rad"]
+        columns = {"tilt_roll_rad": tilt[:, 0].copy(), "tilt_pitch_rad": tilt[:, 1].copy()}
+        return CueingResult(motion, np.ascontiguousarray(out["shaped_cues"]), channels, columns)

@@ -29,6 +29,9 @@ __all__ = [
     "HighPass3",
     "LowPass2",
     "companion",
+    "companion_sx",
+    "expm_taylor",
+    "first_order_hold_sx",
 ]
 
 
@@ -194,6 +197,56 @@ def simulate_transfer_function(numerator, denominator, u: np.ndarray, period_s: 
     dc = num[-1] / den[-1] if den[-1] != 0 else 0.0
     x = FirstOrderHold(a, b[:, 0], period_s).run(u - u0)
     return x @ c[0] + d[0, 0] * (u - u0) + dc * u0
+
+
+def expm_taylor(m, squarings: int = 8, order: int = 12):
+    """exp(M) by scaling and squaring with a Taylor series; numpy arrays or CasADi matrices
+    (CasADi has no symbolic expm).
+
+    Accurate to round-off for ||M|| up to ~2^squarings / 4 (the washout filters' M = A dt have
+    norms well below 1 at any sensible sample rate)."""
+    import casadi
+
+    symbolic = isinstance(m, (casadi.SX, casadi.MX, casadi.DM))
+    mm = casadi.mtimes if symbolic else np.matmul
+    eye = casadi.DM.eye(m.shape[0]) if symbolic else np.eye(m.shape[0])
+    a = m / 2.0**squarings
+    term, total = eye, eye
+    for k in range(1, order + 1):
+        term = mm(term, a) / k
+        total = total + term
+    for _ in range(squarings):
+        total = mm(total, total)
+    return total
+
+
+def companion_sx(den):
+    """``companion`` of a monic denominator given as CasADi expressions (highest power first)."""
+    import casadi
+
+    n = len(den) - 1
+    a = casadi.SX.zeros(n, n)
+    for i in range(n - 1):
+        a[i, i + 1] = 1.0
+    for j in range(n):
+        a[n - 1, j] = -den[n - j]
+    b = casadi.SX.zeros(n, 1)
+    b[n - 1] = 1.0
+    return a, b
+
+
+def first_order_hold_sx(a, b, period_s):
+    """(Phi (n+1, n+1), Gamma (n+1,)) of ``FirstOrderHold`` for one input, CasADi expressions
+    of the filter's coefficients and of the period."""
+    import casadi
+
+    n = a.shape[0]
+    big = casadi.SX.zeros(n + 2, n + 2)
+    big[:n, :n] = a
+    big[:n, n] = b
+    big[n, n + 1] = 1.0
+    e = expm_taylor(big * period_s)
+    return e[: n + 1, : n + 1], e[: n + 1, n + 1]
 
 
 def block_diag_companion(denominators: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, list[slice]]:

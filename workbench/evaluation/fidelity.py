@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import signal as sps
+from scipy import fft as sp_fft
 
 __all__ = ["AXES", "ROTATION_DOF", "UNITS", "AxisFidelity", "cue_fidelity", "estimate_delay_s"]
 
@@ -57,13 +57,22 @@ def estimate_delay_s(desired: np.ndarray, reproduced: np.ndarray, period_s: floa
         return None
     d = desired - desired.mean()
     r = reproduced - reproduced.mean()
-    xc = sps.correlate(r, d, mode="full", method="fft")
-    lags = sps.correlation_lags(r.size, d.size, mode="full")
-    keep = np.abs(lags) * period_s <= max_delay_s
-    best = int(np.argmax(xc[keep]))
-    lag = lags[keep][best]
-    weak = xc[keep][best] < MIN_DELAY_CORRELATION * np.linalg.norm(d) * np.linalg.norm(r)
-    if weak or abs(lag) == np.abs(lags[keep]).max():
+    n = r.size
+    bound = min(n - 1, int(np.floor(max_delay_s / period_s)))
+    while bound + 1 <= n - 1 and (bound + 1) * period_s <= max_delay_s:
+        bound += 1
+    while bound > 0 and bound * period_s > max_delay_s:
+        bound -= 1
+    # Circular cross-correlation of the zero-padded signals: no wrap-around for |lag| <= bound
+    # once the length is at least n + bound (cheaper than the full 2 n - 1 lags).
+    size = sp_fft.next_fast_len(n + bound, real=True)
+    xc = sp_fft.irfft(sp_fft.rfft(r, size) * np.conj(sp_fft.rfft(d, size)), size)
+    lags = np.arange(-bound, bound + 1)
+    window = xc[lags % size]
+    best = int(np.argmax(window))
+    lag = int(lags[best])
+    weak = window[best] < MIN_DELAY_CORRELATION * np.linalg.norm(d) * np.linalg.norm(r)
+    if weak or abs(lag) == bound:
         return None
     return round(float(lag * period_s), 9)
 

@@ -15,19 +15,21 @@ the vehicle's occupant and the simulator's rider alike: errors compare like with
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
+import casadi as ca
 import numpy as np
 
 from workbench.config import check_positive
 from workbench.cueing.classical import Axes
-from workbench.cueing.filters import simulate_transfer_function
+from workbench.cueing.filters import FirstOrderHold
 from workbench.errors import InputError
 from workbench.evaluation.fidelity import AXES, UNITS, estimate_delay_s
 
 __all__ = ["CanalModel", "OtolithModel", "PerceptionMetrics", "PerceptionModel", "PerceptionResult",
-           "evaluate_perception", "perceive", "perception_metrics"]
+           "SensorModel", "evaluate_perception", "perceive", "perception_metrics", "sensor_model"]
 
 
 @dataclass(frozen=True)
@@ -102,12 +104,76 @@ class PerceptionModel:
                                self.threshold_angular_velocity_radps.as_array()])
 
 
+@dataclass(frozen=True, eq=False)
+class SensorModel:
+    """The six sensors of a perception model at one sample period, as one step function:
+    ``step(x, (v_k, v_k+1) (12,), c) -> (x_next, y_k (6,))`` for the cues' deviations v from
+    their first sample (inputs linear between samples, each sensor advanced exactly), with
+    ``coefficients`` c (the sensors' first-order-hold matrices and output maps) and the static
+    gains ``dc`` (6,) that add the settled response to the first sample."""
+
+    step: ca.Function
+    coefficients: np.ndarray
+    dc: np.ndarray
+    n_states: int
+
+
+@functools.lru_cache(maxsize=32)
+def _sensor_step(orders: tuple[int, ...]) -> ca.Function:
+    """The step of six sensors of state orders ``orders`` (their matrices are its inputs)."""
+    x = ca.SX.sym("x", sum(n + 1 for n in orders))
+    u = ca.SX.sym("u", 12)
+    c = ca.SX.sym("c", sum((n + 1) ** 2 + 2 * n + 3 for n in orders))
+    nxt, out, i, k = [], [], 0, 0
+    for j, n in enumerate(orders):
+        m = n + 1
+        phi = ca.reshape(c[k:k + m * m], m, m)
+        gam = c[k + m * m:k + m * m + m]
+        cc = c[k + m * m + m:k + m * m + m + n]
+        d, inv_dt = c[k + m * m + m + n], c[k + m * m + m + n + 1]
+        k += m * m + 2 * n + 3
+        xs = x[i:i + m]
+        i += m
+        step = ca.mtimes(phi, xs) + gam * ((u[6 + j] - u[j]) * inv_dt)
+        nxt.append(ca.vertcat(step[:-1], u[6 + j]))
+        out.append(ca.dot(cc, xs[:-1]) + d * u[j])
+    return ca.Function(f"sensors_{'_'.join(map(str, orders))}", [x, u, c],
+                       [ca.vertcat(*nxt), ca.densify(ca.vertcat(*out))])
+
+
+def sensor_model(model: PerceptionModel, period_s: float) -> SensorModel:
+    """``SensorModel`` of ``model`` at ``period_s``."""
+    from scipy.signal import tf2ss
+
+    orders, coefficients, dc = [], [], []
+    for num, den in model.sensors():
+        num, den = np.atleast_1d(np.asarray(num, float)), np.atleast_1d(np.asarray(den, float))
+        a, b, c, d = tf2ss(num, den)
+        foh = FirstOrderHold(a, b[:, 0], period_s)
+        orders.append(a.shape[0])
+        coefficients += [foh.phi.ravel(order="F"), foh.gamma[:, 0], c[0], [d[0, 0], 1.0 / period_s]]
+        dc.append(num[-1] / den[-1] if den[-1] != 0 else 0.0)
+    step = _sensor_step(tuple(orders))
+    return SensorModel(step, np.concatenate(coefficients), np.array(dc), step.numel_in(0))
+
+
+@functools.lru_cache(maxsize=32)
+def _sensor_loop(step: ca.Function):
+    from workbench.steps import StepLoop
+
+    return StepLoop(step)
+
+
 def perceive(model: PerceptionModel, cues: np.ndarray, period_s: float) -> np.ndarray:
-    """(N, 6) cues (fx, fy, fz [m/s^2], wx, wy, wz [rad/s]) -> (N, 6) perceived cues."""
-    return np.column_stack(
-        [simulate_transfer_function(num, den, cues[:, j], period_s)
-         for j, (num, den) in enumerate(model.sensors())]
-    )
+    """(N, 6) cues (fx, fy, fz [m/s^2], wx, wy, wz [rad/s]) -> (N, 6) perceived cues, each sensor
+    settled on the first sample (compiled, ``SensorModel``)."""
+    sensors = sensor_model(model, period_s)
+    cues = np.asarray(cues, dtype=float)
+    first = cues[0].copy()
+    v = cues - first
+    u = np.hstack([v, np.vstack([v[1:], v[-1:]])])
+    _, y = _sensor_loop(sensors.step).run(np.zeros(sensors.n_states), u, sensors.coefficients)
+    return y + sensors.dc * first
 
 
 @dataclass(frozen=True)

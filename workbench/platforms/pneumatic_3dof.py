@@ -82,6 +82,7 @@ class Pneumatic3Dof(LegKinematics):
         n = np.cross(_EZ, self._a)
         self._n = n / np.linalg.norm(n, axis=1, keepdims=True)
         self._n_dot_a = np.einsum("ij,ij->i", self._n, self._a)
+        self._loop = None   # the compiled sample model, built on first use
         try:
             self._rest = self.legs(np.zeros((1, 3)))[0]
         except np.linalg.LinAlgError:
@@ -154,55 +155,20 @@ class Pneumatic3Dof(LegKinematics):
         """Exact pose, twist and leg motion for independent coordinates and their derivatives.
 
         x, dx, ddx: (N, 3) (heave [m], roll, pitch [rad]) and first and second time derivatives.
+        Evaluated sample by sample by ``sample_model`` (compiled, ``steps.StepLoop``).
         """
         x, dx, ddx = (np.atleast_2d(np.asarray(v, dtype=float)) for v in (x, dx, ddx))
-        d = self.dependent_coordinates(x)
-        alpha, beta, gamma = x[:, 1], x[:, 2], d[:, 2]
-        r = self._joint_vectors(x, gamma)
-        m = self._constraint_matrix(r)
-        n = self._n
-        sb, cb, sg, cg = np.sin(beta), np.cos(beta), np.sin(gamma), np.cos(gamma)
-        zeros = np.zeros_like(beta)
-        k1 = np.broadcast_to(_EZ, r.shape[:1] + (3,))
-        k2 = np.column_stack([-sg, cg, zeros])
-        k3 = np.column_stack([cg * cb, sg * cb, -sb])
-        da, db, dz = dx[:, 1], dx[:, 2], dx[:, 0]
-        dda, ddb, ddz = ddx[:, 1], ddx[:, 2], ddx[:, 0]
+        if self._loop is None:
+            from workbench.steps import StepLoop
 
-        def solve(rhs):
-            return np.linalg.solve(m, rhs[..., None])[..., 0]
-
-        # Velocity: n_i . (P' + omega x r_i) = 0, omega = yaw' k1 + pitch' k2 + roll' k3.
-        w_known = db[:, None] * k2 + da[:, None] * k3
-        rhs = -(n[:, 2] * dz[:, None] + np.einsum("kj,nkj->nk", n, np.cross(w_known[:, None, :], r)))
-        vx, vy, dgamma = solve(rhs).T
-        omega = w_known + dgamma[:, None] * k1
-        # Acceleration: n_i . (P'' + omega' x r_i + omega x (omega x r_i)) = 0.
-        dk2 = dgamma[:, None] * np.column_stack([-cg, -sg, zeros])
-        dk3 = np.cross(dgamma[:, None] * k1 + db[:, None] * k2, k3)
-        wdot_known = ddb[:, None] * k2 + db[:, None] * dk2 + dda[:, None] * k3 + da[:, None] * dk3
-        w_x_r = np.cross(omega[:, None, :], r)
-        centripetal = np.cross(omega[:, None, :], w_x_r)
-        rhs = -(
-            n[:, 2] * ddz[:, None]
-            + np.einsum("kj,nkj->nk", n, np.cross(wdot_known[:, None, :], r) + centripetal)
-        )
-        ax, ay, ddgamma = solve(rhs).T
-        omega_dot = wdot_known + ddgamma[:, None] * k1
-
-        p = np.column_stack([d[:, 0], d[:, 1], self.geometry.rest_heave_m + x[:, 0]])
-        v = np.column_stack([vx, vy, dz])
-        a = np.column_stack([ax, ay, ddz])
-        s = p[:, None, :] + r - self._a
-        ds = v[:, None, :] + w_x_r
-        dds = a[:, None, :] + np.cross(omega_dot[:, None, :], r) + centripetal
-        length = np.linalg.norm(s, axis=2)
-        unit = s / length[..., None]
-        rate = np.einsum("nkj,nkj->nk", unit, ds)
-        acc = np.einsum("nkj,nkj->nk", unit, dds) + (np.einsum("nkj,nkj->nk", ds, ds) - rate**2) / length
-        euler = np.column_stack([alpha, beta, gamma])
-        t = np.asarray(t_s, dtype=float)
-        return PlatformTrajectory(t, p, v, a, euler, omega, omega_dot, length, rate, acc)
+            self._loop = StepLoop(self.sample_model())
+        _, y = self._loop.run(np.zeros(0), np.hstack([x, dx, ddx]), np.zeros(0))
+        bad = ~(y[:, 27] <= 1e-11)
+        if bad.any():
+            k = int(np.argmax(bad))
+            raise InputError(f"3-DOF inverse kinematics: no solution for pose {x[k].tolist()} (sample {k})")
+        cols = [np.ascontiguousarray(y[:, i:i + 3]) for i in range(0, 27, 3)]
+        return PlatformTrajectory(np.asarray(t_s, dtype=float), *cols)
 
     def leg_jacobian(self, x: np.ndarray) -> np.ndarray:
         """dl/dx, (N, 3 legs, 3 independent coordinates), from the exact velocity map."""
@@ -212,21 +178,20 @@ class Pneumatic3Dof(LegKinematics):
                 for e in np.eye(3)]
         return np.stack(cols, axis=2)
 
-    SYMBOLIC_NEWTON_STEPS = 4
-    """Newton steps from d = 0 for the dependent coordinates in ``symbolic``: the residual is
-    1e-16 after 2 steps for tilts up to 0.35 rad (tests/test_compiled_chain.py), 4 leave a margin."""
+    SYMBOLIC_NEWTON_STEPS = 6
+    """Newton steps from d = 0 for the dependent coordinates in the sample model: the residual is
+    1e-16 after 2 steps for tilts up to 0.35 rad (tests/test_compiled_chain.py), 6 leave a
+    margin; the residual is an output, and ``trajectory`` refuses a pose it leaves above 1e-11 m."""
 
-    def symbolic(self, position, velocity, acceleration, euler, euler_rate, euler_acc, gravity_mps2: float):
-        """CasADi model of one sample (``LegKinematics.symbolic``): the command's heave, roll and
-        pitch jets -> (leg lengths, rates, accelerations (9,), felt cues (6,)), by the same
-        constraints and derivatives as ``trajectory`` (the dependent coordinates by a fixed number
-        of Newton steps)."""
+    def _sample(self, x, dx, ddx):
+        """One sample, CasADi expressions: independent coordinates (heave, roll, pitch) x and their
+        derivatives dx, ddx (3 each) -> (P, P', P'', euler (roll, pitch, yaw), omega, omega', leg
+        lengths, rates, accelerations: 3 each, frame A), the constraints' residual [m]."""
         import casadi as ca
 
-        h, a, b = position[2], euler[0], euler[1]
-        dh, da, db = velocity[2], euler_rate[0], euler_rate[1]
-        ddh, dda, ddb = acceleration[2], euler_acc[0], euler_acc[1]
-        g = gravity_mps2
+        h, a, b = x[0], x[1], x[2]
+        dh, da, db = dx[0], dx[1], dx[2]
+        ddh, dda, ddb = ddx[0], ddx[1], ddx[2]
         A, B, nrm, n_dot_a = self._a, self._b, self._n, self._n_dot_a
         pz = self.geometry.rest_heave_m + h
         ez = ca.DM([0.0, 0.0, 1.0])
@@ -236,27 +201,32 @@ class Pneumatic3Dof(LegKinematics):
             return [ca.mtimes(r, ca.DM(B[i])) for i in range(3)]
 
         def matrix(r):
+            """d(constraints)/d(p_x, p_y, yaw); row i = [n_ix, n_iy, n_i . (e_z x r_i)]."""
             return ca.vertcat(*[ca.horzcat(nrm[i, 0], nrm[i, 1], nrm[i, 1] * r[i][0] - nrm[i, 0] * r[i][1])
                                 for i in range(3)])
+
+        def constraints(d, r):
+            return ca.vertcat(*[nrm[i, 0] * d[0] + nrm[i, 1] * d[1] + nrm[i, 2] * pz
+                                + ca.dot(ca.DM(nrm[i]), r[i]) - n_dot_a[i] for i in range(3)])
 
         d = ca.DM.zeros(3)
         for _ in range(self.SYMBOLIC_NEWTON_STEPS):
             r = joints(d[2])
-            res = ca.vertcat(*[nrm[i, 0] * d[0] + nrm[i, 1] * d[1] + nrm[i, 2] * pz
-                               + ca.dot(ca.DM(nrm[i]), r[i]) - n_dot_a[i]
-                               for i in range(3)])
-            d = d - ca.solve(matrix(r), res)
+            d = d - ca.solve(matrix(r), constraints(d, r))
         gamma = d[2]
         r = joints(gamma)
+        residual = ca.mmax(ca.fabs(constraints(d, r)))
         m = matrix(r)
         sb, cb, sg, cg = ca.sin(b), ca.cos(b), ca.sin(gamma), ca.cos(gamma)
         k2 = ca.vertcat(-sg, cg, 0)
         k3 = ca.vertcat(cg * cb, sg * cb, -sb)
+        # Velocity: n_i . (P' + omega x r_i) = 0, omega = yaw' k1 + pitch' k2 + roll' k3.
         w_known = db * k2 + da * k3
         rhs = -ca.vertcat(*[nrm[i, 2] * dh + ca.dot(ca.DM(nrm[i]), ca.cross(w_known, r[i]))
                             for i in range(3)])
         vx, vy, dgamma = ca.vertsplit(ca.solve(m, rhs))
         omega = w_known + dgamma * ez
+        # Acceleration: n_i . (P'' + omega' x r_i + omega x (omega x r_i)) = 0.
         dk2 = dgamma * ca.vertcat(-cg, -sg, 0)
         dk3 = ca.cross(dgamma * ez + db * k2, k3)
         wdot_known = ddb * k2 + db * dk2 + dda * k3 + da * dk3
@@ -279,10 +249,32 @@ class Pneumatic3Dof(LegKinematics):
             lengths.append(length)
             rates.append(rate)
             accs.append(ca.dot(s, dds) / length + (ca.dot(ds, ds) - rate**2) / length)
-        rt = rotation_zyx_sx(a, b, gamma).T
-        felt = ca.vertcat(ca.mtimes(rt, acc + ca.DM([0.0, 0.0, g])), ca.mtimes(rt, omega))
-        return ca.vertcat(*lengths, *rates, *accs), felt
+        pose = (p, v, acc, ca.vertcat(a, b, gamma), omega, omega_dot,
+                ca.vertcat(*lengths), ca.vertcat(*rates), ca.vertcat(*accs))
+        return pose, residual
 
+    def sample_model(self):
+        """``_sample`` as a step function for ``steps.StepLoop``: (no state, x dx ddx (9,), no
+        coefficients) -> (no state, the nine 3-vectors and the residual (28,))."""
+        import casadi as ca
+
+        q = ca.SX.sym("q", 9)
+        pose, residual = self._sample(q[0:3], q[3:6], q[6:9])
+        return ca.Function("pneumatic_3dof_sample", [ca.SX.sym("x", 0), q, ca.SX.sym("c", 0)],
+                           [ca.SX.zeros(0), ca.densify(ca.vertcat(*pose, residual))])
+
+    def symbolic(self, position, velocity, acceleration, euler, euler_rate, euler_acc, gravity_mps2: float):
+        """CasADi model of one sample (``LegKinematics.symbolic``): the command's heave, roll and
+        pitch jets -> (leg lengths, rates, accelerations (9,), felt cues (6,)), by ``_sample``,
+        the model ``trajectory`` evaluates."""
+        import casadi as ca
+
+        pick = lambda lin, ang: ca.vertcat(lin[2], ang[0], ang[1])
+        (_, _, acc, e, omega, _, lengths, rates, accs), _ = self._sample(
+            pick(position, euler), pick(velocity, euler_rate), pick(acceleration, euler_acc))
+        rt = rotation_zyx_sx(e[0], e[1], e[2]).T
+        felt = ca.vertcat(ca.mtimes(rt, acc + ca.DM([0.0, 0.0, gravity_mps2])), ca.mtimes(rt, omega))
+        return ca.vertcat(lengths, rates, accs), felt
 
     # -- LegKinematics interface ------------------------------------------------------------
 

@@ -1,0 +1,37 @@
+// A CasADi step function x_{k+1}, y_k = step(x_k, u_k, c) iterated over n samples in C++: the
+// compiled path of ``steps.StepLoop``. The step's generated code is included as
+// step_generated.c and named by the macros WB_STEP and WB_STEP_WORK (set by steps.py).
+#include <cstdint>
+#include <cstring>
+#include <vector>
+
+extern "C" {
+#include "step_generated.c"
+}
+
+extern "C" {
+
+// n samples from state x (nx, updated in place) over inputs u (n, nu, one sample per row) with
+// coefficients c; writes y (n, ny). Returns n, or the sample whose evaluation failed.
+int64_t wb_steps(int64_t n, int64_t nx, int64_t nu, int64_t ny, double* x, const double* u,
+                 const double* c, double* y) {
+    casadi_int sz_arg, sz_res, sz_iw, sz_w;
+    WB_STEP_WORK(&sz_arg, &sz_res, &sz_iw, &sz_w);
+    std::vector<const casadi_real*> arg(sz_arg > 3 ? sz_arg : 3);
+    std::vector<casadi_real*> res(sz_res > 2 ? sz_res : 2);
+    std::vector<casadi_int> iw(sz_iw);
+    std::vector<casadi_real> w(sz_w);
+    std::vector<double> next(nx > 0 ? nx : 1);
+    arg[0] = x;
+    arg[2] = c;
+    res[0] = next.data();
+    for (int64_t k = 0; k < n; ++k) {
+        arg[1] = u + k * nu;
+        res[1] = y + k * ny;
+        if (WB_STEP(arg.data(), res.data(), iw.data(), w.data(), 0)) return k;
+        std::memcpy(x, next.data(), sizeof(double) * nx);
+    }
+    return n;
+}
+
+}  // extern "C"
