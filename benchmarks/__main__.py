@@ -1,16 +1,18 @@
 """`python -m benchmarks [--quick]`: throughput of the chains against per-sample baselines.
 
 Prints a table and writes benchmarks/results.json: a list of rows with chain, samples_per_s,
-baseline_samples_per_s, speedup, peak_memory_mb (and a note). Times are the best of a few
-repetitions on one core (the tuning rows run one and two worker processes).
+baseline_samples_per_s, speedup, peak_memory_mb (and a note; tuning rows also seconds and trials,
+their rates in trials/s). Times are the best of a few repetitions on one core (the tuning rows run
+one and two worker processes).
 
-The chain rows time what the commands run: ``workbench.chain.run_study`` (as `workbench run`
-calls it, the platform built from the study each time), except the compiled-chain rows (3-DOF
-and hexapod), which time ``workbench.tuning.casadi_model.CompiledChain``. The tuning-storage rows
-(``tune_journal_*``, ``tune_postgresql_*``) run the `workbench tune` command itself as subprocesses,
-timed by the wall clock from their start until the last one exits, on the default journal file and
-on a fresh PostgreSQL database ($WORKBENCH_TEST_POSTGRES_URL's server, else a private one started
-with tests/pgserver.py; without one those rows have no rate and say why).
+Every row times what the commands run. The ``run_*`` rows: ``workbench.chain.run_study`` and the
+report's figures (``reports.run_report.report_dict``: fidelity, perception, limit checks) as
+`workbench run` computes them before writing files, the platform built from the study each time;
+``run_3dof_60min_1khz`` does so in a fresh process for its peak resident memory. The ``tune_*``
+rows run ``run_tuning`` or the `workbench tune` command itself (subprocesses, timed by the wall
+clock from their start until the last one exits), on the default journal file and on a fresh
+PostgreSQL database ($WORKBENCH_TEST_POSTGRES_URL's server, else a private one started with
+tests/pgserver.py; without one those rows have no rate and say why).
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ import ruckig
 
 from benchmarks.baseline import run_chain
 from workbench.chain import run_study
-from workbench.evaluation.limits import AxisLimits, check_axes
+from workbench.evaluation.limits import AxisLimits
 from workbench.study import load_study
 from workbench.tracking import RuckigTracker
 
@@ -59,11 +61,18 @@ def _peak_mb(fn) -> float:
     return peak / 1e6
 
 
-def _row(chain, samples, seconds, baseline_samples, baseline_seconds, memory_mb, note=""):
+def _row(chain, samples, seconds, baseline_samples, baseline_seconds, memory_mb, note="", **extra):
     sps = samples / seconds
     base = baseline_samples / baseline_seconds if baseline_seconds else None  # None: no baseline
     return {"chain": chain, "samples_per_s": sps, "baseline_samples_per_s": base,
-            "speedup": sps / base if base else None, "peak_memory_mb": memory_mb, "note": note}
+            "speedup": sps / base if base else None, "peak_memory_mb": memory_mb, "note": note, **extra}
+
+
+def _as_run(study, signal=None) -> dict:
+    """What `workbench run` computes before it writes files: the run and its report's figures."""
+    from workbench.reports.run_report import report_dict
+
+    return report_dict(run_study(study, signal), plots=False)
 
 
 def _paper_study(rate_hz: float):
@@ -78,44 +87,21 @@ def _head(signal, n: int):
 
 
 def bench_3dof(rate_hz: float, baseline_samples: int) -> dict:
-    """`workbench run` of the default study at ``rate_hz``: ``run_study`` (the platform built,
-    washout, IK, every leg against its limits, fidelity, perception)."""
+    """`workbench run` of the default study at ``rate_hz`` (``_as_run``: the platform built,
+    washout, IK, every leg against its limits, fidelity, perception, the report's figures)."""
     study = _paper_study(rate_hz)
     signal = study.load_signal()
-    chain = lambda: run_study(study, signal)
+    chain = lambda: _as_run(study, signal)
+    chain()   # builds (or loads) the compiled steps once
     seconds = _best_time(chain)
     kinematics = study.platform.build().kinematics
     short = _head(signal, baseline_samples)
     base_seconds = _best_time(lambda: run_chain(study.cueing, kinematics, short), repeat=1)
-    return _row(f"3dof_classical_{rate_hz:g}hz", signal.n_samples, seconds, baseline_samples, base_seconds,
-                _peak_mb(chain), "run_study: washout + IK with exact derivatives + limit check + fidelity "
-                "+ perception; baseline: per-sample loop (washout + IK + peaks)")
-
-
-def bench_3dof_compiled(rate_hz: float, baseline_samples: int) -> dict:
-    """The compiled chain (CasADi JIT step over the signal) plus the same limit check."""
-    from workbench.tuning.casadi_model import CompiledChain
-
-    study = _paper_study(rate_hz)
-    signal = study.load_signal()
-    platform = study.platform.build()
-    t0 = time.perf_counter()
-    compiled = CompiledChain(study, signal.period_s)
-    compile_s = time.perf_counter() - t0
-
-    def chain():
-        out = compiled.run(signal)
-        check_axes(signal.t_s, platform.axes, out[:, 0:3], out[:, 3:6], out[:, 6:9])
-
-    chain()  # first call builds the chunk runner
-    seconds = _best_time(chain)
-    short = _head(signal, baseline_samples)
-    base_seconds = _best_time(lambda: run_chain(study.cueing, platform.kinematics, short), repeat=1)
-    how = (f"compiled to C (CasADi JIT, {compile_s:.2f} s once)" if compiled.compiled
-           else "in CasADi's virtual machine (no gcc found)")
-    return _row(f"3dof_compiled_{rate_hz:g}hz", signal.n_samples, seconds, baseline_samples, base_seconds,
-                _peak_mb(chain), "washout + IK + limit check (CompiledChain + check_axes), its chunk loop "
-                f"{how} and run in 4096-sample chunks; baseline: per-sample loop")
+    name = f"run_3dof_{rate_hz / 1000:g}khz" if rate_hz >= 1000 else f"run_3dof_{rate_hz:g}hz"
+    return _row(name, signal.n_samples, seconds, baseline_samples, base_seconds, _peak_mb(chain),
+                f"{signal.n_samples} samples in {seconds:.3f} s: run_study (compiled washout step, compiled "
+                "3-DOF sample model, limit check) + the report's figures (fidelity, compiled perception "
+                "sensors, delays); baseline: per-sample loop (washout + IK + peaks)")
 
 
 def _repeated(one, minutes: float):
@@ -129,36 +115,39 @@ def _repeated(one, minutes: float):
     return MotionSignal(np.arange(n) * one.period_s, f, w)
 
 
-def bench_long_drive(minutes: float) -> dict:
-    """The default drive repeated to ``minutes`` at 1 kHz, streamed through the compiled chain:
-    only running peaks are kept (memory independent of the length)."""
-    from workbench.tuning.casadi_model import CompiledChain
+_LONG_RUN = """
+import json, resource, sys, time
+import numpy as np
+from benchmarks.__main__ import _as_run, _paper_study, _repeated
+study = _paper_study(1000.0)
+signal = _repeated(study.load_signal(), float(sys.argv[1]))
+before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+t0 = time.perf_counter()
+_as_run(study, signal)
+seconds = time.perf_counter() - t0
+peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+print(json.dumps({"n": signal.n_samples, "seconds": seconds, "memory_mb": peak / 1e6,
+                  "input_mb": 7 * 8 * signal.n_samples / 1e6, "before_mb": before / 1e6}))
+"""
 
-    study = _paper_study(1000.0)
-    one = study.load_signal()
-    signal = _repeated(one, minutes)
-    n = signal.n_samples
-    compiled = CompiledChain(study, one.period_s)
-    rest = study.platform.build().kinematics.rest_actuator_m
 
-    def stream():
-        peaks = np.zeros(9)
-        for _, part in compiled.stream(signal):
-            part = np.abs(np.hstack([part[:, 0:3] - rest, part[:, 3:9]]))
-            np.maximum(peaks, part.max(axis=0), out=peaks)
-        return peaks
-
-    t0 = time.perf_counter()
-    stream()
-    seconds = time.perf_counter() - t0
-    return _row(f"3dof_compiled_{minutes:g}min_1khz_stream", n, seconds, n, None, _peak_mb(stream),
-                f"{n} samples ({n / 3.6e6:.2f} h at 1 kHz) in {seconds:.1f} s, streamed in 4096-sample "
-                "chunks (peak memory excludes the input signal itself)")
+def bench_long_run(minutes: float) -> dict:
+    """`workbench run` (``_as_run``) of the default drive repeated to ``minutes`` at 1 kHz, in a
+    fresh process: its time and peak resident memory (the whole process, input included)."""
+    child = subprocess.run([sys.executable, "-c", _LONG_RUN, str(minutes)], cwd=ROOT, check=True,
+                           capture_output=True, text=True, env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    run = json.loads(child.stdout.splitlines()[-1])
+    n, seconds = run["n"], run["seconds"]
+    return _row(f"run_3dof_{minutes:g}min_1khz", n, seconds, n, None, run["memory_mb"],
+                f"{n} samples ({n / 3.6e6:.2f} h at 1 kHz) through run_study + the report's figures in "
+                f"{seconds:.1f} s, {run['memory_mb']:.0f} MB peak resident memory (the input alone "
+                f"{run['input_mb']:.0f} MB; {run['before_mb']:.0f} MB before the run); no baseline",
+                seconds=seconds)
 
 
 def _hexapod_study(rate_hz: float, compiled_scope: bool = False):
     """studies/hexapod_hobby.toml at ``rate_hz``; ``compiled_scope``: on ideal legs and with the
-    specific force only scaled (the compiled chain's scope, ``casadi_model.covers``)."""
+    specific force only scaled (the per-sample baseline's scope)."""
     from workbench.cueing.classical import SpecificForceShaping
     from workbench.tracking.spec import TrackingSpec
 
@@ -171,53 +160,13 @@ def _hexapod_study(rate_hz: float, compiled_scope: bool = False):
     return study
 
 
-def bench_hexapod_stream(minutes: float, baseline_samples: int) -> dict:
-    """The hobby hexapod's drive repeated to ``minutes`` at 1 kHz through the compiled chain
-    (washout + IK with exact derivatives of six legs + felt cues), every leg evaluated against its
-    limits on every sample as it streams (peaks and samples beyond); beside the per-sample loop."""
-    from workbench.tuning.casadi_model import CompiledChain
-
-    study = _hexapod_study(1000.0, compiled_scope=True)
-    one = study.load_signal()
-    signal = _repeated(one, minutes)
-    n = signal.n_samples
-    t0 = time.perf_counter()
-    compiled = CompiledChain(study, one.period_s)
-    compile_s = time.perf_counter() - t0
-    platform = study.platform.build()
-    rest = platform.kinematics.rest_actuator_m
-    limits = np.concatenate([[a.limits.half_range for a in platform.axes],
-                             [a.limits.max_velocity for a in platform.axes],
-                             [a.limits.max_acceleration for a in platform.axes]])
-
-    def stream():
-        peaks, beyond = np.zeros(18), np.zeros(18, dtype=np.int64)
-        for _, part in compiled.stream(signal):
-            size = np.abs(np.hstack([part[:, 0:6] - rest, part[:, 6:18]]))
-            np.maximum(peaks, size.max(axis=0), out=peaks)
-            beyond += (size > limits).sum(axis=0)
-        return peaks, beyond
-
-    t0 = time.perf_counter()
-    stream()
-    seconds = time.perf_counter() - t0
-    short = _head(one, baseline_samples)
-    base_seconds = _best_time(lambda: run_chain(study.cueing, platform.kinematics, short), repeat=1)
-    how = (f"compiled to C (CasADi JIT, {compile_s:.2f} s once)" if compiled.compiled
-           else "in CasADi's virtual machine (no gcc found)")
-    return _row(f"hexapod_compiled_{minutes:g}min_1khz_stream", n, seconds, baseline_samples, base_seconds,
-                _peak_mb(stream), f"{n} samples ({n / 3.6e6:.2f} h at 1 kHz) in {seconds:.1f} s: washout + "
-                f"six legs' IK with exact derivatives + felt cues, {how}, and every leg's peaks and samples "
-                "beyond its limits, streamed in 4096-sample chunks; baseline: per-sample loop (washout + IK "
-                "+ peaks)")
-
-
 def bench_tracked(chain_name: str, study, plain_cueing, baseline_samples: int, what: str) -> dict:
     """`workbench run` of a tracked parallel-platform study: ``run_study`` with the legs' Ruckig
     tracking (park -> start, the run, stop -> park) and forward kinematics of the legs' motion,
     beside the per-sample chain (with ``plain_cueing``, the baseline's scope) and the same tracker."""
     signal = study.load_signal()
-    chain = lambda: run_study(study, signal)
+    chain = lambda: _as_run(study, signal)
+    chain()
     seconds = _best_time(chain, repeat=2)
     platform = study.platform.build()
     tracker = platform.tracker(signal.period_s)
@@ -229,8 +178,9 @@ def bench_tracked(chain_name: str, study, plain_cueing, baseline_samples: int, w
 
     base_seconds = _best_time(baseline, repeat=1)
     return _row(chain_name, signal.n_samples, seconds, baseline_samples, base_seconds, _peak_mb(chain),
-                f"run_study with Ruckig tracking (start, run, park), {what}; baseline: per-sample chain + "
-                "the same tracker over the run")
+                f"{signal.n_samples} samples in {seconds:.3f} s: run_study with Ruckig tracking (start, run, "
+                f"park), {what}, + the report's figures; baseline: per-sample chain + the same tracker over "
+                "the run")
 
 
 def bench_ruckig(axes: int, steps: int = 3000) -> dict:
@@ -276,7 +226,7 @@ def bench_cms(baseline_seconds_of_input: float) -> dict:
     study = load_study(ROOT / "studies" / "cms_f1_lap.toml")
     signal = study.load_signal()
     run_study(study, signal)   # builds (or loads) the compiled parts once
-    seconds = _best_time(lambda: run_study(study, signal), repeat=2)
+    seconds = _best_time(lambda: _as_run(study, signal), repeat=2)
     short = _head(signal, int(baseline_seconds_of_input / signal.period_s) + 1)
     # CylindricalWashoutParams.build looks CylindricalWashout up in its module when called.
     with mock.patch.object(cylindrical, "CylindricalWashout", PerSampleCylindricalWashout), \
@@ -284,11 +234,12 @@ def bench_cms(baseline_seconds_of_input: float) -> dict:
             mock.patch.object(ik_native, "load", lambda fn: None), \
             mock.patch.object(box_qp, "_library", lambda: None):
         base_seconds = _best_time(lambda: run_study(study, short), repeat=1)
-    return _row("serial_robot_cylindrical_ik_250hz", signal.n_samples, seconds, short.n_samples, base_seconds,
-                _peak_mb(lambda: run_study(study, signal)),
-                f"Monza lap, {signal.n_samples} periods, run_study: cylindrical washout (CasADi) + "
-                "best-feasible IK (compiled loop: generated period code, box QP, Ruckig filter) + FK + "
-                "limit check + fidelity + perception; baseline: the same with every loop in Python")
+    return _row("run_robot_250hz", signal.n_samples, seconds, short.n_samples, base_seconds,
+                _peak_mb(lambda: _as_run(study, signal)),
+                f"Monza lap, {signal.n_samples} periods in {seconds:.2f} s, run_study: cylindrical washout "
+                "(CasADi's virtual machine) + best-feasible IK (compiled loop: generated period code, box "
+                "QP, Ruckig filter) + FK + limit check + the report's figures (fidelity, perception); "
+                "baseline: run_study with every loop in Python")
 
 
 _CSV_RUN = """
@@ -355,9 +306,9 @@ def bench_csv(rows: int) -> dict:
                 f"the precise row-by-row reader ({rows / precise_s:.3g} rows/s) + the same run_study")
 
 
-def bench_tuning(study: str, trials: int, repeat: int = 2) -> dict:
-    """Trials per second on ``studies/<study>.toml``, best of ``repeat`` runs of each, --jobs 1
-    and --jobs 2 alternating."""
+def bench_tuning(study: str, trials: int, repeat: int = 2, name: str | None = None) -> dict:
+    """Trials per second of ``run_tuning`` (what `workbench tune` runs) on
+    ``studies/<study>.toml``, best of ``repeat`` runs of each, --jobs 1 and --jobs 2 alternating."""
     from workbench.tuning import load_spec, run_tuning
 
     spec = load_spec(ROOT / "studies" / f"{study}.toml")
@@ -371,9 +322,25 @@ def bench_tuning(study: str, trials: int, repeat: int = 2) -> dict:
                 rates[jobs] = max(rates[jobs], trials / (time.perf_counter() - t0))
             finally:
                 shutil.rmtree(out, ignore_errors=True)
-    return _row(f"tune_{study}", rates[2], 1.0, rates[1], 1.0, None,
+    return _row(name or f"tune_{study}", rates[2], 1.0, rates[1], 1.0, None,
                 f"trials/s with --jobs 2 (samples_per_s) against --jobs 1 (baseline), {trials} trials, "
-                f"best of {repeat}; {1 / rates[1]:.2f} s per trial")
+                f"best of {repeat}; {1 / rates[1]:.2f} s per trial with one job",
+                seconds=trials / rates[2], trials=trials)
+
+
+def bench_tune_command(name: str, study: Path, trials: int) -> dict:
+    """`workbench tune STUDY --trials trials` itself, --jobs 2 against --jobs 1: trials/s by the
+    wall clock from start to exit (the compiled steps built once beforehand, as on any machine
+    after its first run)."""
+    run_study(load_study(study))   # builds (or loads) the compiled steps
+    one, two = _run_tunes(trials, 1, study=study), _run_tunes(trials, 2, study=study)
+    done = two["complete"]
+    return _row(name, trials, two["seconds"], trials, one["seconds"], None,
+                f"`workbench tune {study.relative_to(ROOT)} --trials {trials} --jobs 2`: "
+                f"{two['seconds']:.1f} s wall, {done} trials COMPLETE in the storage; at that rate 1000 "
+                f"trials take {1000 * two['seconds'] / trials:.0f} s; baseline: --jobs 1 "
+                f"({one['seconds']:.1f} s)",
+                seconds=two["seconds"], trials=trials)
 
 
 TUNE_STUDY = ROOT / "studies" / "pneumatic_3dof_tune.toml"
@@ -384,7 +351,7 @@ class _TuneFailed(RuntimeError):
     """A `workbench tune` process failed or outran TUNE_TIMEOUT_S; the message has its output's tail."""
 
 
-def _complete_trials(storage_url: str | None, journal: Path) -> tuple[int, int]:
+def _complete_trials(storage_url: str | None, journal: Path, study: Path = TUNE_STUDY) -> tuple[int, int]:
     """How many trials of the tune study are COMPLETE in the storage at ``storage_url``, or in the
     journal file ``journal`` if there is no URL, and how many worker processes ran them."""
     import optuna
@@ -396,15 +363,16 @@ def _complete_trials(storage_url: str | None, journal: Path) -> tuple[int, int]:
     else:
         storage = optuna.storages.RDBStorage(storage_url)
     try:
-        study = optuna.load_study(study_name=load_spec(TUNE_STUDY).name, storage=storage)
-        complete = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
+        found = optuna.load_study(study_name=load_spec(study).name, storage=storage)
+        complete = found.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
         return len(complete), len({t.user_attrs.get("worker") for t in complete})
     finally:
         if storage_url is not None:
             storage.engine.dispose()
 
 
-def _run_tunes(trials: int, jobs: int, machines: int = 1, storage_url: str | None = None) -> dict:
+def _run_tunes(trials: int, jobs: int, machines: int = 1, storage_url: str | None = None,
+               study: Path = TUNE_STUDY) -> dict:
     """``machines`` `workbench tune STUDY --trials trials --jobs jobs --out DIR [--storage URL]`
     processes started together, each with a fresh output folder (its journal file the storage if
     there is no URL): the wall-clock seconds until the last exits, then the COMPLETE trials in the
@@ -412,7 +380,7 @@ def _run_tunes(trials: int, jobs: int, machines: int = 1, storage_url: str | Non
     from workbench.tuning.storage import JOURNAL_FILE
 
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    command = [sys.executable, "-m", "workbench", "tune", str(TUNE_STUDY), "--trials", str(trials),
+    command = [sys.executable, "-m", "workbench", "tune", str(study), "--trials", str(trials),
                "--jobs", str(jobs)] + (["--storage", storage_url] if storage_url else [])
     folder = Path(tempfile.mkdtemp(prefix="bench-tune-storage-"))
     procs = []
@@ -453,7 +421,7 @@ def _run_tunes(trials: int, jobs: int, machines: int = 1, storage_url: str | Non
             if proc.returncode not in (0, 1):   # 1: no feasible trial, but the trials ran
                 raise _TuneFailed(f"`{what}` (process {k + 1} of {machines}) exited {proc.returncode}: "
                                   f"{tail(output)}")
-        complete, workers = _complete_trials(storage_url, folder / "out0" / JOURNAL_FILE)
+        complete, workers = _complete_trials(storage_url, folder / "out0" / JOURNAL_FILE, study)
         return {"seconds": seconds, "complete": complete, "workers": workers}
     finally:
         shutil.rmtree(folder, ignore_errors=True)
@@ -562,13 +530,14 @@ def bench_tuning_storage(trials: int) -> list[dict]:
 
 def tracked_3dof(baseline_samples: int) -> dict:
     study = load_study(ROOT / "studies" / "pneumatic_3dof_tracked.toml")
-    return bench_tracked("3dof_classical_ruckig", study, study.cueing, baseline_samples,
-                         "servo lag and forward kinematics of the legs' motion")
+    study = dataclasses.replace(study, input=dataclasses.replace(study.input, sample_rate_hz=1000.0))
+    return bench_tracked("run_3dof_tracked_1khz", study, study.cueing, baseline_samples,
+                         "servo lag and forward kinematics of the legs' motion, 1 kHz")
 
 
 def tracked_hexapod(baseline_samples: int) -> dict:
     study = _hexapod_study(100.0)
-    return bench_tracked("hexapod_classical_ruckig", study, _hexapod_study(100.0, True).cueing,
+    return bench_tracked("run_hexapod_tracked_100hz", study, _hexapod_study(100.0, True).cueing,
                          baseline_samples, "six legs, Newton forward kinematics (the baseline's washout "
                          "without input limiting)")
 
@@ -578,13 +547,14 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="smaller baselines and fewer tuning trials")
     args = parser.parse_args()
     base_n = 600 if args.quick else 2000
-    rows = [bench_3dof(100.0, base_n), bench_3dof(1000.0, base_n), bench_3dof_compiled(1000.0, base_n),
-            bench_long_drive(6.0 if args.quick else 60.0), tracked_3dof(base_n),
-            bench_hexapod_stream(6.0 if args.quick else 60.0, base_n), tracked_hexapod(base_n),
+    rows = [bench_3dof(100.0, base_n), bench_3dof(1000.0, base_n), tracked_3dof(base_n),
+            bench_long_run(6.0 if args.quick else 60.0), tracked_hexapod(base_n),
             bench_ruckig(3), bench_ruckig(6), bench_cms(2.0 if args.quick else 8.0),
             bench_csv(100_000 if args.quick else 1_000_000),
             bench_tuning("pneumatic_3dof_tune", 8 if args.quick else 150),
-            bench_tuning("cms_f1_lap_tune", 4 if args.quick else 24, repeat=1),
+            bench_tune_command("tune_monza_1khz_jobs2", ROOT / "studies" / "pneumatic_3dof_monza_tune.toml",
+                               10 if args.quick else 200),
+            bench_tuning("cms_f1_lap_tune", 4 if args.quick else 24, repeat=1, name="tune_robot_jobs2"),
             *bench_tuning_storage(8 if args.quick else 60)]
     print(f"{'chain':34} {'samples/s':>12} {'baseline/s':>12} {'speedup':>8} {'peak MB':>8}")
     fmt = lambda x, width, spec: format(x, f"{width}{spec}") if x is not None else format("—", f">{width}")

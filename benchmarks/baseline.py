@@ -147,7 +147,9 @@ def run_chain(params: ClassicalWashoutParams, platform: LegKinematics, signal: M
 
 class PerSampleCylindricalWashout(CylindricalWashout):
     """The cylindrical washout with its filter recursion as a per-sample numpy loop (the
-    library runs it as a CasADi ``mapaccum``); tests/test_benchmarks.py holds both equal."""
+    library compiles one CasADi step over the signal); tests/test_benchmarks.py holds both equal."""
+
+    code_path = "per-sample Python loop (benchmarks/baseline.py)"
 
     def _filter_outputs(self, a_s, w1, dt):
         p = self.params

@@ -2,6 +2,7 @@
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -102,7 +103,12 @@ def test_default_study_runs_and_passes(paper_run):
                 {"position"} if group == "peaks" else set()), group
         assert a["first_violation"] is None
         assert min(a["margin_pct"][k] for k in ("position", "velocity", "acceleration")) > 0
-    assert report["code_path"] == {"tracking": "ideal (no actuator dynamics)"}
+    paths = report["code_path"]
+    assert set(paths) == {"cueing", "kinematics", "tracking", "perception"}
+    assert paths["tracking"] == "ideal (no actuator dynamics)"
+    compiled = shutil.which("g++") is not None
+    assert all(paths[k].endswith("compiled (step_loop.cpp)") == compiled for k in ("cueing", "kinematics",
+                                                                                   "perception")), paths
     assert set(report["fidelity"]) == {"fx", "fy", "fz", "wx", "wy", "wz"}
     assert all("rms_error" in v and "correlation" in v for v in report["fidelity"].values())
     assert "PASS" in (out / "report.md").read_text()

@@ -1,4 +1,4 @@
-"""The compiled 3-DOF chain (CasADi step, JIT-compiled C) against the simulation."""
+"""The chain's CasADi model (refinement) and the washout's compiled step against the run."""
 
 import dataclasses
 
@@ -7,22 +7,24 @@ import pytest
 
 from workbench.chain import run_study
 from workbench.cueing.classical import Axes
+from workbench.cueing.filters import LowPass2
 from workbench.errors import InputError
 from workbench.platforms.pneumatic_3dof import Pneumatic3Dof
 from workbench.sources.motion import MotionSignal
-from workbench.tuning.casadi_model import ChainModel, CompiledChain
+from workbench.tuning.casadi_model import ChainModel
 
 
-@pytest.fixture(scope="module")
-def paper(paper_study):
+def _model_outputs(study, signal):
+    """(N, 3 n + 12) of the chain model (legs, felt cues, shaped vehicle cues) on ``signal``."""
+    return np.asarray(ChainModel(study, signal, ()).run(np.zeros(0))).T
+
+
+def test_chain_model_reproduces_the_run(paper_study):
+    """The refinement's model is the run's arithmetic: the washout's one recursion and the
+    platform's sample model, legs and felt cues to 1e-9."""
     signal = paper_study.load_signal()
-    return paper_study, signal, CompiledChain(paper_study, signal.period_s)
-
-
-def test_compiled_chain_reproduces_the_simulation(paper):
-    study, signal, chain = paper
-    out = chain.run(signal)
-    r = run_study(study, signal)
+    out = _model_outputs(paper_study, signal)
+    r = run_study(paper_study, signal)
     np.testing.assert_allclose(out[:, 0:3], r.realisation.motion.position, atol=1e-9)
     np.testing.assert_allclose(out[:, 3:6], r.realisation.motion.velocity, atol=1e-9)
     np.testing.assert_allclose(out[:, 6:9], r.realisation.motion.acceleration, atol=1e-8)
@@ -30,45 +32,38 @@ def test_compiled_chain_reproduces_the_simulation(paper):
     np.testing.assert_allclose(out[:, 15:21], r.desired_cues, atol=1e-12)
 
 
-def test_streaming_in_chunks_gives_the_one_shot_result(paper):
-    study, signal, chain = paper
-    whole = CompiledChain(study, signal.period_s, chunk=signal.n_samples).run(signal)
-    np.testing.assert_allclose(CompiledChain(study, signal.period_s, chunk=777).run(signal), whole,
-                               rtol=0, atol=1e-13)
-    # A signal twice as long: its first half is the first signal's run, sample for sample.
-    doubled = MotionSignal(np.arange(2 * signal.n_samples) * signal.period_s,
-                           np.vstack([signal.specific_force_mps2] * 2),
-                           np.vstack([signal.angular_velocity_radps] * 2))
-    np.testing.assert_allclose(chain.run(doubled)[: signal.n_samples - 1], whole[:-1], rtol=0, atol=1e-12)
-
-
-def test_compiled_chain_covers_rate_and_input_limits_and_takes_parameters_as_inputs(paper_study):
-    """The compiled chain's whole scope equals the run: the tilt-rate limit, the input limits, and
-    a parameter set other than the study's passed to the same build."""
-    from workbench.cueing import classical_step as cs
-
+def test_chain_model_covers_rate_and_input_limits(paper_study):
+    """The model's scope is the run's: the tilt-rate limit and the input limits too."""
     c = paper_study.cueing
     limited = dataclasses.replace(paper_study, cueing=dataclasses.replace(
         c, tilt=dataclasses.replace(c.tilt, max_rate_radps=0.05),
         specific_force=dataclasses.replace(c.specific_force, limit_mps2=Axes(1.0, 1.0, 1.5))))
     signal = limited.load_signal()
-    chain = CompiledChain(limited, signal.period_s)
     r = run_study(limited, signal)
     assert np.max(np.abs(r.cueing.channels["tilt_euler_rate_radps"])) <= 0.05 + 1e-9
-    np.testing.assert_allclose(chain.run(signal)[:, 9:15], r.felt_cues, atol=1e-9)
-    # Other parameters through the same build: the study with them, run.
-    other = dataclasses.replace(limited.cueing,
-                                tilt=dataclasses.replace(limited.cueing.tilt, max_rate_radps=0.02))
-    out = chain.run(signal, cs.parameter_vector(other, signal.period_s))
-    r2 = run_study(dataclasses.replace(limited, cueing=other), signal)
-    np.testing.assert_allclose(out[:, 9:15], r2.felt_cues, atol=1e-9)
-    assert np.max(np.abs(out[:, 9:15] - r.felt_cues)) > 1e-3
-    with pytest.raises(InputError, match="built for 0.01 s"):
-        chain.run(MotionSignal.at_rest(1.0, 0.02))
+    assert np.max(np.abs(r.desired_cues[:, :2])) <= 1.0 + 1e-12
+    np.testing.assert_allclose(_model_outputs(limited, signal)[:, 9:15], r.felt_cues, atol=1e-9)
     tracked = dataclasses.replace(paper_study, platform=dataclasses.replace(
         paper_study.platform, tracking=dataclasses.replace(paper_study.platform.tracking, tracker="ruckig")))
     with pytest.raises(InputError, match="ideal tracking"):
-        CompiledChain(tracked, 0.01)
+        ChainModel(tracked, signal, ())
+
+
+def test_washout_step_takes_its_parameters_as_inputs(paper_study):
+    """One build of the washout's step serves every parameter set: another set through the same
+    compiled loop gives that set's run."""
+    from workbench.cueing import classical_step as cs
+
+    c = paper_study.cueing
+    signal = paper_study.load_signal()
+    model = cs.washout_model(c.tilt.mode, True, False)
+    other = dataclasses.replace(c, tilt=dataclasses.replace(c.tilt, x=LowPass2(0.8, 2.0)))
+    y = model.run(signal.specific_force_mps2, signal.angular_velocity_radps,
+                  cs.parameter_vector(other, signal.period_s))
+    assert cs.washout_model(other.tilt.mode, True, False) is model
+    r = run_study(dataclasses.replace(paper_study, cueing=other), signal)
+    np.testing.assert_allclose(y[:, cs.OUTPUTS["euler_rad"]], r.cueing.motion.euler_rad, rtol=0, atol=1e-15)
+    assert np.max(np.abs(y[:, 10] - run_study(paper_study, signal).cueing.motion.euler_rad[:, 1])) > 1e-3
 
 
 def test_model_newton_solve_converges_over_the_tilt_range(paper_study):

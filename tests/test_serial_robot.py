@@ -1,10 +1,15 @@
 """KR 500-class robot with cabin: forward kinematics, home pose, best-feasible-motion IK."""
 
 import math
+import os
+import platform
 import shutil
+import subprocess
+import sys
 
 import numpy as np
 import pytest
+from conftest import ROOT
 from scipy.spatial.transform import Rotation
 
 from workbench.evaluation.limits import mean_jerk
@@ -259,3 +264,21 @@ def test_the_lateral_step_commands_a_head_path_beyond_the_arm_and_the_report_say
     report = json.loads((out / "report.json").read_text())
     assert report["diagnostics"]["reach"] == pytest.approx(reach)
     assert "Reach: commanded outside s" in (out / "report.md").read_text()
+
+
+@pytest.mark.skipif(platform.machine() != "x86_64", reason="OpenBLAS's x86 kernels")
+def test_robot_motion_does_not_depend_on_the_cpus_blas_kernel():
+    """The IK amplifies round-off (1e-12 relative noise on the lap's input moves joints by radians
+    within seconds), so nothing before it may depend on CPU-specific arithmetic. Before the
+    filters' matrix exponential moved to CasADi's own arithmetic, OpenBLAS's kernel choice
+    changed the lateral step's A1 peak in the 9th digit (Sandybridge kernel 0.4095930568,
+    Haswell/Zen kernels 0.4095930599) and the lap's by 5 %."""
+    script = ("import hashlib, numpy as np\n"
+              "from workbench.study import load_study\nfrom workbench.chain import run_study\n"
+              "r = run_study(load_study('studies/cms_lateral_step.toml'))\n"
+              "print(hashlib.sha256(np.ascontiguousarray(r.realisation.motion.position).tobytes()).hexdigest())")
+    run = lambda kernel: subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True,
+                                        text=True, check=True,
+                                        env={**os.environ, "OPENBLAS_CORETYPE": kernel}).stdout
+    prints = {run(kernel) for kernel in ("", "Sandybridge")}
+    assert len(prints) == 1, prints

@@ -219,13 +219,13 @@ def test_yaw_surge_and_sway_reach_the_rider_as_the_linear_washout_predicts():
 
 def test_the_compiled_chain_is_the_numpy_chain(hobby):
     """The CasADi model evaluates the same leg formulas: legs, felt and desired cues to 1e-9."""
-    from workbench.tuning.casadi_model import CompiledChain
+    from workbench.tuning.casadi_model import ChainModel
 
     study = _study(hobby.platform, TrackingSpec())
     unlimited = SpecificForceShaping(study.cueing.specific_force.scale)   # the model has no input limiting
     study = dataclasses.replace(study, cueing=dataclasses.replace(study.cueing, specific_force=unlimited))
     result = run_study(study)
-    out = CompiledChain(study, result.signal.period_s).run(result.signal)
+    out = np.asarray(ChainModel(study, result.signal, ()).run(np.zeros(0))).T
     m = result.realisation.motion
     for got, want in ((out[:, 0:6], m.position), (out[:, 6:12], m.velocity), (out[:, 12:18], m.acceleration),
                       (out[:, 18:24], result.realisation.felt_cues), (out[:, 24:30], result.desired_cues)):

@@ -100,19 +100,26 @@ class StepLoop:
     def compiled(self) -> bool:
         return self._lib is not None
 
+    @property
+    def code_path(self) -> str:
+        """Which implementation runs the step, for reports."""
+        return "compiled (step_loop.cpp)" if self.compiled else "CasADi's virtual machine (no C++ compiler)"
+
     def run(self, x0: np.ndarray, u: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(x after the last sample (nx,), y (n, ny)) for inputs u (n, nu) from state x0."""
         u = np.ascontiguousarray(u, dtype=np.float64).reshape(-1, self.nu)
         c = np.ascontiguousarray(c, dtype=np.float64).ravel()
         x = np.array(x0, dtype=np.float64).ravel()
+        if (x.size, c.size) != (self.nx, self.nc):
+            raise ValueError(f"{self.step.name()}: state and coefficients of sizes ({x.size}, {c.size}), "
+                             f"expected ({self.nx}, {self.nc})")
         n = len(u)
         if self._lib is None:
             if n == 0:
                 return x, np.empty((0, self.ny))
-            xs, us, cs = (ca.SX.sym(name, size) for name, size in (("x", self.nx), ("u", self.nu),
-                                                                     ("c", self.nc)))
-            fixed = ca.Function(self.step.name(), [xs, us], self.step(xs, us, ca.DM(c)))
-            states, y = run_steps(fixed, x, (u.T,), n)
+            # c as an input, not folded into the step as constants: the very arithmetic compiled.
+            repeated = np.broadcast_to(c[:, None], (self.nc, n))
+            states, y = run_steps(self.step, x, (u.T, repeated), n)
             return states[:, -1].copy(), np.ascontiguousarray(y.T)
         y = np.empty((n, self.ny))
         done = self._lib.wb_steps(n, self.nx, self.nu, self.ny, x.ctypes.data, u.ctypes.data, c.ctypes.data,

@@ -48,12 +48,14 @@ class CueingResult:
     channels: named (N,) or (N, k) intermediate signals for plots and diagnostics; every
         algorithm gives "tilt_euler_rate_radps" (N, 3), the tilt coordination's Euler rates.
     columns: named (N,) signals for the run's timeseries.csv.
+    code_path: which implementation ran the algorithm's recursion, for the report.
     """
 
     motion: PlatformMotion
     desired_cues: np.ndarray
     channels: dict[str, np.ndarray] = field(default_factory=dict)
     columns: dict[str, np.ndarray] = field(default_factory=dict)
+    code_path: dict[str, str] = field(default_factory=dict)
 
 
 class CueingAlgorithm(ABC):

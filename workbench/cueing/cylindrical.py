@@ -22,13 +22,14 @@ Per sample::
 The seed prints the Coriolis term as 2 R theta'; it is 2 R' alpha'. The HP_A states are advanced
 exactly for inputs linear between samples; the loop through C(xi), W_R_P(eta) and the
 compensation is solved implicitly per sample by fixed-point passes; one period is a CasADi
-function iterated over the signal (``run_steps``). Tilt-angle rates and accelerations are central
+function, compiled over the signal (``steps.StepLoop``). Tilt-angle rates and accelerations are central
 differences (second order in the sample period).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -42,7 +43,7 @@ from workbench.cueing.filters import FirstOrderHold, HighPass3, block_diag_compa
 from workbench.errors import InputError
 from workbench.rotations import euler_rates_sx, rotation_zyx, rotation_zyx_sx, world_omega_from_euler_rates
 from workbench.sources.motion import GRAVITY_MPS2, MotionSignal
-from workbench.steps import run_steps
+from workbench.steps import StepLoop
 
 __all__ = ["CylindricalChannels", "CylindricalWashout", "CylindricalWashoutParams"]
 
@@ -120,40 +121,53 @@ class CylindricalWashoutParams:
 _OUTPUTS = ("xi", "xi_dot", "xi_ddot", "eta_t", "eta_hp", "eta_hp_rate", "a_lp", "a_in_p", "a_t")
 
 
-def _cylindrical_step(p: CylindricalWashoutParams, dt: float) -> casadi.Function:
-    """One period of the washout, (state_k, (a_S[k], a_S[k+1], omega1[k], omega1[k+1])) ->
-    (state_k+1, outputs at k: the 9 triples of ``_OUTPUTS``), as a CasADi function that
-    ``run_steps`` iterates over the signal (no Python per sample).
+def _coefficients(p: CylindricalWashoutParams, dt: float) -> np.ndarray:
+    """The step's coefficients c (``_cylindrical_step``): g, start radius and height, the HP_A
+    denominators' (a0, a1, a2) per component (9), the rotational high-pass's 2 zeta w_n and w_n^2
+    (3 each), the period, then the exact first-order-hold matrices Phi (12 x 12), Gamma (12 x 3)
+    of HP_A / s^2 (and LP) and Phi (9 x 9), Gamma (9 x 3) of the rotational high-pass (column
+    by column)."""
+    hps = (p.translational.x, p.translational.y, p.translational.z)
+    dens = [hp.denominator for hp in hps]
+    hp_a = FirstOrderHold(*block_diag_companion(dens)[:2], dt)
+    rps = (p.rotational.x, p.rotational.y, p.rotational.z)
+    rot = FirstOrderHold(*block_diag_companion([r.denominator for r in rps])[:2], dt)
+    head = [p.gravity_mps2, p.start_radius_m, p.start_height_m, *np.concatenate([d[:0:-1] for d in dens]),
+            *[2 * r.zeta * r.omega_n_radps for r in rps], *[r.omega_n_radps**2 for r in rps], dt]
+    return np.concatenate([head] + [m.ravel(order="F") for m in (hp_a.phi, hp_a.gamma, rot.phi, rot.gamma)])
+
+
+@functools.lru_cache(maxsize=4)
+def _cylindrical_step(inertial_compensation: bool) -> casadi.Function:
+    """One period of the washout, (state_k, (a_S[k], a_S[k+1], omega1[k], omega1[k+1]), c) ->
+    (state_k+1, outputs at k: the 9 triples of ``_OUTPUTS``), its coefficients c
+    (``_coefficients``) inputs, so one build serves every parameter set; ``steps.StepLoop``
+    iterates it over the signal.
 
     State (33): HP_A / s^2 per cylindrical component (12: companion states, then the held
     input xi''), LP per P axis (12, same layout, input a_S), rotational HP (9, input eta').
     The inputs at k depend on the states at k through C(xi), W_R_P(eta_W) and the compensation
     (three passes for eta_T); the inputs at k+1 on the states at k+1 (three fixed-point passes).
     """
-    g = p.gravity_mps2
-    hps = (p.translational.x, p.translational.y, p.translational.z)
-    dens = [hp.denominator for hp in hps]
-    a3, b3, _ = block_diag_companion(dens)
-    hp_a = FirstOrderHold(a3, b3, dt)      # HP_A / s^2 per component, input xi''; LP per axis, input a_S
-    rps = (p.rotational.x, p.rotational.y, p.rotational.z)
-    a2, b2, _ = block_diag_companion([r.denominator for r in rps])
-    rot = FirstOrderHold(a2, b2, dt)
-    phi3, gam3, phi2, gam2 = (casadi.DM(m) for m in (hp_a.phi, hp_a.gamma, rot.phi, rot.gamma))
-    two_zw = casadi.DM([2 * r.zeta * r.omega_n_radps for r in rps])
-    w2 = casadi.DM([r.omega_n_radps**2 for r in rps])
-    coef = [d[:0:-1] for d in dens]   # (a0, a1, a2) per component
-    start = casadi.DM([p.start_radius_m, 0.0, p.start_height_m])
+    c = casadi.SX.sym("c", 19 + 144 + 36 + 81 + 27)
+    g, start = c[0], casadi.vertcat(c[1], 0.0, c[2])
+    coef = [c[3 + 3 * i:6 + 3 * i] for i in range(3)]   # (a0, a1, a2) per component
+    two_zw, w2, dt = c[12:15], c[15:18], c[18]
+    phi3 = casadi.reshape(c[19:163], 12, 12)
+    gam3 = casadi.reshape(c[163:199], 12, 3)
+    phi2 = casadi.reshape(c[199:280], 9, 9)
+    gam2 = casadi.reshape(c[280:307], 9, 3)
 
     def companion(x):   # (z, z', z'') per component, from a 12-state
         return [x[3 * i:3 * i + 3] for i in range(3)]
 
     def lp_out(x):   # LP output a2 z'' + a1 z' + a0 z
-        return casadi.vertcat(*[casadi.dot(casadi.DM(c), z) for c, z in zip(coef, companion(x))])
+        return casadi.vertcat(*[casadi.dot(k, z) for k, z in zip(coef, companion(x))])
 
     def hp_out(x, u):   # (xi_HP, xi'_HP, xi''_HP)
         zs = companion(x)
         return (casadi.vertcat(*[z[1] for z in zs]), casadi.vertcat(*[z[2] for z in zs]),
-                u - casadi.vertcat(*[casadi.dot(casadi.DM(c), z) for c, z in zip(coef, zs)]))
+                u - casadi.vertcat(*[casadi.dot(k, z) for k, z in zip(coef, zs)]))
 
     def tilt(a_t):   # (roll, pitch, 0) orienting gravity so that F_P's x, y see -a_T (§II-B)
         pitch = -casadi.asin(casadi.fmin(casadi.fmax(a_t[0] / g, -1.0), 1.0))
@@ -170,7 +184,7 @@ def _cylindrical_step(p: CylindricalWashoutParams, dt: float) -> casadi.Function
         eta_t = casadi.DM.zeros(3)
         a_in = casadi.DM.zeros(3)
         for _ in range(3):   # eta_T depends on P_R_W(eta_W) through the compensation term
-            if p.inertial_compensation:
+            if inertial_compensation:
                 a_in = rotation_zyx_sx(*casadi.vertsplit(eta_t + eta_hp)).T @ w_in
             eta_t = tilt(a_lp - a_in)
         eta_w = eta_t + eta_hp
@@ -198,8 +212,13 @@ def _cylindrical_step(p: CylindricalWashoutParams, dt: float) -> casadi.Function
         u_cyl_n, u_rot_n, *_ = inputs(xc, x_lp_next, xr, a_n, w_n)
     x_cyl_next = phi3 @ x_cyl + gam3 @ ((u_cyl_n - u_cyl) / dt)
     x_rot_next = phi2 @ x_rot + gam2 @ ((u_rot_n - u_rot) / dt)
-    return casadi.Function("cylindrical_step", [state, io],
-                           [casadi.vertcat(x_cyl_next, x_lp_next, x_rot_next), outputs])
+    return casadi.Function(f"cylindrical_step_{int(inertial_compensation)}", [state, io, c],
+                           [casadi.vertcat(x_cyl_next, x_lp_next, x_rot_next), casadi.densify(outputs)])
+
+
+@functools.lru_cache(maxsize=4)
+def _loop(inertial_compensation: bool) -> StepLoop:
+    return StepLoop(_cylindrical_step(inertial_compensation))
 
 
 class CylindricalWashout(CueingAlgorithm):
@@ -210,20 +229,23 @@ class CylindricalWashout(CueingAlgorithm):
     and the acceleration sent to tilt coordination, for plots and tests.
     """
 
+    code_path = "not run yet"
+    """Which implementation ran the recursion (``steps.StepLoop.code_path``), for the report."""
+
     def __init__(self, params: CylindricalWashoutParams | None = None):
         self.params = (params or CylindricalWashoutParams()).resolved()
 
     def _filter_outputs(self, a_s: np.ndarray, w1: np.ndarray, dt: float) -> dict[str, np.ndarray]:
         """The filters' recursion over the shaped inputs a_S, omega1 (N, 3): each of ``_OUTPUTS``
-        as (N, 3), by ``_cylindrical_step`` iterated in CasADi (``run_steps``)."""
-        n = len(a_s)
+        as (N, 3), by ``_cylindrical_step`` compiled over the signal (``steps.StepLoop``)."""
         # State at sample 0: every filter at rest holding its first input (the held-input slots
         # of the HP_A / s^2 and rotational states are set by the step itself).
         x0 = np.concatenate([np.zeros(12), np.zeros(9), a_s[0], np.zeros(9)])
         nxt = lambda arr: np.vstack([arr[1:], arr[-1:]])   # the last sample's successor is unused
-        inputs = np.hstack([a_s, nxt(a_s), w1, nxt(w1)]).T
-        _, outputs = run_steps(_cylindrical_step(self.params, dt), x0, (inputs,), n)
-        outputs = outputs.T
+        inputs = np.hstack([a_s, nxt(a_s), w1, nxt(w1)])
+        loop = _loop(self.params.inertial_compensation)
+        self.code_path = loop.code_path
+        _, outputs = loop.run(x0, inputs, _coefficients(self.params, dt))
         return {name: outputs[:, 3 * i:3 * i + 3] for i, name in enumerate(_OUTPUTS)}
 
     def run(self, signal: MotionSignal) -> CueingResult:
@@ -269,4 +291,5 @@ class CylindricalWashout(CueingAlgorithm):
         # The cues of the desired head motion, head frame: what the rider should feel.
         desired = np.hstack([np.einsum("nji,nj->ni", r_0p, acc + [0.0, 0.0, g]),
                              np.einsum("nji,nj->ni", r_0p, world_omega_from_euler_rates(euler, euler_rate))])
-        return CueingResult(motion, desired, channels, {"R_m": xi[:, 0], "alpha_rad": xi[:, 1]})
+        return CueingResult(motion, desired, channels, {"R_m": xi[:, 0], "alpha_rad": xi[:, 1]},
+                            {"cueing": f"cylindrical washout step, {self.code_path}"})

@@ -16,8 +16,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import casadi
 import numpy as np
-from scipy.linalg import expm
 
 from workbench.config import check_positive
 
@@ -124,7 +124,8 @@ class FirstOrderHold:
         big[:n, :n] = a
         big[:n, n : n + m] = b
         big[n : n + m, n + m :] = np.eye(m)
-        e = expm(big * period_s)
+        # CasADi's own arithmetic, not BLAS: the same matrices on every CPU.
+        e = np.asarray(expm_taylor(casadi.DM(big * period_s)))
         self.n_states, self.n_inputs, self.period_s = n, m, float(period_s)
         self.phi = e[: n + m, : n + m]
         self.gamma = e[: n + m, n + m :]
@@ -205,8 +206,6 @@ def expm_taylor(m, squarings: int = 8, order: int = 12):
 
     Accurate to round-off for ||M|| up to ~2^squarings / 4 (the washout filters' M = A dt have
     norms well below 1 at any sensible sample rate)."""
-    import casadi
-
     symbolic = isinstance(m, (casadi.SX, casadi.MX, casadi.DM))
     mm = casadi.mtimes if symbolic else np.matmul
     eye = casadi.DM.eye(m.shape[0]) if symbolic else np.eye(m.shape[0])
@@ -222,8 +221,6 @@ def expm_taylor(m, squarings: int = 8, order: int = 12):
 
 def companion_sx(den):
     """``companion`` of a monic denominator given as CasADi expressions (highest power first)."""
-    import casadi
-
     n = len(den) - 1
     a = casadi.SX.zeros(n, n)
     for i in range(n - 1):
@@ -238,8 +235,6 @@ def companion_sx(den):
 def first_order_hold_sx(a, b, period_s):
     """(Phi (n+1, n+1), Gamma (n+1,)) of ``FirstOrderHold`` for one input, CasADi expressions
     of the filter's coefficients and of the period."""
-    import casadi
-
     n = a.shape[0]
     big = casadi.SX.zeros(n + 2, n + 2)
     big[:n, :n] = a

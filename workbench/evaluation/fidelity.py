@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import functools
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import fft as sp_fft
@@ -32,7 +33,13 @@ class AxisFidelity:
     axis: str
     rms_error: float
     correlation: float | None
-    delay_s: float | None
+    signals: tuple = field(repr=False, compare=False)
+    """(desired (N,), reproduced (N,), period [s]): what the delay is estimated from."""
+
+    @functools.cached_property
+    def delay_s(self) -> float | None:
+        """Computed when first read (a tuning trial that does not use it does not pay for it)."""
+        return estimate_delay_s(*self.signals)
 
     def as_dict(self) -> dict:
         return {
@@ -84,5 +91,5 @@ def cue_fidelity(desired: np.ndarray, reproduced: np.ndarray, period_s: float) -
         d, r = desired[:, j], reproduced[:, j]
         rms = float(np.sqrt(np.mean((r - d) ** 2)))
         corr = float(np.corrcoef(d, r)[0, 1]) if _varies(d) and _varies(r) else None
-        out.append(AxisFidelity(axis, rms, corr, estimate_delay_s(d, r, period_s)))
+        out.append(AxisFidelity(axis, rms, corr, (d, r, period_s)))
     return tuple(out)

@@ -29,7 +29,8 @@ from workbench.errors import InputError
 from workbench.evaluation.fidelity import AXES, UNITS, estimate_delay_s
 
 __all__ = ["CanalModel", "OtolithModel", "PerceptionMetrics", "PerceptionModel", "PerceptionResult",
-           "SensorModel", "evaluate_perception", "perceive", "perception_metrics", "sensor_model"]
+           "SensorModel", "evaluate_perception", "perceive", "perception_code_path", "perception_metrics",
+           "sensor_model"]
 
 
 @dataclass(frozen=True)
@@ -164,6 +165,11 @@ def _sensor_loop(step: ca.Function):
     return StepLoop(step)
 
 
+def perception_code_path(model: PerceptionModel, period_s: float) -> str:
+    """Which implementation runs the sensors (``steps.StepLoop.code_path``)."""
+    return f"sensor step, {_sensor_loop(sensor_model(model, period_s).step).code_path}"
+
+
 def perceive(model: PerceptionModel, cues: np.ndarray, period_s: float) -> np.ndarray:
     """(N, 6) cues (fx, fy, fz [m/s^2], wx, wy, wz [rad/s]) -> (N, 6) perceived cues, each sensor
     settled on the first sample (compiled, ``SensorModel``)."""
@@ -188,9 +194,15 @@ class PerceptionMetrics:
     axis: str
     rms_error: float
     correlation: float | None
-    delay_s: float | None
     error_above_threshold_share: float
     false_cue_share: float
+    signals: tuple = field(repr=False, compare=False)
+    """(vehicle's perceived (N,), simulator's perceived (N,), period [s]) for the delay."""
+
+    @functools.cached_property
+    def delay_s(self) -> float | None:
+        """Computed when first read (a tuning trial that does not use it does not pay for it)."""
+        return estimate_delay_s(*self.signals)
 
     def as_dict(self) -> dict:
         return {
@@ -221,9 +233,9 @@ def perception_metrics(model: PerceptionModel, vehicle_perceived: np.ndarray, si
             axis,
             float(np.sqrt(np.mean(err**2))),
             float(np.corrcoef(v, s)[0, 1]) if varies else None,
-            estimate_delay_s(v, s, period_s),
             float(np.mean(np.abs(err) > th)),
             float(np.mean(false)),
+            (v, s, period_s),
         ))
     return tuple(out)
 

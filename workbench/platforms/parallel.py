@@ -147,10 +147,11 @@ class ParallelPlatform(Platform):
         wish = AxisMotion(reference.t_s, reference.actuator_m, reference.actuator_mps,
                           reference.actuator_mps2)
         common = {"commanded_pose": commanded_pose(kin.neutral_position_m, motion), "notes": kin.notes}
+        kinematics = {"kinematics": kin.code_path} if hasattr(kin, "code_path") else {}
         if tracker is None:
             return Realisation(wish, reference.felt_cues(gravity_mps2),
                                Pose(reference.position_m, reference.euler_rad),
-                               code_path={"tracking": "ideal (no actuator dynamics)"},
+                               code_path={**kinematics, "tracking": "ideal (no actuator dynamics)"},
                                diagnostics=reference.diagnostics, **common)
         tracked, actuated, phases = self._track(tracker, reference, period)
         trajectory = kin.follow(reference.t_s, actuated.position_m, actuated.velocity_mps,
@@ -167,7 +168,7 @@ class ParallelPlatform(Platform):
             Pose(trajectory.position_m, trajectory.euler_rad),
             phases={k: _axes_motion(m) for k, m in phases.items()}, reference=wish,
             commanded_cues=reference.felt_cues(gravity_mps2), deviations=gaps, braking=tracked.braking,
-            code_path={"tracking": f"Ruckig with safety filter, {native}"},
+            code_path={**kinematics, "tracking": f"Ruckig with safety filter, {native}"},
             diagnostics=trajectory.diagnostics, **common)
 
     def _track(self, tracker: RuckigTracker, reference: PlatformTrajectory, period_s: float):

@@ -167,7 +167,7 @@ class Pneumatic3Dof(LegKinematics):
         if bad.any():
             k = int(np.argmax(bad))
             raise InputError(f"3-DOF inverse kinematics: no solution for pose {x[k].tolist()} (sample {k})")
-        cols = [np.ascontiguousarray(y[:, i:i + 3]) for i in range(0, 27, 3)]
+        cols = [y[:, i:i + 3] for i in range(0, 27, 3)]
         return PlatformTrajectory(np.asarray(t_s, dtype=float), *cols)
 
     def leg_jacobian(self, x: np.ndarray) -> np.ndarray:
@@ -178,9 +178,9 @@ class Pneumatic3Dof(LegKinematics):
                 for e in np.eye(3)]
         return np.stack(cols, axis=2)
 
-    SYMBOLIC_NEWTON_STEPS = 6
+    SYMBOLIC_NEWTON_STEPS = 4
     """Newton steps from d = 0 for the dependent coordinates in the sample model: the residual is
-    1e-16 after 2 steps for tilts up to 0.35 rad (tests/test_compiled_chain.py), 6 leave a
+    1e-16 after 2 steps for tilts up to 0.35 rad (tests/test_compiled_chain.py), 4 leave a
     margin; the residual is an output, and ``trajectory`` refuses a pose it leaves above 1e-11 m."""
 
     def _sample(self, x, dx, ddx):
@@ -252,6 +252,12 @@ class Pneumatic3Dof(LegKinematics):
         pose = (p, v, acc, ca.vertcat(a, b, gamma), omega, omega_dot,
                 ca.vertcat(*lengths), ca.vertcat(*rates), ca.vertcat(*accs))
         return pose, residual
+
+    @property
+    def code_path(self) -> str:
+        """Which implementation evaluates the sample model (after a run)."""
+        loop = "not run yet" if self._loop is None else self._loop.code_path
+        return f"3-DOF sample model, {loop}"
 
     def sample_model(self):
         """``_sample`` as a step function for ``steps.StepLoop``: (no state, x dx ddx (9,), no

@@ -303,6 +303,8 @@ class Stewart6Dof(LegKinematics):
             np.column_stack(omega), np.column_stack(alpha), np.column_stack(lengths), np.column_stack(rates),
             np.column_stack(accs), diagnostics or {})
 
+    code_path = "leg formulas vectorised over the run (numpy)"
+
     def inverse_kinematics(self, motion: PlatformMotion) -> PlatformTrajectory:
         q = np.hstack([motion.position_m, motion.euler_rad])
         dq = np.hstack([motion.velocity_mps, motion.euler_rate_radps])

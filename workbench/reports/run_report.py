@@ -12,7 +12,7 @@ from workbench import __version__
 from workbench.chain import RunResult
 from workbench.config import to_table
 from workbench.evaluation.fidelity import ROTATION_DOF, UNITS
-from workbench.evaluation.perception import PerceptionModel, PerceptionResult
+from workbench.evaluation.perception import PerceptionModel, PerceptionResult, perception_code_path
 from workbench.reports.output import atomic_directory, write_columns
 from workbench.reports.plots import plot_names, write_plots
 
@@ -111,7 +111,8 @@ def report_dict(result: RunResult, plots: bool = True) -> dict:
         "description": study.description,
         "platform": study.platform.as_table(),
         "cueing": study.cueing.algorithm,
-        "code_path": dict(real.code_path),
+        "code_path": {**result.cueing.code_path, **real.code_path,
+                      "perception": perception_code_path(study.perception, result.signal.period_s)},
         "pass": result.passed,
         "limits_pass": result.limits_passed,
         "tolerances_pass": result.tolerances_passed,

@@ -1,5 +1,5 @@
 """CasADi model of a parallel platform's chain (classical washout -> platform legs -> felt
-cues), for gradient refinement of tuned parameters with IPOPT and, compiled, for long runs.
+cues), for gradient refinement of tuned parameters with IPOPT.
 
 The model is the chain's own definition, sample by sample, with the tuned parameters as
 symbols:
@@ -26,10 +26,9 @@ from workbench.cueing import classical_step as cs
 from workbench.errors import InputError
 from workbench.evaluation.perception import PerceptionModel
 from workbench.sources.motion import MotionSignal
-from workbench.steps import StepLoop
 from workbench.study import Study
 
-__all__ = ["ChainModel", "CompiledChain", "PARAMETER_PATHS", "chain_functions", "covers"]
+__all__ = ["ChainModel", "PARAMETER_PATHS", "chain_functions", "covers"]
 
 
 def covers(study: Study) -> str | None:
@@ -177,58 +176,3 @@ class ChainModel:
                 top = ca.mmax(y)  # shift for overflow; the log-sum-exp's gradient is unchanged by it
                 out.append(top + ca.log(ca.sum2(ca.exp(beta * (y - top)))) / beta)
         return ca.vertcat(*out)
-
-
-class CompiledChain:
-    """The chain's step (``chain_functions``) compiled over a signal (``steps.StepLoop``), for
-    the study's parameters or any other parameter set of the washout (``run(signal,
-    parameters)``: the parameters are inputs of the compiled code, so one build serves them all).
-
-    ``run(signal)`` returns (N, 3 n + 12) for n legs: leg positions (n) [m], velocities (n)
-    [m/s], accelerations (n) [m/s^2], felt specific force and angular velocity (6), desired cues
-    (6); ``n_legs`` and ``n_outputs`` say the sizes. ``stream`` runs in chunks that carry the
-    state (memory bounded by the chunk); the result equals the one-shot run. Scope as
-    ``ChainModel``: ideal tracking. Without a C++ compiler the step runs in CasADi's virtual
-    machine (``compiled`` says which).
-    """
-
-    def __init__(self, study: Study, period_s: float, chunk: int = 65536):
-        reason = covers(study)
-        if reason is not None:
-            raise InputError(f"compiled chain: {reason}")
-        coefficients, self._initial, step = chain_functions(study)
-        self._coefficients = coefficients
-        self._loop = StepLoop(step)
-        self.study, self.period_s, self.chunk = study, float(period_s), chunk
-        self.n_legs = len(study.platform.build().kinematics.actuator_names)
-        self.n_outputs = 3 * self.n_legs + 12
-
-    @property
-    def compiled(self) -> bool:
-        return self._loop.compiled
-
-    def _chunks(self, signal: MotionSignal, parameters: np.ndarray | None = None):
-        if abs(signal.period_s - self.period_s) > 1e-9 * self.period_s:
-            raise InputError(f"compiled chain: built for {self.period_s} s, "
-                             f"signal sampled every {signal.period_s} s")
-        p = _parameters(self.study, self.period_s) if parameters is None else parameters
-        c = np.asarray(self._coefficients(p)).ravel()
-        f, w = signal.specific_force_mps2, signal.angular_velocity_radps
-        n = signal.n_samples
-        x = np.asarray(self._initial(f[0], w[0], c)).ravel()
-        for k0 in range(0, n, self.chunk):
-            k1 = min(k0 + self.chunk, n)
-            # One sample beyond the chunk gives its last sample's successor.
-            u = cs.step_inputs(f[k0:k1 + 1], w[k0:k1 + 1])[:k1 - k0]
-            u[0, 12] = 1.0 if k0 == 0 else 0.0
-            u[-1, 13] = 1.0 if k1 == n else 0.0
-            x, y = self._loop.run(x, u, c)
-            yield k0, y
-
-    def stream(self, signal: MotionSignal, parameters: np.ndarray | None = None):
-        """Yield (first sample index, outputs (n, n_outputs)) chunk by chunk; memory O(chunk)."""
-        yield from self._chunks(signal, parameters)
-
-    def run(self, signal: MotionSignal, parameters: np.ndarray | None = None) -> np.ndarray:
-        """(N, n_outputs) for the study's parameters or a ``classical_step.parameter_vector``."""
-        return np.vstack([y for _, y in self._chunks(signal, parameters)])

@@ -20,8 +20,10 @@ the tilt rate; ``headroom`` undoes it for reports.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -29,6 +31,7 @@ import numpy as np
 from workbench.chain import RunResult, run_study
 from workbench.evaluation.fidelity import MAX_DELAY_S
 from workbench.evaluation.limits import KINDS
+from workbench.sources.motion import MotionSignal
 from workbench.tuning.space import Objective, TuneSpec
 
 __all__ = ["TILT_RATE", "TrialOutcome", "constraint_values", "evaluate", "headroom", "is_axis_limit",
@@ -41,8 +44,9 @@ TILT_RATE = "tilt_rate"
 def metric_values(result: RunResult, metric: str) -> dict[str, float]:
     """Per-axis value of a ``METRICS`` entry for one run (lower is better)."""
     group, name = metric.split(".", 1)
-    items = {"fidelity": result.fidelity, "vehicle": result.vehicle_fidelity,
-             "perception": result.perception.metrics}[group]
+    # Only the group asked for is computed (``RunResult`` evaluates each when first read).
+    items = {"fidelity": lambda: result.fidelity, "vehicle": lambda: result.vehicle_fidelity,
+             "perception": lambda: result.perception.metrics}[group]()
     out = {}
     for item in items:
         if name == "one_minus_correlation":
@@ -101,6 +105,22 @@ def constraint_values(result: RunResult, margin: float = 0.0,
     return out
 
 
+@functools.lru_cache(maxsize=16)
+def _cached_signal(path: str, input_spec) -> MotionSignal:
+    signal = input_spec.load(Path(path))
+    for array in (signal.t_s, signal.specific_force_mps2, signal.angular_velocity_radps):
+        array.setflags(write=False)   # shared by every trial
+    return signal
+
+
+def _signal(study) -> MotionSignal:
+    """The study's input, loaded once per process (no tuned parameter changes an input)."""
+    try:
+        return _cached_signal(str(study.path), study.input)
+    except TypeError:   # an input spec that cannot be a key: load it each time
+        return study.load_signal()
+
+
 @dataclass(frozen=True)
 class TrialOutcome:
     """Aggregated objectives and constraints of one parameter set over the training inputs;
@@ -121,7 +141,8 @@ def evaluate(spec: TuneSpec, values: dict[str, Any], inputs: tuple[dict, ...] | 
     inputs = spec.training_inputs if inputs is None else inputs
     per_input, constraints, tilt = [], {}, {}
     for table in inputs:
-        result = run_study(spec.study_with(values, table))
+        study = spec.study_with(values, table)
+        result = run_study(study, _signal(study))
         per_input.append(tuple(objective_value(result, o) for o in spec.objectives))
         for k, v in constraint_values(result, spec.margin, spec.max_tilt_rate_radps).items():
             constraints[k] = max(constraints.get(k, -np.inf), v)
