@@ -61,8 +61,8 @@ def _peak_mb(fn) -> float:
     return peak / 1e6
 
 
-def _row(chain, samples, seconds, baseline_samples, baseline_seconds, memory_mb, note="", **extra):
-    sps = samples / seconds
+def _row(chain, samples, elapsed_s, baseline_samples, baseline_seconds, memory_mb, note="", **extra):
+    sps = samples / elapsed_s
     base = baseline_samples / baseline_seconds if baseline_seconds else None  # None: no baseline
     return {"chain": chain, "samples_per_s": sps, "baseline_samples_per_s": base,
             "speedup": sps / base if base else None, "peak_memory_mb": memory_mb, "note": note, **extra}
@@ -141,8 +141,7 @@ def bench_long_run(minutes: float) -> dict:
     return _row(f"run_3dof_{minutes:g}min_1khz", n, seconds, n, None, run["memory_mb"],
                 f"{n} samples ({n / 3.6e6:.2f} h at 1 kHz) through run_study + the report's figures in "
                 f"{seconds:.1f} s, {run['memory_mb']:.0f} MB peak resident memory (the input alone "
-                f"{run['input_mb']:.0f} MB; {run['before_mb']:.0f} MB before the run); no baseline",
-                seconds=seconds)
+                f"{run['input_mb']:.0f} MB; {run['before_mb']:.0f} MB before the run); no baseline")
 
 
 def _hexapod_study(rate_hz: float, compiled_scope: bool = False):

@@ -9,6 +9,7 @@ perceived cues) -> ``RunResult``.
 from __future__ import annotations
 
 import functools
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -18,7 +19,7 @@ from workbench.cueing.base import CueingResult
 from workbench.errors import InputError
 from workbench.evaluation.fidelity import AxisFidelity, cue_fidelity
 from workbench.evaluation.limits import LimitCheck, check_axes
-from workbench.evaluation.perception import PerceptionResult, evaluate_perception
+from workbench.evaluation.perception import PerceptionResult, evaluate_perception, perceive
 from workbench.platforms.base import AxisMotion, Deviation, Platform, Realisation
 from workbench.sources.motion import MotionSignal
 from workbench.study import Study
@@ -91,8 +92,10 @@ class RunResult:
 
     @functools.cached_property
     def perception(self) -> PerceptionResult:
-        return evaluate_perception(self.study.perception, self.vehicle_cues, self.felt_cues,
-                                   self.cueing.channels["tilt_euler_rate_radps"], self.signal.period_s)
+        model, dt = self.study.perception, self.signal.period_s
+        return evaluate_perception(model, self.vehicle_cues, self.felt_cues,
+                                   self.cueing.channels["tilt_euler_rate_radps"], dt,
+                                   _vehicle_perceived(self.signal, model, lambda: self.vehicle_cues))
 
     @property
     def t_s(self) -> np.ndarray:
@@ -157,6 +160,25 @@ def run_study(study: Study, signal: MotionSignal | None = None,
         study, signal, platform, cueing, algorithm.params, real, _check(platform, real.motion),
         {name: _check(platform, m) for name, m in real.phases.items()},
         None if real.reference is None else _check(platform, real.reference), checks)
+
+
+_VEHICLE_PERCEIVED: dict[int, tuple] = {}
+
+
+def _vehicle_perceived(signal: MotionSignal, model, cues) -> np.ndarray:
+    """The vehicle's perceived cues of ``signal`` through ``model`` (``cues()``: its cues), kept
+    for the signal object while it lives: a tuning's trials share one signal and its occupant's
+    perception (the simulator's differs per trial)."""
+    key = id(signal)
+    hit = _VEHICLE_PERCEIVED.get(key)
+    if hit is not None and hit[0]() is signal and hit[1] == model:
+        return hit[2]
+    perceived = perceive(model, cues(), signal.period_s)
+    perceived.setflags(write=False)
+    if len(_VEHICLE_PERCEIVED) >= 8:
+        _VEHICLE_PERCEIVED.clear()
+    _VEHICLE_PERCEIVED[key] = (weakref.ref(signal), model, perceived)
+    return perceived
 
 
 def _finite(t_s: np.ndarray, arrays, what: str) -> None:

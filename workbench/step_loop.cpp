@@ -12,7 +12,8 @@ extern "C" {
 extern "C" {
 
 // n samples from state x (nx, updated in place) over inputs u (n, nu, one sample per row) with
-// coefficients c; writes y (n, ny). Returns n, or the sample whose evaluation failed.
+// coefficients c; writes y (ny, n): output j of sample k at y[j * n + k], so that each output is
+// one contiguous series. Returns n, or the sample whose evaluation failed.
 int64_t wb_steps(int64_t n, int64_t nx, int64_t nu, int64_t ny, double* x, const double* u,
                  const double* c, double* y) {
     casadi_int sz_arg, sz_res, sz_iw, sz_w;
@@ -21,15 +22,23 @@ int64_t wb_steps(int64_t n, int64_t nx, int64_t nu, int64_t ny, double* x, const
     std::vector<casadi_real*> res(sz_res > 2 ? sz_res : 2);
     std::vector<casadi_int> iw(sz_iw);
     std::vector<casadi_real> w(sz_w);
-    std::vector<double> next(nx > 0 ? nx : 1);
+    // Outputs go to a block of samples first, then to their series a block at a time (one
+    // write stream per output and sample would thrash the cache).
+    constexpr int64_t kBlock = 256;
+    std::vector<double> next(nx > 0 ? nx : 1), block(kBlock * (ny > 0 ? ny : 1));
     arg[0] = x;
     arg[2] = c;
     res[0] = next.data();
-    for (int64_t k = 0; k < n; ++k) {
-        arg[1] = u + k * nu;
-        res[1] = y + k * ny;
-        if (WB_STEP(arg.data(), res.data(), iw.data(), w.data(), 0)) return k;
-        std::memcpy(x, next.data(), sizeof(double) * nx);
+    for (int64_t k0 = 0; k0 < n; k0 += kBlock) {
+        const int64_t m = n - k0 < kBlock ? n - k0 : kBlock;
+        for (int64_t i = 0; i < m; ++i) {
+            arg[1] = u + (k0 + i) * nu;
+            res[1] = block.data() + i * ny;
+            if (WB_STEP(arg.data(), res.data(), iw.data(), w.data(), 0)) return k0 + i;
+            std::memcpy(x, next.data(), sizeof(double) * nx);
+        }
+        for (int64_t j = 0; j < ny; ++j)
+            for (int64_t i = 0; i < m; ++i) y[j * n + k0 + i] = block[i * ny + j];
     }
     return n;
 }

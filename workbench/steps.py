@@ -106,7 +106,8 @@ class StepLoop:
         return "compiled (step_loop.cpp)" if self.compiled else "CasADi's virtual machine (no C++ compiler)"
 
     def run(self, x0: np.ndarray, u: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(x after the last sample (nx,), y (n, ny)) for inputs u (n, nu) from state x0."""
+        """(x after the last sample (nx,), y (n, ny)) for inputs u (n, nu) from state x0; y is
+        column-major (each output one contiguous series, ``y[:, j]`` cheap to read)."""
         u = np.ascontiguousarray(u, dtype=np.float64).reshape(-1, self.nu)
         c = np.ascontiguousarray(c, dtype=np.float64).ravel()
         x = np.array(x0, dtype=np.float64).ravel()
@@ -120,10 +121,10 @@ class StepLoop:
             # c as an input, not folded into the step as constants: the very arithmetic compiled.
             repeated = np.broadcast_to(c[:, None], (self.nc, n))
             states, y = run_steps(self.step, x, (u.T, repeated), n)
-            return states[:, -1].copy(), np.ascontiguousarray(y.T)
-        y = np.empty((n, self.ny))
+            return states[:, -1].copy(), np.asfortranarray(y.T)
+        y = np.empty((self.ny, n))
         done = self._lib.wb_steps(n, self.nx, self.nu, self.ny, x.ctypes.data, u.ctypes.data, c.ctypes.data,
                                   y.ctypes.data)
         if done != n:
             raise RuntimeError(f"{self.step.name()}: the compiled step failed at sample {done}")
-        return x, y
+        return x, y.T

@@ -142,6 +142,7 @@ def _sensor_step(orders: tuple[int, ...]) -> ca.Function:
                        [ca.vertcat(*nxt), ca.densify(ca.vertcat(*out))])
 
 
+@functools.lru_cache(maxsize=32)
 def sensor_model(model: PerceptionModel, period_s: float) -> SensorModel:
     """``SensorModel`` of ``model`` at ``period_s``."""
     from scipy.signal import tf2ss
@@ -176,10 +177,13 @@ def perceive(model: PerceptionModel, cues: np.ndarray, period_s: float) -> np.nd
     sensors = sensor_model(model, period_s)
     cues = np.asarray(cues, dtype=float)
     first = cues[0].copy()
-    v = cues - first
-    u = np.hstack([v, np.vstack([v[1:], v[-1:]])])
+    u = np.empty((len(cues), 12))   # (v_k, v_k+1): the deviations from the first sample and successors
+    np.subtract(cues, first, out=u[:, :6])
+    u[:-1, 6:] = u[1:, :6]
+    u[-1, 6:] = u[-1, :6]
     _, y = _sensor_loop(sensors.step).run(np.zeros(sensors.n_states), u, sensors.coefficients)
-    return y + sensors.dc * first
+    y += sensors.dc * first
+    return y
 
 
 @dataclass(frozen=True)
@@ -262,8 +266,11 @@ class PerceptionResult:
 
 
 def evaluate_perception(model: PerceptionModel, vehicle_cues: np.ndarray, felt_cues: np.ndarray,
-                        tilt_rate_radps: np.ndarray, period_s: float) -> PerceptionResult:
-    """Both sets of cues (N, 6) through the perception model, compared (``perception_metrics``)."""
-    pv, ps = perceive(model, vehicle_cues, period_s), perceive(model, felt_cues, period_s)
+                        tilt_rate_radps: np.ndarray, period_s: float,
+                        vehicle_perceived: np.ndarray | None = None) -> PerceptionResult:
+    """Both sets of cues (N, 6) through the perception model, compared (``perception_metrics``);
+    ``vehicle_perceived``: the vehicle's perceived cues where already known."""
+    pv = perceive(model, vehicle_cues, period_s) if vehicle_perceived is None else vehicle_perceived
+    ps = perceive(model, felt_cues, period_s)
     return PerceptionResult(pv, ps, perception_metrics(model, pv, ps, period_s),
                             tilt_rate_above_threshold_share(model, tilt_rate_radps))

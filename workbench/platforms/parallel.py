@@ -47,6 +47,8 @@ class PlatformTrajectory:
     Actuators: actuator_m, actuator_mps, actuator_mps2 (N, n_actuators), leg lengths.
     diagnostics: the kinematics' own figures for the report (e.g. forward-kinematics convergence,
     distance from singularity), JSON-ready.
+    body_frame: where the kinematics computed them, (P'', omega, e_z) in frame B (N, 3) each, from
+    which the felt cues follow without rotating again.
     """
 
     t_s: np.ndarray
@@ -60,9 +62,14 @@ class PlatformTrajectory:
     actuator_mps: np.ndarray
     actuator_mps2: np.ndarray
     diagnostics: dict = field(default_factory=dict)
+    body_frame: tuple | None = None
 
     def felt_cues(self, gravity_mps2: float) -> np.ndarray:
-        """(N, 6) specific force and angular velocity at the reference point, frame B."""
+        """(N, 6) specific force f = R^T (a + g e_z) and angular velocity at the reference point,
+        frame B."""
+        if self.body_frame is not None:
+            acc_b, omega_b, ez_b = self.body_frame
+            return np.hstack([acc_b + gravity_mps2 * ez_b, omega_b])
         return felt_cues(rotation_zyx(self.euler_rad), self.acceleration_mps2, self.angular_velocity_radps,
                          gravity_mps2)
 

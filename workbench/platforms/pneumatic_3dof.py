@@ -22,6 +22,7 @@ pitch_rad, stacked as (N, 3).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -159,16 +160,14 @@ class Pneumatic3Dof(LegKinematics):
         """
         x, dx, ddx = (np.atleast_2d(np.asarray(v, dtype=float)) for v in (x, dx, ddx))
         if self._loop is None:
-            from workbench.steps import StepLoop
-
-            self._loop = StepLoop(self.sample_model())
+            self._loop = _sample_loop(self.geometry)
         _, y = self._loop.run(np.zeros(0), np.hstack([x, dx, ddx]), np.zeros(0))
-        bad = ~(y[:, 27] <= 1e-11)
+        bad = ~(y[:, 36] <= 1e-11)
         if bad.any():
             k = int(np.argmax(bad))
             raise InputError(f"3-DOF inverse kinematics: no solution for pose {x[k].tolist()} (sample {k})")
-        cols = [y[:, i:i + 3] for i in range(0, 27, 3)]
-        return PlatformTrajectory(np.asarray(t_s, dtype=float), *cols)
+        cols = [y[:, i:i + 3] for i in range(0, 36, 3)]
+        return PlatformTrajectory(np.asarray(t_s, dtype=float), *cols[:9], body_frame=tuple(cols[9:]))
 
     def leg_jacobian(self, x: np.ndarray) -> np.ndarray:
         """dl/dx, (N, 3 legs, 3 independent coordinates), from the exact velocity map."""
@@ -186,7 +185,8 @@ class Pneumatic3Dof(LegKinematics):
     def _sample(self, x, dx, ddx):
         """One sample, CasADi expressions: independent coordinates (heave, roll, pitch) x and their
         derivatives dx, ddx (3 each) -> (P, P', P'', euler (roll, pitch, yaw), omega, omega', leg
-        lengths, rates, accelerations: 3 each, frame A), the constraints' residual [m]."""
+        lengths, rates, accelerations: 3 each, frame A; P'', omega and e_z in frame B), the
+        constraints' residual [m]."""
         import casadi as ca
 
         h, a, b = x[0], x[1], x[2]
@@ -249,8 +249,10 @@ class Pneumatic3Dof(LegKinematics):
             lengths.append(length)
             rates.append(rate)
             accs.append(ca.dot(s, dds) / length + (ca.dot(ds, ds) - rate**2) / length)
+        rt = rotation_zyx_sx(a, b, gamma).T   # frame A -> frame B
         pose = (p, v, acc, ca.vertcat(a, b, gamma), omega, omega_dot,
-                ca.vertcat(*lengths), ca.vertcat(*rates), ca.vertcat(*accs))
+                ca.vertcat(*lengths), ca.vertcat(*rates), ca.vertcat(*accs),
+                ca.mtimes(rt, acc), ca.mtimes(rt, omega), rt[:, 2])
         return pose, residual
 
     @property
@@ -261,7 +263,7 @@ class Pneumatic3Dof(LegKinematics):
 
     def sample_model(self):
         """``_sample`` as a step function for ``steps.StepLoop``: (no state, x dx ddx (9,), no
-        coefficients) -> (no state, the nine 3-vectors and the residual (28,))."""
+        coefficients) -> (no state, the twelve 3-vectors and the residual (37,))."""
         import casadi as ca
 
         q = ca.SX.sym("q", 9)
@@ -276,11 +278,9 @@ class Pneumatic3Dof(LegKinematics):
         import casadi as ca
 
         pick = lambda lin, ang: ca.vertcat(lin[2], ang[0], ang[1])
-        (_, _, acc, e, omega, _, lengths, rates, accs), _ = self._sample(
+        (*_, lengths, rates, accs, acc_b, omega_b, ez_b), _ = self._sample(
             pick(position, euler), pick(velocity, euler_rate), pick(acceleration, euler_acc))
-        rt = rotation_zyx_sx(e[0], e[1], e[2]).T
-        felt = ca.vertcat(ca.mtimes(rt, acc + ca.DM([0.0, 0.0, gravity_mps2])), ca.mtimes(rt, omega))
-        return ca.vertcat(lengths, rates, accs), felt
+        return ca.vertcat(lengths, rates, accs), ca.vertcat(acc_b + gravity_mps2 * ez_b, omega_b)
 
     # -- LegKinematics interface ------------------------------------------------------------
 
@@ -318,6 +318,15 @@ class Pneumatic3Dof(LegKinematics):
         k = int(np.argmax(np.max(np.abs(res), axis=1)))
         raise InputError(f"3-DOF forward kinematics: leg lengths {target[k].tolist()} are not reachable "
                          f"(sample {k})")
+
+
+@functools.lru_cache(maxsize=8)
+def _sample_loop(geometry: Pneumatic3DofGeometry):
+    """The compiled sample model of ``geometry``, built once per process (a tuning's trials build
+    a platform each, with the same geometry)."""
+    from workbench.steps import StepLoop
+
+    return StepLoop(Pneumatic3Dof(geometry).sample_model())
 
 
 class Pneumatic3DofSpec(ParallelPlatformSpec):
