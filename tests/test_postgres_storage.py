@@ -44,7 +44,8 @@ def test_optuna_dashboard_lists_a_study_in_postgresql(tmp_path, postgres_url):
 
 # --- several machines on one storage --------------------------------------------------------------
 
-def _machine(study: Path, cwd: Path, url: str, *args, hostname: str | None = None) -> subprocess.Popen:
+def _machine(study: Path, cwd: Path, url: str, *args, hostname: str | None = None,
+             env: dict | None = None) -> subprocess.Popen:
     """A `workbench tune` as one machine: its own working folder (results/<name>/ there), its own
     session (so that it can be killed whole); ``hostname``: in a UTS namespace of that name, so
     that no other machine can tell by process id whether it is alive (where unshare works)."""
@@ -52,7 +53,7 @@ def _machine(study: Path, cwd: Path, url: str, *args, hostname: str | None = Non
     command = [sys.executable, "-m", "workbench", "tune", str(study), "--storage", url, *map(str, args)]
     if hostname is not None:
         command = ["unshare", "--uts", "sh", "-c", f'hostname {hostname} && exec "$@"', "sh", *command]
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    env = dict(os.environ, PYTHONPATH=str(ROOT), **(env or {}))
     return subprocess.Popen(command, cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, start_new_session=True)
 
@@ -119,11 +120,13 @@ def test_a_killed_machines_trials_are_failed_by_heartbeat_and_run_again(tmp_path
     """Machine B (its own host name, so only its heartbeat tells it is alive) is killed with
     kill -9, processes and workers, while it runs trials: machine A marks B's RUNNING trials
     failed once their heartbeat stands still, runs them again, and the total stays exact."""
-    from workbench.tuning.ledger import HEARTBEAT, STALE_S, interrupted
+    from workbench.tuning.ledger import HEARTBEAT, interrupted
 
     study = _slow_study(tmp_path, "killed", trials=40)   # trials of tenths of a second: the kill lands in one
     hostname = "machine-b" if _unshare_works() else None
-    b = _machine(study, tmp_path / "b", postgres_url, "--jobs", 2, hostname=hostname)
+    # A beat every 0.5 s, dead after 8 s still (the defaults, 5 s and 60 s, would make this wait a minute).
+    beats = {"WORKBENCH_TUNE_HEARTBEAT_S": "0.5", "WORKBENCH_TUNE_STALE_S": "8"}
+    b = _machine(study, tmp_path / "b", postgres_url, "--jobs", 2, hostname=hostname, env=beats)
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:   # B has started trials and is running some
         try:
@@ -141,8 +144,8 @@ def test_a_killed_machines_trials_are_failed_by_heartbeat_and_run_again(tmp_path
     b.communicate(timeout=30)
     left = [t.number for t in _trials(postgres_url, "killed") if t.state == optuna.trial.TrialState.RUNNING]
     assert left, "the kill left no trial RUNNING; the test proves nothing"
-    a = _machine(study, tmp_path / "a", postgres_url, "--jobs", 2)
-    code, said = _finish(a, timeout=STALE_S + 300)
+    a = _machine(study, tmp_path / "a", postgres_url, "--jobs", 2, env=beats)
+    code, said = _finish(a, timeout=300)
     assert code == 0, said
     trials = _assert_exact(postgres_url, "killed", 40)
     replaced = interrupted(trials)

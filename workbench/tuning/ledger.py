@@ -27,10 +27,12 @@ or whose worker process on this host is gone, is replaced.
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import socket
 import threading
 import time
+import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -46,10 +48,31 @@ SURPLUS = "surplus"
 WORKER = "worker"
 """User attribute: ``pid@host`` of the process running the trial."""
 HEARTBEAT = "heartbeat"
-HEARTBEAT_S = 5.0
-"""How often a running trial advances its heartbeat counter [s]."""
-STALE_S = 60.0
-"""How long a running trial's heartbeat may stand still before it is taken as dead [s]."""
+
+
+def _seconds(variable: str, default: float) -> float:
+    """``default``, or the positive number of seconds the environment ``variable`` gives (a
+    warning and the default for anything else)."""
+    text = os.environ.get(variable)
+    if text is None:
+        return default
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        warnings.warn(f"workbench: {variable}={text!r} is not a positive number of seconds; using "
+                      f"{default:g}", RuntimeWarning, stacklevel=2)
+        return default
+    return value
+
+
+HEARTBEAT_S = _seconds("WORKBENCH_TUNE_HEARTBEAT_S", 5.0)
+"""How often a running trial advances its heartbeat counter [s] (environment
+WORKBENCH_TUNE_HEARTBEAT_S; the tests shorten it)."""
+STALE_S = _seconds("WORKBENCH_TUNE_STALE_S", 60.0)
+"""How long a running trial's heartbeat may stand still before it is taken as dead [s]
+(environment WORKBENCH_TUNE_STALE_S; at least a few heartbeats, give both together)."""
 
 _State = optuna.trial.TrialState
 
