@@ -59,7 +59,7 @@ def _finite(x):
 def _trials_csv(run: TuneRun, trials, path: Path) -> None:
     spec = run.spec
     names = [p.name for p in spec.parameters]
-    cnames = list(next((t.constraints for t in trials if t.constraints), {}))
+    cnames = sorted(next((t.constraints for t in trials if t.constraints), {}))
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["number", "state", "baseline", "feasible"]
@@ -75,6 +75,12 @@ def _trials_csv(run: TuneRun, trials, path: Path) -> None:
                         is_feasible(t) if t.values else ""]
                        + values + [t.params.get(n, "") for n in names] + [cons.get(c, "") for c in cnames]
                        + [dur])
+
+
+def _sorted(constraints: dict) -> dict:
+    """The constraints by name: the order a storage returns them in is its own (PostgreSQL's row
+    order varies), and every machine must write the same files."""
+    return dict(sorted(constraints.items()))
 
 
 def _headroom_pct(constraints: dict, margin: float) -> dict:
@@ -97,15 +103,15 @@ def _outcome_dict(trial, spec, validation) -> dict:
         "objectives": list(trial.values),
         "feasible": is_feasible(trial),
         "parameters": trial.params,
-        "constraints": trial.constraints,
-        "headroom_pct": _headroom_pct(trial.constraints, spec.margin),
+        "constraints": _sorted(trial.constraints),
+        "headroom_pct": _headroom_pct(_sorted(trial.constraints), spec.margin),
         "per_input_objectives": trial.user_attrs.get("per_input", []),
         "tilt_rate": _tilt_dict(spec, trial.params, evaluate(spec, trial.params)),
     }
     if validation is not None:
         d["validation"] = {"objectives": list(validation.objectives), "feasible": validation.feasible,
-                           "constraints": validation.constraints,
-                           "headroom_pct": _headroom_pct(validation.constraints, spec.margin),
+                           "constraints": _sorted(validation.constraints),
+                           "headroom_pct": _headroom_pct(_sorted(validation.constraints), spec.margin),
                            "per_input_objectives": [list(x) for x in validation.per_input],
                            "tilt_rate": _tilt_dict(spec, trial.params, validation)}
     return d
@@ -307,7 +313,7 @@ def _plots(run: TuneRun, trials, folder: Path) -> list[str]:
     ax.grid(alpha=0.3)
     save(fig, folder / "history.png", dpi=110)
 
-    cnames = list(complete[0].constraints)
+    cnames = sorted(complete[0].constraints)
     if cnames:
         cols = 3
         rows = math.ceil(len(cnames) / cols)
