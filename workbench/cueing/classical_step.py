@@ -153,7 +153,6 @@ def tilt_jets(ux, uy, mode: str, max_angle_rad, ops=CasadiOps, check=None):
     return jet_asin(sy, ops), pitch
 
 
-
 @dataclass(frozen=True)
 class _Parameters:
     """``PARAMETERS`` as CasADi expressions, grouped."""

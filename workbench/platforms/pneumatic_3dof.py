@@ -83,7 +83,6 @@ class Pneumatic3Dof(LegKinematics):
         n = np.cross(_EZ, self._a)
         self._n = n / np.linalg.norm(n, axis=1, keepdims=True)
         self._n_dot_a = np.einsum("ij,ij->i", self._n, self._a)
-        self._loop = None   # the compiled sample model, built on first use
         try:
             self._rest = self.legs(np.zeros((1, 3)))[0]
         except np.linalg.LinAlgError:
@@ -159,9 +158,7 @@ class Pneumatic3Dof(LegKinematics):
         Evaluated sample by sample by ``sample_model`` (compiled, ``steps.StepLoop``).
         """
         x, dx, ddx = (np.atleast_2d(np.asarray(v, dtype=float)) for v in (x, dx, ddx))
-        if self._loop is None:
-            self._loop = _sample_loop(self.geometry)
-        _, y = self._loop.run(np.zeros(0), np.hstack([x, dx, ddx]), np.zeros(0))
+        _, y = _sample_loop(self.geometry).run(np.zeros(0), np.hstack([x, dx, ddx]), np.zeros(0))
         bad = ~(y[:, 36] <= 1e-11)
         if bad.any():
             k = int(np.argmax(bad))
@@ -257,9 +254,8 @@ class Pneumatic3Dof(LegKinematics):
 
     @property
     def code_path(self) -> str:
-        """Which implementation evaluates the sample model (after a run)."""
-        loop = "not run yet" if self._loop is None else self._loop.code_path
-        return f"3-DOF sample model, {loop}"
+        """Which implementation evaluates the sample model."""
+        return f"3-DOF sample model, {_sample_loop(self.geometry).code_path}"
 
     def sample_model(self):
         """``_sample`` as a step function for ``steps.StepLoop``: (no state, x dx ddx (9,), no
