@@ -527,6 +527,33 @@ def bench_tuning_storage(trials: int) -> list[dict]:
     return rows
 
 
+def bench_optimize(name: str, study: Path, seconds_of_input: float | None) -> dict:
+    """`workbench optimize`'s computation (``optimize_study``: the washout warm start, the windows'
+    solves, the evaluation) on ``study``'s input (its first ``seconds_of_input``; None: all), the
+    stage library built beforehand; baseline: the study's washout run on the same input."""
+    from workbench.optimal.problem import optimize_study
+
+    study = load_study(study)
+    signal = study.load_signal()
+    if seconds_of_input is not None:
+        signal = _head(signal, int(round(seconds_of_input / signal.period_s)) + 1)
+    warm = _head(signal, min(signal.n_samples, 201))
+    optimize_study(study, dataclasses.replace(study.optimize, window_s=1.0, overlap_s=0.0), warm)  # builds
+    t0 = time.perf_counter()
+    _as_run(study, signal)
+    base_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    result = optimize_study(study, study.optimize, signal)
+    elapsed = time.perf_counter() - t0
+    iterations, spec = [w.iterations for w in result.windows], study.optimize
+    return _row(name, signal.n_samples, elapsed, signal.n_samples, base_s, None,
+                f"{signal.n_samples} samples in {len(result.windows)} windows of {spec.window_s:g} s "
+                f"+ {spec.overlap_s:g} s, {result.code_path}: {elapsed:.1f} s, iterations "
+                f"{iterations}, converged {result.converged}, objective {result.objective:.6g} (washout "
+                f"{result.warm_start_objective:.6g}); baseline: the washout run of the same input",
+                seconds=elapsed)
+
+
 def tracked_3dof(baseline_samples: int) -> dict:
     study = load_study(ROOT / "studies" / "pneumatic_3dof_tracked.toml")
     study = dataclasses.replace(study, input=dataclasses.replace(study.input, sample_rate_hz=1000.0))
@@ -554,7 +581,9 @@ def main() -> None:
             bench_tune_command("tune_monza_1khz_jobs2", ROOT / "studies" / "pneumatic_3dof_monza_tune.toml",
                                10 if args.quick else 200),
             bench_tuning("cms_f1_lap_tune", 4 if args.quick else 24, repeat=1, name="tune_robot_jobs2"),
-            *bench_tuning_storage(8 if args.quick else 60)]
+            *bench_tuning_storage(8 if args.quick else 60),
+            bench_optimize("optimize_3dof_monza_100hz", ROOT / "studies" / "pneumatic_3dof_monza.toml",
+                           20.0 if args.quick else None)]
     print(f"{'chain':34} {'samples/s':>12} {'baseline/s':>12} {'speedup':>8} {'peak MB':>8}")
     fmt = lambda x, width, spec: format(x, f"{width}{spec}") if x is not None else format("—", f">{width}")
     for r in rows:

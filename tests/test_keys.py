@@ -84,7 +84,7 @@ STEP = {"step": {"duration_s": 1.0}, "sample_rate_hz": 100.0}
 def _study_with_defaults(kind: str, algorithm: str) -> dict:
     """A study of ``kind`` and ``algorithm`` that states the reference's default for every key."""
     doc = {"input": copy.deepcopy(STEP)}
-    for section in ("name", "description", "cueing", "platform", "perception", "tolerances",
+    for section in ("name", "description", "cueing", "platform", "perception", "tolerances", "optimize",
                     *registry.platform_class(kind).sections):
         for e in ENTRIES:
             if (e.kind == "value" and e.applies_to in ("", kind, algorithm) and _literal(e.default)

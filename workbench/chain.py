@@ -131,10 +131,12 @@ def _check(platform: Platform, motion: AxisMotion) -> LimitCheck:
     return check_axes(motion.t_s, platform.axes, motion.position, motion.velocity, motion.acceleration)
 
 
-def run_study(study: Study, signal: MotionSignal | None = None,
-              platform: Platform | None = None) -> RunResult:
+def run_study(study: Study, signal: MotionSignal | None = None, platform: Platform | None = None,
+              cueing: CueingResult | None = None, cueing_params: object = None) -> RunResult:
     """Simulate ``study`` on ``signal`` (default: the study's own input), on ``platform``
-    (default: built from the study; pass one to reuse it over many signals)."""
+    (default: built from the study; pass one to reuse it over many signals). ``cueing``: a
+    command computed elsewhere (e.g. the optimum) instead of the study's cueing algorithm's,
+    made by ``cueing_params``."""
     signal = study.load_signal() if signal is None else signal
     try:
         platform = study.platform.build() if platform is None else platform
@@ -143,8 +145,9 @@ def run_study(study: Study, signal: MotionSignal | None = None,
             check_samples(signal.duration_s, period, "platform: at its control period",
                           "lengthen the platform's control period or shorten the input")
             signal = signal.resampled(period)
-        algorithm = study.cueing.build(platform)
-        cueing = algorithm.run(signal)
+        if cueing is None:
+            algorithm = study.cueing.build(platform)
+            cueing, cueing_params = algorithm.run(signal), algorithm.params
         m = cueing.motion
         _finite(m.t_s, (m.position_m, m.euler_rad, m.acceleration_mps2, m.euler_acc_radps2),
                 "the cueing algorithm's command")
@@ -157,7 +160,7 @@ def run_study(study: Study, signal: MotionSignal | None = None,
     checks = tuple(_tolerance_check(name, d, tolerances[d.tolerance], signal.t_s)
                    for name, d in real.deviations.items() if d.tolerance is not None)
     return RunResult(
-        study, signal, platform, cueing, algorithm.params, real, _check(platform, real.motion),
+        study, signal, platform, cueing, cueing_params, real, _check(platform, real.motion),
         {name: _check(platform, m) for name, m in real.phases.items()},
         None if real.reference is None else _check(platform, real.reference), checks)
 

@@ -1,6 +1,8 @@
 """Command line over the library.
 
     workbench run STUDY.toml [--out DIR]     simulate a study, write its report
+    workbench optimize STUDY.toml [--out DIR]
+                                             the best motion the platform can give on the input
     workbench omct STUDY.toml [--out DIR]    objective motion cueing test of the study's chain
     workbench tune STUDY.toml [...] [--trials N] [--jobs J] [--storage URL]
                                              search the study's [tune] space against its limits
@@ -12,9 +14,10 @@
     workbench keys [--format markdown|json-schema]
                                              every study key: docs/study-keys.md or a JSON Schema
 
-Exit codes: 0 done (``run``: every limit held and the motion within its tolerances; ``tune``: a
-feasible best was found), 1 ``run`` completed but a limit or a tolerance is exceeded / ``tune``
-found no feasible trial, 2 bad input (one message
+Exit codes: 0 done (``run``: every limit held and the motion within its tolerances; ``optimize``:
+that, and the solver converged on every window; ``tune``: a feasible best was found), 1 ``run`` or
+``optimize`` completed but a limit or a tolerance is exceeded (or the solver did not converge) /
+``tune`` found no feasible trial, 2 bad input (``optimize``: also limits that cannot hold) (one message
 on stderr, nothing written; also an output that cannot be written, e.g. a full disk: the previous
 output is kept), 130 interrupted by SIGINT (Ctrl-C), 143 by SIGTERM (``tune``: every finished
 trial is kept, the same command resumes), each with one line on stderr.
@@ -80,6 +83,42 @@ def _run(args: argparse.Namespace) -> int:
               f"{_number(c.tolerance, '.4g', scale)} {u}: {state}")
     print(f"wrote {out}/ (report.md, report.json, timeseries.csv{'' if args.no_plots else ', plots'})")
     return 0 if result.passed else 1
+
+
+def _optimize(args: argparse.Namespace) -> int:
+    from workbench.optimal.objective import record_optimum
+    from workbench.optimal.problem import optimize_study
+    from workbench.reports import write_run
+    from workbench.reports.output import check_destination
+    from workbench.study import load_study
+
+    study = load_study(args.study)
+    out = Path(args.out) if args.out else Path("results") / f"{study.name}-optimum"
+    check_destination(out, "optimize", study.name, args.force)
+    spec = study.optimize
+    print(f"{study.name}: optimal motion on {study.platform.type} ({spec.solver}, windows of "
+          f"{spec.window_s:g} s + {spec.overlap_s:g} s preview) -> {out}/", file=sys.stderr)
+    result = optimize_study(study, spec, progress=_progress)
+    run = result.run
+    if result.converged and run.limits_passed:
+        record_optimum(study, run.signal, result.objective)
+    stats = result.as_dict()
+    lines = ("", f"The optimal motion (`workbench optimize`): objective {result.objective:.6g} "
+             f"(the study's own cueing: {result.warm_start_objective:.6g}), regularisation "
+             f"{result.regularisation:.3g}; {len(result.windows)} window(s), solver "
+             f"{'converged' if result.converged else 'DID NOT CONVERGE'} "
+             f"in {result.seconds:.1f} s (`solver.json`).")
+    write_run(run, out, force=args.force, plots=not args.no_plots, kind="optimize",
+              extra={"solver.json": stats}, markdown_extra=lines)
+    verdict = "PASS" if run.passed and result.converged else "FAIL"
+    print(f"{study.name}: optimum {verdict}: objective {result.objective:.6g} vs "
+          f"{result.warm_start_objective:.6g} for its {study.cueing.algorithm} cueing "
+          f"({run.t_s.size} samples, {len(result.windows)} window(s), {result.seconds:.1f} s; limits "
+          f"{'PASS' if run.limits_passed else 'FAIL'}, solver "
+          f"{'converged' if result.converged else 'did not converge'})")
+    plots = "" if args.no_plots else ", plots"
+    print(f"wrote {out}/ (report.md, report.json, solver.json, timeseries.csv{plots})")
+    return 0 if run.passed and result.converged else 1
 
 
 def _progress(done: int, total: int, what: str) -> None:
@@ -306,6 +345,13 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--force", action="store_true", help=FORCE_HELP)
     run.add_argument("--no-plots", action="store_true", help="write the report and timeseries without plots")
     run.set_defaults(func=_run)
+    op = sub.add_parser("optimize", help="the optimal platform motion on the study's input (every limit "
+                                         "a hard constraint), reported as a run")
+    op.add_argument("study", help="study file (TOML); its [optimize] section sets the cost")
+    op.add_argument("--out", metavar="DIR", help="output folder (default: results/<study name>-optimum/)")
+    op.add_argument("--force", action="store_true", help=FORCE_HELP)
+    op.add_argument("--no-plots", action="store_true", help="write the report and timeseries without plots")
+    op.set_defaults(func=_optimize)
     om = sub.add_parser("omct",
                         help="objective motion cueing test (10 tests x 12 frequencies) of a study's chain")
     om.add_argument("study", help="study file (TOML)")

@@ -529,12 +529,14 @@ class _Study:
     sections: dict = field(default_factory=dict)
     tolerances: dict = field(default_factory=dict)
     perception: _Table | None = None
+    optimize: _Table | None = None
     tune: _Table | None = None
 
 
 @functools.cache
 def _study() -> _Study:
     from workbench.evaluation.perception import PerceptionModel
+    from workbench.optimal.spec import OptimizeSpec
 
     top = _Table({
         "name": _value(str, "name", Described("the file's name without .toml"),
@@ -557,7 +559,8 @@ def _study() -> _Study:
     platforms = {k: _platform_tables(k) for k in kinds}
     return _Study(top, _input_table(), algorithm, cueing, platform_type, platforms,
                   tolerances={k: _tolerances_table(k) for k in kinds},
-                  perception=_dataclass(PerceptionModel, PerceptionModel()), tune=_tune_table())
+                  perception=_dataclass(PerceptionModel, PerceptionModel()),
+                  optimize=_dataclass(OptimizeSpec, OptimizeSpec()), tune=_tune_table())
 
 
 def _sections() -> list[_Section]:
@@ -572,7 +575,8 @@ def _sections() -> list[_Section]:
         out += [_Section(f"[{name}] ({kind})", kind, name, t)
                 for name, t in tables.items() if name != "platform"]
     out += [_Section(f"[tolerances] ({kind})", kind, "tolerances", t) for kind, t in s.tolerances.items()]
-    out += [_Section("[perception]", "", "perception", s.perception), _Section("[tune]", "", "tune", s.tune)]
+    out += [_Section("[perception]", "", "perception", s.perception),
+            _Section("[optimize]", "", "optimize", s.optimize), _Section("[tune]", "", "tune", s.tune)]
     return out
 
 
@@ -761,6 +765,7 @@ def json_schema() -> dict:
                                 "the motion commanded; the keys are the platform's",
                                 "properties": every_tolerance}
     properties["perception"] = _schema(s.perception)
+    properties["optimize"] = _schema(s.optimize)
     properties["tune"] = _schema(s.tune)
     per_platform = []
     for kind, tables in s.platforms.items():

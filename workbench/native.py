@@ -63,9 +63,22 @@ def _compiler() -> tuple[str, str] | None:
 
 def build(source: Path, args: tuple[str, ...] = (), key: bytes = b"",
           name: str | None = None) -> ctypes.CDLL | None:
-    """The shared library of ``source`` (compiled with ``args`` after it), or None. ``key``
+    """The shared library of ``source`` (compiled with ``args`` after it), loaded, or None. ``key``
     must hold whatever else the build reads (included headers, generated code); the library
     is cached as ``name`` (default: the source's stem) plus the hash."""
+    path = shared_library(source, args, key, name)
+    if path is None:
+        return None
+    try:
+        return ctypes.CDLL(str(path))
+    except OSError as exc:   # a library this machine cannot load
+        _unavailable(f"cannot load {path} ({exc})")
+        return None
+
+
+def shared_library(source: Path, args: tuple[str, ...] = (), key: bytes = b"",
+                   name: str | None = None) -> Path | None:
+    """``build``'s library file (built into the cache if not there yet), or None."""
     if mode() == "off":
         return None
     found = _compiler()
@@ -88,9 +101,9 @@ def build(source: Path, args: tuple[str, ...] = (), key: bytes = b"",
                 _unavailable(f"building {source.name} failed:\n{proc.stderr.strip()[-2000:]}")
                 return None
             os.replace(tmp, path)
-        return ctypes.CDLL(str(path))
-    except OSError as exc:   # an unwritable cache, a library this machine cannot load
-        _unavailable(f"cannot build or load {source.name} in {path.parent} ({exc})")
+        return path
+    except OSError as exc:   # an unwritable cache
+        _unavailable(f"cannot build {source.name} in {path.parent} ({exc})")
         return None
 
 

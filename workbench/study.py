@@ -26,6 +26,9 @@ Layout (every key is checked; unknown keys are errors)::
     [perception]                         # optional; defaults docs/reference.md §2
     canal.x.t_l_s = 6.1                  # fields of evaluation.perception.PerceptionModel
 
+    [optimize]                           # optional: the objective of every report and the
+    weights = { wz = 0.0 }               # problem of ``workbench optimize`` (optimal.spec)
+
 This module only dispatches: the registry maps ``platform.type`` and ``cueing.algorithm`` to
 spec classes that validate their own tables; nothing here computes.
 """
@@ -42,18 +45,21 @@ from workbench import registry, text
 from workbench.config import build, positive
 from workbench.errors import InputError
 from workbench.evaluation.perception import PerceptionModel
+from workbench.optimal.spec import OptimizeSpec
 from workbench.sources.input import InputSpec
 
 __all__ = ["Study", "load_study", "parse_study", "read_study_document"]
 
-_COMMON_KEYS = ("name", "description", "input", "cueing", "platform", "tolerances", "perception", "tune")
+_COMMON_KEYS = ("name", "description", "input", "cueing", "platform", "tolerances", "perception", "optimize",
+                "tune")
 
 
 @dataclass(frozen=True)
 class Study:
     """A parsed, validated study. ``cueing``: the algorithm's parameters (a ``registry.CUEING``
     class); ``platform``: the platform's spec (a ``registry.PLATFORMS`` class); ``tolerances``:
-    bounds of the platform's deviations (its keys; its defaults where the study gives none)."""
+    bounds of the platform's deviations (its keys; its defaults where the study gives none);
+    ``optimize``: the objective every report gives and ``workbench optimize`` minimises."""
 
     name: str
     description: str
@@ -63,6 +69,7 @@ class Study:
     platform: object
     perception: PerceptionModel = PerceptionModel()
     tolerances: dict[str, float] = field(default_factory=dict)
+    optimize: OptimizeSpec = OptimizeSpec()
 
     @property
     def base_dir(self) -> Path:
@@ -190,7 +197,8 @@ def parse_study(doc: dict, path: Path) -> Study:
     platform = spec_class.parse(platform_table, {k: doc[k] for k in spec_class.sections if k in doc}, where)
     perception = build(PerceptionModel, doc.get("perception", {}), f"{where}: perception")
     tolerances = _tolerances(doc.get("tolerances", {}), spec_class.tolerances, f"{where}: tolerances")
-    return Study(name, description, path, input_spec, cueing, platform, perception, tolerances)
+    optimize = build(OptimizeSpec, doc.get("optimize", {}), f"{where}: optimize")
+    return Study(name, description, path, input_spec, cueing, platform, perception, tolerances, optimize)
 
 
 def _tolerances(table, defaults: dict[str, float], where: str) -> dict[str, float]:

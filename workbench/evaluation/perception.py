@@ -111,12 +111,14 @@ class SensorModel:
     ``step(x, (v_k, v_k+1) (12,), c) -> (x_next, y_k (6,))`` for the cues' deviations v from
     their first sample (inputs linear between samples, each sensor advanced exactly), with
     ``coefficients`` c (the sensors' first-order-hold matrices and output maps) and the static
-    gains ``dc`` (6,) that add the settled response to the first sample."""
+    gains ``dc`` (6,) that add the settled response to the first sample. Sensor j's state is
+    ``orders[j] + 1`` entries, its filter's and, last, the input it was last advanced to."""
 
     step: ca.Function
     coefficients: np.ndarray
     dc: np.ndarray
     n_states: int
+    orders: tuple[int, ...]
 
 
 @functools.lru_cache(maxsize=32)
@@ -156,7 +158,7 @@ def sensor_model(model: PerceptionModel, period_s: float) -> SensorModel:
         coefficients += [foh.phi.ravel(order="F"), foh.gamma[:, 0], c[0], [d[0, 0], 1.0 / period_s]]
         dc.append(num[-1] / den[-1] if den[-1] != 0 else 0.0)
     step = _sensor_step(tuple(orders))
-    return SensorModel(step, np.concatenate(coefficients), np.array(dc), step.numel_in(0))
+    return SensorModel(step, np.concatenate(coefficients), np.array(dc), step.numel_in(0), tuple(orders))
 
 
 @functools.lru_cache(maxsize=32)

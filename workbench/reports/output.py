@@ -48,7 +48,7 @@ __all__ = ["KINDS", "MARKER", "atomic_directory", "check_destination", "claim_di
            "read_marker", "write_columns"]
 
 MARKER = ".workbench-output"
-KINDS = ("run", "tune", "compare", "omct", "lap")
+KINDS = ("run", "optimize", "tune", "compare", "omct", "lap")
 _ADVICE = "give another --out or --force"
 
 

@@ -13,6 +13,7 @@ from workbench.chain import RunResult
 from workbench.config import to_table
 from workbench.evaluation.fidelity import ROTATION_DOF, UNITS
 from workbench.evaluation.perception import PerceptionModel, PerceptionResult, perception_code_path
+from workbench.optimal.objective import OBJECTIVE_DEFINITION, known_optimum, objective_terms
 from workbench.reports.output import atomic_directory, write_columns
 from workbench.reports.plots import plot_names, write_plots
 
@@ -29,15 +30,19 @@ FIDELITY_DEFINITION = (
     "against the cues of the commanded motion on ideal axes (where a tracker stands between)")
 
 
-def write_run(result: RunResult, out_dir: str | Path, force: bool = False, plots: bool = True) -> Path:
+def write_run(result: RunResult, out_dir: str | Path, force: bool = False, plots: bool = True,
+              kind: str = "run", extra: dict | None = None, markdown_extra: tuple[str, ...] = ()) -> Path:
     """Write every output file of ``result`` into ``out_dir`` (replaced whole, atomically, only if
-    workbench wrote it as a run output, or ``force``: ``reports.output``); ``plots=False``
-    leaves the PNG files out (most of a short run's time)."""
+    workbench wrote it as a ``kind`` output, or ``force``: ``reports.output``); ``plots=False``
+    leaves the PNG files out (most of a short run's time). ``extra``: further JSON files by name
+    (``optimize``'s solver.json); ``markdown_extra``: lines for report.md after the verdict."""
     out_dir = Path(out_dir)
-    with atomic_directory(out_dir, "run", result.study.name, force) as tmp:
+    with atomic_directory(out_dir, kind, result.study.name, force) as tmp:
         report = report_dict(result, plots)
         (tmp / "report.json").write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")
-        (tmp / "report.md").write_text(_markdown(result, report))
+        (tmp / "report.md").write_text(_markdown(result, report, markdown_extra))
+        for name, content in (extra or {}).items():
+            (tmp / name).write_text(json.dumps(content, indent=2, allow_nan=False) + "\n")
         write_columns(tmp / "timeseries.csv", timeseries_columns(result))
         if plots:
             write_plots(result, tmp)
@@ -145,12 +150,25 @@ def report_dict(result: RunResult, plots: bool = True) -> dict:
             f.axis: f.as_dict() for f in result.commanded_fidelity},
         "fidelity_definition": FIDELITY_DEFINITION,
         "perception": perception_report(result.perception, study.perception),
+        "objective": objective_report(result),
         "parameters": {
             "cueing": {"algorithm": study.cueing.algorithm, **to_table(result.cueing_params)},
             "perception": to_table(study.perception),
         },
         "plots": list(plot_names(result)) if plots else [],
     }
+
+
+def objective_report(result: RunResult) -> dict:
+    """The ``objective`` section: the value, each axis' term, the optimum on the same input where
+    ``workbench optimize`` has computed it on this machine, and the ratio (>= 1 when feasible)."""
+    spec = result.study.optimize
+    terms = objective_terms(result, spec)
+    value = float(sum(terms.values()))
+    optimum = known_optimum(result)
+    return {"value": value, "terms": terms, "definition": OBJECTIVE_DEFINITION,
+            "weights": to_table(spec.weights), "optimum": optimum,
+            "objective_vs_optimum": None if optimum is None or optimum <= 0 else value / optimum}
 
 
 def perception_report(perception: PerceptionResult, model: PerceptionModel) -> dict:
@@ -231,7 +249,7 @@ def _fidelity_table(fidelity, realised_dofs) -> list[str]:
     return rows
 
 
-def _markdown(result: RunResult, report: dict) -> str:
+def _markdown(result: RunResult, report: dict, extra: tuple[str, ...] = ()) -> str:
     study, kind = result.study, result.platform.axis_kind
     limits = (f"PASS — every {kind} stays inside every limit" if result.limits_passed
               else "FAIL — a limit is exceeded")
@@ -243,6 +261,12 @@ def _markdown(result: RunResult, report: dict) -> str:
         state = "PASS" if c.passed else f"FAIL from t = {c.first_exceeded_s:.2f} s"
         lines.append(f"- Motion as commanded: {c.name} peak {_shown(c.peak, u)} {us}, tolerance "
                      f"{_shown(c.tolerance, u)} {us} ([tolerances]): {state}")
+    objective = report["objective"]
+    ratio = objective["objective_vs_optimum"]
+    lines.append(f"- Objective {objective['value']:.6g}" + ("" if ratio is None else
+                 f", {ratio:.3f} × the optimum on this input ({objective['optimum']:.6g})")
+                 + " (`report.json` → `objective`)")
+    lines += [*extra]
     lines += [
         "",
         f"Study file `{study.path}`: `{report['cueing']}` cueing on `{report['platform']['type']}`; "

@@ -1,0 +1,212 @@
+"""`workbench optimize`: the optimum holds every limit, is a bound on every feasible washout of a
+tuning, converges (KKT residual below the tolerance), does not hang on the grid or the windows'
+overlap, and is reported like a run."""
+
+import json
+import os
+import subprocess
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from conftest import ROOT
+
+from workbench.chain import run_study
+from workbench.optimal.objective import objective_value
+from workbench.optimal.problem import InfeasibleProblem, optimize_study
+from workbench.study import load_study, parse_study, read_study_document
+
+DRIVE = """
+name = "{name}"
+[input]
+sample_rate_hz = {rate}
+[input.drive]
+initial_speed_mps = 20.0
+[[input.drive.maneuvers]]
+kind = "cruise"
+duration_s = 0.5
+[[input.drive.maneuvers]]
+kind = "brake"
+duration_s = 2.0
+peak_mps2 = 4.0
+ramp_s = 0.5
+[[input.drive.maneuvers]]
+kind = "turn_left"
+duration_s = 1.5
+peak_mps2 = 3.0
+ramp_s = 0.5
+
+[cueing]
+algorithm = "classical"
+[cueing.specific_force]
+scale = {{ x = 0.5, y = 0.5, z = 0.5 }}
+[cueing.translational.z]
+omega_n_radps = 4.0
+[cueing.tilt]
+max_angle_rad = 0.1396
+x = {{ omega_n_radps = 3.0 }}
+y = {{ omega_n_radps = 3.0 }}
+
+[platform]
+type = "pneumatic_3dof"
+[limits]
+stroke_m = 0.1
+velocity_mps = 0.2
+acceleration_mps2 = 2.0
+
+[optimize]
+window_s = {window}
+overlap_s = {overlap}
+"""
+
+
+def _study(tmp_path, name="short_drive", rate=50.0, window=20.0, overlap=10.0, extra=""):
+    path = tmp_path / f"{name}.toml"
+    path.write_text(DRIVE.format(name=name, rate=rate, window=window, overlap=overlap) + extra)
+    return path
+
+
+@pytest.fixture(scope="module")
+def optimum(tmp_path_factory):
+    study = load_study(_study(tmp_path_factory.mktemp("optimum")))
+    return study, optimize_study(study, study.optimize)
+
+
+def test_the_optimum_holds_every_limit_and_its_solver_converged(optimum):
+    study, result = optimum
+    run = result.run
+    assert run.limits_passed and run.passed
+    assert result.converged and len(result.windows) == 1
+    window = result.windows[0]
+    # The KKT residual as IPOPT tests it: primal and dual infeasibility below its tolerance.
+    assert window.primal_infeasibility <= study.optimize.tolerance
+    assert window.dual_infeasibility <= study.optimize.tolerance
+    # Every axis strictly inside: the peaks the evaluation finds are the solver's bounds at most.
+    for check in run.limits.axes:
+        assert check.peaks["velocity"] <= check.axis.limits.max_velocity
+        assert check.peaks["acceleration"] <= check.axis.limits.max_acceleration
+
+
+def test_the_solvers_cost_is_the_reports_objective_plus_the_regularisation(optimum):
+    """The transcription's cost (its own model of legs, felt cues and sensors) equals the
+    objective the evaluation computes on the motion it found: one definition, two evaluations."""
+    _, result = optimum
+    assert result.windows[0].cost == pytest.approx(result.objective + result.regularisation, rel=1e-7)
+    assert result.regularisation < 1e-3 * result.objective
+
+
+def test_the_optimum_beats_the_studys_washout_on_the_same_input(optimum):
+    study, result = optimum
+    washout = run_study(study, result.run.signal)
+    assert washout.limits_passed
+    assert result.objective < objective_value(washout, study.optimize)
+    assert result.warm_start_objective == pytest.approx(objective_value(washout, study.optimize))
+
+
+def test_no_feasible_trial_of_a_tuning_beats_the_optimum(optimum, tmp_path):
+    from workbench.tuning.evaluate import evaluate
+    from workbench.tuning.runner import load_spec, run_tuning
+
+    study, result = optimum
+    path = _study(tmp_path, extra="""
+[tune]
+trials = 10
+sampler = "random"
+seed = 3
+[[tune.parameter]]
+path = "cueing.specific_force.scale.x"
+also = ["cueing.specific_force.scale.y"]
+low = 0.2
+high = 1.0
+[[tune.parameter]]
+path = "cueing.tilt.x.omega_n_radps"
+also = ["cueing.tilt.y.omega_n_radps"]
+low = 1.0
+high = 8.0
+[[tune.objective]]
+metric = "perception.rms_error"
+weights = { fx = 1.0, fy = 1.0, fz = 1.0, wx = 1.0, wy = 1.0, wz = 1.0 }
+""")
+    spec = load_spec(path)
+    run = run_tuning(spec, tmp_path / "tuning")
+    values = []
+    for trial in run.study.trials:
+        if trial.params and evaluate(spec, trial.params).feasible:
+            tuned = run_study(spec.study_with(trial.params, spec.training_inputs[0]), result.run.signal)
+            values.append(objective_value(tuned, study.optimize))
+    assert len(values) >= 3, "the test needs feasible trials to compare with"
+    assert min(values) >= result.objective
+
+
+def test_a_finer_grid_and_a_longer_overlap_change_the_cost_by_less_than_one_percent(optimum, tmp_path):
+    _, coarse = optimum
+    fine_study = load_study(_study(tmp_path, "fine", rate=100.0))
+    fine = optimize_study(fine_study, fine_study.optimize)
+    assert fine.converged
+    assert abs(fine.objective / coarse.objective - 1) < 0.01
+
+    short = load_study(_study(tmp_path, "short_overlap", window=1.5, overlap=1.5))
+    long = load_study(_study(tmp_path, "long_overlap", window=1.5, overlap=2.5))
+    a, b = (optimize_study(s, s.optimize) for s in (short, long))
+    assert len(a.windows) == 2 and a.converged and b.converged
+    assert abs(a.objective / b.objective - 1) < 0.01
+    assert b.objective >= coarse.objective * (1 - 1e-6)     # windows only restrict the one-window optimum
+
+
+def test_a_start_the_limits_cannot_recover_from_is_reported_as_infeasible(optimum):
+    study, result = optimum
+    start = np.zeros(9)
+    start[3] = 5.0        # heave rate 5 m/s from the neutral pose: the legs are far beyond 0.2 m/s
+    with pytest.raises(InfeasibleProblem, match="cannot hold"):
+        optimize_study(study, replace(study.optimize, max_iterations=200), result.run.signal, start=start)
+
+
+def _cli(*args):
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.run([sys.executable, "-m", "workbench", *map(str, args)], capture_output=True,
+                          text=True, env=env, timeout=600)
+
+
+def test_the_command_writes_a_runs_files_and_other_runs_report_their_ratio_to_it(tmp_path):
+    path = _study(tmp_path)
+    proc = _cli("optimize", path, "--out", tmp_path / "opt", "--no-plots")
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads((tmp_path / "opt" / "report.json").read_text())
+    solver = json.loads((tmp_path / "opt" / "solver.json").read_text())
+    assert report["pass"] and solver["converged"]
+    assert report["code_path"]["cueing"].startswith("optimal control (IPOPT")
+    assert report["objective"]["value"] == pytest.approx(solver["objective"])
+    assert (tmp_path / "opt" / "timeseries.csv").is_file()
+    assert "The optimal motion" in (tmp_path / "opt" / "report.md").read_text()
+
+    proc = _cli("run", path, "--out", tmp_path / "run", "--no-plots")
+    assert proc.returncode == 0, proc.stderr
+    run = json.loads((tmp_path / "run" / "report.json").read_text())["objective"]
+    assert run["optimum"] == pytest.approx(solver["objective"])
+    assert run["objective_vs_optimum"] >= 1.0
+
+
+@pytest.mark.parametrize("table, key", [
+    ('solver = "snopt"', "solver"),
+    ("tolerance = -1.0", "tolerance"),
+    ("weights = { fx = -1.0 }", "fx"),
+    ("horizon_s = 3.0", "unknown key 'horizon_s'"),
+])
+def test_bad_optimize_values_are_refused_naming_the_key(tmp_path, table, key):
+    path = tmp_path / "bad.toml"
+    text = _study(tmp_path).read_text().replace("[optimize]\n", f"[optimize]\n{table}\n")
+    path.write_text(text)
+    proc = _cli("optimize", path, "--out", tmp_path / "out")
+    assert proc.returncode == 2
+    message = proc.stderr.strip()
+    assert "Traceback" not in message and len(message.splitlines()) == 1
+    assert f"{path}: optimize" in message and key in message
+    assert not (tmp_path / "out").exists()
+
+
+def test_the_serial_robot_is_refused_with_the_reason(tmp_path):
+    doc = read_study_document(ROOT / "studies" / "cms_lateral_step.toml")
+    study = parse_study(doc, ROOT / "studies" / "cms_lateral_step.toml")
+    with pytest.raises(Exception, match="parallel platforms"):
+        optimize_study(study, study.optimize)

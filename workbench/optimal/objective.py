@@ -1,0 +1,85 @@
+"""The objective: one number per run, the same for a washout, an MPC run and the optimum.
+
+J = sum_a w_a mean_k (e_a,k / threshold_a)^2, e the perceived-cue error of axis a at sample k as
+``perception.perception_metrics`` defines it (the rider's perceived cue against the unscaled
+vehicle's, specific force as deviations from the first sample), so J = sum_a w_a (rms_a /
+threshold_a)^2 with the report's ``perception`` RMS errors. ``problem`` sums the same terms
+sample by sample (``error_weights``); tests/test_optimize.py holds the two equal on the optimum.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+
+import numpy as np
+
+from workbench.cache import cache_dir
+from workbench.evaluation.perception import PerceptionModel
+from workbench.optimal.spec import OptimizeSpec
+
+__all__ = ["OBJECTIVE_DEFINITION", "error_weights", "known_optimum", "objective_terms", "objective_value",
+           "optimum_key", "record_optimum"]
+
+
+OBJECTIVE_DEFINITION = (
+    "sum over the axes of weight x mean((perceived error / perception threshold)^2): the rider's perceived "
+    "cues against the unscaled vehicle's, as perception.rms_error compares them ([optimize] weights); the "
+    "optimum (workbench optimize) is the least any motion inside every limit can reach on the same input")
+
+
+def error_weights(spec: OptimizeSpec, model: PerceptionModel) -> np.ndarray:
+    """(6,) w_a / threshold_a^2 in ``AXES`` order: the factor of each axis' squared error."""
+    return spec.weights.as_array() / model.thresholds**2
+
+
+def objective_terms(result, spec: OptimizeSpec) -> dict[str, float]:
+    """Each axis' share of the objective of ``result`` (a ``chain.RunResult``)."""
+    factors = error_weights(spec, result.study.perception)
+    return {m.axis: float(f * m.rms_error**2)
+            for m, f in zip(result.perception.metrics, factors, strict=True)}
+
+
+def objective_value(result, spec: OptimizeSpec) -> float:
+    """The objective of ``result`` (a ``chain.RunResult``)."""
+    return float(sum(objective_terms(result, spec).values()))
+
+
+# -- the optimum on an input, once computed ----------------------------------------------------
+
+def optimum_key(study, signal) -> str:
+    """What the optimum on ``signal`` depends on: the input, the platform and its limits, the
+    perception models, gravity and the cost ([optimize] less the solver's own settings)."""
+    spec = study.optimize
+    digest = hashlib.sha256()
+    for array in (signal.t_s, signal.specific_force_mps2, signal.angular_velocity_radps):
+        digest.update(np.ascontiguousarray(array, dtype=float).tobytes())
+    digest.update(repr((study.platform, study.perception, study.cueing.gravity_mps2, spec.weights,
+                        spec.jerk_weight, spec.window_s, spec.overlap_s)).encode())
+    return digest.hexdigest()[:32]
+
+
+def record_optimum(study, signal, value: float) -> None:
+    """Keep the optimum's objective for the reports of other runs on the same input (best effort:
+    an unwritable cache only loses the comparison)."""
+    path = cache_dir("optimum") / f"{optimum_key(study, signal)}.json"
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent)
+        with os.fdopen(fd, "w") as f:
+            json.dump({"objective": value, "study": study.name}, f)
+        os.replace(tmp, path)
+    except OSError:
+        pass
+
+
+def known_optimum(result) -> float | None:
+    """The optimum's objective on ``result``'s input and platform if ``workbench optimize`` has
+    computed it on this machine (``record_optimum``), else None."""
+    path = cache_dir("optimum") / f"{optimum_key(result.study, result.signal)}.json"
+    try:
+        return float(json.loads(path.read_text())["objective"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None

@@ -1,0 +1,407 @@
+"""The optimal platform motion on a known input: a multiple-shooting transcription, solved
+window by window with a solver of the casadi wheel.
+
+Decision variables, per sample k of a window: the state x_k = (q, q', q'' of the platform's
+degrees of freedom (``realised_dofs``, e.g. heave, roll, pitch), the six perception sensors'
+states) and the control u_k = q''' (the jerk, constant over the period: q, q', q'' follow
+exactly). The kinematics are the platform's own one-sample model (``kinematics.symbolic``, the
+model ``trajectory`` evaluates), so the legs are exact functions of the pose: every leg's
+length, rate and acceleration is a hard constraint on every sample. The sensors are the step
+``perception.sensor_model`` gives ``perceive``, fed with the felt cues' deviation from the first
+sample. Cost: the objective's terms sample by sample (``objective.error_weights``) plus
+``jerk_weight`` x the squared jerk.
+
+One stage of the chain is one CasADi function (state and control -> next state, leg motion); it
+and the derivatives the solvers ask for are compiled once into a library (``native``, cached on
+disk by the generated code) and loaded as an external function; without a compiler the solver
+evaluates it in CasADi's virtual machine (same numbers, slower).
+
+Long inputs are solved in windows: each keeps ``window_s`` of its solution, having looked
+``overlap_s`` further, and the next starts from the state it ends in (memory bounded by the
+window; the last window is padded with samples of zero weight, on which the limits still hold,
+so every window has the same size and one solver serves them all).
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from workbench import native
+from workbench.chain import RunResult, run_study
+from workbench.cueing.base import CueingResult, PlatformMotion
+from workbench.errors import InputError
+from workbench.evaluation.perception import perceive, sensor_model
+from workbench.optimal.objective import error_weights, objective_value
+from workbench.optimal.spec import OptimizeSpec
+from workbench.sources.motion import MotionSignal
+from workbench.steps import run_steps
+from workbench.study import Study
+
+__all__ = ["InfeasibleProblem", "OptimizeResult", "WindowStats", "optimize_study"]
+
+DOFS = ("x", "y", "z", "roll", "pitch", "yaw")
+
+LIMIT_SHRINK = 1e-7
+"""The limits the solver holds, inside the platform's by this share of each (the evaluation
+counts a sample beyond a limit from 1e-9 of it; an interior-point solution meets its
+constraints to round-off)."""
+
+
+class InfeasibleProblem(InputError):
+    """No motion from the start state keeps every limit (the solver proved it, or could not
+    leave the infeasible region)."""
+
+
+@dataclass(frozen=True)
+class WindowStats:
+    """One window's solve: the input span it saw and kept [s], the solver's verdict, iterations,
+    final primal and dual infeasibility (the solver's KKT residual, scaled as it tests them),
+    its cost (objective and regularisation terms of the window) and the wall time [s]."""
+
+    start_s: float
+    kept_until_s: float
+    seen_until_s: float
+    status: str
+    converged: bool
+    iterations: int
+    primal_infeasibility: float | None
+    dual_infeasibility: float | None
+    cost: float
+    seconds: float
+
+
+@dataclass(frozen=True, eq=False)
+class OptimizeResult:
+    """The optimum as a run (``run``: evaluated as ``workbench run`` evaluates any), its
+    objective (``objective.objective_value`` of ``run``), the regularisation the solver added
+    (jerk_weight x mean squared jerk), the windows' solves and the total solve time [s]."""
+
+    run: RunResult
+    spec: OptimizeSpec
+    objective: float
+    regularisation: float
+    windows: tuple[WindowStats, ...]
+    seconds: float
+    code_path: str
+    warm_start_objective: float
+
+    @property
+    def converged(self) -> bool:
+        return all(w.converged for w in self.windows)
+
+    def as_dict(self) -> dict:
+        """solver.json: the problem's size, the solver's statistics per window."""
+        return {
+            "solver": self.spec.solver,
+            "code_path": self.code_path,
+            "converged": self.converged,
+            "objective": self.objective,
+            "regularisation": self.regularisation,
+            "warm_start_objective": self.warm_start_objective,
+            "seconds": self.seconds,
+            "tolerance": self.spec.tolerance,
+            "windows": [w.__dict__ for w in self.windows],
+        }
+
+
+# -- the stage ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class _Stage:
+    """The chain over one sample period. State x = (q, q', q'' (n_dofs each), the sensors' states:
+    they see the felt cues' deviation from those at rest in the neutral pose, the run's start, as
+    ``perceive`` settles them on the first sample); control u = the jerk.
+
+    step(x, u, constants) -> (x_next, legs (3 n_axes): lengths, rates, accelerations at the
+    period's end), ``constants`` = (period [s], the sensors' coefficients): inputs, so that one
+    compiled library serves every sample rate and perception model;
+    cost(x, u, constants, ref (6), weight (1), error_factors (6), jerk_weight (1)) and
+    terminal(x, constants, ref, weight, error_factors): a sample's terms of the cost."""
+
+    step: ca.Function
+    constants: np.ndarray
+    cost: ca.Function
+    terminal: ca.Function
+    n_dofs: int
+    n_states: int
+    n_legs: int
+    compiled: bool
+
+
+def _jets(values, dofs: tuple[str, ...]):
+    """The platform's degree-of-freedom vector -> (linear (3,), angular (3,)) with zeros elsewhere."""
+    full = [ca.SX(0)] * 6
+    for j, dof in enumerate(dofs):
+        full[DOFS.index(dof)] = values[j]
+    return ca.vertcat(*full[:3]), ca.vertcat(*full[3:])
+
+
+def _stage(study: Study, period_s: float) -> _Stage:
+    kinematics = study.platform.build().kinematics
+    dofs = tuple(kinematics.realised_dofs)
+    sensors = sensor_model(study.perception, period_s)
+    n, ns, g = len(dofs), sensors.n_states, study.cueing.gravity_mps2
+    x, u = ca.SX.sym("x", 3 * n + ns), ca.SX.sym("u", n)
+    constants = ca.SX.sym("constants", 1 + sensors.coefficients.size)
+    dt, coefficients = constants[0], constants[1:]
+    q, dq, ddq, xs = x[:n], x[n:2 * n], x[2 * n:3 * n], x[3 * n:]
+    qn = q + dt * dq + dt**2 / 2 * ddq + dt**3 / 6 * u
+    dqn = dq + dt * ddq + dt**2 / 2 * u
+    ddqn = ddq + dt * u
+    jets = lambda *series: [v for s in series for v in _jets(s, dofs)]   # (p, e, v, w, a, wd)
+    reorder = lambda j: (j[0], j[2], j[4], j[1], j[3], j[5])               # symbolic's argument order
+    legs, felt = kinematics.symbolic(*reorder(jets(qn, dqn, ddqn)), g)
+    at_rest = ca.vertcat(ca.DM.zeros(x.numel() + n), period_s, sensors.coefficients)
+    f0 = ca.evalf(ca.substitute(felt, ca.vertcat(x, u, constants), at_rest))
+    last = np.cumsum([m + 1 for m in sensors.orders]) - 1     # each sensor's last input
+    held = ca.vertcat(*[xs[int(i)] for i in last])
+    xs_next, _ = sensors.step(xs, ca.vertcat(held, felt - f0), coefficients)
+    _, perceived = sensors.step(xs, ca.vertcat(held, held), coefficients)
+    n_legs = legs.numel() // 3
+    step = ca.Function(f"optimal_stage_{study.platform.type}", [x, u, constants],
+                       [ca.vertcat(qn, dqn, ddqn, xs_next), ca.densify(legs)])
+    ref, weight, factors, jerk_weight = (ca.SX.sym(s, k) for s, k in
+                                         (("ref", 6), ("weight", 1), ("factors", 6), ("jerk_weight", 1)))
+    error = weight * ca.dot(factors, (perceived - ref) ** 2)
+    cost = ca.Function("stage_cost", [x, u, constants, ref, weight, factors, jerk_weight],
+                       [error + jerk_weight * ca.sumsqr(u)])
+    terminal = ca.Function("terminal_cost", [x, constants, ref, weight, factors], [error])
+    compiled = _compiled(step)
+    return _Stage(compiled or step, np.r_[period_s, sensors.coefficients], cost, terminal, n, x.numel(),
+                  3 * n_legs, compiled is not None)
+
+
+def _compiled(step: ca.Function) -> ca.Function | None:
+    """``step`` and the derivatives CasADi's differentiation of a map of it asks for (its
+    Jacobian, first-order forward and reverse modes and the Jacobian of the reverse mode),
+    compiled into a cached library and loaded as an external function; None without a compiler."""
+    if native.mode() == "off":
+        return None
+    generator = ca.CodeGenerator(f"{step.name()}.c", {"with_header": False})
+    for function in (step, step.jacobian(), step.forward(1), step.reverse(1), step.reverse(1).jacobian()):
+        generator.add(function)
+    # native builds C++: the generated C's symbols keep C linkage for ``external`` to find them
+    source = native.write_source(f'extern "C" {{\n{generator.dump()}\n}}\n', f"{step.name()}.c")
+    if source is None:
+        return None
+    library = native.shared_library(source / f"{step.name()}.c", ("-O1",), name=step.name())
+    return None if library is None else ca.external(step.name(), str(library))
+
+
+# -- one window's problem ----------------------------------------------------------------------
+
+
+class _Window:
+    """The NLP of a window of ``n_samples`` samples from a given state (rest in the neutral pose,
+    or where the previous window's kept part ends), built once and solved for every window of
+    that size."""
+
+    def __init__(self, stage: _Stage, lower: np.ndarray, upper: np.ndarray, n_samples: int,
+                 spec: OptimizeSpec):
+        self.stage, self.n_samples, self.spec = stage, n_samples, spec
+        nx, nu, nh = stage.n_states, stage.n_dofs, stage.n_legs
+        n = n_samples - 1                                  # periods
+        self.nz = nx + nu
+        w = ca.MX.sym("w", n * self.nz + nx)
+        z = ca.reshape(w[:n * self.nz], self.nz, n)
+        xk, uk, x_last = z[:nx, :], z[nx:, :], w[n * self.nz:]
+        # parameters: start state, per sample reference (6) and weight (1), error factors, jerk weight
+        pm = ca.MX.sym("p", nx + 7 * n_samples + 6 + 1)
+        ref = ca.reshape(pm[nx:nx + 6 * n_samples], 6, n_samples)
+        weight = pm[nx + 6 * n_samples:nx + 7 * n_samples].T
+        factors, jerk_weight = pm[-7:-1] / n_samples, pm[-1]   # means over the window's samples
+        constants = ca.repmat(ca.DM(stage.constants), 1, n)
+        x_next, legs = stage.step.map(n)(xk, uk, constants)
+        gaps = ca.horzcat(xk[:, 1:], x_last) - x_next
+        g = ca.vertcat(gaps[:, 0], xk[:, 0] - pm[:nx], legs[:, 0],
+                       ca.reshape(ca.vertcat(gaps[:, 1:], legs[:, 1:]), -1, 1))
+        costs = stage.cost.map(n)(xk, uk, constants, ref[:, :n], weight[:, :n], ca.repmat(factors, 1, n),
+                                  jerk_weight / n)
+        f = ca.sum2(costs) + stage.terminal(x_last, stage.constants, ref[:, n], weight[:, n], factors)
+        zero = np.zeros(nx)
+        self.lbg = np.concatenate([zero, zero, lower, np.tile(np.concatenate([zero, lower]), n - 1)])
+        self.ubg = np.concatenate([zero, zero, upper, np.tile(np.concatenate([zero, upper]), n - 1)])
+        nlp = {"x": w, "p": pm, "f": f, "g": g}
+        if spec.solver == "fatrop":
+            options = {"structure_detection": "manual", "N": n, "nx": [nx] * (n + 1), "nu": [nu] * n + [0],
+                       "ng": [nx + nh] + [nh] * (n - 1) + [0],
+                       "fatrop": {"print_level": 0, "tol": spec.tolerance, "max_iter": spec.max_iterations}}
+        else:
+            shown = int(os.environ.get("WORKBENCH_IPOPT_PRINT", "0"))   # IPOPT's log, for diagnosis
+            options = {"ipopt": {"print_level": shown, "sb": "yes", "tol": spec.tolerance,
+                                 "max_iter": spec.max_iterations, "bound_relax_factor": 0.0,
+                                 "linear_solver": "mumps"}}
+        self.solver = ca.nlpsol("optimum", spec.solver, nlp, {**options, "print_time": False})
+
+    def pack(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """States (n_samples, nx) and controls (n_samples - 1, nu) -> the variable vector."""
+        return np.concatenate([np.hstack([x[:-1], u]).ravel(), x[-1]])
+
+    def unpack(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        n, nx = self.n_samples - 1, self.stage.n_states
+        z = w[:n * self.nz].reshape(n, self.nz)
+        return np.vstack([z[:, :nx], w[n * self.nz:]]), z[:, nx:]
+
+    def solve(self, start: np.ndarray, ref: np.ndarray, weight: np.ndarray, factors: np.ndarray,
+              guess: np.ndarray):
+        """(variables, cost, status, converged, iterations, primal and dual infeasibility, seconds)
+        from ``start`` (nx,) for references ``ref`` (n_samples, 6) of weight ``weight`` (n_samples,)."""
+        p = np.concatenate([start, ref.ravel(), weight, factors, [self.spec.jerk_weight]])
+        t0 = time.perf_counter()
+        out = self.solver(x0=guess, p=p, lbg=self.lbg, ubg=self.ubg)
+        stats = self.solver.stats()
+        iterations = stats.get("iterations", {})
+        last = lambda key: float(iterations[key][-1]) if iterations.get(key) else None
+        return (np.asarray(out["x"]).ravel(), float(out["f"]), stats.get("return_status", "?"),
+                bool(stats.get("success", False)), int(stats.get("iter_count", -1)), last("inf_pr"),
+                last("inf_du"), time.perf_counter() - t0)
+
+
+@functools.lru_cache(maxsize=4)
+def _window(stage: _Stage, lower: tuple, upper: tuple, n_samples: int, spec: OptimizeSpec) -> _Window:
+    return _Window(stage, np.array(lower), np.array(upper), n_samples, spec)
+
+
+_STAGES: dict[str, _Stage] = {}
+
+
+def _cached_stage(study: Study, period_s: float) -> _Stage:
+    """``_stage``, built once per platform, perception model, gravity and period in a process."""
+    key = repr((study.platform, study.perception, study.cueing.gravity_mps2, period_s))
+    if key not in _STAGES:
+        if len(_STAGES) >= 8:
+            _STAGES.clear()
+        _STAGES[key] = _stage(study, period_s)
+    return _STAGES[key]
+
+
+# -- the whole input ---------------------------------------------------------------------------
+
+
+def _limits(platform) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds of (lengths, rates, accelerations) of every axis, inside the limits by LIMIT_SHRINK."""
+    lim = [a.limits for a in platform.axes]
+    if any(x.max_jerk is not None for x in lim):
+        raise InputError("optimize: jerk-limited axes are not in the transcription yet (its constraints "
+                         "are positions, velocities and accelerations)")
+    inset = lambda x: x.half_range * LIMIT_SHRINK
+    lower = [x.min_position + inset(x) for x in lim] + [-(1 - LIMIT_SHRINK) * x.max_velocity for x in lim] \
+        + [-(1 - LIMIT_SHRINK) * x.max_acceleration for x in lim]
+    upper = [x.max_position - inset(x) for x in lim] + [(1 - LIMIT_SHRINK) * x.max_velocity for x in lim] \
+        + [(1 - LIMIT_SHRINK) * x.max_acceleration for x in lim]
+    return np.array(lower), np.array(upper)
+
+
+def _dof_motion(motion: PlatformMotion, dofs: tuple[str, ...]) -> tuple[np.ndarray, ...]:
+    """(q, q', q'') (N, n_dofs) of ``dofs`` in a platform motion."""
+    pick = lambda lin, ang: np.column_stack([np.hstack([lin, ang])[:, DOFS.index(d)] for d in dofs])
+    return (pick(motion.position_m, motion.euler_rad), pick(motion.velocity_mps, motion.euler_rate_radps),
+            pick(motion.acceleration_mps2, motion.euler_acc_radps2))
+
+
+def _motion(t_s: np.ndarray, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray,
+            dofs: tuple[str, ...]) -> PlatformMotion:
+    """A platform motion that moves ``dofs`` as (q, q', q'') and no other."""
+    full = [np.zeros((len(t_s), 6)) for _ in range(3)]
+    for j, d in enumerate(dofs):
+        for f, s in zip(full, (q, dq, ddq), strict=True):
+            f[:, DOFS.index(d)] = s[:, j]
+    (p, e), (v, w), (a, wd) = ((f[:, :3], f[:, 3:]) for f in full)
+    return PlatformMotion(t_s, p, v, a, e, w, wd)
+
+
+def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None = None,
+                   progress=None, start: np.ndarray | None = None) -> OptimizeResult:
+    """The optimal motion of ``study``'s platform on ``signal`` (default: the study's input),
+    starting at rest in the neutral pose (``start``: another (q, q', q'') of the platform's degrees
+    of freedom, the sensors settled); ``progress(done, total, what)`` after each window.
+
+    From rest in the neutral pose the problem is always feasible (staying there is a solution);
+    from another start it may not be: InfeasibleProblem."""
+    t_start = time.perf_counter()
+    signal = study.load_signal() if signal is None else signal
+    washout = run_study(study, signal)                  # the warm start, and the platform
+    platform = washout.platform
+    if not hasattr(getattr(platform, "kinematics", None), "symbolic"):
+        raise InputError(f"{study.path}: optimize covers the parallel platforms (pneumatic 3-DOF, Stewart "
+                         f"hexapod), not '{study.platform.type}' yet")
+    dt, total = signal.period_s, signal.n_samples
+    stage = _cached_stage(study, dt)
+    dofs, n = tuple(platform.kinematics.realised_dofs), stage.n_dofs
+    lower, upper = (tuple(b) for b in _limits(platform))
+    keep = max(1, int(round(spec.window_s / dt)))        # periods each window keeps
+    size = min(total, keep + int(round(spec.overlap_s / dt)) + 1)   # samples each window solves
+    if size == total:
+        keep = total - 1
+    n_windows = 1 + max(0, -(-(total - size) // keep))
+
+    vehicle = perceive(study.perception, washout.vehicle_cues, dt)
+    ref = vehicle - np.concatenate([vehicle[0, :3], np.zeros(3)])    # deviations, as the metrics
+    factors = error_weights(spec, study.perception)
+    guess_x, guess_u = _warm_start(stage, washout, dofs)
+    window = _window(stage, lower, upper, size, spec)
+
+    x, u = guess_x.copy(), guess_u.copy()                # overwritten window by window
+    x[0] = 0.0                                           # rest in the neutral pose
+    if start is not None:
+        x[0, :3 * n] = np.asarray(start, dtype=float).ravel()
+    windows: list[WindowStats] = []
+    s0 = 0
+    while True:
+        span = np.arange(s0, s0 + size)
+        real = span < total
+        samples = np.minimum(span, total - 1)            # padding repeats the last sample, weight 0
+        gu = guess_u[np.minimum(span[:-1], total - 2)] * real[1:, None]
+        solution, cost, status, ok, iterations, inf_pr, inf_du, seconds = window.solve(
+            x[s0], ref[samples], real.astype(float), factors, window.pack(guess_x[samples], gu))
+        if not ok and status in ("Infeasible_Problem_Detected", "Restoration_Failed"):
+            raise InfeasibleProblem(
+                f"{study.path}: optimize: no motion from t = {signal.t_s[s0]:.2f} s keeps every "
+                f"{platform.axis_kind} limit (the solver: {status}): the limits cannot hold on this input")
+        xs, us = window.unpack(solution)
+        end = total - 1 if s0 + size >= total else s0 + keep       # the last sample kept
+        x[s0:end + 1], u[s0:end] = xs[:end + 1 - s0], us[:end - s0]
+        seen = min(s0 + size, total)                     # the solution beyond is the next guess
+        guess_x[s0:seen], guess_u[s0:seen - 1] = xs[:seen - s0], us[:seen - 1 - s0]
+        windows.append(WindowStats(float(signal.t_s[s0]), float(signal.t_s[end]), float(signal.t_s[seen - 1]),
+                                   status, ok, iterations, inf_pr, inf_du, cost, seconds))
+        if progress is not None:
+            progress(len(windows), n_windows, f"window to t = {signal.t_s[end]:.1f} s: {status}")
+        if end == total - 1:
+            break
+        s0 = end
+
+    motion = _motion(signal.t_s, x[:, :n], x[:, n:2 * n], x[:, 2 * n:3 * n], dofs)
+    solver_name = {"ipopt": "IPOPT (MUMPS)", "fatrop": "fatrop"}[spec.solver]
+    where = "compiled (external)" if stage.compiled else "in CasADi's virtual machine (no C++ compiler)"
+    code_path = f"optimal control ({solver_name}), stage {where}"
+    tilt_rate = np.zeros((total, 3))                     # every rotation of the optimum is its own choice
+    tilt_rate[:, :2] = motion.euler_rate_radps[:, :2]
+    cueing = CueingResult(motion, washout.vehicle_cues, channels={"tilt_euler_rate_radps": tilt_rate},
+                          code_path={"cueing": code_path})
+    run = run_study(study, signal, platform, cueing=cueing, cueing_params=spec)
+    regularisation = spec.jerk_weight * float(np.mean(np.sum(u**2, axis=1)))
+    return OptimizeResult(run, spec, objective_value(run, spec), regularisation, tuple(windows),
+                          time.perf_counter() - t_start, code_path, objective_value(washout, spec))
+
+
+def _warm_start(stage: _Stage, washout: RunResult, dofs: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """States (N, nx) and controls (N - 1, n_dofs): the washout's motion of the same degrees of
+    freedom (its jerk run through the stage from its first state, so that the sensors' states
+    follow it), the solvers' first guess (only its start may differ from rest)."""
+    q, dq, ddq = _dof_motion(washout.cueing.motion, dofs)
+    dt, total = washout.signal.period_s, washout.signal.n_samples
+    jerk = np.diff(ddq, axis=0) / dt
+    x0 = np.zeros(stage.n_states)
+    n = stage.n_dofs
+    x0[:n], x0[n:2 * n], x0[2 * n:3 * n] = q[0], dq[0], ddq[0]
+    constants = np.tile(stage.constants[:, None], (1, total - 1))
+    states, _ = run_steps(stage.step, x0, (jerk.T, constants), total - 1)
+    return np.vstack([x0, states.T]), jerk

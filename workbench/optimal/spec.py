@@ -1,0 +1,75 @@
+"""``[optimize]``: the cost and the numerics of the offline optimal-control problem."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from workbench.config import check_positive
+from workbench.errors import InputError
+
+__all__ = ["CueWeights", "OptimizeSpec", "SOLVERS"]
+
+SOLVERS = ("ipopt", "fatrop")
+"""NLP solvers of the casadi wheel the transcription can use."""
+
+
+@dataclass(frozen=True)
+class CueWeights:
+    """Weight of each axis' perceived-cue error in the objective (dimensionless: the errors are
+    divided by the axis' perception threshold first)."""
+
+    fx: float = 1.0   # perceived specific force, forward
+    fy: float = 1.0   # perceived specific force, left
+    fz: float = 1.0   # perceived specific force, up
+    wx: float = 1.0   # perceived angular velocity, roll
+    wy: float = 1.0   # perceived angular velocity, pitch
+    wz: float = 1.0   # perceived angular velocity, yaw
+
+    def __post_init__(self) -> None:
+        for name, value in zip(("fx", "fy", "fz", "wx", "wy", "wz"), self.as_array()):
+            if not (np.isfinite(value) and value >= 0):
+                raise InputError(f"weights.{name}: expected a finite number >= 0, got {value!r}")
+        if not self.as_array().any():
+            raise InputError("weights: at least one weight must be positive")
+
+    def as_array(self) -> np.ndarray:
+        return np.array([self.fx, self.fy, self.fz, self.wx, self.wy, self.wz], dtype=float)
+
+
+@dataclass(frozen=True)
+class OptimizeSpec:
+    """The optimal-control problem of ``workbench optimize`` and the ``objective`` of every report.
+
+    Objective = sum over the axes of weight x mean((perceived error / threshold)^2): the simulator
+    rider's perceived cues (the study's [perception] models) against the unscaled vehicle's, as
+    ``perception.rms_error`` compares them. The optimum minimises it plus ``jerk_weight`` x the
+    mean squared jerk of the platform's degrees of freedom (a small regularisation, reported
+    apart)."""
+
+    weights: CueWeights = CueWeights()
+    """Weight of each axis' perceived error (fx, fy, fz, wx, wy, wz)."""
+    jerk_weight: float = 1e-6
+    """Weight of the mean squared jerk of the platform's degrees of freedom [(m/s^3)^-2, (rad/s^3)^-2]."""
+    window_s: float = 20.0
+    """Input solved per window: each window keeps its first window_s and passes its end state on."""
+    overlap_s: float = 10.0
+    """How far each window looks beyond what it keeps (its preview of the next window's input)."""
+    solver: str = "ipopt"
+    """NLP solver: "ipopt" (MUMPS) or "fatrop" (structure-exploiting; its setup grows with the window)."""
+    tolerance: float = 1e-8
+    """The solver's convergence tolerance on the scaled KKT residual."""
+    max_iterations: int = 500
+    """Iterations per window before the solver gives up (reported, not a crash)."""
+
+    def __post_init__(self) -> None:
+        check_positive(self, "window_s", "tolerance")
+        if not (np.isfinite(self.jerk_weight) and self.jerk_weight >= 0):
+            raise InputError(f"jerk_weight: expected a finite number >= 0, got {self.jerk_weight!r}")
+        if not (np.isfinite(self.overlap_s) and self.overlap_s >= 0):
+            raise InputError(f"overlap_s: expected a finite number >= 0, got {self.overlap_s!r}")
+        if self.solver not in SOLVERS:
+            raise InputError(f"solver: expected one of {', '.join(map(repr, SOLVERS))}, got {self.solver!r}")
+        if self.max_iterations < 1:
+            raise InputError(f"max_iterations: expected a positive integer, got {self.max_iterations!r}")
