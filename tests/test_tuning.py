@@ -230,6 +230,7 @@ def test_tuned_study_runs_and_compare_reports_both(tmp_path):
     assert ("cueing.tilt.x.omega_n_radps" in comparison["differing_parameters"]
             or summary["best"]["trial"] == 0)
     assert "Parameters that differ" in (tmp_path / "cmp" / "report.md").read_text()
+    assert all(comparison["objective"][n]["value"] > 0 for n in comparison["studies"])
 
 
 def test_run_refuses_to_overwrite_a_tuning_folder(tmp_path):

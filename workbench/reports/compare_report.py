@@ -50,6 +50,7 @@ def write_comparison(results: list[RunResult], out_dir: str | Path, force: bool 
             "fidelity": by_name("fidelity"),
             "vehicle_fidelity": by_name("vehicle_fidelity"),
             "perception": dict(zip(names, (rep["perception"]["axes"] for rep in reports))),
+            "objective": by_name("objective"),
         }
         (tmp / "comparison.json").write_text(json.dumps(comparison, indent=2, allow_nan=False) + "\n")
         (tmp / "report.md").write_text(_markdown(results, comparison, len(keys)))
@@ -73,7 +74,11 @@ def _markdown(results: list[RunResult], comparison: dict, n_params: int) -> str:
     row = lambda label, cells: f"| {label} | " + " | ".join(cells) + " |"
     lines = [f"# Comparison: {' vs '.join(names)} (`{comparison['platform']}`)", "", head, sep,
              row("result", ["PASS" if comparison["pass"][n] else "FAIL" for n in names]),
-             row("study file", [f"`{r.study.path}`" for r in results]), "",
+             row("study file", [f"`{r.study.path}`" for r in results]),
+             row("objective ([optimize] of each study)",
+                 [_cell(comparison["objective"][n]["value"]) for n in names]),
+             row("× the optimum on the input", [_cell(comparison["objective"][n]["objective_vs_optimum"], 3)
+                                               for n in names]), "",
              f"## Parameters that differ ({len(comparison['differing_parameters'])} of {n_params})", "",
              head, sep]
     for k, vals in comparison["differing_parameters"].items():

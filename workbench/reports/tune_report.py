@@ -96,8 +96,9 @@ def _tilt_dict(spec, params, outcome: TrialOutcome) -> dict:
 
 
 def _outcome_dict(trial, spec, validation) -> dict:
-    """One trial in summary.json. Its training inputs are run again for the tilt rates (the trial
-    records only its objectives and constraints)."""
+    """One trial in summary.json. Its training inputs are run again for the tilt rates and the
+    [optimize] objective against the optimum (the trial records only its objectives and
+    constraints)."""
     d = {
         "trial": trial.number,
         "objectives": list(trial.values),
@@ -106,8 +107,10 @@ def _outcome_dict(trial, spec, validation) -> dict:
         "constraints": _sorted(trial.constraints),
         "headroom_pct": _headroom_pct(_sorted(trial.constraints), spec.margin),
         "per_input_objectives": trial.user_attrs.get("per_input", []),
-        "tilt_rate": _tilt_dict(spec, trial.params, evaluate(spec, trial.params)),
     }
+    outcome = evaluate(spec, trial.params, against_optimum=True)
+    d["tilt_rate"] = _tilt_dict(spec, trial.params, outcome)
+    d["objective_vs_optimum"] = list(outcome.optimum)
     if validation is not None:
         d["validation"] = {"objectives": list(validation.objectives), "feasible": validation.feasible,
                            "constraints": _sorted(validation.constraints),
@@ -401,7 +404,16 @@ def _markdown(run: TuneRun, s: dict) -> str:
               "all inputs"
               + (f", and so is every tolerance on the motion made versus commanded ({tolerances[2:]})"
                  if tolerances else "") + tilt + "; only trials that respect all of them can be best.", ""]
-    lines += ["## Conclusions", ""]
+    for label in ("baseline", "best"):
+        shown = []
+        for k, o in enumerate((s.get(label) or {}).get("objective_vs_optimum", [])):
+            ratio = o["objective_vs_optimum"]
+            shown.append(f"input {k + 1}: {o['objective']:.4g}"
+                         + ("" if ratio is None else f" ({ratio:.3f} × the optimum, {o['optimum']:.4g})"))
+        if shown:
+            lines.append(f"[optimize] objective of the {label} trial (`workbench optimize` gives the "
+                         "optimum): " + "; ".join(shown) + ".")
+    lines += ["", "## Conclusions", ""]
     lines += [f"- {c}" for c in s["conclusions"]] or [
         f"Nothing to flag: no held-out input on which the tuned set is worse, at least {ON_LIMIT_PCT:g} % "
         "headroom on every constraint, tilt rates below the canal thresholds."]

@@ -130,16 +130,23 @@ class TrialOutcome:
     constraints: dict[str, float]
     per_input: tuple[tuple[float, ...], ...]
     peak_tilt_rate_radps: dict[str, float] = field(default_factory=dict)
+    optimum: tuple[dict, ...] = ()
+    """Per input, with ``evaluate(..., against_optimum=True)``: the run's [optimize] objective, the
+    optimum's on that input where ``workbench optimize`` has computed it, and their ratio."""
 
     @property
     def feasible(self) -> bool:
         return all(v <= 0 for v in self.constraints.values())
 
 
-def evaluate(spec: TuneSpec, values: dict[str, Any], inputs: tuple[dict, ...] | None = None) -> TrialOutcome:
-    """Run ``values`` on ``inputs`` (default: the training inputs)."""
+def evaluate(spec: TuneSpec, values: dict[str, Any], inputs: tuple[dict, ...] | None = None,
+             against_optimum: bool = False) -> TrialOutcome:
+    """Run ``values`` on ``inputs`` (default: the training inputs); ``against_optimum``: also
+    give each run's objective against the optimum on its input (``TrialOutcome.optimum``)."""
+    from workbench.optimal import objective as optimal
+
     inputs = spec.training_inputs if inputs is None else inputs
-    per_input, constraints, tilt = [], {}, {}
+    per_input, constraints, tilt, optimum = [], {}, {}, []
     for table in inputs:
         study = spec.study_with(values, table)
         result = run_study(study, _signal(study))
@@ -148,6 +155,10 @@ def evaluate(spec: TuneSpec, values: dict[str, Any], inputs: tuple[dict, ...] | 
             constraints[k] = max(constraints.get(k, -np.inf), v)
         for k, v in peak_tilt_rate(result).items():
             tilt[k] = max(tilt.get(k, 0.0), v)
+        if against_optimum:
+            value, best = optimal.objective_value(result, study.optimize), optimal.known_optimum(result)
+            optimum.append({"objective": value, "optimum": best,
+                            "objective_vs_optimum": value / best if best else None})
     arr = np.array(per_input)
     agg = arr.mean(axis=0) if spec.aggregate == "mean" else arr.max(axis=0)
-    return TrialOutcome(tuple(float(x) for x in agg), constraints, tuple(per_input), tilt)
+    return TrialOutcome(tuple(float(x) for x in agg), constraints, tuple(per_input), tilt, tuple(optimum))
