@@ -210,3 +210,24 @@ def test_the_serial_robot_is_refused_with_the_reason(tmp_path):
     study = parse_study(doc, ROOT / "studies" / "cms_lateral_step.toml")
     with pytest.raises(Exception, match="parallel platforms"):
         optimize_study(study, study.optimize)
+
+
+def test_ctrl_c_during_a_solve_stops_the_command_and_writes_nothing(optimum, tmp_path):
+    """CasADi swallows a KeyboardInterrupt raised inside IPOPT (it returns a failed status and the
+    windows would go on); the command must stop with 130 instead. The module's fixture has built
+    the stage library, so 5 s after start the 60 s drive is inside its first window's solve."""
+    import signal
+    import time
+
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "workbench", "optimize",
+                             ROOT / "studies" / "pneumatic_3dof_paper.toml", "--out", out, "--no-plots"],
+                            stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+                            env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    proc.stderr.readline()            # the command's first line: it is past parsing
+    time.sleep(5.0)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "interrupted; no output written" in err and "Traceback" not in err
+    assert not out.exists()

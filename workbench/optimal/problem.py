@@ -24,8 +24,11 @@ so every window has the same size and one solver serves them all).
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
+import signal
+import threading
 import time
 from dataclasses import dataclass
 
@@ -43,7 +46,7 @@ from workbench.sources.motion import MotionSignal
 from workbench.steps import run_steps
 from workbench.study import Study
 
-__all__ = ["InfeasibleProblem", "OptimizeResult", "WindowStats", "optimize_study"]
+__all__ = ["InfeasibleProblem", "Interrupted", "OptimizeResult", "WindowStats", "optimize_study"]
 
 DOFS = ("x", "y", "z", "roll", "pitch", "yaw")
 
@@ -255,13 +258,46 @@ class _Window:
         from ``start`` (nx,) for references ``ref`` (n_samples, 6) of weight ``weight`` (n_samples,)."""
         p = np.concatenate([start, ref.ravel(), weight, factors, [self.spec.jerk_weight]])
         t0 = time.perf_counter()
-        out = self.solver(x0=guess, p=p, lbg=self.lbg, ubg=self.ubg)
+        with _signals_kept() as caught:
+            out = self.solver(x0=guess, p=p, lbg=self.lbg, ubg=self.ubg)
+        if caught:
+            raise Interrupted(caught[0])
         stats = self.solver.stats()
         iterations = stats.get("iterations", {})
         last = lambda key: float(iterations[key][-1]) if iterations.get(key) else None
         return (np.asarray(out["x"]).ravel(), float(out["f"]), stats.get("return_status", "?"),
                 bool(stats.get("success", False)), int(stats.get("iter_count", -1)), last("inf_pr"),
                 last("inf_du"), time.perf_counter() - t0)
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM during a solve (``signum``: which)."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+@contextlib.contextmanager
+def _signals_kept():
+    """CasADi turns a KeyboardInterrupt raised inside a solve (Ctrl-C) into a failed status and
+    goes on; here SIGINT and SIGTERM are recorded (the list yielded) and stop the solve, so that
+    the caller can raise them again once the solver has returned."""
+    caught: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield caught
+        return
+
+    def handler(signum, frame):
+        caught.append(signum)
+        raise KeyboardInterrupt
+
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield caught
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
 
 
 @functools.lru_cache(maxsize=4)
