@@ -231,3 +231,16 @@ def test_ctrl_c_during_a_solve_stops_the_command_and_writes_nothing(optimum, tmp
     assert proc.returncode == 130, err
     assert "interrupted; no output written" in err and "Traceback" not in err
     assert not out.exists()
+
+
+def test_the_committed_optimum_bounds_the_default_studys_washout():
+    """results/pneumatic_3dof_paper-optimum: its objective is the solver's, it holds every limit,
+    and the paper washout run now on the same drive is the README table's 3.27 times it."""
+    folder = ROOT / "results" / "pneumatic_3dof_paper-optimum"
+    report = json.loads((folder / "report.json").read_text())
+    solver = json.loads((folder / "solver.json").read_text())
+    assert report["limits_pass"] and solver["converged"]
+    assert report["objective"]["value"] == pytest.approx(solver["objective"], rel=1e-12)
+    study = load_study(ROOT / "studies" / "pneumatic_3dof_paper.toml")
+    washout = objective_value(run_study(study), study.optimize)
+    assert washout / report["objective"]["value"] == pytest.approx(3.27, abs=0.01)   # the README's table
