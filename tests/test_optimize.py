@@ -223,7 +223,10 @@ def test_ctrl_c_during_a_solve_stops_the_command_and_writes_nothing(optimum, tmp
     proc = subprocess.Popen([sys.executable, "-m", "workbench", "optimize",
                              ROOT / "studies" / "pneumatic_3dof_paper.toml", "--out", out, "--no-plots"],
                             stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
-                            env=dict(os.environ, PYTHONPATH=str(ROOT)))
+                            env=dict(os.environ, PYTHONPATH=str(ROOT)),
+                            # Ctrl-C's default action even where this test runs in a background job
+                            # (which ignores SIGINT, and a child inherits that)
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     proc.stderr.readline()            # the command's first line: it is past parsing
     time.sleep(5.0)
     proc.send_signal(signal.SIGINT)
