@@ -247,3 +247,14 @@ def test_the_committed_optimum_bounds_the_default_studys_washout():
     study = load_study(ROOT / "studies" / "pneumatic_3dof_paper.toml")
     washout = objective_value(run_study(study), study.optimize)
     assert washout / report["objective"]["value"] == pytest.approx(3.27, abs=0.01)   # the README's table
+
+
+def test_fatrop_finds_the_same_optimum_as_ipopt(optimum):
+    """Two solvers of the casadi wheel, one structure-exploiting, agree on a short stretch."""
+    study, _ = optimum
+    s = study.load_signal()
+    short = type(s)(s.t_s[:101], s.specific_force_mps2[:101], s.angular_velocity_radps[:101])
+    by = {s: optimize_study(study, replace(study.optimize, solver=s), short) for s in ("ipopt", "fatrop")}
+    assert all(r.converged and r.run.limits_passed for r in by.values())
+    assert by["fatrop"].objective == pytest.approx(by["ipopt"].objective, rel=1e-5)
+    assert by["fatrop"].code_path.startswith("optimal control (fatrop)")
