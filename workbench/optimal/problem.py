@@ -363,11 +363,11 @@ def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None
     from another start it may not be: InfeasibleProblem."""
     t_start = time.perf_counter()
     signal = study.load_signal() if signal is None else signal
-    washout = run_study(study, signal)                  # the warm start, and the platform
-    platform = washout.platform
+    platform = study.platform.build()
     if not hasattr(getattr(platform, "kinematics", None), "symbolic"):
         raise InputError(f"{study.path}: optimize covers the parallel platforms (pneumatic 3-DOF, Stewart "
                          f"hexapod), not '{study.platform.type}' yet")
+    washout = run_study(study, signal, platform)        # the warm start
     dt, total = signal.period_s, signal.n_samples
     stage = _cached_stage(study, dt)
     dofs, n = tuple(platform.kinematics.realised_dofs), stage.n_dofs
