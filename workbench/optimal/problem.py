@@ -99,7 +99,7 @@ class OptimizeResult:
         return all(w.converged for w in self.windows)
 
     def as_dict(self) -> dict:
-        """solver.json: the problem's size, the solver's statistics per window."""
+        """solver.json: the objective, the regularisation, and the solver's statistics per window."""
         return {
             "solver": self.spec.solver,
             "code_path": self.code_path,
