@@ -61,10 +61,14 @@ def optimum_key(study, signal) -> str:
     return digest.hexdigest()[:32]
 
 
+def _optimum_file(study, signal):
+    return cache_dir("optimum") / f"{optimum_key(study, signal)}.json"
+
+
 def record_optimum(study, signal, value: float) -> None:
     """Keep the optimum's objective for the reports of other runs on the same input (best effort:
     an unwritable cache only loses the comparison)."""
-    path = cache_dir("optimum") / f"{optimum_key(study, signal)}.json"
+    path = _optimum_file(study, signal)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=path.parent)
@@ -78,8 +82,7 @@ def record_optimum(study, signal, value: float) -> None:
 def known_optimum(result) -> float | None:
     """The optimum's objective on ``result``'s input and platform if ``workbench optimize`` has
     computed it on this machine (``record_optimum``), else None."""
-    path = cache_dir("optimum") / f"{optimum_key(result.study, result.signal)}.json"
     try:
-        return float(json.loads(path.read_text())["objective"])
+        return float(json.loads(_optimum_file(result.study, result.signal).read_text())["objective"])
     except (OSError, ValueError, KeyError, TypeError):
         return None

@@ -24,11 +24,8 @@ so every window has the same size and one solver serves them all).
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import os
-import signal
-import threading
 import time
 from dataclasses import dataclass
 
@@ -42,13 +39,13 @@ from workbench.errors import InputError
 from workbench.evaluation.perception import perceive, sensor_model
 from workbench.optimal.objective import error_weights, objective_value
 from workbench.optimal.spec import OptimizeSpec
+from workbench.platforms.base import DOFS
 from workbench.sources.motion import MotionSignal
 from workbench.steps import run_steps
 from workbench.study import Study
+from workbench.tuning.stopping import Interrupted, StopSignals, TrialStopped
 
-__all__ = ["InfeasibleProblem", "Interrupted", "OptimizeResult", "WindowStats", "optimize_study"]
-
-DOFS = ("x", "y", "z", "roll", "pitch", "yaw")
+__all__ = ["InfeasibleProblem", "OptimizeResult", "WindowStats", "optimize_study"]
 
 LIMIT_SHRINK = 1e-7
 """The limits the solver holds, inside the platform's by this share of each (the evaluation
@@ -146,8 +143,7 @@ def _jets(values, dofs: tuple[str, ...]):
     return ca.vertcat(*full[:3]), ca.vertcat(*full[3:])
 
 
-def _stage(study: Study, period_s: float) -> _Stage:
-    kinematics = study.platform.build().kinematics
+def _stage(study: Study, kinematics, period_s: float) -> _Stage:
     dofs = tuple(kinematics.realised_dofs)
     sensors = sensor_model(study.perception, period_s)
     n, ns, g = len(dofs), sensors.n_states, study.cueing.gravity_mps2
@@ -158,9 +154,8 @@ def _stage(study: Study, period_s: float) -> _Stage:
     qn = q + dt * dq + dt**2 / 2 * ddq + dt**3 / 6 * u
     dqn = dq + dt * ddq + dt**2 / 2 * u
     ddqn = ddq + dt * u
-    jets = lambda *series: [v for s in series for v in _jets(s, dofs)]   # (p, e, v, w, a, wd)
-    reorder = lambda j: (j[0], j[2], j[4], j[1], j[3], j[5])               # symbolic's argument order
-    legs, felt = kinematics.symbolic(*reorder(jets(qn, dqn, ddqn)), g)
+    (p, e), (v, w), (a, wd) = (_jets(s, dofs) for s in (qn, dqn, ddqn))
+    legs, felt = kinematics.symbolic(p, v, a, e, w, wd, g)
     at_rest = ca.vertcat(ca.DM.zeros(x.numel() + n), period_s, sensors.coefficients)
     f0 = ca.evalf(ca.substitute(felt, ca.vertcat(x, u, constants), at_rest))
     last = np.cumsum([m + 1 for m in sensors.orders]) - 1     # each sensor's last input
@@ -258,46 +253,20 @@ class _Window:
         from ``start`` (nx,) for references ``ref`` (n_samples, 6) of weight ``weight`` (n_samples,)."""
         p = np.concatenate([start, ref.ravel(), weight, factors, [self.spec.jerk_weight]])
         t0 = time.perf_counter()
-        with _signals_kept() as caught:
-            out = self.solver(x0=guess, p=p, lbg=self.lbg, ubg=self.ubg)
-        if caught:
-            raise Interrupted(caught[0])
+        # CasADi turns the KeyboardInterrupt of a Ctrl-C inside a solve into a failed status and
+        # returns; StopSignals records the signal and stops the command once the solver is back.
+        with StopSignals() as stop:
+            try:
+                with stop.trial():
+                    out = self.solver(x0=guess, p=p, lbg=self.lbg, ubg=self.ubg)
+            except TrialStopped:
+                raise Interrupted(stop.signum) from None
         stats = self.solver.stats()
         iterations = stats.get("iterations", {})
         last = lambda key: float(iterations[key][-1]) if iterations.get(key) else None
         return (np.asarray(out["x"]).ravel(), float(out["f"]), stats.get("return_status", "?"),
                 bool(stats.get("success", False)), int(stats.get("iter_count", -1)), last("inf_pr"),
                 last("inf_du"), time.perf_counter() - t0)
-
-
-class Interrupted(KeyboardInterrupt):
-    """SIGINT or SIGTERM during a solve (``signum``: which)."""
-
-    def __init__(self, signum: int):
-        super().__init__(signal.Signals(signum).name)
-        self.signum = signum
-
-
-@contextlib.contextmanager
-def _signals_kept():
-    """CasADi turns a KeyboardInterrupt raised inside a solve (Ctrl-C) into a failed status and
-    goes on; here SIGINT and SIGTERM are recorded (the list yielded) and stop the solve, so that
-    the caller can raise them again once the solver has returned."""
-    caught: list[int] = []
-    if threading.current_thread() is not threading.main_thread():
-        yield caught
-        return
-
-    def handler(signum, frame):
-        caught.append(signum)
-        raise KeyboardInterrupt
-
-    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield caught
-    finally:
-        for s, h in previous.items():
-            signal.signal(s, h)
 
 
 @functools.lru_cache(maxsize=4)
@@ -308,13 +277,13 @@ def _window(stage: _Stage, lower: tuple, upper: tuple, n_samples: int, spec: Opt
 _STAGES: dict[str, _Stage] = {}
 
 
-def _cached_stage(study: Study, period_s: float) -> _Stage:
+def _cached_stage(study: Study, kinematics, period_s: float) -> _Stage:
     """``_stage``, built once per platform, perception model, gravity and period in a process."""
     key = repr((study.platform, study.perception, study.cueing.gravity_mps2, period_s))
     if key not in _STAGES:
         if len(_STAGES) >= 8:
             _STAGES.clear()
-        _STAGES[key] = _stage(study, period_s)
+        _STAGES[key] = _stage(study, kinematics, period_s)
     return _STAGES[key]
 
 
@@ -369,7 +338,7 @@ def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None
                          f"hexapod), not '{study.platform.type}' yet")
     washout = run_study(study, signal, platform)        # the warm start
     dt, total = signal.period_s, signal.n_samples
-    stage = _cached_stage(study, dt)
+    stage = _cached_stage(study, platform.kinematics, dt)
     dofs, n = tuple(platform.kinematics.realised_dofs), stage.n_dofs
     lower, upper = (tuple(b) for b in _limits(platform))
     keep = max(1, int(round(spec.window_s / dt)))        # periods each window keeps

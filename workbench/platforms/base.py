@@ -21,7 +21,10 @@ import numpy as np
 from workbench.cueing.base import PlatformMotion
 from workbench.evaluation.limits import Axis
 
-__all__ = ["AxisMotion", "Deviation", "Platform", "Pose", "Realisation", "felt_cues"]
+__all__ = ["DOFS", "AxisMotion", "Deviation", "Platform", "Pose", "Realisation", "felt_cues"]
+
+DOFS = ("x", "y", "z", "roll", "pitch", "yaw")
+"""A pose's degrees of freedom: position (frame A) and Euler angles R = Rz(yaw) Ry(pitch) Rx(roll)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -115,7 +118,7 @@ class Platform(ABC):
     axes: tuple[Axis, ...]
     axis_kind: str = "actuator"
     control_period_s: float | None = None
-    realised_dofs: tuple[str, ...] = ("x", "y", "z", "roll", "pitch", "yaw")
+    realised_dofs: tuple[str, ...] = DOFS
     """The commanded degrees of freedom the platform realises (the others it drops)."""
 
     @property

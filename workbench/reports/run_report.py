@@ -14,13 +14,13 @@ from workbench.config import to_table
 from workbench.evaluation.fidelity import ROTATION_DOF, UNITS
 from workbench.evaluation.perception import PerceptionModel, PerceptionResult, perception_code_path
 from workbench.optimal.objective import OBJECTIVE_DEFINITION, known_optimum, objective_terms
+from workbench.platforms.base import DOFS
 from workbench.reports.output import atomic_directory, write_columns
 from workbench.reports.plots import plot_names, write_plots
 
 __all__ = ["DOFS", "axes_table", "cue_columns", "perception_markdown", "perception_report",
            "report_dict", "timeseries_columns", "write_run"]
 
-DOFS = ("x", "y", "z", "roll", "pitch", "yaw")
 FIDELITY_DEFINITION = (
     "RMS of (felt - desired), Pearson correlation and delay by cross-correlation (positive: felt lags), per "
     "axis; desired = the cues the cueing algorithm means the rider to feel (classical washout: the vehicle "
