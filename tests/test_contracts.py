@@ -4,6 +4,8 @@ They run over ``workbench.registry``: a new algorithm or platform is covered by 
 registry line, nothing here.
 """
 
+import dataclasses
+
 import numpy as np
 import pytest
 from conftest import PAPER_STUDY
@@ -34,7 +36,17 @@ def _busy_signal(n=1500, dt=0.01, amplitude=1.0):
     return MotionSignal(t, amplitude * 1.5 * waves[:, 0] + [0, 0, G], amplitude * 0.1 * waves[:, 1])
 
 
-CUEING = {name: (lambda name=name: registry.cueing_class(name)().build()) for name in registry.CUEING}
+def _cueing(name: str):
+    """Algorithm ``name`` with its defaults, built as a study builds it: for the first platform
+    whose default it is (else the paper study's), in the paper study (whose perception models
+    and objective an MPC takes)."""
+    study = dataclasses.replace(load_study(PAPER_STUDY), cueing=registry.cueing_class(name)())
+    kind = next((k for k in registry.PLATFORMS if registry.platform_class(k).default_cueing == name), None)
+    platform = (study.platform if kind is None else _default_spec(kind)).build()
+    return study.cueing.build(platform, study)
+
+
+CUEING = {name: (lambda name=name: _cueing(name)) for name in registry.CUEING}
 CUEING["classical-paper"] = lambda: load_study(PAPER_STUDY).cueing.build()
 
 
@@ -69,10 +81,13 @@ class TestCueingContract:
         dt = 0.01
         for pos, vel, acc in ((m.position_m, m.velocity_mps, m.acceleration_mps2),
                               (m.euler_rad, m.euler_rate_radps, m.euler_acc_radps2)):
+            # central differences of a motion whose jerk j steps between samples (an MPC's) are
+            # off by up to dt^2 max|j| / 6 (velocity) and dt max|j| / 2 (acceleration)
+            jerk = np.abs(np.diff(acc, axis=0)).max() / dt
             np.testing.assert_allclose(np.gradient(pos, dt, axis=0)[1:-1], vel[1:-1],
-                                       atol=2e-3 * np.abs(vel).max() + 1e-9)
+                                       atol=2e-3 * np.abs(vel).max() + dt**2 * jerk / 6 + 1e-9)
             np.testing.assert_allclose(np.gradient(vel, dt, axis=0)[1:-1], acc[1:-1],
-                                       atol=5e-2 * np.abs(acc).max() + 1e-9)
+                                       atol=5e-2 * np.abs(acc).max() + dt * jerk / 2 + 1e-9)
 
 
 def _command(platform: Platform, seconds: float, scale: float) -> PlatformMotion:

@@ -146,7 +146,7 @@ def run_study(study: Study, signal: MotionSignal | None = None, platform: Platfo
                           "lengthen the platform's control period or shorten the input")
             signal = signal.resampled(period)
         if cueing is None:
-            algorithm = study.cueing.build(platform)
+            algorithm = study.cueing.build(platform, study)
             cueing, cueing_params = algorithm.run(signal), algorithm.params
         m = cueing.motion
         _finite(m.t_s, (m.position_m, m.euler_rad, m.acceleration_mps2, m.euler_acc_radps2),

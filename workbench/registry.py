@@ -8,7 +8,7 @@ reads besides [platform]), ``default_cueing``, ``tolerances`` ([tune] keys bound
 deviations, with defaults), ``parse(platform_table, sections, where)`` (validates, raises
 InputError naming file and key), ``build()`` -> ``platforms.base.Platform`` and ``as_table()``.
 A cueing spec is the algorithm's parameter dataclass with ``algorithm``, ``gravity_mps2``,
-``build(platform)`` -> ``cueing.base.CueingAlgorithm`` and ``slowest_decay_radps()``; optionally
+``build(platform, study)`` -> ``cueing.base.CueingAlgorithm`` and ``slowest_decay_radps()``; optionally
 ``linear_response(cue_in, cue_out, omega_radps, realised)`` (the OMCT's linearised twin).
 The contract suites in tests/test_contracts.py run over every entry.
 """
@@ -27,6 +27,7 @@ PLATFORMS = {
 CUEING = {
     "classical": "workbench.cueing.classical:ClassicalWashoutParams",
     "cylindrical": "workbench.cueing.cylindrical:CylindricalWashoutParams",
+    "mpc": "workbench.cueing.mpc:MpcParams",
 }
 
 

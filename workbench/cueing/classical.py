@@ -168,7 +168,7 @@ class ClassicalWashoutParams:
     def __post_init__(self) -> None:
         check_range(self, "gravity_mps2", *GRAVITY_RANGE_MPS2)
 
-    def build(self, platform=None) -> ClassicalWashout:
+    def build(self, platform=None, study=None) -> ClassicalWashout:
         """The washout for any platform (its command is relative to the neutral pose)."""
         return ClassicalWashout(self)
 

@@ -105,7 +105,7 @@ class CylindricalWashoutParams:
         height = float(neutral_position_m[2]) if self.start_height_m is None else self.start_height_m
         return dataclasses.replace(self, start_radius_m=radius, start_height_m=height)
 
-    def build(self, platform=None) -> CylindricalWashout:
+    def build(self, platform=None, study=None) -> CylindricalWashout:
         """The washout about ``platform``'s neutral position (default R = 2.5 m, z = 0)."""
         if platform is None:
             return CylindricalWashout(self.resolved())

@@ -4,17 +4,12 @@ window by window with a solver of the casadi wheel.
 Decision variables, per sample k of a window: the state x_k = (q, q', q'' of the platform's
 degrees of freedom (``realised_dofs``, e.g. heave, roll, pitch), the six perception sensors'
 states) and the control u_k = q''' (the jerk, constant over the period: q, q', q'' follow
-exactly). The kinematics are the platform's own one-sample model (``kinematics.symbolic``, the
-model ``trajectory`` evaluates), so the legs are exact functions of the pose: every leg's
-length, rate and acceleration is a hard constraint on every sample. The sensors are the step
-``perception.sensor_model`` gives ``perceive``, fed with the felt cues' deviation from the first
-sample. Cost: the objective's terms sample by sample (``objective.error_weights``) plus
-``jerk_weight`` x the squared jerk.
-
-One stage of the chain is one CasADi function (state and control -> next state, leg motion); it
-and the derivatives the solvers ask for are compiled once into a library (``native``, cached on
-disk by the generated code) and loaded as an external function; without a compiler the solver
-evaluates it in CasADi's virtual machine (same numbers, slower).
+exactly), the stage of ``stage.chain_stage``: the legs are exact functions of the pose, and every
+leg's length, rate and acceleration is a hard constraint on every sample. Cost: the objective's
+terms sample by sample (``objective.error_weights``) plus ``jerk_weight`` x the squared jerk.
+The stage and the derivatives the solvers ask for are compiled once into a library (cached on
+disk by the generated code); without a compiler the solver evaluates them in CasADi's virtual
+machine (same numbers, slower).
 
 Long inputs are solved in windows: each keeps ``window_s`` of its solution, having looked
 ``overlap_s`` further, and the next starts from the state it ends in (memory bounded by the
@@ -32,13 +27,13 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from workbench import native
 from workbench.chain import RunResult, run_study
 from workbench.cueing.base import CueingResult, PlatformMotion
 from workbench.errors import InputError
-from workbench.evaluation.perception import perceive, sensor_model
+from workbench.evaluation.perception import perceive
 from workbench.optimal.objective import error_weights, objective_value
 from workbench.optimal.spec import OptimizeSpec
+from workbench.optimal.stage import Stage, chain_stage
 from workbench.platforms.base import DOFS
 from workbench.sources.motion import MotionSignal
 from workbench.steps import run_steps
@@ -110,89 +105,6 @@ class OptimizeResult:
         }
 
 
-# -- the stage ---------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True, eq=False)
-class _Stage:
-    """The chain over one sample period. State x = (q, q', q'' (n_dofs each), the sensors' states:
-    they see the felt cues' deviation from those at rest in the neutral pose, the run's start, as
-    ``perceive`` settles them on the first sample); control u = the jerk.
-
-    step(x, u, constants) -> (x_next, legs (3 n_axes): lengths, rates, accelerations at the
-    period's end), ``constants`` = (period [s], the sensors' coefficients): inputs, so that one
-    compiled library serves every sample rate and perception model;
-    cost(x, u, constants, ref (6), weight (1), error_factors (6), jerk_weight (1)) and
-    terminal(x, constants, ref, weight, error_factors): a sample's terms of the cost."""
-
-    step: ca.Function
-    constants: np.ndarray
-    cost: ca.Function
-    terminal: ca.Function
-    n_dofs: int
-    n_states: int
-    n_legs: int
-    compiled: bool
-
-
-def _jets(values, dofs: tuple[str, ...]):
-    """The platform's degree-of-freedom vector -> (linear (3,), angular (3,)) with zeros elsewhere."""
-    full = [ca.SX(0)] * 6
-    for j, dof in enumerate(dofs):
-        full[DOFS.index(dof)] = values[j]
-    return ca.vertcat(*full[:3]), ca.vertcat(*full[3:])
-
-
-def _stage(study: Study, kinematics, period_s: float) -> _Stage:
-    dofs = tuple(kinematics.realised_dofs)
-    sensors = sensor_model(study.perception, period_s)
-    n, ns, g = len(dofs), sensors.n_states, study.cueing.gravity_mps2
-    x, u = ca.SX.sym("x", 3 * n + ns), ca.SX.sym("u", n)
-    constants = ca.SX.sym("constants", 1 + sensors.coefficients.size)
-    dt, coefficients = constants[0], constants[1:]
-    q, dq, ddq, xs = x[:n], x[n:2 * n], x[2 * n:3 * n], x[3 * n:]
-    qn = q + dt * dq + dt**2 / 2 * ddq + dt**3 / 6 * u
-    dqn = dq + dt * ddq + dt**2 / 2 * u
-    ddqn = ddq + dt * u
-    (p, e), (v, w), (a, wd) = (_jets(s, dofs) for s in (qn, dqn, ddqn))
-    legs, felt = kinematics.symbolic(p, v, a, e, w, wd, g)
-    at_rest = ca.vertcat(ca.DM.zeros(x.numel() + n), period_s, sensors.coefficients)
-    f0 = ca.evalf(ca.substitute(felt, ca.vertcat(x, u, constants), at_rest))
-    last = np.cumsum([m + 1 for m in sensors.orders]) - 1     # each sensor's last input
-    held = ca.vertcat(*[xs[int(i)] for i in last])
-    xs_next, _ = sensors.step(xs, ca.vertcat(held, felt - f0), coefficients)
-    _, perceived = sensors.step(xs, ca.vertcat(held, held), coefficients)
-    n_legs = legs.numel() // 3
-    step = ca.Function(f"optimal_stage_{study.platform.type}", [x, u, constants],
-                       [ca.vertcat(qn, dqn, ddqn, xs_next), ca.densify(legs)])
-    ref, weight, factors, jerk_weight = (ca.SX.sym(s, k) for s, k in
-                                         (("ref", 6), ("weight", 1), ("factors", 6), ("jerk_weight", 1)))
-    error = weight * ca.dot(factors, (perceived - ref) ** 2)
-    cost = ca.Function("stage_cost", [x, u, constants, ref, weight, factors, jerk_weight],
-                       [error + jerk_weight * ca.sumsqr(u)])
-    terminal = ca.Function("terminal_cost", [x, constants, ref, weight, factors], [error])
-    compiled = _compiled(step)
-    return _Stage(compiled or step, np.r_[period_s, sensors.coefficients], cost, terminal, n, x.numel(),
-                  3 * n_legs, compiled is not None)
-
-
-def _compiled(step: ca.Function) -> ca.Function | None:
-    """``step`` and the derivatives CasADi's differentiation of a map of it asks for (its
-    Jacobian, first-order forward and reverse modes and the Jacobian of the reverse mode),
-    compiled into a cached library and loaded as an external function; None without a compiler."""
-    if native.mode() == "off":
-        return None
-    generator = ca.CodeGenerator(f"{step.name()}.c", {"with_header": False})
-    for function in (step, step.jacobian(), step.forward(1), step.reverse(1), step.reverse(1).jacobian()):
-        generator.add(function)
-    # native builds C++: the generated C's symbols keep C linkage for ``external`` to find them
-    source = native.write_source(f'extern "C" {{\n{generator.dump()}\n}}\n', f"{step.name()}.c")
-    if source is None:
-        return None
-    library = native.shared_library(source / f"{step.name()}.c", ("-O1",), name=step.name())
-    return None if library is None else ca.external(step.name(), str(library))
-
-
 # -- one window's problem ----------------------------------------------------------------------
 
 
@@ -201,7 +113,7 @@ class _Window:
     or where the previous window's kept part ends), built once and solved for every window of
     that size."""
 
-    def __init__(self, stage: _Stage, lower: np.ndarray, upper: np.ndarray, n_samples: int,
+    def __init__(self, stage: Stage, lower: np.ndarray, upper: np.ndarray, n_samples: int,
                  spec: OptimizeSpec):
         self.stage, self.n_samples, self.spec = stage, n_samples, spec
         nx, nu, nh = stage.n_states, stage.n_dofs, stage.n_legs
@@ -270,21 +182,8 @@ class _Window:
 
 
 @functools.lru_cache(maxsize=4)
-def _window(stage: _Stage, lower: tuple, upper: tuple, n_samples: int, spec: OptimizeSpec) -> _Window:
+def _window(stage: Stage, lower: tuple, upper: tuple, n_samples: int, spec: OptimizeSpec) -> _Window:
     return _Window(stage, np.array(lower), np.array(upper), n_samples, spec)
-
-
-_STAGES: dict[str, _Stage] = {}
-
-
-def _cached_stage(study: Study, kinematics, period_s: float) -> _Stage:
-    """``_stage``, built once per platform, perception model, gravity and period in a process."""
-    key = repr((study.platform, study.perception, study.cueing.gravity_mps2, period_s))
-    if key not in _STAGES:
-        if len(_STAGES) >= 8:
-            _STAGES.clear()
-        _STAGES[key] = _stage(study, kinematics, period_s)
-    return _STAGES[key]
 
 
 # -- the whole input ---------------------------------------------------------------------------
@@ -338,7 +237,8 @@ def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None
                          f"hexapod), not '{study.platform.type}' yet")
     washout = run_study(study, signal, platform)        # the warm start
     dt, total = signal.period_s, signal.n_samples
-    stage = _cached_stage(study, platform.kinematics, dt)
+    stage = chain_stage(study.platform, platform.kinematics, study.perception, study.cueing.gravity_mps2,
+                        dt)
     dofs, n = tuple(platform.kinematics.realised_dofs), stage.n_dofs
     lower, upper = (tuple(b) for b in _limits(platform))
     keep = max(1, int(round(spec.window_s / dt)))        # periods each window keeps
@@ -397,7 +297,7 @@ def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None
                           time.perf_counter() - t_start, code_path, objective_value(washout, spec))
 
 
-def _warm_start(stage: _Stage, washout: RunResult, dofs: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
+def _warm_start(stage: Stage, washout: RunResult, dofs: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
     """States (N, nx) and controls (N - 1, n_dofs): the washout's motion of the same degrees of
     freedom (its jerk run through the stage from its first state, so that the sensors' states
     follow it), the solvers' first guess (only its start may differ from rest)."""

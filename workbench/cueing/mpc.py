@@ -1,0 +1,370 @@
+"""Model predictive cueing (MPC): at every sample, the platform motion over a finite horizon
+that best reproduces the cues the rider is expected to perceive, every limit a hard constraint;
+the plan's first period is applied and the next sample plans again (receding horizon).
+
+Model: the chain's stage (``optimal.stage``), the same one the offline optimum optimises over:
+the jets z = (q, q', q'') of the platform's degrees of freedom, driven by their jerk (constant
+over each stage: z follows exactly), the platform's kinematics (legs and felt cues of z) and
+the rider's perception sensors (linear, fed with the felt cues). Horizon: one stage of one
+sample period, then stages of ``step_s`` (a whole number of periods) up to ``horizon_s``.
+
+Cost: the objective's (``optimal.objective``, the study's ``[optimize]`` weights and
+``jerk_weight``): sum over the horizon's nodes of the node's stage length x
+sum_a w_a ((perceived_a - target_a) / threshold_a)^2, plus ``jerk_weight`` x the squared jerk;
+the target is the vehicle's perceived cue (unscaled), as the ``preview`` gives it:
+
+- "oracle": the input's future is known (the vehicle's perceived cues at the nodes' times);
+- "constant": the vehicle's cues are taken to stay at their present value over the horizon,
+  and the target is what the rider's sensors would perceive of that (causal);
+- "none": only the present is known: the next node's target is the vehicle's perceived cue now,
+  the later nodes' the vehicle at rest (causal; the controller washes out by itself).
+
+Each sample solves one QP (real-time iteration, Gauss-Newton): the kinematics linearised about
+the previous plan shifted by a sample, the jerks the variables (condensed: the jets and the
+sensors are linear in them), the legs' lengths, rates and accelerations at every node bounded
+by the limits, the nodes after the first ``limit_margin`` inside them (between two nodes the
+plan is not checked, and the next sample's first node lies there). The solver is qpOASES (dense,
+warm-started from the previous sample). If its solution breaks the bounds, the QP is solved
+again with the bounds relaxed as little as possible (a fallback step, counted in the code path
+and marked in ``mpc_fallback`` of timeseries.csv); the chain checks every limit on every sample
+of what was applied, as for any cueing, and a platform with ``[tracking] tracker = "ruckig"``
+passes it through the same jerk-limited, position-safe tracking.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import math
+import os
+import sys
+from dataclasses import dataclass
+from typing import Literal
+
+import casadi as ca
+import numpy as np
+
+from workbench.config import GRAVITY_RANGE_MPS2, check_range
+from workbench.cueing.base import CueingAlgorithm, CueingResult, PlatformMotion
+from workbench.errors import InputError
+from workbench.evaluation.perception import sensor_model
+from workbench.platforms.base import DOFS
+from workbench.sources.motion import GRAVITY_MPS2, MotionSignal
+from workbench.steps import InPlaceCall, run_steps
+
+__all__ = ["MpcCueing", "MpcParams", "PREVIEWS"]
+
+PREVIEWS = ("none", "constant", "oracle")
+FEASIBILITY_TOL = 1e-9
+"""How far a QP's solution may break its linearised leg bounds [m, m/s, m/s^2] and still count."""
+ELASTIC_WEIGHT = 1e6
+"""Weight of the bounds' relaxation in the fallback QP (the cost's terms are O(1-100))."""
+STEP_DAMPING = 1e-2
+"""Levenberg-Marquardt damping of each sample's change of the planned jerks [(m/s^3)^-2, (rad/s^3)^-2
+on the cost's scale]. Without it the plan's far end (which the cost barely sees) drifts where the
+linearisation fails (every QP infeasible after 1.7 s of the seed-001 drive); with 1e-3, 1e-2 or
+1e-1 the drive's objective is 63.58, 63.55 and 63.60 (oracle preview, 0.1 s steps)."""
+
+
+@dataclass(frozen=True)
+class MpcParams:
+    """Model predictive cueing's parameters; its cost is the study's objective ([optimize])."""
+
+    gravity_mps2: float = GRAVITY_MPS2
+    """g of the rest cue (0, 0, g) [m/s^2]."""
+    horizon_s: float = 2.0
+    """How far each plan looks ahead [s]."""
+    step_s: float = 0.2
+    """The horizon's stage length after its first (one sample period) [s], rounded to whole periods."""
+    preview: Literal["none", "constant", "oracle"] = "constant"
+    """What the controller knows of the input's future: "oracle" (all of it), "constant" (the
+    present cues persist), "none" (the present only; the future at rest)."""
+    limit_margin: float = 0.05
+    """Share of each leg limit the plan's nodes after the first keep clear of: room for the motion
+    between nodes, which the QP does not see."""
+
+    algorithm = "mpc"
+
+    def __post_init__(self) -> None:
+        check_range(self, "gravity_mps2", *GRAVITY_RANGE_MPS2)
+        for name in ("horizon_s", "step_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise InputError(f"{name}: expected a finite number > 0, got {value!r}")
+        if self.step_s > self.horizon_s:
+            raise InputError(f"step_s: {self.step_s!r} s is longer than horizon_s ({self.horizon_s!r} s)")
+        if not (math.isfinite(self.limit_margin) and 0 <= self.limit_margin < 0.5):
+            raise InputError(f"limit_margin: expected a number in [0, 0.5), got {self.limit_margin!r}")
+
+    def build(self, platform=None, study=None) -> MpcCueing:
+        """The MPC of ``study`` on ``platform`` (both needed: the plan is the platform's motion and
+        the cost the study's perception and objective)."""
+        if platform is None or study is None:
+            raise InputError("cueing.algorithm = 'mpc' needs the study's platform and perception")
+        return MpcCueing(self, platform, study)
+
+    def slowest_decay_radps(self) -> float:
+        """1 / horizon [1/s]: the controller has no filters, and a transient it starts lasts
+        about as long as its plans look ahead."""
+        return 1.0 / self.horizon_s
+
+
+def _integrator(h: float, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(A (3n, 3n), B (3n, n)): the jets z = (q, q', q'') after a stage of h [s] of constant jerk."""
+    eye = np.eye(n)
+    a = np.block([[eye, h * eye, h**2 / 2 * eye], [0 * eye, eye, h * eye], [0 * eye, 0 * eye, eye]])
+    return a, np.vstack([h**3 / 6 * eye, h**2 / 2 * eye, h * eye])
+
+
+@dataclass(frozen=True, eq=False)
+class _Horizon:
+    """The horizon's linear parts, fixed for a run: stage lengths h (N,), the nodes' jets
+    z_nodes = Z0 z + Tz U (Z0 (N, 3n, 3n), Tz (N, 3n, nU)), the perceived cues at the nodes
+    Y = Phi s + Psi V (Phi (6N, ns), node-major; Psi per axis (6, N, N): each sensor perceives its
+    own axis; V (N, 6): the felt cues' deviations at the nodes), Psi_held (6N, 6): the response to
+    one deviation held at every node."""
+
+    lengths: np.ndarray
+    offsets: np.ndarray
+    z0: np.ndarray
+    tz: np.ndarray
+    phi: np.ndarray
+    psi: np.ndarray
+    psi_held: np.ndarray
+
+
+def _horizon(stage, period_s: float, params: MpcParams) -> _Horizon:
+    m = max(1, round(params.step_s / period_s))
+    n_stages = 1 + max(1, math.ceil((params.horizon_s - period_s) / (m * period_s) - 1e-9))
+    lengths = np.r_[period_s, np.full(n_stages - 1, m * period_s)]
+    offsets = np.r_[1, 1 + m * np.arange(1, n_stages)]          # the nodes' samples after now
+    n, nu = 3 * stage.n_dofs, stage.n_dofs
+    z0, tz = np.zeros((n_stages, n, n)), np.zeros((n_stages, n, nu * n_stages))
+    a_acc, t_acc = np.eye(n), np.zeros((n, nu * n_stages))
+    for j, h in enumerate(lengths):
+        a, b = _integrator(h, nu)
+        a_acc, t_acc = a @ a_acc, a @ t_acc
+        t_acc[:, j * nu:(j + 1) * nu] += b
+        z0[j], tz[j] = a_acc, t_acc
+    # the sensors over the horizon: linear in their state and the felt cues' deviations
+    sensors = sensor_model(stage.perception, period_s)
+    s, v = ca.SX.sym("s", sensors.n_states), ca.SX.sym("v", 6, n_stages)
+    last = np.cumsum([k + 1 for k in sensors.orders]) - 1
+    state, outputs = s, []
+    for j, h in enumerate(lengths):
+        step = sensor_model(stage.perception, float(h))
+        held = ca.vertcat(*[state[int(i)] for i in last])
+        state, _ = step.step(state, ca.vertcat(held, v[:, j]), step.coefficients)
+        held = ca.vertcat(*[state[int(i)] for i in last])
+        outputs.append(step.step(state, ca.vertcat(held, held), step.coefficients)[1])
+    y = ca.vertcat(*outputs)
+    phi = np.array(ca.evalf(ca.jacobian(y, s)))
+    psi = np.array(ca.evalf(ca.jacobian(y, ca.vec(v)))).reshape(n_stages, 6, n_stages, 6)
+    psi_held = psi.sum(axis=2).reshape(6 * n_stages, 6)
+    # each sensor perceives its own axis only: Psi per axis (6, N, N)
+    psi_axes = np.stack([psi[:, a, :, a] for a in range(6)])
+    assert np.allclose(psi.sum(axis=(0, 2)) - np.diag(np.diagonal(psi.sum(axis=(0, 2)))), 0)
+    return _Horizon(lengths, offsets, z0, tz, phi, psi_axes, psi_held)
+
+
+@functools.lru_cache(maxsize=8)
+def _pose_jacobians(stage, n_nodes: int) -> InPlaceCall:
+    """(z (3n, N)) -> (legs (n_legs, N), felt (6, N), d legs / dz (n_legs * 3n, N), d felt / dz
+    (6 * 3n, N)), column-major per node, compiled where a compiler is found."""
+    from workbench.optimal.stage import compile_functions
+
+    z = ca.SX.sym("z", stage.pose.numel_in(0))
+    legs, felt = stage.pose(z)
+    pose = ca.Function(f"{stage.pose.name()}_jac", [z], [legs, felt, ca.vec(ca.densify(ca.jacobian(legs, z))),
+                                                          ca.vec(ca.densify(ca.jacobian(felt, z)))])
+    mapped = pose.map(n_nodes)
+    return InPlaceCall(compile_functions(mapped.name(), (mapped,)) or mapped)
+
+
+class MpcCueing(CueingAlgorithm):
+    """Model predictive cueing on a parallel platform (see the module's docstring)."""
+
+    def __init__(self, params: MpcParams, platform, study):
+        from workbench.optimal.objective import error_weights
+        from workbench.optimal.problem import _limits
+        from workbench.optimal.stage import chain_stage
+
+        kinematics = getattr(platform, "kinematics", None)
+        if not hasattr(kinematics, "symbolic"):
+            raise InputError("cueing.algorithm = 'mpc' covers the parallel platforms (pneumatic 3-DOF, "
+                             f"Stewart hexapod), not '{study.platform.type}' yet")
+        self.params, self.platform, self.study = params, platform, study
+        self._chain_stage = functools.partial(chain_stage, study.platform, kinematics, study.perception,
+                                              params.gravity_mps2)
+        self._lower, self._upper = _limits(platform)
+        self._margin = params.limit_margin * (self._upper - self._lower) / 2
+        self._factors = error_weights(study.optimize, study.perception)
+        self._jerk_weight = study.optimize.jerk_weight
+
+    def run(self, signal: MotionSignal) -> CueingResult:
+        from workbench.evaluation.perception import perceive
+
+        dt, total = signal.period_s, signal.n_samples
+        stage = self._chain_stage(dt)
+        hz = _horizon(stage, dt, self.params)
+        n_stages, nu, nz = len(hz.lengths), stage.n_dofs, 3 * stage.n_dofs
+        n_u, n_legs = nu * n_stages, stage.n_legs
+        pose = _pose_jacobians(stage, n_stages)
+        qp = _qp_solver(n_u, n_legs * n_stages)
+        elastic = _elastic_qp(n_u, n_legs * n_stages, np.tile((self._upper - self._lower) / 2, n_stages))
+
+        cues = np.hstack([signal.specific_force_mps2, signal.angular_velocity_radps])
+        target = self._targets(signal, cues, stage, hz, perceive)
+        weights = np.repeat(hz.lengths, 6) * np.tile(self._factors, n_stages)       # (6N,)
+        reg = 2 * self._jerk_weight * np.repeat(hz.lengths, nu)                      # (nU,)
+        f0 = stage.felt_at_rest
+        tz = hz.tz
+        tz_flat = tz.reshape(n_stages * nz, n_u)
+        z0_flat = hz.z0.reshape(n_stages * nz, nz)
+
+        x = np.zeros(stage.n_states)
+        states = np.zeros((total, stage.n_states))
+        u_plan = np.zeros(n_u)
+        fallback = np.zeros(total, dtype=bool)
+        # the first node holds the limits, the later ones keep clear of them by the margin
+        margin = np.vstack([np.zeros(n_legs), np.tile(self._margin, (n_stages - 1, 1))])
+        lower, upper = self._lower + margin, self._upper - margin
+        plant = InPlaceCall(stage.step)                                      # the applied period
+        plant.inputs[2][:] = stage.constants
+        for k in range(total):
+            states[k] = x
+            z_nodes = z0_flat @ x[:nz] + tz_flat @ u_plan                   # (N 3n,)
+            pose.inputs[0][:] = z_nodes.reshape(n_stages, nz).T
+            pose()
+            legs, felt, d_legs, d_felt = pose.outputs
+            jf = d_felt.T.reshape(n_stages, nz, 6).transpose(0, 2, 1)          # (N, 6, 3n)
+            jl = d_legs.T.reshape(n_stages, nz, n_legs).transpose(0, 2, 1)     # (N, n_legs, 3n)
+            v = felt.T - f0                                                  # (N, 6)
+            y = hz.phi @ x[nz:] + np.matmul(hz.psi, v.T[:, :, None])[:, :, 0].T.ravel()   # perceived
+            m = np.matmul(hz.psi, np.matmul(jf, tz).transpose(1, 0, 2))     # dY / dU per axis (6, N, nU)
+            m = m.transpose(1, 0, 2).reshape(6 * n_stages, n_u)               # node-major
+            wm = weights[:, None] * m
+            h = 2 * m.T @ wm
+            h[np.diag_indices(n_u)] += reg + STEP_DAMPING
+            g = 2 * wm.T @ (y - target(k)) + reg * u_plan
+            a = np.matmul(jl, tz).reshape(n_stages * n_legs, n_u)
+            lba, uba = (lower - legs.T).ravel(), (upper - legs.T).ravel()
+            du, ok = qp(h, g, a, lba, uba)
+            if not ok:                # the least violation of the bounds, then the cost
+                fallback[k] = True
+                du = elastic(h, g, a, lba, uba)
+            u_plan = u_plan + du
+            plant.inputs[0][:], plant.inputs[1][:] = x, u_plan[:nu]
+            plant()
+            x = plant.outputs[0].copy()
+            u_plan = np.r_[u_plan[nu:2 * nu], u_plan[nu:]]                    # shifted a sample on
+        return self._result(signal, stage, states, fallback, cues)
+
+    def _targets(self, signal, cues, stage, hz: _Horizon, perceive):
+        """target(k) (6N,): the perceived cues the plan made at sample k aims at, by the preview."""
+        total = signal.n_samples
+        deviation = cues - cues[0]
+        perceived = perceive(self.study.perception, cues, signal.period_s)
+        reference = perceived - np.r_[perceived[0, :3], np.zeros(3)]
+        preview = self.params.preview
+        if preview == "oracle":
+            return lambda k: reference[np.minimum(k + hz.offsets, total - 1)].ravel()
+        if preview == "none":
+            rest = np.zeros(6 * len(hz.lengths))
+            return lambda k: np.r_[reference[k], rest[6:]]
+        sensors = sensor_model(self.study.perception, signal.period_s)
+        u = np.hstack([deviation, np.vstack([deviation[1:], deviation[-1:]])])
+        states, _ = run_steps(sensors.step, np.zeros(sensors.n_states),
+                              (u.T, np.tile(sensors.coefficients[:, None], (1, total))), total)
+        states = np.hstack([np.zeros((sensors.n_states, 1)), states[:, :-1]]).T   # the state at each sample
+        return lambda k: hz.phi @ states[k] + hz.psi_held @ deviation[k]
+
+    def _result(self, signal, stage, states, fallback, cues) -> CueingResult:
+        n, t = stage.n_dofs, signal.t_s
+        dofs = tuple(self.platform.kinematics.realised_dofs)
+        full = [np.zeros((len(t), 6)) for _ in range(3)]
+        for j, d in enumerate(dofs):
+            for k, f in enumerate(full):
+                f[:, DOFS.index(d)] = states[:, k * n + j]
+        (p, e), (v, w), (a, wd) = ((f[:, :3], f[:, 3:]) for f in full)
+        motion = PlatformMotion(t, p, v, a, e, w, wd)
+        tilt_rate = np.zeros((len(t), 3))             # every rotation is the controller's own choice
+        tilt_rate[:, :2] = w[:, :2]
+        where = "compiled" if stage.compiled else "in CasADi's virtual machine (no C++ compiler)"
+        return CueingResult(
+            motion, cues, channels={"tilt_euler_rate_radps": tilt_rate},
+            columns={"mpc_fallback": fallback.astype(float)},
+            code_path={"cueing": f"MPC (real-time iteration, qpOASES QP per sample, preview "
+                                  f"{self.params.preview}), chain stage {where}; "
+                                  f"{int(fallback.sum())} fallback steps (QP bounds relaxed)"})
+
+
+def _elastic_qp(n_variables: int, n_constraints: int, scale: np.ndarray):
+    """solve(H, g, A, lba, uba) -> x: the QP with its bounds relaxed by s >= 0 times ``scale``
+    (each bound's half range), s weighted far above the cost: always feasible (qpOASES; zeros if
+    even that fails)."""
+    n, m = n_variables, n_constraints
+    with _quiet(True):
+        solver = ca.conic("mpc_elastic_qp", "qpoases", {"h": ca.Sparsity.dense(n + 1, n + 1),
+                                                         "a": ca.Sparsity.dense(2 * m, n + 1)}, _QPOASES)
+
+    def solve(h, g, a, lba, uba):
+        hh = np.zeros((n + 1, n + 1))
+        hh[:n, :n], hh[n, n] = h, ELASTIC_WEIGHT
+        aa = np.block([[a, scale[:, None]], [a, -scale[:, None]]])
+        with _quiet(True):
+            out = solver(h=hh, g=np.r_[g, ELASTIC_WEIGHT], a=aa, lba=np.r_[lba, np.full(m, -np.inf)],
+                         uba=np.r_[np.full(m, np.inf), uba], lbx=np.r_[np.full(n, -np.inf), 0.0])
+        x = np.asarray(out["x"]).ravel()[:n]
+        return x if np.isfinite(x).all() else np.zeros(n)
+
+    return solve
+
+
+def _qp_solver(n_variables: int, n_constraints: int):
+    """solve(H, g, A, lba, uba) -> (x, ok) of min 1/2 x'Hx + g'x, lba <= A x <= uba, dense, by
+    qpOASES (warm-started from its previous call); ok: x is finite and within the bounds."""
+    with _quiet(True):
+        solver = ca.conic("mpc_qp", "qpoases", {"h": ca.Sparsity.dense(n_variables, n_variables),
+                                                "a": ca.Sparsity.dense(n_constraints, n_variables)},
+                          {**_QPOASES, "schur": False})
+        call = InPlaceCall(solver)
+    names = solver.name_in()
+    slot = {key: call.inputs[names.index(key)] for key in ("h", "g", "a", "lba", "uba", "lbx", "ubx")}
+    slot["lbx"][:], slot["ubx"][:] = -np.inf, np.inf
+    x_out = call.outputs[solver.name_out().index("x")]
+    first = [True]
+
+    def solve(h, g, a, lba, uba):
+        slot["h"][:], slot["g"][:], slot["a"][:] = h, g, a
+        slot["lba"][:], slot["uba"][:] = lba, uba
+        with _quiet(first[0]):
+            call()
+        first[0] = False
+        x = x_out.copy()
+        ax = a @ x        # the buffer call keeps no status: a solution counts if it is feasible
+        ok = bool(np.isfinite(x).all() and np.all(ax >= lba - FEASIBILITY_TOL)
+                  and np.all(ax <= uba + FEASIBILITY_TOL))
+        return x, ok
+
+    return solve
+
+
+_QPOASES = {"error_on_fail": False, "print_time": False, "printLevel": "none", "sparse": False}
+
+
+@contextlib.contextmanager
+def _quiet(active: bool):
+    """Standard output silenced (qpOASES prints its copyright notice where it starts)."""
+    if not active:
+        yield
+        return
+    sys.stdout.flush()
+    saved, null = os.dup(1), os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(null, 1)
+        yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(null)

@@ -1,0 +1,145 @@
+"""One sample period of a parallel platform's chain as a CasADi function: the model that the
+offline optimum (``problem``) and the MPC cueing (``cueing.mpc``) both optimise over.
+
+State x = (q, q', q'' of the platform's degrees of freedom (``realised_dofs``, n_dofs each), the
+six perception sensors' states); control u = q''' (the jerk, constant over the period, so q, q'
+and q'' follow exactly). The legs come from the platform's own one-sample model
+(``kinematics.symbolic``, the model ``run`` evaluates); the sensors are the step
+``perception.sensor_model`` gives ``perceive``, fed with the felt cues' deviation from those at
+rest in the neutral pose (the run's start, as ``perceive`` settles them on the first sample).
+
+The period and the sensors' coefficients are inputs (``constants``), so one compiled library
+serves every sample rate and perception model, and a grid of unequal periods (the MPC's) is one
+map of the same function.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from workbench import native
+from workbench.evaluation.perception import sensor_model
+from workbench.platforms.base import DOFS
+
+__all__ = ["Stage", "chain_stage"]
+
+
+@dataclass(frozen=True, eq=False)
+class Stage:
+    """The chain over one sample period.
+
+    step(x, u, constants) -> (x_next, legs (3 n_axes): lengths, rates, accelerations at the
+    period's end), ``constants`` = (period [s], the sensors' coefficients), compiled where a
+    compiler is found (``compiled``); ``step_sx``: the same as an SX function (for derivatives);
+    pose(z) -> (legs, felt cues (6,)) of the jets z = (q, q', q''), the stage's kinematics, and
+    ``felt_at_rest`` (6,) its felt cues at rest in the neutral pose (what the sensors subtract);
+    ``constants_at(period_s)``: the constants of another period;
+    perceived(x) = ``perceived_map`` @ x: the rider's perceived cues (6,) in the state x (a
+    linear map: the sensors' outputs on their held inputs);
+    cost(x, u, constants, ref (6), weight (1), error_factors (6), jerk_weight (1)) and
+    terminal(x, constants, ref, weight, error_factors): a sample's terms of the cost."""
+
+    step: ca.Function
+    step_sx: ca.Function
+    pose: ca.Function
+    felt_at_rest: np.ndarray
+    constants: np.ndarray
+    perceived_map: np.ndarray
+    cost: ca.Function
+    terminal: ca.Function
+    n_dofs: int
+    n_states: int
+    n_legs: int
+    compiled: bool
+    perception: object
+
+    def constants_at(self, period_s: float) -> np.ndarray:
+        """The ``constants`` input of a stage of ``period_s`` [s]."""
+        return np.r_[period_s, sensor_model(self.perception, period_s).coefficients]
+
+
+def _jets(values, dofs: tuple[str, ...]):
+    """The platform's degree-of-freedom vector -> (linear (3,), angular (3,)) with zeros elsewhere."""
+    full = [ca.SX(0)] * 6
+    for j, dof in enumerate(dofs):
+        full[DOFS.index(dof)] = values[j]
+    return ca.vertcat(*full[:3]), ca.vertcat(*full[3:])
+
+
+def _stage(name: str, kinematics, perception, gravity_mps2: float, period_s: float) -> Stage:
+    dofs = tuple(kinematics.realised_dofs)
+    sensors = sensor_model(perception, period_s)
+    n, ns = len(dofs), sensors.n_states
+    x, u = ca.SX.sym("x", 3 * n + ns), ca.SX.sym("u", n)
+    constants = ca.SX.sym("constants", 1 + sensors.coefficients.size)
+    dt, coefficients = constants[0], constants[1:]
+    q, dq, ddq, xs = x[:n], x[n:2 * n], x[2 * n:3 * n], x[3 * n:]
+    qn = q + dt * dq + dt**2 / 2 * ddq + dt**3 / 6 * u
+    dqn = dq + dt * ddq + dt**2 / 2 * u
+    ddqn = ddq + dt * u
+    z = ca.SX.sym("z", 3 * n)
+    (p, e), (v, w), (a, wd) = (_jets(z[k * n:(k + 1) * n], dofs) for k in range(3))
+    legs, felt = kinematics.symbolic(p, v, a, e, w, wd, gravity_mps2)
+    pose = ca.Function(f"{name}_pose", [z], [ca.densify(legs), felt])
+    f0 = np.array(pose(np.zeros(3 * n))[1]).ravel()
+    legs, felt = pose(ca.vertcat(qn, dqn, ddqn))
+    last = np.cumsum([m + 1 for m in sensors.orders]) - 1     # each sensor's last input
+    held = ca.vertcat(*[xs[int(i)] for i in last])
+    xs_next, _ = sensors.step(xs, ca.vertcat(held, felt - f0), coefficients)
+    _, perceived = sensors.step(xs, ca.vertcat(held, held), coefficients)
+    perceived_map = np.array(ca.evalf(ca.substitute(ca.jacobian(perceived, x), constants,
+                                                    ca.DM(np.r_[period_s, sensors.coefficients]))))
+    n_legs = legs.numel() // 3
+    step = ca.Function(name, [x, u, constants], [ca.vertcat(qn, dqn, ddqn, xs_next), ca.densify(legs)])
+    ref, weight, factors, jerk_weight = (ca.SX.sym(s, k) for s, k in
+                                         (("ref", 6), ("weight", 1), ("factors", 6), ("jerk_weight", 1)))
+    error = weight * ca.dot(factors, (perceived - ref) ** 2)
+    cost = ca.Function("stage_cost", [x, u, constants, ref, weight, factors, jerk_weight],
+                       [error + jerk_weight * ca.sumsqr(u)])
+    terminal = ca.Function("terminal_cost", [x, constants, ref, weight, factors], [error])
+    compiled = _compiled(step)
+    return Stage(compiled or step, step, pose, f0, np.r_[period_s, sensors.coefficients], perceived_map,
+                 cost, terminal, n, x.numel(), 3 * n_legs, compiled is not None, perception)
+
+
+def _compiled(step: ca.Function) -> ca.Function | None:
+    """``step`` and the derivatives CasADi's differentiation of a map of it asks for (its
+    Jacobian, first-order forward and reverse modes and the Jacobian of the reverse mode),
+    compiled into a cached library and loaded as an external function; None without a compiler."""
+    return compile_functions(step.name(), (step, step.jacobian(), step.forward(1), step.reverse(1),
+                                           step.reverse(1).jacobian()))
+
+
+def compile_functions(name: str, functions) -> ca.Function | None:
+    """The first of ``functions`` as an external function of a library (cached on disk by its
+    generated code) that holds them all (the others: its derivatives, found by CasADi by name);
+    None without a compiler (``native.mode() == "off"`` included)."""
+    if native.mode() == "off":
+        return None
+    generator = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+    for function in functions:
+        generator.add(function)
+    # native builds C++: the generated C's symbols keep C linkage for ``external`` to find them
+    source = native.write_source(f'extern "C" {{\n{generator.dump()}\n}}\n', f"{name}.c")
+    if source is None:
+        return None
+    library = native.shared_library(source / f"{name}.c", ("-O1",), name=name)
+    return None if library is None else ca.external(functions[0].name(), str(library))
+
+
+_STAGES: dict[str, Stage] = {}
+
+
+def chain_stage(platform_spec, kinematics, perception, gravity_mps2: float, period_s: float) -> Stage:
+    """The stage of a platform (its spec ``platform_spec``, built as ``kinematics``) with the
+    rider's ``perception`` models at ``period_s`` [s], built once per process for each."""
+    key = repr((platform_spec, perception, gravity_mps2, period_s))
+    if key not in _STAGES:
+        if len(_STAGES) >= 8:
+            _STAGES.clear()
+        _STAGES[key] = _stage(f"optimal_stage_{platform_spec.type}", kinematics, perception, gravity_mps2,
+                              period_s)
+    return _STAGES[key]
