@@ -50,7 +50,7 @@ from workbench.errors import InputError
 from workbench.evaluation.perception import sensor_model
 from workbench.platforms.base import DOFS
 from workbench.sources.motion import GRAVITY_MPS2, MotionSignal
-from workbench.steps import InPlaceCall, run_steps
+from workbench.steps import InPlaceCall, StepLoop
 
 __all__ = ["MpcCueing", "MpcParams", "PREVIEWS"]
 
@@ -59,6 +59,9 @@ FEASIBILITY_TOL = 1e-9
 """How far a QP's solution may break its linearised leg bounds [m, m/s, m/s^2] and still count."""
 ELASTIC_WEIGHT = 1e6
 """Weight of the bounds' relaxation in the fallback QP (the cost's terms are O(1-100))."""
+MAX_ITERATIONS = 3
+"""QPs per sample at most: a sample whose applied period breaks a leg limit on the nonlinear model
+(the QP saw it linearised) is planned again about the new plan (Gauss-Newton iterations)."""
 STEP_DAMPING = 1e-2
 """Levenberg-Marquardt damping of each sample's change of the planned jerks [(m/s^3)^-2, (rad/s^3)^-2
 on the cost's scale]. Without it the plan's far end (which the cost barely sees) drifts where the
@@ -118,11 +121,12 @@ def _integrator(h: float, n: int) -> tuple[np.ndarray, np.ndarray]:
 
 @dataclass(frozen=True, eq=False)
 class _Horizon:
-    """The horizon's linear parts, fixed for a run: stage lengths h (N,), the nodes' jets
-    z_nodes = Z0 z + Tz U (Z0 (N, 3n, 3n), Tz (N, 3n, nU)), the perceived cues at the nodes
-    Y = Phi s + Psi V (Phi (6N, ns), node-major; Psi per axis (6, N, N): each sensor perceives its
-    own axis; V (N, 6): the felt cues' deviations at the nodes), Psi_held (6N, 6): the response to
-    one deviation held at every node."""
+    """The horizon's linear parts for one length of its second stage: stage lengths h (N,) and
+    the nodes' samples after now (N,); the nodes' jets z_nodes = Z0 z + Tz U (Z0 (N 3n, 3n), Tz
+    (N, 3n, nU)); the perceived cues at the nodes Y = Phi s + Psi V (Phi (6N, ns), node-major; Psi
+    per axis (6, N, N): each sensor perceives its own axis; V (N, 6): the felt cues' deviations
+    at the nodes); Psi_held (6N, 6): the response to one deviation held at every node; the cost's
+    weights (6N,) and the jerks' (nU,)."""
 
     lengths: np.ndarray
     offsets: np.ndarray
@@ -131,14 +135,29 @@ class _Horizon:
     phi: np.ndarray
     psi: np.ndarray
     psi_held: np.ndarray
+    weights: np.ndarray
+    jerk_weights: np.ndarray
 
 
-def _horizon(stage, period_s: float, params: MpcParams) -> _Horizon:
+@functools.lru_cache(maxsize=8)
+def _horizons(stage, period_s: float, params: MpcParams, factors: tuple[float, ...],
+              jerk_weight: float) -> tuple[_Horizon, ...]:
+    """The horizon at each sample, by the number r (1..m) of samples its second stage lasts.
+
+    The nodes after the first sit on a grid fixed in time (every m = step_s / period samples), so
+    that a plan, a sample on, is the same motion on the next sample's horizon (its second stage
+    one sample shorter, or gone and the grid's next stage appended): the shift of a plan loses
+    nothing and the real-time iteration's linearisation stays where the last solution was."""
     m = max(1, round(params.step_s / period_s))
-    n_stages = 1 + max(1, math.ceil((params.horizon_s - period_s) / (m * period_s) - 1e-9))
-    lengths = np.r_[period_s, np.full(n_stages - 1, m * period_s)]
-    offsets = np.r_[1, 1 + m * np.arange(1, n_stages)]          # the nodes' samples after now
-    n, nu = 3 * stage.n_dofs, stage.n_dofs
+    n_full = max(1, math.ceil((params.horizon_s - period_s) / (m * period_s) - 1e-9))
+    return tuple(_horizon(stage, period_s, np.r_[1, r, np.full(n_full - 1, m)], np.array(factors),
+                          jerk_weight) for r in range(1, m + 1))
+
+
+def _horizon(stage, period_s: float, samples: np.ndarray, factors: np.ndarray,
+             jerk_weight: float) -> _Horizon:
+    lengths = samples * period_s
+    n_stages, n, nu = len(lengths), 3 * stage.n_dofs, stage.n_dofs
     z0, tz = np.zeros((n_stages, n, n)), np.zeros((n_stages, n, nu * n_stages))
     a_acc, t_acc = np.eye(n), np.zeros((n, nu * n_stages))
     for j, h in enumerate(lengths):
@@ -161,10 +180,17 @@ def _horizon(stage, period_s: float, params: MpcParams) -> _Horizon:
     phi = np.array(ca.evalf(ca.jacobian(y, s)))
     psi = np.array(ca.evalf(ca.jacobian(y, ca.vec(v)))).reshape(n_stages, 6, n_stages, 6)
     psi_held = psi.sum(axis=2).reshape(6 * n_stages, 6)
-    # each sensor perceives its own axis only: Psi per axis (6, N, N)
-    psi_axes = np.stack([psi[:, a, :, a] for a in range(6)])
-    assert np.allclose(psi.sum(axis=(0, 2)) - np.diag(np.diagonal(psi.sum(axis=(0, 2)))), 0)
-    return _Horizon(lengths, offsets, z0, tz, phi, psi_axes, psi_held)
+    psi_axes = np.stack([psi[:, a, :, a] for a in range(6)])     # each sensor sees its own axis only
+    return _Horizon(lengths, np.cumsum(samples), z0.reshape(n_stages * n, n), tz, phi, psi_axes, psi_held,
+                    np.repeat(lengths, 6) * np.tile(factors, n_stages),
+                    2 * jerk_weight * np.repeat(lengths, nu))
+
+
+@functools.lru_cache(maxsize=8)
+def _state_loop(step: ca.Function) -> StepLoop:
+    """A loop of ``step`` (x, u, c) -> (x_next, ...) whose output is the state at each sample."""
+    x, u, c = (ca.SX.sym(n, step.numel_in(i)) for i, n in enumerate("xuc"))
+    return StepLoop(ca.Function(f"{step.name()}_states", [x, u, c], [step(x, u, c)[0], x]))
 
 
 @functools.lru_cache(maxsize=8)
@@ -206,34 +232,31 @@ class MpcCueing(CueingAlgorithm):
 
         dt, total = signal.period_s, signal.n_samples
         stage = self._chain_stage(dt)
-        hz = _horizon(stage, dt, self.params)
-        n_stages, nu, nz = len(hz.lengths), stage.n_dofs, 3 * stage.n_dofs
+        horizons = _horizons(stage, dt, self.params, tuple(self._factors), self._jerk_weight)
+        m = len(horizons)                                   # the grid's step in samples
+        n_stages, nu, nz = len(horizons[0].lengths), stage.n_dofs, 3 * stage.n_dofs
         n_u, n_legs = nu * n_stages, stage.n_legs
         pose = _pose_jacobians(stage, n_stages)
         qp = _qp_solver(n_u, n_legs * n_stages)
         elastic = _elastic_qp(n_u, n_legs * n_stages, np.tile((self._upper - self._lower) / 2, n_stages))
 
         cues = np.hstack([signal.specific_force_mps2, signal.angular_velocity_radps])
-        target = self._targets(signal, cues, stage, hz, perceive)
-        weights = np.repeat(hz.lengths, 6) * np.tile(self._factors, n_stages)       # (6N,)
-        reg = 2 * self._jerk_weight * np.repeat(hz.lengths, nu)                      # (nU,)
+        target = self._targets(signal, cues, perceive)
         f0 = stage.felt_at_rest
-        tz = hz.tz
-        tz_flat = tz.reshape(n_stages * nz, n_u)
-        z0_flat = hz.z0.reshape(n_stages * nz, nz)
-
         x = np.zeros(stage.n_states)
         states = np.zeros((total, stage.n_states))
         u_plan = np.zeros(n_u)
         fallback = np.zeros(total, dtype=bool)
+        iterated = np.zeros(total, dtype=int)
         # the first node holds the limits, the later ones keep clear of them by the margin
         margin = np.vstack([np.zeros(n_legs), np.tile(self._margin, (n_stages - 1, 1))])
         lower, upper = self._lower + margin, self._upper - margin
         plant = InPlaceCall(stage.step)                                      # the applied period
         plant.inputs[2][:] = stage.constants
-        for k in range(total):
-            states[k] = x
-            z_nodes = z0_flat @ x[:nz] + tz_flat @ u_plan                   # (N 3n,)
+        def improved(k: int, hz: _Horizon, u_plan: np.ndarray) -> tuple[np.ndarray, bool]:
+            """The plan after one QP about ``u_plan`` at sample k, and whether the QP held."""
+            tz = hz.tz
+            z_nodes = hz.z0 @ x[:nz] + tz.reshape(n_stages * nz, n_u) @ u_plan
             pose.inputs[0][:] = z_nodes.reshape(n_stages, nz).T
             pose()
             legs, felt, d_legs, d_felt = pose.outputs
@@ -241,45 +264,57 @@ class MpcCueing(CueingAlgorithm):
             jl = d_legs.T.reshape(n_stages, nz, n_legs).transpose(0, 2, 1)     # (N, n_legs, 3n)
             v = felt.T - f0                                                  # (N, 6)
             y = hz.phi @ x[nz:] + np.matmul(hz.psi, v.T[:, :, None])[:, :, 0].T.ravel()   # perceived
-            m = np.matmul(hz.psi, np.matmul(jf, tz).transpose(1, 0, 2))     # dY / dU per axis (6, N, nU)
-            m = m.transpose(1, 0, 2).reshape(6 * n_stages, n_u)               # node-major
-            wm = weights[:, None] * m
-            h = 2 * m.T @ wm
-            h[np.diag_indices(n_u)] += reg + STEP_DAMPING
-            g = 2 * wm.T @ (y - target(k)) + reg * u_plan
+            dy = np.matmul(hz.psi, np.matmul(jf, tz).transpose(1, 0, 2))    # dY / dU per axis (6, N, nU)
+            dy = dy.transpose(1, 0, 2).reshape(6 * n_stages, n_u)            # node-major
+            wdy = hz.weights[:, None] * dy
+            h = 2 * dy.T @ wdy
+            h[np.diag_indices(n_u)] += hz.jerk_weights + STEP_DAMPING
+            g = 2 * wdy.T @ (y - target(k, hz)) + hz.jerk_weights * u_plan
             a = np.matmul(jl, tz).reshape(n_stages * n_legs, n_u)
             lba, uba = (lower - legs.T).ravel(), (upper - legs.T).ravel()
             du, ok = qp(h, g, a, lba, uba)
             if not ok:                # the least violation of the bounds, then the cost
-                fallback[k] = True
                 du = elastic(h, g, a, lba, uba)
-            u_plan = u_plan + du
-            plant.inputs[0][:], plant.inputs[1][:] = x, u_plan[:nu]
-            plant()
-            x = plant.outputs[0].copy()
-            u_plan = np.r_[u_plan[nu:2 * nu], u_plan[nu:]]                    # shifted a sample on
-        return self._result(signal, stage, states, fallback, cues)
+            return u_plan + du, ok
 
-    def _targets(self, signal, cues, stage, hz: _Horizon, perceive):
-        """target(k) (6N,): the perceived cues the plan made at sample k aims at, by the preview."""
+        for k in range(total):
+            states[k] = x
+            r = m - (k + 1) % m                              # samples of the second stage
+            hz = horizons[r - 1]
+            for _ in range(MAX_ITERATIONS):   # again about the new plan while the next sample breaks a limit
+                u_plan, ok = improved(k, hz, u_plan)
+                fallback[k] |= not ok
+                plant.inputs[0][:], plant.inputs[1][:] = x, u_plan[:nu]
+                plant()
+                next_legs = plant.outputs[1]
+                if np.all(next_legs >= self._lower) and np.all(next_legs <= self._upper):
+                    break
+                iterated[k] += 1
+            x = plant.outputs[0].copy()
+            # the plan a sample on: its second stage's jerk starts now; where that stage was one
+            # sample, the grid's stages move up one and the last repeats
+            second = u_plan[nu:2 * nu]
+            u_plan = np.r_[second, u_plan[nu:]] if r > 1 else np.r_[u_plan[nu:], u_plan[-nu:]]
+        return self._result(signal, stage, states, fallback, iterated, cues)
+
+    def _targets(self, signal, cues, perceive):
+        """target(k, horizon) (6N,): the perceived cues the plan made at sample k aims at, by the
+        preview."""
         total = signal.n_samples
         deviation = cues - cues[0]
         perceived = perceive(self.study.perception, cues, signal.period_s)
         reference = perceived - np.r_[perceived[0, :3], np.zeros(3)]
         preview = self.params.preview
         if preview == "oracle":
-            return lambda k: reference[np.minimum(k + hz.offsets, total - 1)].ravel()
+            return lambda k, hz: reference[np.minimum(k + hz.offsets, total - 1)].ravel()
         if preview == "none":
-            rest = np.zeros(6 * len(hz.lengths))
-            return lambda k: np.r_[reference[k], rest[6:]]
+            return lambda k, hz: np.r_[reference[k], np.zeros(6 * len(hz.lengths) - 6)]
         sensors = sensor_model(self.study.perception, signal.period_s)
         u = np.hstack([deviation, np.vstack([deviation[1:], deviation[-1:]])])
-        states, _ = run_steps(sensors.step, np.zeros(sensors.n_states),
-                              (u.T, np.tile(sensors.coefficients[:, None], (1, total))), total)
-        states = np.hstack([np.zeros((sensors.n_states, 1)), states[:, :-1]]).T   # the state at each sample
-        return lambda k: hz.phi @ states[k] + hz.psi_held @ deviation[k]
+        _, states = _state_loop(sensors.step).run(np.zeros(sensors.n_states), u, sensors.coefficients)
+        return lambda k, hz: hz.phi @ states[k] + hz.psi_held @ deviation[k]
 
-    def _result(self, signal, stage, states, fallback, cues) -> CueingResult:
+    def _result(self, signal, stage, states, fallback, iterated, cues) -> CueingResult:
         n, t = stage.n_dofs, signal.t_s
         dofs = tuple(self.platform.kinematics.realised_dofs)
         full = [np.zeros((len(t), 6)) for _ in range(3)]
@@ -293,10 +328,11 @@ class MpcCueing(CueingAlgorithm):
         where = "compiled" if stage.compiled else "in CasADi's virtual machine (no C++ compiler)"
         return CueingResult(
             motion, cues, channels={"tilt_euler_rate_radps": tilt_rate},
-            columns={"mpc_fallback": fallback.astype(float)},
+            columns={"mpc_fallback": fallback.astype(float), "mpc_extra_iterations": iterated.astype(float)},
             code_path={"cueing": f"MPC (real-time iteration, qpOASES QP per sample, preview "
                                   f"{self.params.preview}), chain stage {where}; "
-                                  f"{int(fallback.sum())} fallback steps (QP bounds relaxed)"})
+                                  f"{int(fallback.sum())} fallback steps (QP bounds relaxed), "
+                                  f"{int(np.count_nonzero(iterated))} samples re-linearised"})
 
 
 def _elastic_qp(n_variables: int, n_constraints: int, scale: np.ndarray):
