@@ -554,6 +554,38 @@ def bench_optimize(name: str, study: Path, seconds_of_input: float | None) -> di
                 seconds=elapsed)
 
 
+def bench_mpc(name: str, study: Path, seconds_of_input: float | None = None) -> dict:
+    """`workbench run` of an MPC study (``_as_run``: the MPC's QP per sample, the legs, limits,
+    fidelity, perception) on its input (its first ``seconds_of_input``; None: all), the compiled
+    parts built beforehand; the controller's own time per sample from the run
+    (``mpc_step_seconds``: its p99 and worst); baseline: the classical washout of
+    pneumatic_3dof_paper.toml run the same way on the same input."""
+    study = load_study(study)
+    signal = study.load_signal()
+    if seconds_of_input is not None:
+        signal = _head(signal, int(round(seconds_of_input / signal.period_s)) + 1)
+    paper = load_study(ROOT / "studies" / "pneumatic_3dof_paper.toml")
+    washout = dataclasses.replace(study, cueing=paper.cueing)
+    run_study(study, _head(signal, 101))          # builds (or loads) the compiled parts
+    _as_run(washout, signal)
+    base_s = _best_time(lambda: _as_run(washout, signal), repeat=1)
+    from workbench.reports.run_report import report_dict
+
+    t0 = time.perf_counter()
+    run = run_study(study, signal)
+    report_dict(run, plots=False)                 # what _as_run computes, keeping the run
+    elapsed = time.perf_counter() - t0
+    steps = run.cueing.channels["mpc_step_seconds"]
+    p99, worst = float(np.percentile(steps, 99)), float(steps.max())
+    c = study.cueing
+    return _row(name, signal.n_samples, elapsed, signal.n_samples, base_s, None,
+                f"{signal.n_samples} samples, {signal.duration_s / elapsed:.1f}x real time; MPC horizon "
+                f"{c.horizon_s:g} s in {c.step_s:g} s stages, preview {c.preview}: per sample mean "
+                f"{steps.mean() * 1e3:.3f} ms, p99 {p99 * 1e3:.3f} ms, worst {worst * 1e3:.3f} ms; "
+                f"{run.cueing.code_path['cueing']}; baseline: the paper's classical washout, same input",
+                realtime_factor=signal.duration_s / elapsed, step_p99_ms=p99 * 1e3, step_max_ms=worst * 1e3)
+
+
 def tracked_3dof(baseline_samples: int) -> dict:
     study = load_study(ROOT / "studies" / "pneumatic_3dof_tracked.toml")
     study = dataclasses.replace(study, input=dataclasses.replace(study.input, sample_rate_hz=1000.0))
@@ -583,7 +615,10 @@ def main() -> None:
             bench_tuning("cms_f1_lap_tune", 4 if args.quick else 24, repeat=1, name="tune_robot_jobs2"),
             *bench_tuning_storage(8 if args.quick else 60),
             bench_optimize("optimize_3dof_monza_100hz", ROOT / "studies" / "pneumatic_3dof_monza.toml",
-                           20.0 if args.quick else None)]
+                           20.0 if args.quick else None),
+            bench_mpc("mpc_3dof_100hz", ROOT / "studies" / "pneumatic_3dof_mpc.toml"),
+            bench_mpc("mpc_3dof_monza_100hz", ROOT / "studies" / "pneumatic_3dof_monza_mpc.toml",
+                      20.0 if args.quick else None)]
     print(f"{'chain':34} {'samples/s':>12} {'baseline/s':>12} {'speedup':>8} {'peak MB':>8}")
     fmt = lambda x, width, spec: format(x, f"{width}{spec}") if x is not None else format("—", f">{width}")
     for r in rows:

@@ -104,6 +104,20 @@ def test_the_optimum_beats_the_studys_washout_on_the_same_input(optimum):
     assert result.warm_start_objective == pytest.approx(objective_value(washout, study.optimize))
 
 
+def test_an_mpc_seeing_the_whole_input_approaches_the_optimum(optimum):
+    """MPC cueing with the oracle preview and a horizon over the whole input (4 s) solves one QP
+    per sample about its last plan instead of the whole problem to convergence: it gets within
+    a few percent of the optimum (measured 1.050 with 0.1 s stages, 2 % limit margin; 1.040
+    without margin), and no lower."""
+    from workbench.cueing.mpc import MpcParams
+
+    study, result = optimum
+    params = MpcParams(horizon_s=4.0, step_s=0.1, preview="oracle", limit_margin=0.02)
+    run = run_study(replace(study, cueing=params), result.run.signal)
+    assert run.passed
+    assert 1.0 <= objective_value(run, study.optimize) / result.objective < 1.06
+
+
 def test_no_feasible_trial_of_a_tuning_beats_the_optimum(optimum, tmp_path):
     from workbench.tuning.evaluate import evaluate
     from workbench.tuning.runner import load_spec, run_tuning

@@ -26,7 +26,8 @@ by the limits, the nodes after the first ``limit_margin`` inside them (between t
 plan is not checked, and the next sample's first node lies there). The solver is qpOASES (dense,
 warm-started from the previous sample). If its solution breaks the bounds, the QP is solved
 again with the bounds relaxed as little as possible (a fallback step, counted in the code path
-and marked in ``mpc_fallback`` of timeseries.csv); the chain checks every limit on every sample
+and marked in ``mpc_fallback`` of timeseries.csv; channel ``mpc_step_seconds``: each sample's
+compute time); the chain checks every limit on every sample
 of what was applied, as for any cueing, and a platform with ``[tracking] tracker = "ruckig"``
 passes it through the same jerk-limited, position-safe tracking.
 """
@@ -38,6 +39,7 @@ import functools
 import math
 import os
 import sys
+import time
 from dataclasses import dataclass
 from typing import Literal
 
@@ -82,7 +84,7 @@ class MpcParams:
     preview: Literal["none", "constant", "oracle"] = "constant"
     """What the controller knows of the input's future: "oracle" (all of it), "constant" (the
     present cues persist), "none" (the present only; the future at rest)."""
-    limit_margin: float = 0.05
+    limit_margin: float = 0.1
     """Share of each leg limit the plan's nodes after the first keep clear of: room for the motion
     between nodes, which the QP does not see."""
 
@@ -122,8 +124,10 @@ def _integrator(h: float, n: int) -> tuple[np.ndarray, np.ndarray]:
 @dataclass(frozen=True, eq=False)
 class _Horizon:
     """The horizon's linear parts for one length of its second stage: stage lengths h (N,) and
-    the nodes' samples after now (N,); the nodes' jets z_nodes = Z0 z + Tz U (Z0 (N 3n, 3n), Tz
-    (N, 3n, nU)); the perceived cues at the nodes Y = Phi s + Psi V (Phi (6N, ns), node-major; Psi
+    the nodes' samples after now (N,); the nodes' jets z_nodes = Z0 z + Tz U (Z0 ((N + 1) 3n, 3n),
+    Tz (N + 1, 3n, nU)), the last a check point of the legs only: the sample after the first node
+    (the next sample's first node, which the stage from the first node to the second would not
+    see); the perceived cues at the nodes Y = Phi s + Psi V (Phi (6N, ns), node-major; Psi
     per axis (6, N, N): each sensor perceives its own axis; V (N, 6): the felt cues' deviations
     at the nodes); Psi_held (6N, 6): the response to one deviation held at every node; the cost's
     weights (6N,) and the jerks' (nU,)."""
@@ -165,6 +169,14 @@ def _horizon(stage, period_s: float, samples: np.ndarray, factors: np.ndarray,
         a_acc, t_acc = a @ a_acc, a @ t_acc
         t_acc[:, j * nu:(j + 1) * nu] += b
         z0[j], tz[j] = a_acc, t_acc
+    # a check point: the sample after the first node, the next sample's first node
+    if samples[1] > 1:
+        a, b = _integrator(period_s, nu)
+        z_check, t_check = a @ z0[0], a @ tz[0]
+        t_check[:, nu:2 * nu] += b
+    else:
+        z_check, t_check = z0[1], tz[1]
+    z0, tz = np.concatenate([z0, z_check[None]]), np.concatenate([tz, t_check[None]])
     # the sensors over the horizon: linear in their state and the felt cues' deviations
     sensors = sensor_model(stage.perception, period_s)
     s, v = ca.SX.sym("s", sensors.n_states), ca.SX.sym("v", 6, n_stages)
@@ -181,8 +193,8 @@ def _horizon(stage, period_s: float, samples: np.ndarray, factors: np.ndarray,
     psi = np.array(ca.evalf(ca.jacobian(y, ca.vec(v)))).reshape(n_stages, 6, n_stages, 6)
     psi_held = psi.sum(axis=2).reshape(6 * n_stages, 6)
     psi_axes = np.stack([psi[:, a, :, a] for a in range(6)])     # each sensor sees its own axis only
-    return _Horizon(lengths, np.cumsum(samples), z0.reshape(n_stages * n, n), tz, phi, psi_axes, psi_held,
-                    np.repeat(lengths, 6) * np.tile(factors, n_stages),
+    return _Horizon(lengths, np.cumsum(samples), z0.reshape((n_stages + 1) * n, n), tz, phi, psi_axes,
+                    psi_held, np.repeat(lengths, 6) * np.tile(factors, n_stages),
                     2 * jerk_weight * np.repeat(lengths, nu))
 
 
@@ -221,7 +233,7 @@ class MpcCueing(CueingAlgorithm):
                              f"Stewart hexapod), not '{study.platform.type}' yet")
         self.params, self.platform, self.study = params, platform, study
         self._chain_stage = functools.partial(chain_stage, study.platform, kinematics, study.perception,
-                                              params.gravity_mps2)
+                                              params.gravity_mps2, derivatives=False)
         self._lower, self._upper = _limits(platform)
         self._margin = params.limit_margin * (self._upper - self._lower) / 2
         self._factors = error_weights(study.optimize, study.perception)
@@ -236,9 +248,11 @@ class MpcCueing(CueingAlgorithm):
         m = len(horizons)                                   # the grid's step in samples
         n_stages, nu, nz = len(horizons[0].lengths), stage.n_dofs, 3 * stage.n_dofs
         n_u, n_legs = nu * n_stages, stage.n_legs
-        pose = _pose_jacobians(stage, n_stages)
-        qp = _qp_solver(n_u, n_legs * n_stages)
-        elastic = _elastic_qp(n_u, n_legs * n_stages, np.tile((self._upper - self._lower) / 2, n_stages))
+        pose = _pose_jacobians(stage, n_stages + 1)
+        n_rows = n_legs * (n_stages + 1) + 2 * nu     # the legs at every node and the check, the end at rest
+        qp = _qp_solver(n_u, n_rows)
+        elastic = _elastic_qp(n_u, n_rows, np.r_[np.tile((self._upper - self._lower) / 2, n_stages + 1),
+                                                 np.ones(2 * nu)])
 
         cues = np.hstack([signal.specific_force_mps2, signal.angular_velocity_radps])
         target = self._targets(signal, cues, perceive)
@@ -249,35 +263,39 @@ class MpcCueing(CueingAlgorithm):
         fallback = np.zeros(total, dtype=bool)
         iterated = np.zeros(total, dtype=int)
         # the first node holds the limits, the later ones keep clear of them by the margin
-        margin = np.vstack([np.zeros(n_legs), np.tile(self._margin, (n_stages - 1, 1))])
+        margin = np.vstack([np.zeros(n_legs), np.tile(self._margin, (n_stages - 1, 1)), np.zeros(n_legs)])
         lower, upper = self._lower + margin, self._upper - margin
         plant = InPlaceCall(stage.step)                                      # the applied period
         plant.inputs[2][:] = stage.constants
         def improved(k: int, hz: _Horizon, u_plan: np.ndarray) -> tuple[np.ndarray, bool]:
             """The plan after one QP about ``u_plan`` at sample k, and whether the QP held."""
             tz = hz.tz
-            z_nodes = hz.z0 @ x[:nz] + tz.reshape(n_stages * nz, n_u) @ u_plan
-            pose.inputs[0][:] = z_nodes.reshape(n_stages, nz).T
+            z_nodes = hz.z0 @ x[:nz] + tz.reshape((n_stages + 1) * nz, n_u) @ u_plan
+            pose.inputs[0][:] = z_nodes.reshape(n_stages + 1, nz).T
             pose()
             legs, felt, d_legs, d_felt = pose.outputs
-            jf = d_felt.T.reshape(n_stages, nz, 6).transpose(0, 2, 1)          # (N, 6, 3n)
-            jl = d_legs.T.reshape(n_stages, nz, n_legs).transpose(0, 2, 1)     # (N, n_legs, 3n)
-            v = felt.T - f0                                                  # (N, 6)
+            jf = d_felt.T.reshape(n_stages + 1, nz, 6).transpose(0, 2, 1)[:-1]    # (N, 6, 3n)
+            jl = d_legs.T.reshape(n_stages + 1, nz, n_legs).transpose(0, 2, 1)  # (N + 1, n_legs, 3n)
+            v = felt[:, :-1].T - f0                                          # (N, 6)
             y = hz.phi @ x[nz:] + np.matmul(hz.psi, v.T[:, :, None])[:, :, 0].T.ravel()   # perceived
-            dy = np.matmul(hz.psi, np.matmul(jf, tz).transpose(1, 0, 2))    # dY / dU per axis (6, N, nU)
+            dy = np.matmul(hz.psi, np.matmul(jf, tz[:-1]).transpose(1, 0, 2))   # dY / dU per axis (6, N, nU)
             dy = dy.transpose(1, 0, 2).reshape(6 * n_stages, n_u)            # node-major
             wdy = hz.weights[:, None] * dy
             h = 2 * dy.T @ wdy
             h[np.diag_indices(n_u)] += hz.jerk_weights + STEP_DAMPING
             g = 2 * wdy.T @ (y - target(k, hz)) + hz.jerk_weights * u_plan
-            a = np.matmul(jl, tz).reshape(n_stages * n_legs, n_u)
-            lba, uba = (lower - legs.T).ravel(), (upper - legs.T).ravel()
+            # the legs' bounds, and the plan's end at rest (linear in U: exact)
+            a = np.vstack([np.matmul(jl, tz).reshape((n_stages + 1) * n_legs, n_u), tz[-2, nu:]])
+            rest = -z_nodes[-2 * nz + nu:-nz]
+            lba, uba = np.r_[(lower - legs.T).ravel(), rest], np.r_[(upper - legs.T).ravel(), rest]
             du, ok = qp(h, g, a, lba, uba)
             if not ok:                # the least violation of the bounds, then the cost
                 du = elastic(h, g, a, lba, uba)
             return u_plan + du, ok
 
+        seconds = np.zeros(total)
         for k in range(total):
+            t0 = time.perf_counter()
             states[k] = x
             r = m - (k + 1) % m                              # samples of the second stage
             hz = horizons[r - 1]
@@ -291,11 +309,12 @@ class MpcCueing(CueingAlgorithm):
                     break
                 iterated[k] += 1
             x = plant.outputs[0].copy()
+            seconds[k] = time.perf_counter() - t0
             # the plan a sample on: its second stage's jerk starts now; where that stage was one
-            # sample, the grid's stages move up one and the last repeats
+            # sample, the grid's stages move up one and a stage at rest is appended
             second = u_plan[nu:2 * nu]
-            u_plan = np.r_[second, u_plan[nu:]] if r > 1 else np.r_[u_plan[nu:], u_plan[-nu:]]
-        return self._result(signal, stage, states, fallback, iterated, cues)
+            u_plan = np.r_[second, u_plan[nu:]] if r > 1 else np.r_[u_plan[nu:], np.zeros(nu)]
+        return self._result(signal, stage, states, fallback, iterated, seconds, cues)
 
     def _targets(self, signal, cues, perceive):
         """target(k, horizon) (6N,): the perceived cues the plan made at sample k aims at, by the
@@ -314,7 +333,7 @@ class MpcCueing(CueingAlgorithm):
         _, states = _state_loop(sensors.step).run(np.zeros(sensors.n_states), u, sensors.coefficients)
         return lambda k, hz: hz.phi @ states[k] + hz.psi_held @ deviation[k]
 
-    def _result(self, signal, stage, states, fallback, iterated, cues) -> CueingResult:
+    def _result(self, signal, stage, states, fallback, iterated, seconds, cues) -> CueingResult:
         n, t = stage.n_dofs, signal.t_s
         dofs = tuple(self.platform.kinematics.realised_dofs)
         full = [np.zeros((len(t), 6)) for _ in range(3)]
@@ -327,7 +346,7 @@ class MpcCueing(CueingAlgorithm):
         tilt_rate[:, :2] = w[:, :2]
         where = "compiled" if stage.compiled else "in CasADi's virtual machine (no C++ compiler)"
         return CueingResult(
-            motion, cues, channels={"tilt_euler_rate_radps": tilt_rate},
+            motion, cues, channels={"tilt_euler_rate_radps": tilt_rate, "mpc_step_seconds": seconds},
             columns={"mpc_fallback": fallback.astype(float), "mpc_extra_iterations": iterated.astype(float)},
             code_path={"cueing": f"MPC (real-time iteration, qpOASES QP per sample, preview "
                                   f"{self.params.preview}), chain stage {where}; "
@@ -359,28 +378,39 @@ def _elastic_qp(n_variables: int, n_constraints: int, scale: np.ndarray):
 
 def _qp_solver(n_variables: int, n_constraints: int):
     """solve(H, g, A, lba, uba) -> (x, ok) of min 1/2 x'Hx + g'x, lba <= A x <= uba, dense, by
-    qpOASES (warm-started from its previous call); ok: x is finite and within the bounds."""
-    with _quiet(True):
-        solver = ca.conic("mpc_qp", "qpoases", {"h": ca.Sparsity.dense(n_variables, n_variables),
-                                                "a": ca.Sparsity.dense(n_constraints, n_variables)},
-                          {**_QPOASES, "schur": False})
-        call = InPlaceCall(solver)
-    names = solver.name_in()
-    slot = {key: call.inputs[names.index(key)] for key in ("h", "g", "a", "lba", "uba", "lbx", "ubx")}
-    slot["lbx"][:], slot["ubx"][:] = -np.inf, np.inf
-    x_out = call.outputs[solver.name_out().index("x")]
-    first = [True]
+    qpOASES, warm-started from its previous call; ok: x is finite and within the bounds. A
+    failed warm start leaves qpOASES where it stopped, which the next call would start from: the
+    solver is then made anew and the QP solved again from a cold start."""
+    def make():
+        with _quiet(True):
+            solver = ca.conic("mpc_qp", "qpoases", {"h": ca.Sparsity.dense(n_variables, n_variables),
+                                                    "a": ca.Sparsity.dense(n_constraints, n_variables)},
+                              {**_QPOASES, "schur": False})
+            call = InPlaceCall(solver)
+        names = solver.name_in()
+        slot = {key: call.inputs[names.index(key)] for key in ("h", "g", "a", "lba", "uba", "lbx", "ubx")}
+        slot["lbx"][:], slot["ubx"][:] = -np.inf, np.inf
+        return call, slot, call.outputs[solver.name_out().index("x")]
 
-    def solve(h, g, a, lba, uba):
+    state = list(make())
+
+    def attempt(h, g, a, lba, uba):
+        call, slot, x_out = state
         slot["h"][:], slot["g"][:], slot["a"][:] = h, g, a
         slot["lba"][:], slot["uba"][:] = lba, uba
-        with _quiet(first[0]):
+        with _quiet(True):
             call()
-        first[0] = False
         x = x_out.copy()
         ax = a @ x        # the buffer call keeps no status: a solution counts if it is feasible
         ok = bool(np.isfinite(x).all() and np.all(ax >= lba - FEASIBILITY_TOL)
                   and np.all(ax <= uba + FEASIBILITY_TOL))
+        return x, ok
+
+    def solve(h, g, a, lba, uba):
+        x, ok = attempt(h, g, a, lba, uba)
+        if not ok:
+            state[:] = make()
+            x, ok = attempt(h, g, a, lba, uba)
         return x, ok
 
     return solve

@@ -69,7 +69,8 @@ def _jets(values, dofs: tuple[str, ...]):
     return ca.vertcat(*full[:3]), ca.vertcat(*full[3:])
 
 
-def _stage(name: str, kinematics, perception, gravity_mps2: float, period_s: float) -> Stage:
+def _stage(name: str, kinematics, perception, gravity_mps2: float, period_s: float,
+           derivatives: bool) -> Stage:
     dofs = tuple(kinematics.realised_dofs)
     sensors = sensor_model(perception, period_s)
     n, ns = len(dofs), sensors.n_states
@@ -100,7 +101,7 @@ def _stage(name: str, kinematics, perception, gravity_mps2: float, period_s: flo
     cost = ca.Function("stage_cost", [x, u, constants, ref, weight, factors, jerk_weight],
                        [error + jerk_weight * ca.sumsqr(u)])
     terminal = ca.Function("terminal_cost", [x, constants, ref, weight, factors], [error])
-    compiled = _compiled(step)
+    compiled = _compiled(step) if derivatives else compile_functions(name, (step,))
     return Stage(compiled or step, step, pose, f0, np.r_[period_s, sensors.coefficients], perceived_map,
                  cost, terminal, n, x.numel(), 3 * n_legs, compiled is not None, perception)
 
@@ -133,13 +134,16 @@ def compile_functions(name: str, functions) -> ca.Function | None:
 _STAGES: dict[str, Stage] = {}
 
 
-def chain_stage(platform_spec, kinematics, perception, gravity_mps2: float, period_s: float) -> Stage:
+def chain_stage(platform_spec, kinematics, perception, gravity_mps2: float, period_s: float,
+                derivatives: bool = True) -> Stage:
     """The stage of a platform (its spec ``platform_spec``, built as ``kinematics``) with the
-    rider's ``perception`` models at ``period_s`` [s], built once per process for each."""
-    key = repr((platform_spec, perception, gravity_mps2, period_s))
+    rider's ``perception`` models at ``period_s`` [s], built once per process for each;
+    ``derivatives``: its compiled library also holds the derivatives an NLP solver asks for (the
+    MPC evaluates the stage only, and differentiates its kinematics apart)."""
+    key = repr((platform_spec, perception, gravity_mps2, period_s, derivatives))
     if key not in _STAGES:
         if len(_STAGES) >= 8:
             _STAGES.clear()
-        _STAGES[key] = _stage(f"optimal_stage_{platform_spec.type}", kinematics, perception, gravity_mps2,
-                              period_s)
+        name = f"optimal_stage_{platform_spec.type}" + ("" if derivatives else "_plain")
+        _STAGES[key] = _stage(name, kinematics, perception, gravity_mps2, period_s, derivatives)
     return _STAGES[key]
