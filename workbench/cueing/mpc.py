@@ -21,15 +21,19 @@ the target is the vehicle's perceived cue (unscaled), as the ``preview`` gives i
 
 Each sample solves one QP (real-time iteration, Gauss-Newton): the kinematics linearised about
 the previous plan shifted by a sample, the jerks the variables (condensed: the jets and the
-sensors are linear in them), the legs' lengths, rates and accelerations at every node bounded
-by the limits, the nodes after the first ``limit_margin`` inside them (between two nodes the
-plan is not checked, and the next sample's first node lies there). The solver is qpOASES (dense,
-warm-started from the previous sample). If its solution breaks the bounds, the QP is solved
-again with the bounds relaxed as little as possible (a fallback step, counted in the code path
-and marked in ``mpc_fallback`` of timeseries.csv; channel ``mpc_step_seconds``: each sample's
-compute time); the chain checks every limit on every sample
-of what was applied, as for any cueing, and a platform with ``[tracking] tracker = "ruckig"``
-passes it through the same jerk-limited, position-safe tracking.
+sensors are linear in them), the legs' lengths, rates and accelerations bounded by the limits
+at every node and at the sample after the first node (the next sample's first node, which the
+stages would not see), the nodes after the first ``limit_margin`` inside them (room for the
+motion between nodes), the plan's end at rest. The nodes sit on a grid fixed in time, so the
+plan shifted a sample on is the same motion and, the end at rest, still a solution of the next
+QP. The solver is qpOASES (dense, warm-started from the previous sample); while the applied
+period breaks a leg limit on the nonlinear model, the sample is planned again about the new plan
+(``MAX_ITERATIONS``; counted in ``mpc_extra_iterations`` of timeseries.csv). If a QP's solution
+breaks its bounds (qpOASES made anew and tried again first), the QP is solved with the bounds
+relaxed as little as possible (a fallback step, counted in the code path and marked in
+``mpc_fallback``). Channel ``mpc_step_seconds``: each sample's compute time. The chain checks
+every limit on every sample of what was applied, as for any cueing, and a platform with
+``[tracking] tracker = "ruckig"`` passes it through the same jerk-limited, position-safe tracking.
 """
 
 from __future__ import annotations
@@ -54,9 +58,8 @@ from workbench.platforms.base import DOFS
 from workbench.sources.motion import GRAVITY_MPS2, MotionSignal
 from workbench.steps import InPlaceCall, StepLoop
 
-__all__ = ["MpcCueing", "MpcParams", "PREVIEWS"]
+__all__ = ["MpcCueing", "MpcParams"]
 
-PREVIEWS = ("none", "constant", "oracle")
 FEASIBILITY_TOL = 1e-9
 """How far a QP's solution may break its linearised leg bounds [m, m/s, m/s^2] and still count."""
 ELASTIC_WEIGHT = 1e6
@@ -224,8 +227,7 @@ class MpcCueing(CueingAlgorithm):
 
     def __init__(self, params: MpcParams, platform, study):
         from workbench.optimal.objective import error_weights
-        from workbench.optimal.problem import _limits
-        from workbench.optimal.stage import chain_stage
+        from workbench.optimal.stage import chain_stage, limit_bounds
 
         kinematics = getattr(platform, "kinematics", None)
         if not hasattr(kinematics, "symbolic"):
@@ -234,7 +236,7 @@ class MpcCueing(CueingAlgorithm):
         self.params, self.platform, self.study = params, platform, study
         self._chain_stage = functools.partial(chain_stage, study.platform, kinematics, study.perception,
                                               params.gravity_mps2, derivatives=False)
-        self._lower, self._upper = _limits(platform)
+        self._lower, self._upper = limit_bounds(platform)
         self._margin = params.limit_margin * (self._upper - self._lower) / 2
         self._factors = error_weights(study.optimize, study.perception)
         self._jerk_weight = study.optimize.jerk_weight
@@ -267,8 +269,9 @@ class MpcCueing(CueingAlgorithm):
         lower, upper = self._lower + margin, self._upper - margin
         plant = InPlaceCall(stage.step)                                      # the applied period
         plant.inputs[2][:] = stage.constants
-        def improved(k: int, hz: _Horizon, u_plan: np.ndarray) -> tuple[np.ndarray, bool]:
-            """The plan after one QP about ``u_plan`` at sample k, and whether the QP held."""
+
+        def improved(k: int, hz: _Horizon, x: np.ndarray, u_plan: np.ndarray) -> tuple[np.ndarray, bool]:
+            """The plan after one QP about ``u_plan`` from state x at sample k, and whether the QP held."""
             tz = hz.tz
             z_nodes = hz.z0 @ x[:nz] + tz.reshape((n_stages + 1) * nz, n_u) @ u_plan
             pose.inputs[0][:] = z_nodes.reshape(n_stages + 1, nz).T
@@ -300,7 +303,7 @@ class MpcCueing(CueingAlgorithm):
             r = m - (k + 1) % m                              # samples of the second stage
             hz = horizons[r - 1]
             for _ in range(MAX_ITERATIONS):   # again about the new plan while the next sample breaks a limit
-                u_plan, ok = improved(k, hz, u_plan)
+                u_plan, ok = improved(k, hz, x, u_plan)
                 fallback[k] |= not ok
                 plant.inputs[0][:], plant.inputs[1][:] = x, u_plan[:nu]
                 plant()
@@ -392,14 +395,15 @@ def _qp_solver(n_variables: int, n_constraints: int):
         slot["lbx"][:], slot["ubx"][:] = -np.inf, np.inf
         return call, slot, call.outputs[solver.name_out().index("x")]
 
-    state = list(make())
+    state = [*make(), True]               # the call, its inputs and output, whether it is new
 
     def attempt(h, g, a, lba, uba):
-        call, slot, x_out = state
+        call, slot, x_out, new = state
         slot["h"][:], slot["g"][:], slot["a"][:] = h, g, a
         slot["lba"][:], slot["uba"][:] = lba, uba
-        with _quiet(True):
+        with _quiet(new):
             call()
+        state[3] = False
         x = x_out.copy()
         ax = a @ x        # the buffer call keeps no status: a solution counts if it is feasible
         ok = bool(np.isfinite(x).all() and np.all(ax >= lba - FEASIBILITY_TOL)
@@ -409,7 +413,7 @@ def _qp_solver(n_variables: int, n_constraints: int):
     def solve(h, g, a, lba, uba):
         x, ok = attempt(h, g, a, lba, uba)
         if not ok:
-            state[:] = make()
+            state[:] = [*make(), True]
             x, ok = attempt(h, g, a, lba, uba)
         return x, ok
 

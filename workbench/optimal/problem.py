@@ -33,7 +33,7 @@ from workbench.errors import InputError
 from workbench.evaluation.perception import perceive
 from workbench.optimal.objective import error_weights, objective_value
 from workbench.optimal.spec import OptimizeSpec
-from workbench.optimal.stage import Stage, chain_stage
+from workbench.optimal.stage import Stage, chain_stage, limit_bounds
 from workbench.platforms.base import DOFS
 from workbench.sources.motion import MotionSignal
 from workbench.steps import run_steps
@@ -41,12 +41,6 @@ from workbench.study import Study
 from workbench.tuning.stopping import Interrupted, StopSignals, TrialStopped
 
 __all__ = ["InfeasibleProblem", "OptimizeResult", "WindowStats", "optimize_study"]
-
-LIMIT_SHRINK = 1e-7
-"""The limits the solver holds, inside the platform's by this share of each (the evaluation
-counts a sample beyond a limit from 1e-9 of it; an interior-point solution meets its
-constraints to round-off)."""
-
 
 class InfeasibleProblem(InputError):
     """No motion from the start state keeps every limit (the solver proved it, or could not
@@ -189,20 +183,6 @@ def _window(stage: Stage, lower: tuple, upper: tuple, n_samples: int, spec: Opti
 # -- the whole input ---------------------------------------------------------------------------
 
 
-def _limits(platform) -> tuple[np.ndarray, np.ndarray]:
-    """Bounds of (lengths, rates, accelerations) of every axis, inside the limits by LIMIT_SHRINK."""
-    lim = [a.limits for a in platform.axes]
-    if any(x.max_jerk is not None for x in lim):
-        raise InputError("optimize: jerk-limited axes are not in the transcription yet (its constraints "
-                         "are positions, velocities and accelerations)")
-    inset = lambda x: x.half_range * LIMIT_SHRINK
-    lower = [x.min_position + inset(x) for x in lim] + [-(1 - LIMIT_SHRINK) * x.max_velocity for x in lim] \
-        + [-(1 - LIMIT_SHRINK) * x.max_acceleration for x in lim]
-    upper = [x.max_position - inset(x) for x in lim] + [(1 - LIMIT_SHRINK) * x.max_velocity for x in lim] \
-        + [(1 - LIMIT_SHRINK) * x.max_acceleration for x in lim]
-    return np.array(lower), np.array(upper)
-
-
 def _dof_motion(motion: PlatformMotion, dofs: tuple[str, ...]) -> tuple[np.ndarray, ...]:
     """(q, q', q'') (N, n_dofs) of ``dofs`` in a platform motion."""
     pick = lambda lin, ang: np.column_stack([np.hstack([lin, ang])[:, DOFS.index(d)] for d in dofs])
@@ -240,7 +220,7 @@ def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None
     stage = chain_stage(study.platform, platform.kinematics, study.perception, study.cueing.gravity_mps2,
                         dt)
     dofs, n = tuple(platform.kinematics.realised_dofs), stage.n_dofs
-    lower, upper = (tuple(b) for b in _limits(platform))
+    lower, upper = (tuple(b) for b in limit_bounds(platform))
     keep = max(1, int(round(spec.window_s / dt)))        # periods each window keeps
     size = min(total, keep + int(round(spec.overlap_s / dt)) + 1)   # samples each window solves
     if size == total:

@@ -21,10 +21,15 @@ import casadi as ca
 import numpy as np
 
 from workbench import native
+from workbench.errors import InputError
 from workbench.evaluation.perception import sensor_model
 from workbench.platforms.base import DOFS
 
-__all__ = ["Stage", "chain_stage"]
+__all__ = ["LIMIT_SHRINK", "Stage", "chain_stage", "limit_bounds"]
+
+LIMIT_SHRINK = 1e-7
+"""The limits the solvers hold, inside the platform's by this share of each (the evaluation
+counts a sample beyond a limit from 1e-9 of it; a solution meets its constraints to round-off)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -147,3 +152,17 @@ def chain_stage(platform_spec, kinematics, perception, gravity_mps2: float, peri
         name = f"optimal_stage_{platform_spec.type}" + ("" if derivatives else "_plain")
         _STAGES[key] = _stage(name, kinematics, perception, gravity_mps2, period_s, derivatives)
     return _STAGES[key]
+
+
+def limit_bounds(platform) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds of (lengths, rates, accelerations) of every axis, inside the limits by LIMIT_SHRINK."""
+    lim = [a.limits for a in platform.axes]
+    if any(x.max_jerk is not None for x in lim):
+        raise InputError("jerk-limited axes are not in the stage's constraints yet (they are positions, "
+                         "velocities and accelerations): optimize and MPC cueing refuse them")
+    inset = lambda x: x.half_range * LIMIT_SHRINK
+    lower = [x.min_position + inset(x) for x in lim] + [-(1 - LIMIT_SHRINK) * x.max_velocity for x in lim] \
+        + [-(1 - LIMIT_SHRINK) * x.max_acceleration for x in lim]
+    upper = [x.max_position - inset(x) for x in lim] + [(1 - LIMIT_SHRINK) * x.max_velocity for x in lim] \
+        + [(1 - LIMIT_SHRINK) * x.max_acceleration for x in lim]
+    return np.array(lower), np.array(upper)

@@ -277,7 +277,7 @@ def _run_trials(study: optuna.Study, objective, total: int, deadline: float | No
 
 def _worker(spec_path: str, out_dir: str, url: str | None, total: int, deadline: float | None,
             parent_pid: int) -> None:
-    """One worker process of ``--jobs J`` (started with the stop signals blocked, see workers)."""
+    """One worker process of ``--jobs J`` (started with SIGINT ignored: ``block_stop_signals``)."""
     with StopSignals(handled=(signal.SIGTERM,), ignored=(signal.SIGINT,)) as stop:
         unblock_stop_signals()
         die_with_parent(parent_pid)
@@ -395,7 +395,7 @@ def _run(spec: TuneSpec, study: optuna.Study, out_dir: Path, total: int, jobs: i
                                                    os.getpid()))
                  for _ in range(min(jobs, todo))]
         try:
-            with block_stop_signals(), one_blas_thread():   # the workers start with them blocked
+            with block_stop_signals(), one_blas_thread():   # the workers start with SIGINT ignored
                 for p in procs:
                     p.start()
             _watch(procs, stop, report)

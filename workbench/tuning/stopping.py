@@ -108,20 +108,26 @@ class StopSignals:
 
 @contextmanager
 def block_stop_signals() -> Iterator[None]:
-    """Block SIGINT and SIGTERM in this thread (children started inside inherit the mask); a
-    signal that arrives meanwhile is delivered when the block ends."""
+    """Block SIGINT and SIGTERM in this thread, and ignore SIGINT, while children are started: a
+    spawned child does not inherit the mask (multiprocessing's spawn clears it) but does inherit
+    an ignored SIGINT, which Python keeps at start-up, so a Ctrl-C to the process group cannot
+    interrupt a worker's imports with a traceback (a worker ignores SIGINT anyway, and stops on
+    its parent's SIGTERM). A signal that arrives meanwhile stays pending (blocked, it is not
+    discarded) and reaches this process's handler when the block ends."""
     if not hasattr(signal, "pthread_sigmask"):
         yield
         return
     previous = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+    handler = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         yield
     finally:
+        signal.signal(signal.SIGINT, handler)
         signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
 def unblock_stop_signals() -> None:
-    """End :func:`block_stop_signals` in a child that inherited the block."""
+    """Unblock SIGINT and SIGTERM in a child (where a start method kept the parent's mask)."""
     if hasattr(signal, "pthread_sigmask"):
         signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
 
