@@ -14,8 +14,14 @@ import pytest
 
 from workbench.study import Study, load_study
 
-# Laps simulated by the tests go to a cache of this session (subprocesses inherit it).
-os.environ["WORKBENCH_CACHE"] = tempfile.mkdtemp(prefix="workbench-test-cache-")
+# Laps simulated and libraries built by the tests go to a cache of this session (subprocesses
+# inherit it; pytest-xdist's workers of one run share one, named by the run's id).
+_RUN = os.environ.get("PYTEST_XDIST_TESTRUNUID")
+if _RUN:
+    os.environ["WORKBENCH_CACHE"] = str(Path(tempfile.gettempdir()) / f"workbench-test-cache-{_RUN}")
+    Path(os.environ["WORKBENCH_CACHE"]).mkdir(exist_ok=True)
+else:
+    os.environ["WORKBENCH_CACHE"] = tempfile.mkdtemp(prefix="workbench-test-cache-")
 
 ROOT = Path(__file__).resolve().parents[1]
 STUDIES = ROOT / "studies"
