@@ -110,6 +110,20 @@ def test_the_plan_holds_every_limit_and_more_preview_does_better(drive):
     assert objective["constant"] < objective_value(washout, drive.optimize)
 
 
+def test_on_the_monza_lap_the_oracle_mpc_beats_the_tuned_washout():
+    """The committed tuned washout (results/pneumatic_3dof_monza_tune/, tuned at 1 kHz on its own
+    weights) against the MPC with the oracle preview, both on the lap at 100 Hz and scored by the
+    MPC study's objective; measured 5944 against 4387 (the causal "constant" preview: 4803)."""
+    mpc_study = load_study(STUDIES / "pneumatic_3dof_monza_mpc.toml")
+    tuned = load_study(ROOT / "results" / "pneumatic_3dof_monza_tune" / "tuned.toml")
+    tuned = dataclasses.replace(tuned, input=mpc_study.input, optimize=mpc_study.optimize)
+    washout = run_study(tuned)
+    mpc_run = run_study(dataclasses.replace(mpc_study, cueing=dataclasses.replace(mpc_study.cueing,
+                                                                                  preview="oracle")))
+    assert washout.passed and mpc_run.passed
+    assert objective_value(mpc_run, mpc_study.optimize) < objective_value(washout, mpc_study.optimize)
+
+
 def test_a_failing_qp_falls_back_to_the_least_relaxed_bounds_and_is_counted(drive, monkeypatch):
     monkeypatch.setattr(mpc, "FEASIBILITY_TOL", -1.0)       # no solution counts: every sample falls back
     run = run_study(drive)

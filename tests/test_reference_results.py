@@ -1,6 +1,6 @@
-"""The committed reference tunings (results/) still hold for the code as it is: the tuned set
+"""The committed reference results (results/) still hold for the code as it is: a tuned set
 re-evaluates to the recorded objective, respects every constraint, and beats the baseline (or the
-baseline breaks a constraint)."""
+baseline breaks a constraint); an MPC run gives its recorded objective and verdict again."""
 
 import json
 import shutil
@@ -21,6 +21,7 @@ from workbench.tuning.evaluate import evaluate
         "which the robot's IK amplifies")),
     ("hexapod_hobby", "hexapod_hobby_tune"),
     ("hexapod_driving_sim", "hexapod_driving_sim_tune"),
+    ("pneumatic_3dof_monza_tune", "pneumatic_3dof_monza_tune"),
 ])
 def test_committed_tuning_reproduces(study, folder):
     summary = json.loads((ROOT / "results" / folder / "summary.json").read_text())
@@ -32,3 +33,16 @@ def test_committed_tuning_reproduces(study, folder):
     assert best["objectives"][0] < base["objectives"][0] or not base["feasible"]
     tuned = load_study(ROOT / "results" / folder / "tuned.toml")   # accepted by `workbench run` as is
     assert tuned.name == f"{study}_tuned"
+
+
+@pytest.mark.parametrize("study", ["pneumatic_3dof_mpc", "pneumatic_3dof_monza_mpc"])
+def test_committed_mpc_run_reproduces(study):
+    from workbench.chain import run_study
+    from workbench.optimal.objective import objective_value
+
+    report = json.loads((ROOT / "results" / study / "report.json").read_text())
+    spec = load_study(ROOT / "studies" / f"{study}.toml")
+    run = run_study(spec)
+    assert run.passed and report["pass"]
+    # measured: 1e-12 relative noise on the input moves the drive's objective by < 1e-12
+    assert objective_value(run, spec.optimize) == pytest.approx(report["objective"]["value"], rel=1e-6)
