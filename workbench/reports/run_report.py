@@ -24,7 +24,8 @@ __all__ = ["DOFS", "axes_table", "cue_columns", "perception_markdown", "percepti
 FIDELITY_DEFINITION = (
     "RMS of (felt - desired), Pearson correlation and delay by cross-correlation (positive: felt lags), per "
     "axis; desired = the cues the cueing algorithm means the rider to feel (classical washout: the vehicle "
-    "cues after scaling and limiting; cylindrical washout: the cues of its desired head motion), felt = "
+    "cues after scaling and limiting; cylindrical washout: the cues of its desired head motion; MPC and the "
+    "optimum: the unscaled vehicle cues), felt = "
     "specific force and angular velocity at the rider's reference point (rider frame) on the motion the "
     "platform makes; vehicle_fidelity: the same against the unscaled vehicle cues; commanded_fidelity: "
     "against the cues of the commanded motion on ideal axes (where a tracker stands between)")
