@@ -6,7 +6,8 @@ Model: the chain's stage (``optimal.stage``), the same one the offline optimum o
 the jets z = (q, q', q'') of the platform's degrees of freedom, driven by their jerk (constant
 over each stage: z follows exactly), the platform's kinematics (legs and felt cues of z) and
 the rider's perception sensors (linear, fed with the felt cues). Horizon: one stage of one
-sample period, then stages of ``step_s`` (a whole number of periods) up to ``horizon_s``.
+sample period, then stages that end on a grid of ``step_s`` (a whole number of periods) fixed in
+time (the first of them 1 to step_s / period samples long), up to ``horizon_s``.
 
 Cost: the objective's (``optimal.objective``, the study's ``[optimize]`` weights and
 ``jerk_weight``): sum over the horizon's nodes of the node's stage length x
