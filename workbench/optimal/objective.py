@@ -20,8 +20,8 @@ from workbench.cache import cache_dir
 from workbench.evaluation.perception import PerceptionModel
 from workbench.optimal.spec import OptimizeSpec
 
-__all__ = ["OBJECTIVE_DEFINITION", "error_weights", "known_optimum", "objective_terms", "objective_value",
-           "optimum_key", "record_optimum"]
+__all__ = ["OBJECTIVE_DEFINITION", "against_optimum", "error_weights", "known_optimum", "objective_terms",
+           "objective_value", "optimum_key", "record_optimum"]
 
 
 OBJECTIVE_DEFINITION = (
@@ -86,3 +86,13 @@ def known_optimum(result) -> float | None:
         return float(json.loads(_optimum_file(result.study, result.signal).read_text())["objective"])
     except (OSError, ValueError, KeyError, TypeError):
         return None
+
+
+def against_optimum(result, spec: OptimizeSpec | None = None) -> dict:
+    """``result``'s objective (``spec``, default its study's [optimize]), the optimum's on the
+    same input where known (``known_optimum``) and their ratio (>= 1 when feasible; None when
+    the optimum is unknown)."""
+    value = objective_value(result, result.study.optimize if spec is None else spec)
+    optimum = known_optimum(result)
+    return {"objective": value, "optimum": optimum,
+            "objective_vs_optimum": None if optimum is None or optimum <= 0 else value / optimum}

@@ -13,7 +13,7 @@ from workbench.chain import RunResult
 from workbench.config import to_table
 from workbench.evaluation.fidelity import ROTATION_DOF, UNITS
 from workbench.evaluation.perception import PerceptionModel, PerceptionResult, perception_code_path
-from workbench.optimal.objective import OBJECTIVE_DEFINITION, known_optimum, objective_terms
+from workbench.optimal.objective import OBJECTIVE_DEFINITION, against_optimum, objective_terms
 from workbench.platforms.base import DOFS
 from workbench.reports.output import atomic_directory, write_columns
 from workbench.reports.plots import plot_names, write_plots
@@ -164,12 +164,10 @@ def objective_report(result: RunResult) -> dict:
     """The ``objective`` section: the value, each axis' term, the optimum on the same input where
     ``workbench optimize`` has computed it on this machine, and the ratio (>= 1 when feasible)."""
     spec = result.study.optimize
-    terms = objective_terms(result, spec)
-    value = float(sum(terms.values()))
-    optimum = known_optimum(result)
-    return {"value": value, "terms": terms, "definition": OBJECTIVE_DEFINITION,
-            "weights": to_table(spec.weights), "optimum": optimum,
-            "objective_vs_optimum": None if optimum is None or optimum <= 0 else value / optimum}
+    known = against_optimum(result, spec)
+    return {"value": known["objective"], "terms": objective_terms(result, spec),
+            "definition": OBJECTIVE_DEFINITION, "weights": to_table(spec.weights),
+            "optimum": known["optimum"], "objective_vs_optimum": known["objective_vs_optimum"]}
 
 
 def perception_report(perception: PerceptionResult, model: PerceptionModel) -> dict:

@@ -156,9 +156,7 @@ def evaluate(spec: TuneSpec, values: dict[str, Any], inputs: tuple[dict, ...] | 
         for k, v in peak_tilt_rate(result).items():
             tilt[k] = max(tilt.get(k, 0.0), v)
         if against_optimum:
-            value, best = optimal.objective_value(result, study.optimize), optimal.known_optimum(result)
-            optimum.append({"objective": value, "optimum": best,
-                            "objective_vs_optimum": value / best if best else None})
+            optimum.append(optimal.against_optimum(result))
     arr = np.array(per_input)
     agg = arr.mean(axis=0) if spec.aggregate == "mean" else arr.max(axis=0)
     return TrialOutcome(tuple(float(x) for x in agg), constraints, tuple(per_input), tilt, tuple(optimum))
