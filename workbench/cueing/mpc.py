@@ -52,10 +52,11 @@ import casadi as ca
 import numpy as np
 
 from workbench.config import GRAVITY_RANGE_MPS2, check_range
-from workbench.cueing.base import CueingAlgorithm, CueingResult, PlatformMotion
+from workbench.cueing.base import CueingAlgorithm, CueingResult
 from workbench.errors import InputError
 from workbench.evaluation.perception import sensor_model
-from workbench.platforms.base import DOFS
+from workbench.optimal.objective import error_weights, perceived_reference
+from workbench.optimal.stage import chain_stage, compile_functions, jets_command, limit_bounds
 from workbench.sources.motion import GRAVITY_MPS2, MotionSignal
 from workbench.steps import InPlaceCall, StepLoop
 
@@ -184,13 +185,11 @@ def _horizon(stage, period_s: float, samples: np.ndarray, factors: np.ndarray,
     # the sensors over the horizon: linear in their state and the felt cues' deviations
     sensors = sensor_model(stage.perception, period_s)
     s, v = ca.SX.sym("s", sensors.n_states), ca.SX.sym("v", 6, n_stages)
-    last = np.cumsum([k + 1 for k in sensors.orders]) - 1
     state, outputs = s, []
     for j, h in enumerate(lengths):
         step = sensor_model(stage.perception, float(h))
-        held = ca.vertcat(*[state[int(i)] for i in last])
-        state, _ = step.step(state, ca.vertcat(held, v[:, j]), step.coefficients)
-        held = ca.vertcat(*[state[int(i)] for i in last])
+        state, _ = step.step(state, ca.vertcat(step.held(state), v[:, j]), step.coefficients)
+        held = step.held(state)
         outputs.append(step.step(state, ca.vertcat(held, held), step.coefficients)[1])
     y = ca.vertcat(*outputs)
     phi = np.array(ca.evalf(ca.jacobian(y, s)))
@@ -213,8 +212,6 @@ def _state_loop(step: ca.Function) -> StepLoop:
 def _pose_jacobians(stage, n_nodes: int) -> InPlaceCall:
     """(z (3n, N)) -> (legs (n_legs, N), felt (6, N), d legs / dz (n_legs * 3n, N), d felt / dz
     (6 * 3n, N)), column-major per node, compiled where a compiler is found."""
-    from workbench.optimal.stage import compile_functions
-
     z = ca.SX.sym("z", stage.pose.numel_in(0))
     legs, felt = stage.pose(z)
     pose = ca.Function(f"{stage.pose.name()}_jac", [z], [legs, felt, ca.vec(ca.densify(ca.jacobian(legs, z))),
@@ -227,9 +224,6 @@ class MpcCueing(CueingAlgorithm):
     """Model predictive cueing on a parallel platform (see the module's docstring)."""
 
     def __init__(self, params: MpcParams, platform, study):
-        from workbench.optimal.objective import error_weights
-        from workbench.optimal.stage import chain_stage, limit_bounds
-
         kinematics = getattr(platform, "kinematics", None)
         if not hasattr(kinematics, "symbolic"):
             raise InputError("cueing.algorithm = 'mpc' covers the parallel platforms (pneumatic 3-DOF, "
@@ -243,8 +237,6 @@ class MpcCueing(CueingAlgorithm):
         self._jerk_weight = study.optimize.jerk_weight
 
     def run(self, signal: MotionSignal) -> CueingResult:
-        from workbench.evaluation.perception import perceive
-
         dt, total = signal.period_s, signal.n_samples
         stage = self._chain_stage(dt)
         horizons = _horizons(stage, dt, self.params, tuple(self._factors), self._jerk_weight)
@@ -258,7 +250,7 @@ class MpcCueing(CueingAlgorithm):
                                                  np.ones(2 * nu)])
 
         cues = np.hstack([signal.specific_force_mps2, signal.angular_velocity_radps])
-        target = self._targets(signal, cues, perceive)
+        target = self._targets(signal, cues)
         f0 = stage.felt_at_rest
         x = np.zeros(stage.n_states)
         states = np.zeros((total, stage.n_states))
@@ -320,13 +312,12 @@ class MpcCueing(CueingAlgorithm):
             u_plan = np.r_[second, u_plan[nu:]] if r > 1 else np.r_[u_plan[nu:], np.zeros(nu)]
         return self._result(signal, stage, states, fallback, iterated, seconds, cues)
 
-    def _targets(self, signal, cues, perceive):
+    def _targets(self, signal, cues):
         """target(k, horizon) (6N,): the perceived cues the plan made at sample k aims at, by the
         preview."""
         total = signal.n_samples
         deviation = cues - cues[0]
-        perceived = perceive(self.study.perception, cues, signal.period_s)
-        reference = perceived - np.r_[perceived[0, :3], np.zeros(3)]
+        reference = perceived_reference(self.study.perception, cues, signal.period_s)
         preview = self.params.preview
         if preview == "oracle":
             return lambda k, hz: reference[np.minimum(k + hz.offsets, total - 1)].ravel()
@@ -338,16 +329,9 @@ class MpcCueing(CueingAlgorithm):
         return lambda k, hz: hz.phi @ states[k] + hz.psi_held @ deviation[k]
 
     def _result(self, signal, stage, states, fallback, iterated, seconds, cues) -> CueingResult:
-        n, t = stage.n_dofs, signal.t_s
-        dofs = tuple(self.platform.kinematics.realised_dofs)
-        full = [np.zeros((len(t), 6)) for _ in range(3)]
-        for j, d in enumerate(dofs):
-            for k, f in enumerate(full):
-                f[:, DOFS.index(d)] = states[:, k * n + j]
-        (p, e), (v, w), (a, wd) = ((f[:, :3], f[:, 3:]) for f in full)
-        motion = PlatformMotion(t, p, v, a, e, w, wd)
-        tilt_rate = np.zeros((len(t), 3))             # every rotation is the controller's own choice
-        tilt_rate[:, :2] = w[:, :2]
+        n = stage.n_dofs
+        q, dq, ddq = states[:, :n], states[:, n:2 * n], states[:, 2 * n:3 * n]
+        motion, tilt_rate = jets_command(signal.t_s, q, dq, ddq, self.platform.kinematics.realised_dofs)
         where = "compiled" if stage.compiled else "in CasADi's virtual machine (no C++ compiler)"
         return CueingResult(
             motion, cues, channels={"tilt_euler_rate_radps": tilt_rate, "mpc_step_seconds": seconds},

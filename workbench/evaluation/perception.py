@@ -120,6 +120,10 @@ class SensorModel:
     n_states: int
     orders: tuple[int, ...]
 
+    def held(self, x):
+        """(6,) the input each sensor was last advanced to, in the (symbolic) state ``x``."""
+        return ca.vertcat(*[x[int(i)] for i in np.cumsum([n + 1 for n in self.orders]) - 1])
+
 
 @functools.lru_cache(maxsize=32)
 def _sensor_step(orders: tuple[int, ...]) -> ca.Function:

@@ -17,11 +17,11 @@ import tempfile
 import numpy as np
 
 from workbench.cache import cache_dir
-from workbench.evaluation.perception import PerceptionModel
+from workbench.evaluation.perception import PerceptionModel, perceive
 from workbench.optimal.spec import OptimizeSpec
 
 __all__ = ["OBJECTIVE_DEFINITION", "against_optimum", "error_weights", "known_optimum", "objective_terms",
-           "objective_value", "optimum_key", "record_optimum"]
+           "objective_value", "optimum_key", "perceived_reference", "record_optimum"]
 
 
 OBJECTIVE_DEFINITION = (
@@ -33,6 +33,13 @@ OBJECTIVE_DEFINITION = (
 def error_weights(spec: OptimizeSpec, model: PerceptionModel) -> np.ndarray:
     """(6,) w_a / threshold_a^2 in ``AXES`` order: the factor of each axis' squared error."""
     return spec.weights.as_array() / model.thresholds**2
+
+
+def perceived_reference(model: PerceptionModel, cues: np.ndarray, period_s: float) -> np.ndarray:
+    """(N, 6) the vehicle's perceived cues of ``cues`` (N, 6) as the objective compares them:
+    specific force as the deviation from its first sample, angular velocity as perceived."""
+    perceived = perceive(model, cues, period_s)
+    return perceived - np.concatenate([perceived[0, :3], np.zeros(3)])
 
 
 def objective_terms(result, spec: OptimizeSpec) -> dict[str, float]:

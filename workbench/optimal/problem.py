@@ -30,10 +30,9 @@ import numpy as np
 from workbench.chain import RunResult, run_study
 from workbench.cueing.base import CueingResult, PlatformMotion
 from workbench.errors import InputError
-from workbench.evaluation.perception import perceive
-from workbench.optimal.objective import error_weights, objective_value
+from workbench.optimal.objective import error_weights, objective_value, perceived_reference
 from workbench.optimal.spec import OptimizeSpec
-from workbench.optimal.stage import Stage, chain_stage, limit_bounds
+from workbench.optimal.stage import Stage, chain_stage, jets_command, limit_bounds
 from workbench.platforms.base import DOFS
 from workbench.sources.motion import MotionSignal
 from workbench.steps import run_steps
@@ -190,17 +189,6 @@ def _dof_motion(motion: PlatformMotion, dofs: tuple[str, ...]) -> tuple[np.ndarr
             pick(motion.acceleration_mps2, motion.euler_acc_radps2))
 
 
-def _motion(t_s: np.ndarray, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray,
-            dofs: tuple[str, ...]) -> PlatformMotion:
-    """A platform motion that moves ``dofs`` as (q, q', q'') and no other."""
-    full = [np.zeros((len(t_s), 6)) for _ in range(3)]
-    for j, d in enumerate(dofs):
-        for f, s in zip(full, (q, dq, ddq), strict=True):
-            f[:, DOFS.index(d)] = s[:, j]
-    (p, e), (v, w), (a, wd) = ((f[:, :3], f[:, 3:]) for f in full)
-    return PlatformMotion(t_s, p, v, a, e, w, wd)
-
-
 def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None = None,
                    progress=None, start: np.ndarray | None = None) -> OptimizeResult:
     """The optimal motion of ``study``'s platform on ``signal`` (default: the study's input),
@@ -227,8 +215,7 @@ def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None
         keep = total - 1
     n_windows = 1 + max(0, -(-(total - size) // keep))
 
-    vehicle = perceive(study.perception, washout.vehicle_cues, dt)
-    ref = vehicle - np.concatenate([vehicle[0, :3], np.zeros(3)])    # deviations, as the metrics
+    ref = perceived_reference(study.perception, washout.vehicle_cues, dt)
     factors = error_weights(spec, study.perception)
     guess_x, guess_u = _warm_start(stage, washout, dofs)
     window = _window(stage, lower, upper, size, spec)
@@ -263,12 +250,10 @@ def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None
             break
         s0 = end
 
-    motion = _motion(signal.t_s, x[:, :n], x[:, n:2 * n], x[:, 2 * n:3 * n], dofs)
+    motion, tilt_rate = jets_command(signal.t_s, x[:, :n], x[:, n:2 * n], x[:, 2 * n:3 * n], dofs)
     solver_name = {"ipopt": "IPOPT (MUMPS)", "fatrop": "fatrop"}[spec.solver]
     where = "compiled (external)" if stage.compiled else "in CasADi's virtual machine (no C++ compiler)"
     code_path = f"optimal control ({solver_name}), stage {where}"
-    tilt_rate = np.zeros((total, 3))                     # every rotation of the optimum is its own choice
-    tilt_rate[:, :2] = motion.euler_rate_radps[:, :2]
     cueing = CueingResult(motion, washout.vehicle_cues, channels={"tilt_euler_rate_radps": tilt_rate},
                           code_path={"cueing": code_path})
     run = run_study(study, signal, platform, cueing=cueing, cueing_params=spec)

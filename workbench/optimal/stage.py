@@ -21,11 +21,12 @@ import casadi as ca
 import numpy as np
 
 from workbench import native
+from workbench.cueing.base import PlatformMotion
 from workbench.errors import InputError
 from workbench.evaluation.perception import sensor_model
 from workbench.platforms.base import DOFS
 
-__all__ = ["LIMIT_SHRINK", "Stage", "chain_stage", "limit_bounds"]
+__all__ = ["LIMIT_SHRINK", "Stage", "chain_stage", "jets_command", "limit_bounds"]
 
 LIMIT_SHRINK = 1e-7
 """The limits the solvers hold, inside the platform's by this share of each (the evaluation
@@ -92,8 +93,7 @@ def _stage(name: str, kinematics, perception, gravity_mps2: float, period_s: flo
     pose = ca.Function(f"{name}_pose", [z], [ca.densify(legs), felt])
     f0 = np.array(pose(np.zeros(3 * n))[1]).ravel()
     legs, felt = pose(ca.vertcat(qn, dqn, ddqn))
-    last = np.cumsum([m + 1 for m in sensors.orders]) - 1     # each sensor's last input
-    held = ca.vertcat(*[xs[int(i)] for i in last])
+    held = sensors.held(xs)
     xs_next, _ = sensors.step(xs, ca.vertcat(held, felt - f0), coefficients)
     _, perceived = sensors.step(xs, ca.vertcat(held, held), coefficients)
     perceived_map = np.array(ca.evalf(ca.substitute(ca.jacobian(perceived, x), constants,
@@ -166,3 +166,18 @@ def limit_bounds(platform) -> tuple[np.ndarray, np.ndarray]:
     upper = [x.max_position - inset(x) for x in lim] + [(1 - LIMIT_SHRINK) * x.max_velocity for x in lim] \
         + [(1 - LIMIT_SHRINK) * x.max_acceleration for x in lim]
     return np.array(lower), np.array(upper)
+
+
+def jets_command(t_s: np.ndarray, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray,
+                 dofs: tuple[str, ...]) -> tuple[PlatformMotion, np.ndarray]:
+    """A command that moves ``dofs`` as (q, q', q'') (N, n_dofs each) and no other, and its
+    channel ``tilt_euler_rate_radps`` (N, 3): every rotation of an optimised motion is its own
+    choice, none a filter's high-pass part."""
+    full = [np.zeros((len(t_s), 6)) for _ in range(3)]
+    for j, d in enumerate(dofs):
+        for f, series in zip(full, (q, dq, ddq), strict=True):
+            f[:, DOFS.index(d)] = series[:, j]
+    (p, e), (v, w), (a, wd) = ((f[:, :3], f[:, 3:]) for f in full)
+    tilt_rate = np.zeros((len(t_s), 3))
+    tilt_rate[:, :2] = w[:, :2]
+    return PlatformMotion(t_s, p, v, a, e, w, wd), tilt_rate
