@@ -4,6 +4,7 @@ import dataclasses
 import os
 import shutil
 import subprocess
+import sys
 import tempfile
 import uuid
 import warnings
@@ -107,3 +108,10 @@ def deny_access(monkeypatch, path: Path) -> None:
     real_access = os.access
     monkeypatch.setattr(os, "access",
                         lambda p, mode, **kw: False if Path(p) == path else real_access(p, mode, **kw))
+
+
+def run_workbench(*args, cwd=None, timeout: float = 300) -> subprocess.CompletedProcess:
+    """``python -m workbench ARGS`` in a subprocess that imports this checkout (output captured)."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.run([sys.executable, "-m", "workbench", *map(str, args)], capture_output=True,
+                          text=True, cwd=cwd, env=env, timeout=timeout)

@@ -1,26 +1,18 @@
 """`workbench run` end to end: outputs, PASS/FAIL, and every bad-input case (exit 2, one message)."""
 
 import json
-import os
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import DATA, PAPER_STUDY, ROOT
+from conftest import DATA, PAPER_STUDY, ROOT, run_workbench
 
 BAD_STUDIES = sorted((DATA / "bad_studies").glob("*.toml"))
 BAD_CSVS = sorted((DATA / "bad_csv").glob("*.csv"))
 
 
-def _cli(*args, cwd=None):
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    return subprocess.run(
-        [sys.executable, "-m", "workbench", *map(str, args)],
-        capture_output=True, text=True, cwd=cwd, env=env, timeout=300,
-    )
+_cli = run_workbench
 
 
 def _expectation(path: Path) -> str:

@@ -1,13 +1,10 @@
 """A simulated F1 lap of Monza: plausibility against real figures, caching, study input, CLI."""
 
 import json
-import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
-from conftest import ROOT
+from conftest import ROOT, run_workbench
 
 from workbench.sources import lap as lap_module
 from workbench.sources.car import CARS
@@ -99,10 +96,7 @@ def test_a_study_names_a_lap_as_its_input(monza):
     assert LapSpec("Monza").lap().lap_time_s == monza.lap_time_s
 
 
-def _cli(*args):
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    return subprocess.run([sys.executable, "-m", "workbench", *map(str, args)], capture_output=True,
-                          text=True, env=env, timeout=300)
+_cli = run_workbench
 
 
 def test_lap_command_writes_telemetry_and_plots(monza, tmp_path):

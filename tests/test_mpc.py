@@ -2,14 +2,12 @@
 more preview does better, a failing QP falls back and is counted, bad keys are refused."""
 
 import dataclasses
+import functools
 import json
-import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
-from conftest import ROOT, STUDIES
+from conftest import ROOT, STUDIES, run_workbench
 
 import workbench.cueing.mpc as mpc
 from workbench.chain import run_study
@@ -134,10 +132,7 @@ def test_a_failing_qp_falls_back_to_the_least_relaxed_bounds_and_is_counted(driv
     assert run.limits_passed       # on this input the relaxed bounds are the bounds: nothing to give up
 
 
-def _cli(*args):
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    return subprocess.run([sys.executable, "-m", "workbench", *map(str, args)], capture_output=True,
-                          text=True, env=env, timeout=600)
+_cli = functools.partial(run_workbench, timeout=600)
 
 
 @pytest.mark.parametrize("cueing, key", [

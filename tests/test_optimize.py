@@ -2,6 +2,7 @@
 tuning, converges (KKT residual below the tolerance), does not hang on the grid or the windows'
 overlap, and is reported like a run."""
 
+import functools
 import json
 import os
 import subprocess
@@ -10,7 +11,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from conftest import ROOT
+from conftest import ROOT, run_workbench
 
 from workbench.chain import run_study
 from workbench.optimal.objective import objective_value
@@ -176,10 +177,7 @@ def test_a_start_the_limits_cannot_recover_from_is_reported_as_infeasible(optimu
         optimize_study(study, replace(study.optimize, max_iterations=200), result.run.signal, start=start)
 
 
-def _cli(*args):
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    return subprocess.run([sys.executable, "-m", "workbench", *map(str, args)], capture_output=True,
-                          text=True, env=env, timeout=600)
+_cli = functools.partial(run_workbench, timeout=600)
 
 
 def test_the_command_writes_a_runs_files_and_other_runs_report_their_ratio_to_it(tmp_path):

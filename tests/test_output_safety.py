@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import ROOT, deny_access, without_root_override
+from conftest import ROOT, deny_access, run_workbench, without_root_override
 
 from workbench import __version__, cli
 from workbench.errors import InputError
@@ -99,10 +99,7 @@ COMMANDS = {
 KINDS = list(COMMANDS)
 
 
-def _cli(*args, cwd=None):
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    return subprocess.run([sys.executable, "-m", "workbench", *map(str, args)], capture_output=True,
-                          text=True, cwd=cwd, env=env, timeout=300)
+_cli = run_workbench
 
 
 def _command(kind, studies, out):

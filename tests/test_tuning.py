@@ -1,6 +1,7 @@
 """workbench tune / compare: search-space errors, constraints, resume, reproducibility, outputs."""
 
 import datetime
+import functools
 import json
 import math
 import os
@@ -15,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import optuna
 import pytest
-from conftest import DATA, ROOT
+from conftest import DATA, ROOT, run_workbench
 
 from workbench.chain import run_study
 from workbench.errors import InputError
@@ -82,12 +83,7 @@ def _tune_study(tmp_path: Path, name="quick", trials=8, sampler="tpe", limits=""
     return path
 
 
-def _cli(*args, cwd=None):
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    return subprocess.run(
-        [sys.executable, "-m", "workbench", *map(str, args)],
-        capture_output=True, text=True, cwd=cwd, env=env, timeout=600,
-    )
+_cli = functools.partial(run_workbench, timeout=600)
 
 
 @pytest.mark.parametrize("case", BAD_TUNE, ids=[p.stem for p in BAD_TUNE])
