@@ -4,6 +4,7 @@ impossible contents is one InputError naming the file (and the line, column or k
 readers for many generated files, through the CLI for a handful (exit 2, one line on stderr, no
 traceback, nothing written)."""
 
+import gc
 import math
 import os
 import subprocess
@@ -24,6 +25,7 @@ from workbench.sources.motion import CSV_COLUMNS, read_motion_csv
 from workbench.sources.telemetry import TelemetryColumns, TelemetrySpec, import_telemetry
 from workbench.sources.tracks import load_track_csv
 from workbench.study import MAX_NAME_CHARS, load_study, read_study_document
+from workbench.tuning import journal
 
 KINDS = ("study", "motion", "telemetry", "track")
 PROPERTY = settings(max_examples=50, deadline=None,
@@ -250,6 +252,37 @@ def test_studies_nested_too_deep_or_with_huge_integers_are_invalid_toml(folder):
     path.write_bytes(b"#" * 1_000_001)
     with pytest.raises(InputError, match="larger than 1 MB"):
         read_study_document(path)
+
+
+def _stack_depth() -> int:
+    frame, depth = sys._getframe(), 0
+    while frame is not None:
+        frame, depth = frame.f_back, depth + 1
+    return depth
+
+
+def test_no_garbage_collection_runs_at_the_recursion_limit_of_a_deep_document(folder):
+    """A collection started inside a parser at the recursion limit runs other objects' finalizers
+    without stack; CI once failed on the "Exception ignored" they printed. Without the pause
+    a collection starts at a depth of about 980 here."""
+    path = folder / "deep.toml"
+    path.write_text("a = " + "[" * 100_000)
+    depths = []
+
+    def record(phase, info):
+        if phase == "start":
+            depths.append(_stack_depth())
+
+    gc.callbacks.append(record)
+    try:
+        for _ in range(3):
+            with pytest.raises(InputError, match="nested too deeply"):
+                read_study_document(path)
+            assert journal._parse(b"[" * 100_000)[1] == "JSON nested too deep"
+    finally:
+        gc.callbacks.remove(record)
+    assert gc.isenabled()
+    assert max(depths, default=0) < 200, depths
 
 
 def test_overflowing_cells_are_refused_naming_line_and_column(folder):

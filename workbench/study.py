@@ -98,7 +98,8 @@ def read_study_document(path: str | Path) -> dict:
     path = Path(path)
     source = text.read_text(path, "study file", MAX_STUDY_BYTES)
     try:
-        return tomllib.loads(source)
+        with text.collector_paused():
+            return tomllib.loads(source)
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"{path}: invalid TOML: {exc}") from None
     except RecursionError:

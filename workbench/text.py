@@ -15,14 +15,17 @@ before it belongs to the line end).
 from __future__ import annotations
 
 import codecs
+import gc
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 
 from workbench.errors import InputError
 
-__all__ = ["BLOCK_BYTES", "MAX_LINE_BYTES", "reading_codec", "read_text", "utf8_blocks"]
+__all__ = ["BLOCK_BYTES", "MAX_LINE_BYTES", "collector_paused", "reading_codec", "read_text",
+           "utf8_blocks"]
 
 BLOCK_BYTES = 1 << 22
 """Bytes read at a time [B]."""
@@ -158,3 +161,20 @@ def utf8_blocks(path: str | Path, what: str, block_bytes: int = BLOCK_BYTES,
 def read_text(path: str | Path, what: str, max_bytes: int) -> str:
     """The whole text of a small file (see the module docstring for what is accepted)."""
     return b"".join(block for _, block in utf8_blocks(path, what, max_bytes=max_bytes)).decode("utf-8")
+
+
+@contextmanager
+def collector_paused() -> Iterator[None]:
+    """Python's cycle collector paused while a recursive parser (TOML, JSON) reads a user's text.
+
+    A document nested deeply enough runs the parser into the recursion limit, which it reports as
+    ``RecursionError``. A collection that started down there would run finalizers (of anything
+    else's garbage) without the stack they need; their own ``RecursionError`` is then printed as
+    "Exception ignored" beside the message, or fails a test that watches for it."""
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()

@@ -24,6 +24,7 @@ import optuna
 from optuna.storages.journal import BaseJournalBackend, JournalFileBackend
 
 from workbench.errors import InputError
+from workbench.text import collector_paused
 
 __all__ = ["check_journal", "check_file"]
 
@@ -50,7 +51,8 @@ def _parse(line: bytes) -> tuple[int | None, str | None]:
     if not text.strip():
         return None, "an empty line"
     try:
-        record = json.loads(text)
+        with collector_paused():
+            record = json.loads(text)
     except ValueError:  # json.JSONDecodeError, or an integer too long to convert
         return None, "invalid JSON"
     except RecursionError:
