@@ -65,7 +65,7 @@ def test_the_horizons_linear_model_is_the_chain_stage(drive):
     the same plan (the nonlinear model the offline optimum uses), for every phase of the grid."""
     platform = drive.platform.build()
     dt = drive.load_signal().period_s
-    stage = chain_stage(drive.platform, platform.kinematics, drive.perception, 9.81, dt, derivatives=False)
+    stage = chain_stage(drive.platform, platform.kinematics, drive.perception, 9.81, dt, derivatives="none")
     horizons = mpc._horizons(stage, dt, drive.cueing, (1.0,) * 6, 0.0)
     rng = np.random.default_rng(1)
     for hz in (horizons[0], horizons[-1]):

@@ -270,3 +270,35 @@ def test_fatrop_finds_the_same_optimum_as_ipopt(optimum):
     assert all(r.converged and r.run.limits_passed for r in by.values())
     assert by["fatrop"].objective == pytest.approx(by["ipopt"].objective, rel=1e-5)
     assert by["fatrop"].code_path.startswith("optimal control (fatrop)")
+
+
+def test_ipopts_assembled_derivatives_are_casadis_differentiation_of_the_same_nlp(optimum):
+    """jac_g and hess_lag, placed from the stage's own Jacobian and Hessian, equal CasADi's
+    differentiation of the window's NLP (built on the stage's SX step), at a random point with
+    random multipliers: a misplaced block or a wrong sign fails."""
+    import casadi as ca
+
+    from workbench.optimal.problem import _Window
+    from workbench.optimal.stage import chain_stage, limit_bounds
+
+    study, _ = optimum
+    platform = study.platform.build()
+    stage = chain_stage(study.platform, platform.kinematics, study.perception, study.cueing.gravity_mps2,
+                        0.02)
+    lower, upper = limit_bounds(platform)
+    window = _Window(stage, lower, upper, 7, study.optimize)
+    reference = _Window(replace(stage, step=stage.step_sx), lower, upper, 7, study.optimize).solver
+    jac_g, hess_lag = (window.solver.get_function(f) for f in ("nlp_jac_g", "nlp_hess_l"))
+    w, p = ca.MX.sym("w", jac_g.size1_in(0)), ca.MX.sym("p", jac_g.size1_in(1))
+    g, f = reference.get_function("nlp_g")(w, p), reference.get_function("nlp_f")(w, p)
+    lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.numel())
+    rng = np.random.default_rng(3)
+    at = rng.normal(size=w.numel()) * 0.05
+    params = np.abs(rng.normal(size=p.numel()))
+    multipliers = (0.7, rng.normal(size=g.numel()))
+    expected_jac = ca.Function("j", [w, p], [ca.jacobian(g, w)])(at, params).full()
+    expected_hess = ca.Function("h", [w, p, lam_f, lam_g], [ca.triu(ca.hessian(
+        lam_f * f + ca.dot(lam_g, g), w)[0])])(at, params, *multipliers).full()
+    assert np.abs(expected_jac).max() > 1 and np.abs(expected_hess).max() > 1
+    np.testing.assert_allclose(jac_g(at, params)[1].full(), expected_jac, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(hess_lag(at, params, *multipliers).full(), expected_hess, rtol=0, atol=1e-12)

@@ -217,7 +217,7 @@ def _pose_jacobians(stage, n_nodes: int) -> InPlaceCall:
     pose = ca.Function(f"{stage.pose.name()}_jac", [z], [legs, felt, ca.vec(ca.densify(ca.jacobian(legs, z))),
                                                           ca.vec(ca.densify(ca.jacobian(felt, z)))])
     mapped = pose.map(n_nodes)
-    return InPlaceCall(compile_functions(mapped.name(), (mapped,)) or mapped)
+    return InPlaceCall((compile_functions(mapped.name(), (mapped,)) or {}).get(mapped.name(), mapped))
 
 
 class MpcCueing(CueingAlgorithm):
@@ -230,7 +230,7 @@ class MpcCueing(CueingAlgorithm):
                              f"Stewart hexapod), not '{study.platform.type}' yet")
         self.params, self.platform, self.study = params, platform, study
         self._chain_stage = functools.partial(chain_stage, study.platform, kinematics, study.perception,
-                                              params.gravity_mps2, derivatives=False)
+                                              params.gravity_mps2, derivatives="none")
         self._lower, self._upper = limit_bounds(platform)
         self._margin = params.limit_margin * (self._upper - self._lower) / 2
         self._factors = error_weights(study.optimize, study.perception)

@@ -140,7 +140,10 @@ class _Window:
             shown = int(os.environ.get("WORKBENCH_IPOPT_PRINT", "0"))   # IPOPT's log, for diagnosis
             options = {"ipopt": {"print_level": shown, "sb": "yes", "tol": spec.tolerance,
                                  "max_iter": spec.max_iterations, "bound_relax_factor": 0.0,
-                                 "linear_solver": "mumps"}}
+                                 "linear_solver": "mumps", "mu_strategy": "adaptive"},
+                       "calc_lam_p": False, "no_nlp_grad": True,   # (each would differentiate the step again)
+                       **_derivatives(stage, w, pm, g, (xk, uk, constants),
+                                      (ref, weight, factors, jerk_weight), x_last)}
         self.solver = ca.nlpsol("optimum", spec.solver, nlp, {**options, "print_time": False})
 
     def pack(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -172,6 +175,65 @@ class _Window:
         return (np.asarray(out["x"]).ravel(), float(out["f"]), stats.get("return_status", "?"),
                 bool(stats.get("success", False)), int(stats.get("iter_count", -1)), last("inf_pr"),
                 last("inf_du"), time.perf_counter() - t0)
+
+
+def _derivatives(stage: Stage, w: ca.MX, pm: ca.MX, g: ca.MX, stages: tuple, cost_inputs: tuple,
+                 x_last: ca.MX) -> dict:
+    """IPOPT's ``jac_g`` and ``hess_lag`` of a window's NLP, assembled from the stage's own
+    ``jacobian`` and ``hessian`` (one map each over the periods) and placed by index arrays.
+
+    CasADi's differentiation of the whole NLP gives the same matrices, but through the Jacobians
+    of a map of the step with respect to every input (the period and the sensors' coefficients
+    too), about five times slower per iteration on the lap (measured: 154 and 328 us per period
+    for the Jacobian and the Hessian, against 25 and 30 us for these). ``stages`` = (x (nx, n),
+    u (nu, n), constants) of the periods, ``cost_inputs`` = (ref (6, n + 1), weight (1, n + 1),
+    factors (6,), jerk_weight); the layout of w and g is ``_Window``'s."""
+    nx, nu, nh = stage.n_states, stage.n_dofs, stage.n_legs
+    nz, n = nx + nu, stages[0].shape[1]
+    gap_row = np.r_[0, 2 * nx + nh + (nx + nh) * np.arange(n - 1)]   # first row of each period's gaps
+    # Jacobian: each period's block (gaps: minus the step's, legs: the step's), the identity of
+    # the next state in the gaps, and that of the start state
+    r, c = (np.array(i) for i in stage.jacobian_pattern.get_triplet())
+    k = np.repeat(np.arange(n), r.size)
+    rr, gap = np.tile(r, n), np.tile(r < nx, n)
+    rows = [gap_row[k] + rr + np.where((k == 0) & ~gap, nx, 0),   # period 0's legs follow the start
+            np.repeat(gap_row, nx) + np.tile(np.arange(nx), n), nx + np.arange(nx)]
+    cols = [k * nz + np.tile(c, n), np.repeat(np.arange(1, n + 1) * nz, nx) + np.tile(np.arange(nx), n),
+            np.arange(nx)]
+    values = ca.vertcat(ca.vec(stage.jacobian.map(n)(*stages)) * ca.DM(np.where(gap, -1.0, 1.0)),
+                        ca.DM.ones(nx * (n + 1)))
+    jac = _placed(values, np.concatenate(rows), np.concatenate(cols), g.numel(), w.numel())
+    # Hessian: block diagonal, a block per period (the step's curvature weighted by the gaps' and
+    # legs' multipliers, and the cost's) and the terminal cost's
+    lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.numel())
+    period_rows = ca.horzcat(ca.vertcat(lam_g[:nx], lam_g[2 * nx:2 * nx + nh]),
+                             ca.reshape(lam_g[2 * nx + nh:], nx + nh, n - 1))
+    multipliers = period_rows * ca.DM(np.r_[-np.ones(nx), np.ones(nh)])   # g holds x_next - step
+    ref, weight, factors, jerk_weight = cost_inputs
+    blocks = stage.hessian.map(n)(*stages, multipliers, lam_f, ref[:, :n], weight[:, :n],
+                                  ca.repmat(factors, 1, n), jerk_weight / n)
+    x, scale = ca.SX.sym("x", nx), ca.SX.sym("scale")
+    args = [ca.SX.sym(f"a{i}", stage.terminal.sparsity_in(i)) for i in range(1, stage.terminal.n_in())]
+    curvature = ca.triu(ca.hessian(scale * stage.terminal(x, *args), x)[0])
+    last = ca.Function("terminal_hessian", [x, scale, *args], [curvature])(
+        x_last, lam_f, stage.constants, ref[:, n], weight[:, n], factors)
+    r, c = (np.array(i) for i in stage.hessian_pattern.get_triplet())
+    rt, ct = (np.array(i) + n * nz for i in last.sparsity().get_triplet())
+    k = np.repeat(np.arange(n), r.size) * nz
+    hess = _placed(ca.vertcat(ca.vec(blocks), last.nz[:]), np.r_[k + np.tile(r, n), rt],
+                   np.r_[k + np.tile(c, n), ct], w.numel(), w.numel())
+    return {"jac_g": ca.Function("nlp_jac_g", [w, pm], [g, jac], ["x", "p"], ["g", "jac_g_x"]),
+            "hess_lag": ca.Function("nlp_hess_l", [w, pm, lam_f, lam_g], [hess],
+                                    ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])}
+
+
+def _placed(values: ca.MX, rows: np.ndarray, cols: np.ndarray, n_rows: int, n_cols: int) -> ca.MX:
+    """The sparse matrix with ``values[i]`` at (``rows[i]``, ``cols[i]``) (no position twice)."""
+    order = np.lexsort((rows, cols))                     # CasADi's nonzeros: column by column
+    pattern = ca.Sparsity.triplet(n_rows, n_cols, rows[order].tolist(), cols[order].tolist())
+    if pattern.nnz() != rows.size:
+        raise AssertionError("a position of the assembled matrix is given twice")
+    return ca.MX(pattern, values[order.tolist()])
 
 
 @functools.lru_cache(maxsize=4)
@@ -206,7 +268,7 @@ def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None
     washout = run_study(study, signal, platform)        # the warm start
     dt, total = signal.period_s, signal.n_samples
     stage = chain_stage(study.platform, platform.kinematics, study.perception, study.cueing.gravity_mps2,
-                        dt)
+                        dt, derivatives="map" if spec.solver == "fatrop" else "stage")
     dofs, n = tuple(platform.kinematics.realised_dofs), stage.n_dofs
     lower, upper = (tuple(b) for b in limit_bounds(platform))
     keep = max(1, int(round(spec.window_s / dt)))        # periods each window keeps

@@ -46,7 +46,12 @@ class Stage:
     perceived(x) = ``perceived_map`` @ x: the rider's perceived cues (6,) in the state x (a
     linear map: the sensors' outputs on their held inputs);
     cost(x, u, constants, ref (6), weight (1), error_factors (6), jerk_weight (1)) and
-    terminal(x, constants, ref, weight, error_factors): a sample's terms of the cost."""
+    terminal(x, constants, ref, weight, error_factors): a sample's terms of the cost;
+    jacobian(x, u, constants) -> the nonzeros of d(x_next, legs)/d(x, u) (pattern
+    ``jacobian_pattern``), hessian(x, u, constants, multipliers (n_states + n_legs), cost
+    multiplier, ref, weight, error_factors, jerk_weight) -> the nonzeros of the upper triangle
+    of the Hessian in (x, u) of multipliers . (x_next, legs) + cost multiplier x cost (pattern
+    ``hessian_pattern``): the stage's part of an NLP's derivatives."""
 
     step: ca.Function
     step_sx: ca.Function
@@ -56,6 +61,10 @@ class Stage:
     perceived_map: np.ndarray
     cost: ca.Function
     terminal: ca.Function
+    jacobian: ca.Function
+    jacobian_pattern: ca.Sparsity
+    hessian: ca.Function
+    hessian_pattern: ca.Sparsity
     n_dofs: int
     n_states: int
     n_legs: int
@@ -76,7 +85,7 @@ def _jets(values, dofs: tuple[str, ...]):
 
 
 def _stage(name: str, kinematics, perception, gravity_mps2: float, period_s: float,
-           derivatives: bool) -> Stage:
+           derivatives: str) -> Stage:
     dofs = tuple(kinematics.realised_dofs)
     sensors = sensor_model(perception, period_s)
     n, ns = len(dofs), sensors.n_states
@@ -99,30 +108,35 @@ def _stage(name: str, kinematics, perception, gravity_mps2: float, period_s: flo
     perceived_map = np.array(ca.evalf(ca.substitute(ca.jacobian(perceived, x), constants,
                                                     ca.DM(np.r_[period_s, sensors.coefficients]))))
     n_legs = legs.numel() // 3
-    step = ca.Function(name, [x, u, constants], [ca.vertcat(qn, dqn, ddqn, xs_next), ca.densify(legs)])
+    x_next, legs = ca.vertcat(qn, dqn, ddqn, xs_next), ca.densify(legs)
+    step = ca.Function(name, [x, u, constants], [x_next, legs])
     ref, weight, factors, jerk_weight = (ca.SX.sym(s, k) for s, k in
                                          (("ref", 6), ("weight", 1), ("factors", 6), ("jerk_weight", 1)))
     error = weight * ca.dot(factors, (perceived - ref) ** 2)
-    cost = ca.Function("stage_cost", [x, u, constants, ref, weight, factors, jerk_weight],
-                       [error + jerk_weight * ca.sumsqr(u)])
+    stage_cost = error + jerk_weight * ca.sumsqr(u)
+    cost = ca.Function("stage_cost", [x, u, constants, ref, weight, factors, jerk_weight], [stage_cost])
     terminal = ca.Function("terminal_cost", [x, constants, ref, weight, factors], [error])
-    compiled = _compiled(step) if derivatives else compile_functions(name, (step,))
-    return Stage(compiled or step, step, pose, f0, np.r_[period_s, sensors.coefficients], perceived_map,
-                 cost, terminal, n, x.numel(), 3 * n_legs, compiled is not None, perception)
+    xu, outputs = ca.vertcat(x, u), ca.vertcat(x_next, legs)
+    jac = ca.jacobian(outputs, xu)
+    jacobian = ca.Function(f"{name}_jacobian", [x, u, constants], [jac.nz[:]])
+    multipliers, cost_multiplier = ca.SX.sym("multipliers", outputs.numel()), ca.SX.sym("cost_multiplier")
+    hess = ca.triu(ca.hessian(ca.dot(multipliers, outputs) + cost_multiplier * stage_cost, xu)[0])
+    hessian = ca.Function(f"{name}_hessian", [x, u, constants, multipliers, cost_multiplier, ref, weight,
+                                              factors, jerk_weight], [hess.nz[:]])
+    library = {"stage": (step, jacobian, hessian), "none": (step,),
+               "map": (step, step.jacobian(), step.forward(1), step.reverse(1), step.reverse(1).jacobian())}
+    compiled = compile_functions(name, library[derivatives])
+    external = (lambda f: f) if compiled is None else (lambda f: compiled.get(f.name(), f))
+    return Stage(external(step), step, pose, f0, np.r_[period_s, sensors.coefficients], perceived_map,
+                 cost, terminal, external(jacobian), jac.sparsity(), external(hessian), hess.sparsity(),
+                 n, x.numel(), 3 * n_legs, compiled is not None, perception)
 
 
-def _compiled(step: ca.Function) -> ca.Function | None:
-    """``step`` and the derivatives CasADi's differentiation of a map of it asks for (its
-    Jacobian, first-order forward and reverse modes and the Jacobian of the reverse mode),
-    compiled into a cached library and loaded as an external function; None without a compiler."""
-    return compile_functions(step.name(), (step, step.jacobian(), step.forward(1), step.reverse(1),
-                                           step.reverse(1).jacobian()))
-
-
-def compile_functions(name: str, functions) -> ca.Function | None:
-    """The first of ``functions`` as an external function of a library (cached on disk by its
-    generated code) that holds them all (the others: its derivatives, found by CasADi by name);
-    None without a compiler (``native.mode() == "off"`` included)."""
+def compile_functions(name: str, functions) -> dict[str, ca.Function] | None:
+    """``functions`` compiled into one library (cached on disk by its generated code), each loaded
+    as an external function, by name (an external finds its derivatives in the library by their
+    names: CasADi's ``jac_``, ``fwd1_``, ``adj1_`` functions); None without a compiler
+    (``native.mode() == "off"`` included)."""
     if native.mode() == "off":
         return None
     generator = ca.CodeGenerator(f"{name}.c", {"with_header": False})
@@ -133,23 +147,28 @@ def compile_functions(name: str, functions) -> ca.Function | None:
     if source is None:
         return None
     library = native.shared_library(source / f"{name}.c", ("-O1",), name=name)
-    return None if library is None else ca.external(functions[0].name(), str(library))
+    return None if library is None else {f.name(): ca.external(f.name(), str(library)) for f in functions}
 
 
 _STAGES: dict[str, Stage] = {}
 
 
 def chain_stage(platform_spec, kinematics, perception, gravity_mps2: float, period_s: float,
-                derivatives: bool = True) -> Stage:
+                derivatives: str = "stage") -> Stage:
     """The stage of a platform (its spec ``platform_spec``, built as ``kinematics``) with the
-    rider's ``perception`` models at ``period_s`` [s], built once per process for each;
-    ``derivatives``: its compiled library also holds the derivatives an NLP solver asks for (the
-    MPC evaluates the stage only, and differentiates its kinematics apart)."""
+    rider's ``perception`` models at ``period_s`` [s], built once per process for each.
+    ``derivatives``: what its compiled library holds beside the step: "stage" its ``jacobian`` and
+    ``hessian`` (IPOPT's derivatives, assembled by ``problem``), "map" the derivatives CasADi's
+    differentiation of a map of the step asks for (its Jacobian, first-order forward and reverse
+    modes and the Jacobian of the reverse mode: fatrop's), "none" nothing (the MPC differentiates
+    its kinematics apart)."""
+    if derivatives not in ("stage", "map", "none"):
+        raise ValueError(f"derivatives: 'stage', 'map' or 'none', not {derivatives!r}")
     key = repr((platform_spec, perception, gravity_mps2, period_s, derivatives))
     if key not in _STAGES:
         if len(_STAGES) >= 8:
             _STAGES.clear()
-        name = f"optimal_stage_{platform_spec.type}" + ("" if derivatives else "_plain")
+        name = f"optimal_stage_{platform_spec.type}_{derivatives}"
         _STAGES[key] = _stage(name, kinematics, perception, gravity_mps2, period_s, derivatives)
     return _STAGES[key]
 
