@@ -123,8 +123,8 @@ def test_a_trial_taken_as_dead_while_it_runs_is_replaced_and_the_total_stays_exa
     it; when its simulation ends, its report is refused, and the worker goes on: exactly the total."""
     from test_tuning import _tune_study
 
+    from workbench.stopping import StopSignals
     from workbench.tuning import runner
-    from workbench.tuning.stopping import StopSignals
 
     spec = runner.load_spec(_tune_study(tmp_path, trials=4))
     study = optuna.create_study(sampler=runner._SeededPerTrial(spec))

@@ -181,8 +181,8 @@ def _tune(args: argparse.Namespace) -> int:
 
 def _tune_one(args: argparse.Namespace, spec, out: Path) -> int:
     from workbench.reports.tune_report import write_tuning
+    from workbench.stopping import Interrupted
     from workbench.tuning.runner import run_tuning, tuning_folder
-    from workbench.tuning.stopping import Interrupted
     from workbench.tuning.storage import JOURNAL_FILE, redact, storage_failure
 
     where = f"{out}/{JOURNAL_FILE}" if args.storage is None else redact(args.storage)

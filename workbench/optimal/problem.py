@@ -36,8 +36,8 @@ from workbench.optimal.stage import Stage, chain_stage, jets_command, limit_boun
 from workbench.platforms.base import DOFS
 from workbench.sources.motion import MotionSignal
 from workbench.steps import run_steps
+from workbench.stopping import Interrupted, StopSignals, TrialStopped
 from workbench.study import Study
-from workbench.tuning.stopping import Interrupted, StopSignals, TrialStopped
 
 __all__ = ["InfeasibleProblem", "OptimizeResult", "WindowStats", "optimize_study"]
 

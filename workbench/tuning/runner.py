@@ -10,9 +10,9 @@ fewer than the total of live trials precede it; a dead worker's trial (heartbeat
 queued again. Each trial's sampler is seeded from the study's seed and the trial's number, so
 no two workers anywhere draw from the same seed, and ``--jobs 1`` repeats itself exactly.
 
-SIGINT and SIGTERM stop a tuning cleanly (``tuning.stopping``): the trial they cut short is
+SIGINT and SIGTERM stop a tuning cleanly (``workbench.stopping``): the trial they cut short is
 marked failed and replaced (it does not count toward the total), and :func:`run_tuning` raises
-``workers.Interrupted``. One ``workbench tune`` at a time may use an output folder (a lock).
+``stopping.Interrupted``. One ``workbench tune`` at a time may use an output folder (a lock).
 """
 
 from __future__ import annotations
@@ -38,12 +38,7 @@ import optuna
 
 from workbench.errors import InputError
 from workbench.reports.output import claim_directory
-from workbench.study import read_study_document
-from workbench.tuning import ledger
-from workbench.tuning.evaluate import TrialOutcome, evaluate
-from workbench.tuning.journal import check_file, check_journal
-from workbench.tuning.space import TuneSpec, parse_tune
-from workbench.tuning.stopping import (
+from workbench.stopping import (
     Interrupted,
     StopSignals,
     TrialStopped,
@@ -53,6 +48,11 @@ from workbench.tuning.stopping import (
     parent_alive,
     unblock_stop_signals,
 )
+from workbench.study import read_study_document
+from workbench.tuning import ledger
+from workbench.tuning.evaluate import TrialOutcome, evaluate
+from workbench.tuning.journal import check_file, check_journal
+from workbench.tuning.space import TuneSpec, parse_tune
 from workbench.tuning.storage import (
     JOURNAL_FILE,
     STOP_GRACE_S,
@@ -340,7 +340,7 @@ def run_tuning(spec: TuneSpec, out_dir: Path, trials: int | None = None, jobs: i
 
     Without ``study`` (one opened by :func:`tuning_folder`, held by the caller) it holds
     ``tuning_folder(spec, out_dir, storage, force)`` itself. SIGINT or SIGTERM stops it: the
-    finished trials are kept, the one running is replaced, and ``workers.Interrupted`` is raised
+    finished trials are kept, the one running is replaced, and ``stopping.Interrupted`` is raised
     (its ``finished``: the trials that count)."""
     total = spec.trials if trials is None else trials
     check_counts(total, jobs)

@@ -1,4 +1,8 @@
-"""Stopping a tuning cleanly: SIGINT and SIGTERM, worker processes that die with their parent.
+"""Stopping a long command cleanly (a tuning, an optimisation): SIGINT and SIGTERM, worker
+processes that die with their parent.
+
+What follows is told for a tuning; ``optimize`` runs each solve inside :meth:`StopSignals.trial`
+the same way (CasADi would turn a KeyboardInterrupt inside IPOPT into a failed status and return).
 
 A signal never lands inside Optuna's storage code (a journal write cut in half would corrupt or
 lock the storage): while :class:`StopSignals` is active a signal only records itself, and inside
