@@ -405,7 +405,13 @@ def _qp_solver(n_variables: int, n_constraints: int):
     return solve
 
 
-_QPOASES = {"error_on_fail": False, "print_time": False, "printLevel": "none", "sparse": False}
+_QPOASES = {"error_on_fail": False, "print_time": False, "printLevel": "none", "sparse": False,
+            # qpOASES's own preset for MPC (Options::setToMPC): no iterative refinement, ramping,
+            # flipping bounds, zero-curvature tests or drift correction; far bounds. On the lap
+            # (30 s) the same plans (objective equal to 6 digits), p99 per sample 1.5-1.7 ms
+            # against 1.8-2.8 ms with the defaults (two runs each, a busy machine)
+            "numRefinementSteps": 0, "enableRamping": False, "enableFlippingBounds": False,
+            "enableNZCTests": False, "enableDriftCorrection": 0, "enableFarBounds": True}
 
 
 @contextlib.contextmanager

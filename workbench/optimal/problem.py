@@ -140,7 +140,7 @@ class _Window:
             shown = int(os.environ.get("WORKBENCH_IPOPT_PRINT", "0"))   # IPOPT's log, for diagnosis
             options = {"ipopt": {"print_level": shown, "sb": "yes", "tol": spec.tolerance,
                                  "max_iter": spec.max_iterations, "bound_relax_factor": 0.0,
-                                 "linear_solver": "mumps", "mu_strategy": "adaptive"},
+                                 "linear_solver": "mumps"},
                        "calc_lam_p": False, "no_nlp_grad": True,   # (each would differentiate the step again)
                        **_derivatives(stage, w, pm, g, (xk, uk, constants),
                                       (ref, weight, factors, jerk_weight), x_last)}
