@@ -302,3 +302,35 @@ def test_ipopts_assembled_derivatives_are_casadis_differentiation_of_the_same_nl
     assert np.abs(expected_jac).max() > 1 and np.abs(expected_hess).max() > 1
     np.testing.assert_allclose(jac_g(at, params)[1].full(), expected_jac, rtol=0, atol=1e-12)
     np.testing.assert_allclose(hess_lag(at, params, *multipliers).full(), expected_hess, rtol=0, atol=1e-12)
+
+
+def test_an_interrupted_optimum_goes_on_after_its_last_finished_window(tmp_path):
+    """Stopped after two windows, the next call on the same problem starts at the third (the two
+    windows' statistics are the first run's) and ends where an uninterrupted run ends."""
+    study = load_study(_study(tmp_path, name="windows", window=1.0, overlap=0.5))
+    whole = optimize_study(study, study.optimize)
+    assert len(whole.windows) >= 4
+
+    def stop_after_two(done, total, what):
+        if done == 2:
+            raise KeyboardInterrupt
+
+    folder = tmp_path / "checkpoints"
+    with pytest.raises(KeyboardInterrupt):
+        optimize_study(study, study.optimize, progress=stop_after_two, checkpoints=folder)
+    seen = []
+    resumed = optimize_study(study, study.optimize, progress=lambda *a: seen.append(a), checkpoints=folder)
+    assert seen[0][0] == 2 and seen[0][2].startswith("resumed after t = ")
+    assert len(seen) == len(whole.windows) - 1           # the resumption, then the windows left
+    first_two = json.loads(str(np.load(resumed.checkpoint)["windows"]))
+    assert [w.__dict__ for w in resumed.windows[:2]] == first_two[:2]
+    assert [w.iterations for w in resumed.windows] == [w.iterations for w in whole.windows]
+    assert resumed.objective == pytest.approx(whole.objective, rel=1e-12)
+    other = replace(study.optimize, jerk_weight=2e-6)      # another problem does not take it up
+    assert not any("resumed" in a[2] for a in _progress_of(study, other, folder))
+
+
+def _progress_of(study, spec, folder):
+    seen = []
+    optimize_study(study, spec, progress=lambda *a: seen.append(a), checkpoints=folder)
+    return seen

@@ -86,6 +86,7 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _optimize(args: argparse.Namespace) -> int:
+    from workbench.cache import cache_dir
     from workbench.optimal.objective import record_optimum
     from workbench.optimal.problem import optimize_study
     from workbench.reports import write_run
@@ -98,7 +99,12 @@ def _optimize(args: argparse.Namespace) -> int:
     spec = study.optimize
     print(f"{study.name}: optimal motion on {study.platform.type} ({spec.solver}, windows of "
           f"{spec.window_s:g} s + {spec.overlap_s:g} s preview) -> {out}/", file=sys.stderr)
-    result = optimize_study(study, spec, progress=_progress)
+    try:   # the windows solved so far are kept in the cache: an interrupted run goes on from them
+        result = optimize_study(study, spec, progress=_progress, checkpoints=cache_dir("optimize"))
+    except KeyboardInterrupt:
+        print("workbench: the windows solved so far are kept; run the same command to go on from them",
+              file=sys.stderr)
+        raise
     run = result.run
     if result.converged and run.limits_passed:
         record_optimum(study, run.signal, result.objective)
@@ -110,6 +116,8 @@ def _optimize(args: argparse.Namespace) -> int:
              f"in {result.seconds:.1f} s (`solver.json`).")
     write_run(run, out, force=args.force, plots=not args.no_plots, kind="optimize",
               extra={"solver.json": stats}, markdown_extra=lines)
+    if result.checkpoint is not None:
+        result.checkpoint.unlink(missing_ok=True)
     verdict = "PASS" if run.passed and result.converged else "FAIL"
     print(f"{study.name}: optimum {verdict}: objective {result.objective:.6g} vs "
           f"{result.warm_start_objective:.6g} for its {study.cueing.algorithm} cueing "

@@ -20,9 +20,13 @@ so every window has the same size and one solver serves them all).
 from __future__ import annotations
 
 import functools
+import hashlib
+import json
 import os
+import tempfile
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -30,7 +34,7 @@ import numpy as np
 from workbench.chain import RunResult, run_study
 from workbench.cueing.base import CueingResult, PlatformMotion
 from workbench.errors import InputError
-from workbench.optimal.objective import error_weights, objective_value, perceived_reference
+from workbench.optimal.objective import error_weights, objective_value, optimum_key, perceived_reference
 from workbench.optimal.spec import OptimizeSpec
 from workbench.optimal.stage import Stage, chain_stage, jets_command, limit_bounds
 from workbench.platforms.base import DOFS
@@ -68,7 +72,8 @@ class WindowStats:
 class OptimizeResult:
     """The optimum as a run (``run``: evaluated as ``workbench run`` evaluates any), its
     objective (``objective.objective_value`` of ``run``), the regularisation the solver added
-    (jerk_weight x mean squared jerk), the windows' solves and the total solve time [s]."""
+    (jerk_weight x mean squared jerk), the windows' solves (those of a resumed run included),
+    this call's time [s] and the file of its checkpoints (None without)."""
 
     run: RunResult
     spec: OptimizeSpec
@@ -78,6 +83,7 @@ class OptimizeResult:
     seconds: float
     code_path: str
     warm_start_objective: float
+    checkpoint: Path | None = None
 
     @property
     def converged(self) -> bool:
@@ -252,10 +258,16 @@ def _dof_motion(motion: PlatformMotion, dofs: tuple[str, ...]) -> tuple[np.ndarr
 
 
 def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None = None,
-                   progress=None, start: np.ndarray | None = None) -> OptimizeResult:
+                   progress=None, start: np.ndarray | None = None,
+                   checkpoints: Path | None = None) -> OptimizeResult:
     """The optimal motion of ``study``'s platform on ``signal`` (default: the study's input),
     starting at rest in the neutral pose (``start``: another (q, q', q'') of the platform's degrees
     of freedom, the sensors settled); ``progress(done, total, what)`` after each window.
+
+    ``checkpoints``: a folder where the windows solved so far are kept after each window
+    (``OptimizeResult.checkpoint``, named by everything the solution depends on); a later call on
+    the same problem goes on after the last of them. The caller deletes the file once it has
+    what it needs.
 
     From rest in the neutral pose the problem is always feasible (staying there is a solution);
     from another start it may not be: InfeasibleProblem."""
@@ -288,6 +300,15 @@ def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None
         x[0, :3 * n] = np.asarray(start, dtype=float).ravel()
     windows: list[WindowStats] = []
     s0 = 0
+    checkpoint = None
+    if checkpoints is not None:
+        problem = (optimum_key(study, signal), spec, None if start is None else x[0, :3 * n].tolist())
+        checkpoint = Path(checkpoints) / f"{hashlib.sha256(repr(problem).encode()).hexdigest()[:24]}.npz"
+        saved = _resumed(checkpoint, x.shape, u.shape)
+        if saved is not None:
+            s0, x, u, guess_x, guess_u, windows = saved
+            if progress is not None:
+                progress(len(windows), n_windows, f"resumed after t = {signal.t_s[s0]:.1f} s ({checkpoint})")
     while True:
         span = np.arange(s0, s0 + size)
         real = span < total
@@ -306,6 +327,8 @@ def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None
         guess_x[s0:seen], guess_u[s0:seen - 1] = xs[:seen - s0], us[:seen - 1 - s0]
         windows.append(WindowStats(float(signal.t_s[s0]), float(signal.t_s[end]), float(signal.t_s[seen - 1]),
                                    status, ok, iterations, inf_pr, inf_du, cost, seconds))
+        if checkpoint is not None and end < total - 1:
+            _keep(checkpoint, end, x, u, guess_x, guess_u, windows)
         if progress is not None:
             progress(len(windows), n_windows, f"window to t = {signal.t_s[end]:.1f} s: {status}")
         if end == total - 1:
@@ -321,7 +344,36 @@ def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None
     run = run_study(study, signal, platform, cueing=cueing, cueing_params=spec)
     regularisation = spec.jerk_weight * float(np.mean(np.sum(u**2, axis=1)))
     return OptimizeResult(run, spec, objective_value(run, spec), regularisation, tuple(windows),
-                          time.perf_counter() - t_start, code_path, objective_value(washout, spec))
+                          time.perf_counter() - t_start, code_path, objective_value(washout, spec),
+                          checkpoint)
+
+
+def _keep(path: Path, s0: int, x, u, guess_x, guess_u, windows: list[WindowStats]) -> None:
+    """The windows solved so far, for a resumed run (best effort: an unwritable folder only loses
+    the resumption); written beside and renamed, so a kill leaves the last whole checkpoint."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz")
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, s0=s0, x=x, u=u, guess_x=guess_x, guess_u=guess_u,
+                     windows=json.dumps([w.__dict__ for w in windows]))
+        os.replace(tmp, path)
+    except OSError:
+        pass
+
+
+def _resumed(path: Path, x_shape: tuple, u_shape: tuple):
+    """(s0, x, u, guess_x, guess_u, windows) of a checkpoint, or None (none, or not readable)."""
+    try:
+        with np.load(path) as saved:
+            arrays = [saved[k] for k in ("x", "u", "guess_x", "guess_u")]
+            windows = [WindowStats(**w) for w in json.loads(str(saved["windows"]))]
+            s0 = int(saved["s0"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    if [a.shape for a in arrays] != [x_shape, u_shape, x_shape, u_shape]:
+        return None
+    return (s0, *arrays, windows)
 
 
 def _warm_start(stage: Stage, washout: RunResult, dofs: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
