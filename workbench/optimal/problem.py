@@ -190,8 +190,9 @@ def _derivatives(stage: Stage, w: ca.MX, pm: ca.MX, g: ca.MX, stages: tuple, cos
 
     CasADi's differentiation of the whole NLP gives the same matrices, but through the Jacobians
     of a map of the step with respect to every input (the period and the sensors' coefficients
-    too), about five times slower per iteration on the lap (measured: 154 and 328 us per period
-    for the Jacobian and the Hessian, against 25 and 30 us for these). ``stages`` = (x (nx, n),
+    too): 154 and 328 us per period for the Jacobian and the Hessian on the lap, against 15 and
+    26 us for these, which halves IPOPT's time per iteration (MUMPS takes most of the rest).
+    ``stages`` = (x (nx, n),
     u (nu, n), constants) of the periods, ``cost_inputs`` = (ref (6, n + 1), weight (1, n + 1),
     factors (6,), jerk_weight); the layout of w and g is ``_Window``'s."""
     nx, nu, nh = stage.n_states, stage.n_dofs, stage.n_legs
