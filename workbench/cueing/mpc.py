@@ -278,12 +278,13 @@ class MpcCueing(CueingAlgorithm):
             dy = dy.transpose(1, 0, 2).reshape(6 * n_stages, n_u)            # node-major
             wdy = hz.weights[:, None] * dy
             h = 2 * dy.T @ wdy
-            h[np.diag_indices(n_u)] += hz.jerk_weights + STEP_DAMPING
+            h.flat[::n_u + 1] += hz.jerk_weights + STEP_DAMPING
             g = 2 * wdy.T @ (y - target(k, hz)) + hz.jerk_weights * u_plan
             # the legs' bounds, and the plan's end at rest (linear in U: exact)
-            a = np.vstack([np.matmul(jl, tz).reshape((n_stages + 1) * n_legs, n_u), tz[-2, nu:]])
+            a = np.concatenate([np.matmul(jl, tz).reshape((n_stages + 1) * n_legs, n_u), tz[-2, nu:]])
             rest = -z_nodes[-2 * nz + nu:-nz]
-            lba, uba = np.r_[(lower - legs.T).ravel(), rest], np.r_[(upper - legs.T).ravel(), rest]
+            lba = np.concatenate([(lower - legs.T).ravel(), rest])
+            uba = np.concatenate([(upper - legs.T).ravel(), rest])
             du, ok = qp(h, g, a, lba, uba)
             if not ok:                # the least violation of the bounds, then the cost
                 du = elastic(h, g, a, lba, uba)
@@ -301,7 +302,7 @@ class MpcCueing(CueingAlgorithm):
                 plant.inputs[0][:], plant.inputs[1][:] = x, u_plan[:nu]
                 plant()
                 next_legs = plant.outputs[1]
-                if np.all(next_legs >= self._lower) and np.all(next_legs <= self._upper):
+                if (next_legs >= self._lower).all() and (next_legs <= self._upper).all():
                     break
                 iterated[k] += 1
             x = plant.outputs[0].copy()
@@ -309,7 +310,7 @@ class MpcCueing(CueingAlgorithm):
             # the plan a sample on: its second stage's jerk starts now; where that stage was one
             # sample, the grid's stages move up one and a stage at rest is appended
             second = u_plan[nu:2 * nu]
-            u_plan = np.r_[second, u_plan[nu:]] if r > 1 else np.r_[u_plan[nu:], np.zeros(nu)]
+            u_plan = np.concatenate([second, u_plan[nu:]] if r > 1 else [u_plan[nu:], np.zeros(nu)])
         return self._result(signal, stage, states, fallback, iterated, seconds, cues)
 
     def _targets(self, signal, cues):
@@ -386,13 +387,16 @@ def _qp_solver(n_variables: int, n_constraints: int):
         call, slot, x_out, new = state
         slot["h"][:], slot["g"][:], slot["a"][:] = h, g, a
         slot["lba"][:], slot["uba"][:] = lba, uba
-        with _quiet(new):
+        if new:
+            with _quiet(True):
+                call()
+            state[3] = False
+        else:
             call()
-        state[3] = False
         x = x_out.copy()
         ax = a @ x        # the buffer call keeps no status: a solution counts if it is feasible
-        ok = bool(np.isfinite(x).all() and np.all(ax >= lba - FEASIBILITY_TOL)
-                  and np.all(ax <= uba + FEASIBILITY_TOL))
+        ok = bool(np.isfinite(x).all() and (ax >= lba - FEASIBILITY_TOL).all()
+                  and (ax <= uba + FEASIBILITY_TOL).all())
         return x, ok
 
     def solve(h, g, a, lba, uba):
