@@ -192,9 +192,9 @@ def _derivatives(stage: Stage, w: ca.MX, pm: ca.MX, g: ca.MX, stages: tuple, cos
     of a map of the step with respect to every input (the period and the sensors' coefficients
     too): 154 and 328 us per period for the Jacobian and the Hessian on the lap, against 15 and
     26 us for these, which halves IPOPT's time per iteration (MUMPS takes most of the rest).
-    ``stages`` = (x (nx, n),
-    u (nu, n), constants) of the periods, ``cost_inputs`` = (ref (6, n + 1), weight (1, n + 1),
-    factors (6,), jerk_weight); the layout of w and g is ``_Window``'s."""
+
+    ``stages`` = (x (nx, n), u (nu, n), constants) of the periods, ``cost_inputs`` = (ref
+    (6, n + 1), weight (1, n + 1), factors (6,), jerk_weight); w and g as ``_Window`` lays them out."""
     nx, nu, nh = stage.n_states, stage.n_dofs, stage.n_legs
     nz, n = nx + nu, stages[0].shape[1]
     gap_row = np.r_[0, 2 * nx + nh + (nx + nh) * np.arange(n - 1)]   # first row of each period's gaps
