@@ -326,11 +326,7 @@ def test_an_interrupted_optimum_goes_on_after_its_last_finished_window(tmp_path)
     assert [w.__dict__ for w in resumed.windows[:2]] == first_two[:2]
     assert [w.iterations for w in resumed.windows] == [w.iterations for w in whole.windows]
     assert resumed.objective == pytest.approx(whole.objective, rel=1e-12)
-    other = replace(study.optimize, jerk_weight=2e-6)      # another problem does not take it up
-    assert not any("resumed" in a[2] for a in _progress_of(study, other, folder))
-
-
-def _progress_of(study, spec, folder):
-    seen = []
-    optimize_study(study, spec, progress=lambda *a: seen.append(a), checkpoints=folder)
-    return seen
+    seen.clear()                                           # another problem does not take it up
+    optimize_study(study, replace(study.optimize, jerk_weight=2e-6), progress=lambda *a: seen.append(a),
+                   checkpoints=folder)
+    assert seen and not any("resumed" in a[2] for a in seen)

@@ -123,9 +123,11 @@ def _stage(name: str, kinematics, perception, gravity_mps2: float, period_s: flo
     hess = ca.triu(ca.hessian(ca.dot(multipliers, outputs) + cost_multiplier * stage_cost, xu)[0])
     hessian = ca.Function(f"{name}_hessian", [x, u, constants, multipliers, cost_multiplier, ref, weight,
                                               factors, jerk_weight], [hess.nz[:]])
-    library = {"stage": (step, jacobian, hessian), "none": (step,),
-               "map": (step, step.jacobian(), step.forward(1), step.reverse(1), step.reverse(1).jacobian())}
-    compiled = compile_functions(name, library[derivatives])
+    if derivatives == "map":      # built only here: the Jacobian of the reverse mode is large
+        library = (step, step.jacobian(), step.forward(1), step.reverse(1), step.reverse(1).jacobian())
+    else:
+        library = {"stage": (step, jacobian, hessian), "none": (step,)}[derivatives]
+    compiled = compile_functions(name, library)
     external = (lambda f: f) if compiled is None else (lambda f: compiled.get(f.name(), f))
     return Stage(external(step), step, pose, f0, np.r_[period_s, sensors.coefficients], perceived_map,
                  cost, terminal, external(jacobian), jac.sparsity(), external(hessian), hess.sparsity(),
