@@ -12,6 +12,7 @@ from conftest import ROOT, STUDIES, run_workbench
 import workbench.cueing.mpc as mpc
 from workbench.chain import run_study
 from workbench.cueing.mpc import MpcParams
+from workbench.evaluation.limits import mean_jerk
 from workbench.optimal.objective import objective_value
 from workbench.optimal.stage import chain_stage
 from workbench.study import load_study
@@ -130,6 +131,33 @@ def test_a_failing_qp_falls_back_to_the_least_relaxed_bounds_and_is_counted(driv
     assert f"{n} fallback steps" in run.cueing.code_path["cueing"]
     assert np.isfinite(run.realisation.motion.position).all()
     assert run.limits_passed       # on this input the relaxed bounds are the bounds: nothing to give up
+
+
+def test_behind_a_jerk_limited_tracker_the_plan_is_one_the_tracker_follows(tmp_path, monkeypatch):
+    """With [tracking] tracker = "ruckig" the plan keeps the tracker's jerk limit (mean jerk per
+    sample, as the evaluation counts it) and, at every node, the rate a leg reaches once its
+    acceleration is brought to zero at that limit (v + a |a| / 2j, what the tracker's safety filter
+    checks): the tracker then follows the plan without a gap. Measured on this drive: gaps 1.2e-6 m
+    at most and peak mean jerk 17.9 m/s^3; without those rows 5.5 cm (FAIL) and 44 m/s^3."""
+    path = _study(tmp_path)
+    path.write_text(path.read_text() + '\n[tracking]\ntracker = "ruckig"\njerk_mps3 = 20.0\n')
+    study = load_study(path)
+
+    def gaps_and_jerk():
+        run = run_study(study)
+        gaps = [t.peak for t in run.tolerances if t.name.endswith(".gap")]
+        reference = run.realisation.reference
+        jerk = mean_jerk(reference.acceleration, run.signal.period_s)
+        a, v = reference.acceleration, reference.velocity
+        return run, max(gaps), np.abs(jerk).max(), np.abs(v + a * np.abs(a) / (2 * 20.0)).max()
+
+    run, gap, jerk, braked = gaps_and_jerk()
+    assert run.passed and "0 fallback steps" in run.cueing.code_path["cueing"]
+    assert gap < 1e-4                      # the tolerance is 1e-2 m
+    assert jerk <= 20.0 * (1 + 1e-6) and braked <= 0.2 * (1 + 1e-6)
+    monkeypatch.setattr(mpc, "jerk_bounds", lambda platform: None)
+    run, gap, jerk, _ = gaps_and_jerk()
+    assert not run.passed and gap > 0.01 and jerk > 20.0
 
 
 _cli = functools.partial(run_workbench, timeout=600)

@@ -22,19 +22,24 @@ the target is the vehicle's perceived cue (unscaled), as the ``preview`` gives i
 
 Each sample solves one QP (real-time iteration, Gauss-Newton): the kinematics linearised about
 the previous plan shifted by a sample, the jerks the variables (condensed: the jets and the
-sensors are linear in them), the legs' lengths, rates and accelerations bounded by the limits
-at every node and at the sample after the first node (the next sample's first node, which the
+sensors are linear in them), the legs' lengths, rates and accelerations bounded by the limits at
+every node and at the sample after the first node (the next sample's first node, which the
 stages would not see), the nodes after the first ``limit_margin`` inside them (room for the
-motion between nodes), the plan's end at rest. The nodes sit on a grid fixed in time, so the
-plan shifted a sample on is the same motion and, the end at rest, still a solution of the next
-QP. The solver is qpOASES (dense, warm-started from the previous sample); while the applied
-period breaks a leg limit on the nonlinear model, the sample is planned again about the new plan
-(``MAX_ITERATIONS``; counted in ``mpc_extra_iterations`` of timeseries.csv). If a QP's solution
-breaks its bounds (qpOASES made anew and tried again first), the QP is solved with the bounds
-relaxed as little as possible (a fallback step, counted in the code path and marked in
-``mpc_fallback``). Channel ``mpc_step_seconds``: each sample's compute time. The chain checks
-every limit on every sample of what was applied, as for any cueing, and a platform with
-``[tracking] tracker = "ruckig"`` passes it through the same jerk-limited, position-safe tracking.
+motion between nodes), the plan's end at rest. Behind a jerk-limited tracker (``[tracking]
+tracker = "ruckig"``) the limits are the tracker's where tighter (``stage.planning_limits``),
+and each stage's mean leg jerk and, at every node, the rate a leg reaches once its acceleration
+is brought to zero at the jerk limit (v + a |a| / 2j, what the tracker's safety filter checks)
+are bounded too: the tracker then follows the plan instead of braking it. The nodes sit on a
+grid fixed in time, so the plan shifted a sample on is the same motion and, the end at rest,
+still a solution of the next QP. The solver is qpOASES (dense, warm-started from the previous
+sample); while the applied period breaks a leg limit (or the jerk bounds) on the nonlinear
+model, the sample is planned again about the new plan (``MAX_ITERATIONS``; counted in
+``mpc_extra_iterations`` of timeseries.csv). If a QP's solution breaks its bounds (qpOASES made
+anew and tried again first), the QP is solved with the bounds relaxed as little as possible (a
+fallback step, counted in the code path and marked in ``mpc_fallback``). Channel
+``mpc_step_seconds``: each sample's compute time. The chain checks every limit on every sample
+of what was applied, as for any cueing, and a platform with ``[tracking] tracker = "ruckig"``
+passes it through the same jerk-limited, position-safe tracking.
 """
 
 from __future__ import annotations
@@ -56,7 +61,7 @@ from workbench.cueing.base import CueingAlgorithm, CueingResult
 from workbench.errors import InputError
 from workbench.evaluation.perception import sensor_model
 from workbench.optimal.objective import error_weights, perceived_reference
-from workbench.optimal.stage import chain_stage, compile_functions, jets_command, limit_bounds
+from workbench.optimal.stage import chain_stage, compile_functions, jerk_bounds, jets_command, limit_bounds
 from workbench.sources.motion import GRAVITY_MPS2, MotionSignal
 from workbench.steps import InPlaceCall, StepLoop
 
@@ -232,6 +237,7 @@ class MpcCueing(CueingAlgorithm):
         self._chain_stage = functools.partial(chain_stage, study.platform, kinematics, study.perception,
                                               params.gravity_mps2, derivatives="none")
         self._lower, self._upper = limit_bounds(platform)
+        self._jerk = jerk_bounds(platform)               # None: no axis is jerk-limited
         self._margin = params.limit_margin * (self._upper - self._lower) / 2
         self._factors = error_weights(study.optimize, study.perception)
         self._jerk_weight = study.optimize.jerk_weight
@@ -244,10 +250,18 @@ class MpcCueing(CueingAlgorithm):
         n_stages, nu, nz = len(horizons[0].lengths), stage.n_dofs, 3 * stage.n_dofs
         n_u, n_legs = nu * n_stages, stage.n_legs
         pose = _pose_jacobians(stage, n_stages + 1)
-        n_rows = n_legs * (n_stages + 1) + 2 * nu     # the legs at every node and the check, the end at rest
-        qp = _qp_solver(n_u, n_rows)
-        elastic = _elastic_qp(n_u, n_rows, np.r_[np.tile((self._upper - self._lower) / 2, n_stages + 1),
-                                                 np.ones(2 * nu)])
+        n_axes, jerk = n_legs // 3, self._jerk
+        # each stage's and the check's jerk, and at each node the rate the leg reaches once its
+        # acceleration is brought to zero at the jerk limit (what a jerk-limited tracker checks)
+        n_jerks = 0 if jerk is None else 2 * n_axes * (n_stages + 1)
+        n_rows = n_legs * (n_stages + 1) + 2 * nu + n_jerks   # the legs at every node and the check, the
+        qp = _qp_solver(n_u, n_rows)                          # end at rest, the legs' jerks
+        half = (self._upper - self._lower) / 2
+        scale = np.r_[np.tile(half, n_stages + 1), np.ones(2 * nu)]
+        if n_jerks:
+            scale = np.r_[scale, np.tile(np.where(np.isfinite(jerk), jerk, 1.0), n_stages + 1),
+                          np.tile(half[n_axes:2 * n_axes], n_stages + 1)]
+        elastic = _elastic_qp(n_u, n_rows, scale)
 
         cues = np.hstack([signal.specific_force_mps2, signal.angular_velocity_radps])
         target = self._targets(signal, cues)
@@ -260,6 +274,29 @@ class MpcCueing(CueingAlgorithm):
         # the first node holds the limits, the later ones keep clear of them by the margin
         margin = np.vstack([np.zeros(n_legs), np.tile(self._margin, (n_stages - 1, 1)), np.zeros(n_legs)])
         lower, upper = self._lower + margin, self._upper - margin
+        rates, acc = slice(n_axes, 2 * n_axes), slice(2 * n_axes, 3 * n_axes)
+        a_now = np.array(stage.pose(np.zeros(nz))[0]).ravel()[acc]   # the legs' accelerations now
+        if n_jerks:
+            # stage j's mean jerk: its end node's acceleration against the node before (the present
+            # sample's before the first), over its length; the check's against the first node
+            previous = np.r_[-1, np.arange(n_stages - 1), 0]
+            keep = np.r_[1.0, np.full(n_stages - 1, 1 - self.params.limit_margin), 1.0][:, None] * jerk
+
+        def jerk_rows(hz: _Horizon, legs: np.ndarray, a_legs: np.ndarray):
+            """(rows, lower, upper) of the legs' jerks and braking rates about the nodes' ``legs``
+            (n_legs, N + 1), d legs / dU ``a_legs`` (N + 1, n_legs, nU)."""
+            lengths = np.r_[hz.lengths, dt][:, None]
+            a_acc, now = a_legs[:, acc], legs[acc].T
+            before, start = a_acc[previous], now[previous]
+            before[0], start[0] = 0.0, a_now                 # the present is fixed
+            mean = (now - start) / lengths
+            # v + a |a| / (2 j): the rate once the acceleration is brought to zero at the jerk limit
+            braked = legs[rates].T + now * np.abs(now) / (2 * jerk)
+            d_braked = a_legs[:, rates] + (np.abs(now) / jerk)[:, :, None] * a_acc
+            rows = np.concatenate([((a_acc - before) / lengths[:, :, None]).reshape(-1, n_u),
+                                   d_braked.reshape(-1, n_u)])
+            return (rows, np.r_[(-keep - mean).ravel(), (lower[:, rates] - braked).ravel()],
+                    np.r_[(keep - mean).ravel(), (upper[:, rates] - braked).ravel()])
         plant = InPlaceCall(stage.step)                                      # the applied period
         plant.inputs[2][:] = stage.constants
 
@@ -285,6 +322,10 @@ class MpcCueing(CueingAlgorithm):
             rest = -z_nodes[-2 * nz + nu:-nz]
             lba = np.concatenate([(lower - legs.T).ravel(), rest])
             uba = np.concatenate([(upper - legs.T).ravel(), rest])
+            if n_jerks:
+                d_legs = a[:(n_stages + 1) * n_legs].reshape(n_stages + 1, n_legs, n_u)
+                rows, lo, hi = jerk_rows(hz, legs, d_legs)
+                a, lba, uba = np.concatenate([a, rows]), np.r_[lba, lo], np.r_[uba, hi]
             du, ok = qp(h, g, a, lba, uba)
             if not ok:                # the least violation of the bounds, then the cost
                 du = elastic(h, g, a, lba, uba)
@@ -302,10 +343,17 @@ class MpcCueing(CueingAlgorithm):
                 plant.inputs[0][:], plant.inputs[1][:] = x, u_plan[:nu]
                 plant()
                 next_legs = plant.outputs[1]
-                if (next_legs >= self._lower).all() and (next_legs <= self._upper).all():
+                held = (next_legs >= self._lower).all() and (next_legs <= self._upper).all()
+                if n_jerks:
+                    braked = next_legs[rates] + next_legs[acc] * np.abs(next_legs[acc]) / (2 * jerk)
+                    held &= bool((np.abs(next_legs[acc] - a_now) <= jerk * dt).all()
+                                 and (braked >= self._lower[rates]).all()
+                                 and (braked <= self._upper[rates]).all())
+                if held:
                     break
                 iterated[k] += 1
             x = plant.outputs[0].copy()
+            a_now = plant.outputs[1][acc].copy()
             seconds[k] = time.perf_counter() - t0
             # the plan a sample on: its second stage's jerk starts now; where that stage was one
             # sample, the grid's stages move up one and a stage at rest is appended

@@ -36,7 +36,7 @@ from workbench.cueing.base import CueingResult, PlatformMotion
 from workbench.errors import InputError
 from workbench.optimal.objective import error_weights, objective_value, optimum_key, perceived_reference
 from workbench.optimal.spec import OptimizeSpec
-from workbench.optimal.stage import Stage, chain_stage, jets_command, limit_bounds
+from workbench.optimal.stage import Stage, chain_stage, jerk_bounds, jets_command, limit_bounds
 from workbench.platforms.base import DOFS
 from workbench.sources.motion import MotionSignal
 from workbench.steps import run_steps
@@ -278,6 +278,9 @@ def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None
     if not hasattr(getattr(platform, "kinematics", None), "symbolic"):
         raise InputError(f"{study.path}: optimize covers the parallel platforms (pneumatic 3-DOF, Stewart "
                          f"hexapod), not '{study.platform.type}' yet")
+    if jerk_bounds(platform) is not None:
+        raise InputError(f"{study.path}: optimize does not hold jerk limits yet (here the [tracking] "
+                         f"tracker's): run it without the tracker, or use cueing.algorithm = 'mpc'")
     washout = run_study(study, signal, platform)        # the warm start
     dt, total = signal.period_s, signal.n_samples
     stage = chain_stage(study.platform, platform.kinematics, study.perception, study.cueing.gravity_mps2,

@@ -22,11 +22,12 @@ import numpy as np
 
 from workbench import native
 from workbench.cueing.base import PlatformMotion
-from workbench.errors import InputError
+from workbench.evaluation.limits import AxisLimits
 from workbench.evaluation.perception import sensor_model
 from workbench.platforms.base import DOFS
 
-__all__ = ["LIMIT_SHRINK", "Stage", "chain_stage", "jets_command", "limit_bounds"]
+__all__ = ["LIMIT_SHRINK", "Stage", "chain_stage", "jerk_bounds", "jets_command", "limit_bounds",
+           "planning_limits"]
 
 LIMIT_SHRINK = 1e-7
 """The limits the solvers hold, inside the platform's by this share of each (the evaluation
@@ -175,18 +176,40 @@ def chain_stage(platform_spec, kinematics, perception, gravity_mps2: float, peri
     return _STAGES[key]
 
 
+def planning_limits(platform) -> tuple[AxisLimits, ...]:
+    """Per axis, the limits a planned motion keeps: the axis' own and, where a jerk-limited
+    tracker follows the plan (``[tracking] tracker = "ruckig"``), the tracker's (the tighter of
+    each, and its jerk limit): a plan inside them is one the tracker follows without a gap."""
+    own = tuple(a.limits for a in platform.axes)
+    tracking = getattr(platform, "tracking", None)
+    if tracking is None or tracking.tracker == "ideal":
+        return own
+    jerks = lambda *values: min((j for j in values if j is not None), default=None)
+    return tuple(AxisLimits(max(a.min_position, t.min_position), min(a.max_position, t.max_position),
+                            min(a.max_velocity, t.max_velocity), min(a.max_acceleration, t.max_acceleration),
+                            jerks(a.max_jerk, t.max_jerk)) for a, t in zip(own, tracking.limits, strict=True))
+
+
 def limit_bounds(platform) -> tuple[np.ndarray, np.ndarray]:
-    """Bounds of (lengths, rates, accelerations) of every axis, inside the limits by LIMIT_SHRINK."""
-    lim = [a.limits for a in platform.axes]
-    if any(x.max_jerk is not None for x in lim):
-        raise InputError("jerk-limited axes are not in the stage's constraints yet (they are positions, "
-                         "velocities and accelerations): optimize and MPC cueing refuse them")
+    """Bounds of (lengths, rates, accelerations) of every axis (``planning_limits``), inside the
+    limits by LIMIT_SHRINK."""
+    lim = planning_limits(platform)
     inset = lambda x: x.half_range * LIMIT_SHRINK
     lower = [x.min_position + inset(x) for x in lim] + [-(1 - LIMIT_SHRINK) * x.max_velocity for x in lim] \
         + [-(1 - LIMIT_SHRINK) * x.max_acceleration for x in lim]
     upper = [x.max_position - inset(x) for x in lim] + [(1 - LIMIT_SHRINK) * x.max_velocity for x in lim] \
         + [(1 - LIMIT_SHRINK) * x.max_acceleration for x in lim]
     return np.array(lower), np.array(upper)
+
+
+def jerk_bounds(platform) -> np.ndarray | None:
+    """Every axis' bound on its mean jerk over a sample period, (a[k+1] - a[k]) / dt as the
+    evaluation counts it (``planning_limits``, inside by LIMIT_SHRINK; inf for an axis without
+    one), or None where no axis has a jerk limit."""
+    jerk = [x.max_jerk for x in planning_limits(platform)]
+    if all(j is None for j in jerk):
+        return None
+    return np.array([np.inf if j is None else (1 - LIMIT_SHRINK) * j for j in jerk])
 
 
 def jets_command(t_s: np.ndarray, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray,
