@@ -217,6 +217,19 @@ def test_bad_optimize_values_are_refused_naming_the_key(tmp_path, table, key):
     assert not (tmp_path / "out").exists()
 
 
+def test_a_jerk_limited_tracker_is_refused_naming_it(tmp_path):
+    """The transcription holds no jerk limit yet: a study whose legs follow through the Ruckig
+    tracker is refused (exit 2, one line) rather than optimised into a motion the tracker lags."""
+    path = tmp_path / "tracked.toml"
+    path.write_text(_study(tmp_path).read_text() + '\n[tracking]\ntracker = "ruckig"\n')
+    proc = _cli("optimize", path, "--out", tmp_path / "out")
+    assert proc.returncode == 2
+    message = proc.stderr.strip()
+    assert "Traceback" not in message and len(message.splitlines()) == 1
+    assert f"{path}: optimize" in message and "[tracking]" in message and "jerk" in message
+    assert not (tmp_path / "out").exists()
+
+
 def test_the_serial_robot_is_refused_with_the_reason(tmp_path):
     doc = read_study_document(ROOT / "studies" / "cms_lateral_step.toml")
     study = parse_study(doc, ROOT / "studies" / "cms_lateral_step.toml")

@@ -88,7 +88,7 @@ def _run(args: argparse.Namespace) -> int:
 def _optimize(args: argparse.Namespace) -> int:
     from workbench.cache import cache_dir
     from workbench.optimal.objective import record_optimum
-    from workbench.optimal.problem import optimize_study
+    from workbench.optimal.problem import covered_platform, optimize_study
     from workbench.reports import write_run
     from workbench.reports.output import check_destination
     from workbench.study import load_study
@@ -97,6 +97,7 @@ def _optimize(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("results") / f"{study.name}-optimum"
     check_destination(out, "optimize", study.name, args.force)
     spec = study.optimize
+    covered_platform(study)
     print(f"{study.name}: optimal motion on {study.platform.type} ({spec.solver}, windows of "
           f"{spec.window_s:g} s + {spec.overlap_s:g} s preview) -> {out}/", file=sys.stderr)
     try:   # the windows solved so far are kept in the cache: an interrupted run goes on from them

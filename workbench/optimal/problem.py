@@ -43,7 +43,7 @@ from workbench.steps import run_steps
 from workbench.stopping import Interrupted, StopSignals, TrialStopped
 from workbench.study import Study
 
-__all__ = ["InfeasibleProblem", "OptimizeResult", "WindowStats", "optimize_study"]
+__all__ = ["InfeasibleProblem", "OptimizeResult", "WindowStats", "covered_platform", "optimize_study"]
 
 class InfeasibleProblem(InputError):
     """No motion from the start state keeps every limit (the solver proved it, or could not
@@ -258,6 +258,18 @@ def _dof_motion(motion: PlatformMotion, dofs: tuple[str, ...]) -> tuple[np.ndarr
             pick(motion.acceleration_mps2, motion.euler_acc_radps2))
 
 
+def covered_platform(study: Study):
+    """The study's platform, built, if the transcription covers it (else InputError naming why)."""
+    platform = study.platform.build()
+    if not hasattr(getattr(platform, "kinematics", None), "symbolic"):
+        raise InputError(f"{study.path}: optimize covers the parallel platforms (pneumatic 3-DOF, Stewart "
+                         f"hexapod), not '{study.platform.type}' yet")
+    if jerk_bounds(platform) is not None:
+        raise InputError(f"{study.path}: optimize does not hold jerk limits yet (here the [tracking] "
+                         f"tracker's): run it without the tracker, or use cueing.algorithm = 'mpc'")
+    return platform
+
+
 def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None = None,
                    progress=None, start: np.ndarray | None = None,
                    checkpoints: Path | None = None) -> OptimizeResult:
@@ -274,13 +286,7 @@ def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None
     from another start it may not be: InfeasibleProblem."""
     t_start = time.perf_counter()
     signal = study.load_signal() if signal is None else signal
-    platform = study.platform.build()
-    if not hasattr(getattr(platform, "kinematics", None), "symbolic"):
-        raise InputError(f"{study.path}: optimize covers the parallel platforms (pneumatic 3-DOF, Stewart "
-                         f"hexapod), not '{study.platform.type}' yet")
-    if jerk_bounds(platform) is not None:
-        raise InputError(f"{study.path}: optimize does not hold jerk limits yet (here the [tracking] "
-                         f"tracker's): run it without the tracker, or use cueing.algorithm = 'mpc'")
+    platform = covered_platform(study)
     washout = run_study(study, signal, platform)        # the warm start
     dt, total = signal.period_s, signal.n_samples
     stage = chain_stage(study.platform, platform.kinematics, study.perception, study.cueing.gravity_mps2,
