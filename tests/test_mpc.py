@@ -155,7 +155,7 @@ def test_behind_a_jerk_limited_tracker_the_plan_is_one_the_tracker_follows(tmp_p
     assert run.passed and "0 fallback steps" in run.cueing.code_path["cueing"]
     assert gap < 1e-4                      # the tolerance is 1e-2 m
     assert jerk <= 20.0 * (1 + 1e-6) and braked <= 0.2 * (1 + 1e-6)
-    monkeypatch.setattr(mpc, "jerk_bounds", lambda platform: None)
+    monkeypatch.setattr(mpc, "jerk_limits", lambda platform: None)
     run, gap, jerk, _ = gaps_and_jerk()
     assert not run.passed and gap > 0.01 and jerk > 20.0
 

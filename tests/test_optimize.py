@@ -217,17 +217,33 @@ def test_bad_optimize_values_are_refused_naming_the_key(tmp_path, table, key):
     assert not (tmp_path / "out").exists()
 
 
-def test_a_jerk_limited_tracker_is_refused_naming_it(tmp_path):
-    """The transcription holds no jerk limit yet: a study whose legs follow through the Ruckig
-    tracker is refused (exit 2, one line) rather than optimised into a motion the tracker lags."""
-    path = tmp_path / "tracked.toml"
-    path.write_text(_study(tmp_path).read_text() + '\n[tracking]\ntracker = "ruckig"\n')
-    proc = _cli("optimize", path, "--out", tmp_path / "out")
-    assert proc.returncode == 2
-    message = proc.stderr.strip()
-    assert "Traceback" not in message and len(message.splitlines()) == 1
-    assert f"{path}: optimize" in message and "[tracking]" in message and "jerk" in message
-    assert not (tmp_path / "out").exists()
+def test_behind_a_jerk_limited_tracker_the_optimum_is_followed_without_a_gap(tmp_path, monkeypatch):
+    """With [tracking] tracker = "ruckig" the optimum also holds the tracker's jerk limit (each
+    period's mean jerk) and braking rate (v + a |a| / 2j), every limit TRACKED_MARGIN inside, and
+    the tracker follows it: measured gaps 7e-9 m, objective 31.5 (the MPC: 61.6). Without the jerk
+    rows the tracker falls behind (gaps of centimetres, FAIL)."""
+    import workbench.optimal.problem as problem
+    from workbench.evaluation.limits import mean_jerk
+
+    study = load_study(_study(tmp_path, extra='\n[tracking]\ntracker = "ruckig"\njerk_mps3 = 20.0\n'))
+
+    def solved():
+        result = optimize_study(study, study.optimize)
+        run = result.run
+        reference = run.realisation.reference
+        a, v = reference.acceleration, reference.velocity
+        gap = max(t.peak for t in run.tolerances if t.name.endswith(".gap"))
+        jerk = np.abs(mean_jerk(a, run.signal.period_s)).max()
+        return result, gap, jerk, np.abs(v + a * np.abs(a) / 40).max()
+
+    result, gap, jerk, braked = solved()
+    assert result.converged and result.run.passed
+    assert gap < 1e-6 and jerk <= 20.0 and braked <= 0.2
+    mpc = run_study(replace(study, cueing=load_study(ROOT / "studies" / "pneumatic_3dof_mpc.toml").cueing))
+    assert mpc.passed and result.objective < objective_value(mpc, study.optimize)
+    monkeypatch.setattr(problem, "jerk_limits", lambda platform: None)
+    result, gap, jerk, _ = solved()
+    assert not result.run.passed and gap > 0.01 and jerk > 20.0
 
 
 def test_the_serial_robot_is_refused_with_the_reason(tmp_path):

@@ -61,7 +61,14 @@ from workbench.cueing.base import CueingAlgorithm, CueingResult
 from workbench.errors import InputError
 from workbench.evaluation.perception import sensor_model
 from workbench.optimal.objective import error_weights, perceived_reference
-from workbench.optimal.stage import chain_stage, compile_functions, jerk_bounds, jets_command, limit_bounds
+from workbench.optimal.stage import (
+    LIMIT_SHRINK,
+    chain_stage,
+    compile_functions,
+    jerk_limits,
+    jets_command,
+    limit_bounds,
+)
 from workbench.sources.motion import GRAVITY_MPS2, MotionSignal
 from workbench.steps import InPlaceCall, StepLoop
 
@@ -237,7 +244,7 @@ class MpcCueing(CueingAlgorithm):
         self._chain_stage = functools.partial(chain_stage, study.platform, kinematics, study.perception,
                                               params.gravity_mps2, derivatives="none")
         self._lower, self._upper = limit_bounds(platform)
-        self._jerk = jerk_bounds(platform)               # None: no axis is jerk-limited
+        self._jerk = jerk_limits(platform)               # None: no axis is jerk-limited
         self._margin = params.limit_margin * (self._upper - self._lower) / 2
         self._factors = error_weights(study.optimize, study.perception)
         self._jerk_weight = study.optimize.jerk_weight
@@ -280,7 +287,8 @@ class MpcCueing(CueingAlgorithm):
             # stage j's mean jerk: its end node's acceleration against the node before (the present
             # sample's before the first), over its length; the check's against the first node
             previous = np.r_[-1, np.arange(n_stages - 1), 0]
-            keep = np.r_[1.0, np.full(n_stages - 1, 1 - self.params.limit_margin), 1.0][:, None] * jerk
+            keep = np.r_[1 - LIMIT_SHRINK, np.full(n_stages - 1, 1 - self.params.limit_margin),
+                         1 - LIMIT_SHRINK][:, None] * jerk
 
         def jerk_rows(hz: _Horizon, legs: np.ndarray, a_legs: np.ndarray):
             """(rows, lower, upper) of the legs' jerks and braking rates about the nodes' ``legs``

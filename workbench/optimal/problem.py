@@ -5,7 +5,10 @@ Decision variables, per sample k of a window: the state x_k = (q, q', q'' of the
 degrees of freedom (``realised_dofs``, e.g. heave, roll, pitch), the six perception sensors'
 states) and the control u_k = q''' (the jerk, constant over the period: q, q', q'' follow
 exactly), the stage of ``stage.chain_stage``: the legs are exact functions of the pose, and every
-leg's length, rate and acceleration is a hard constraint on every sample. Cost: the objective's
+leg's length, rate and acceleration is a hard constraint on every sample (the limits of
+``stage.planning_limits``: behind a jerk-limited tracker also its jerk, as each period's mean
+jerk, and the braking rate v + a |a| / 2j the tracker's safety filter checks, so that the tracker
+follows the optimum without a gap). Cost: the objective's
 terms sample by sample (``objective.error_weights``) plus ``jerk_weight`` x the squared jerk.
 The stage and the derivatives the solvers ask for are compiled once into a library (cached on
 disk by the generated code); without a compiler the solver evaluates them in CasADi's virtual
@@ -36,7 +39,7 @@ from workbench.cueing.base import CueingResult, PlatformMotion
 from workbench.errors import InputError
 from workbench.optimal.objective import error_weights, objective_value, optimum_key, perceived_reference
 from workbench.optimal.spec import OptimizeSpec
-from workbench.optimal.stage import Stage, chain_stage, jerk_bounds, jets_command, limit_bounds
+from workbench.optimal.stage import Stage, chain_stage, jerk_limits, jets_command, limit_bounds
 from workbench.platforms.base import DOFS
 from workbench.sources.motion import MotionSignal
 from workbench.steps import run_steps
@@ -264,9 +267,6 @@ def covered_platform(study: Study):
     if not hasattr(getattr(platform, "kinematics", None), "symbolic"):
         raise InputError(f"{study.path}: optimize covers the parallel platforms (pneumatic 3-DOF, Stewart "
                          f"hexapod), not '{study.platform.type}' yet")
-    if jerk_bounds(platform) is not None:
-        raise InputError(f"{study.path}: optimize does not hold jerk limits yet (here the [tracking] "
-                         f"tracker's): run it without the tracker, or use cueing.algorithm = 'mpc'")
     return platform
 
 
@@ -289,10 +289,11 @@ def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None
     platform = covered_platform(study)
     washout = run_study(study, signal, platform)        # the warm start
     dt, total = signal.period_s, signal.n_samples
+    jerk = jerk_limits(platform)
     stage = chain_stage(study.platform, platform.kinematics, study.perception, study.cueing.gravity_mps2,
-                        dt, derivatives="map" if spec.solver == "fatrop" else "stage")
+                        dt, derivatives="map" if spec.solver == "fatrop" else "stage", jerk_mps3=jerk)
     dofs, n = tuple(platform.kinematics.realised_dofs), stage.n_dofs
-    lower, upper = (tuple(b) for b in limit_bounds(platform))
+    lower, upper = (tuple(b) for b in limit_bounds(platform, jerk=jerk is not None))
     keep = max(1, int(round(spec.window_s / dt)))        # periods each window keeps
     size = min(total, keep + int(round(spec.overlap_s / dt)) + 1)   # samples each window solves
     if size == total:

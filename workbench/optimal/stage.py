@@ -26,20 +26,30 @@ from workbench.evaluation.limits import AxisLimits
 from workbench.evaluation.perception import sensor_model
 from workbench.platforms.base import DOFS
 
-__all__ = ["LIMIT_SHRINK", "Stage", "chain_stage", "jerk_bounds", "jets_command", "limit_bounds",
-           "planning_limits"]
+__all__ = ["LIMIT_SHRINK", "TRACKED_MARGIN", "Stage", "chain_stage", "jerk_limits", "jets_command",
+           "limit_bounds", "planning_limits"]
 
 LIMIT_SHRINK = 1e-7
 """The limits the solvers hold, inside the platform's by this share of each (the evaluation
 counts a sample beyond a limit from 1e-9 of it; a solution meets its constraints to round-off)."""
+
+TRACKED_MARGIN = 0.01
+"""The share of every limit the optimum keeps free behind a jerk-limited tracker (the MPC keeps
+``limit_margin`` at its later nodes): at a limit the tracker changes its own target (no
+acceleration at the velocity limit, a stop at the range's ends), so a plan that rides a limit is
+followed with a gap. On a 4 s test drive (50 Hz, 20 m/s^3): gaps up to 1.8 cm with the limits
+held exactly, 1e-8 m with 1, 2 or 5 % kept free."""
 
 
 @dataclass(frozen=True, eq=False)
 class Stage:
     """The chain over one sample period.
 
-    step(x, u, constants) -> (x_next, legs (3 n_axes): lengths, rates, accelerations at the
-    period's end), ``constants`` = (period [s], the sensors' coefficients), compiled where a
+    step(x, u, constants) -> (x_next, legs (``n_legs``): lengths, rates, accelerations at the
+    period's end (3 n_axes), and for a jerk-limited stage (``jerk_mps3``) each axis' mean jerk over
+    the period and its braking rate at the end, v + a |a| / 2j (the rate once the acceleration is
+    brought to zero at the jerk limit): 5 n_axes), ``constants`` = (period [s], the sensors'
+    coefficients, the jerk limits of a jerk-limited stage), compiled where a
     compiler is found (``compiled``); ``step_sx``: the same as an SX function (for derivatives);
     pose(z) -> (legs, felt cues (6,)) of the jets z = (q, q', q''), the stage's kinematics, and
     ``felt_at_rest`` (6,) its felt cues at rest in the neutral pose (what the sensors subtract);
@@ -71,10 +81,11 @@ class Stage:
     n_legs: int
     compiled: bool
     perception: object
+    jerk_mps3: tuple[float, ...] | None = None
 
     def constants_at(self, period_s: float) -> np.ndarray:
         """The ``constants`` input of a stage of ``period_s`` [s]."""
-        return np.r_[period_s, sensor_model(self.perception, period_s).coefficients]
+        return np.r_[period_s, sensor_model(self.perception, period_s).coefficients, self.jerk_mps3 or ()]
 
 
 def _jets(values, dofs: tuple[str, ...]):
@@ -86,13 +97,14 @@ def _jets(values, dofs: tuple[str, ...]):
 
 
 def _stage(name: str, kinematics, perception, gravity_mps2: float, period_s: float,
-           derivatives: str) -> Stage:
+           derivatives: str, jerk_mps3: tuple[float, ...] | None) -> Stage:
     dofs = tuple(kinematics.realised_dofs)
     sensors = sensor_model(perception, period_s)
-    n, ns = len(dofs), sensors.n_states
+    n, ns, nc = len(dofs), sensors.n_states, sensors.coefficients.size
     x, u = ca.SX.sym("x", 3 * n + ns), ca.SX.sym("u", n)
-    constants = ca.SX.sym("constants", 1 + sensors.coefficients.size)
-    dt, coefficients = constants[0], constants[1:]
+    constants = ca.SX.sym("constants", 1 + nc + len(jerk_mps3 or ()))
+    dt, coefficients = constants[0], constants[1:1 + nc]
+    values = np.r_[period_s, sensors.coefficients, jerk_mps3 or ()]
     q, dq, ddq, xs = x[:n], x[n:2 * n], x[2 * n:3 * n], x[3 * n:]
     qn = q + dt * dq + dt**2 / 2 * ddq + dt**3 / 6 * u
     dqn = dq + dt * ddq + dt**2 / 2 * u
@@ -103,12 +115,14 @@ def _stage(name: str, kinematics, perception, gravity_mps2: float, period_s: flo
     pose = ca.Function(f"{name}_pose", [z], [ca.densify(legs), felt])
     f0 = np.array(pose(np.zeros(3 * n))[1]).ravel()
     legs, felt = pose(ca.vertcat(qn, dqn, ddqn))
+    if jerk_mps3 is not None:
+        na = legs.numel() // 3
+        acc_now, rate, acc = pose(x[:3 * n])[0][2 * na:], legs[na:2 * na], legs[2 * na:]
+        legs = ca.vertcat(legs, (acc - acc_now) / dt, rate + acc * ca.fabs(acc) / (2 * constants[1 + nc:]))
     held = sensors.held(xs)
     xs_next, _ = sensors.step(xs, ca.vertcat(held, felt - f0), coefficients)
     _, perceived = sensors.step(xs, ca.vertcat(held, held), coefficients)
-    perceived_map = np.array(ca.evalf(ca.substitute(ca.jacobian(perceived, x), constants,
-                                                    ca.DM(np.r_[period_s, sensors.coefficients]))))
-    n_legs = legs.numel() // 3
+    perceived_map = np.array(ca.evalf(ca.substitute(ca.jacobian(perceived, x), constants, ca.DM(values))))
     x_next, legs = ca.vertcat(qn, dqn, ddqn, xs_next), ca.densify(legs)
     step = ca.Function(name, [x, u, constants], [x_next, legs])
     ref, weight, factors, jerk_weight = (ca.SX.sym(s, k) for s, k in
@@ -130,9 +144,9 @@ def _stage(name: str, kinematics, perception, gravity_mps2: float, period_s: flo
         library = {"stage": (step, jacobian, hessian), "none": (step,)}[derivatives]
     compiled = compile_functions(name, library)
     external = (lambda f: f) if compiled is None else (lambda f: compiled.get(f.name(), f))
-    return Stage(external(step), step, pose, f0, np.r_[period_s, sensors.coefficients], perceived_map,
-                 cost, terminal, external(jacobian), jac.sparsity(), external(hessian), hess.sparsity(),
-                 n, x.numel(), 3 * n_legs, compiled is not None, perception)
+    return Stage(external(step), step, pose, f0, values, perceived_map, cost, terminal, external(jacobian),
+                 jac.sparsity(), external(hessian), hess.sparsity(), n, x.numel(), legs.numel(),
+                 compiled is not None, perception, jerk_mps3)
 
 
 def compile_functions(name: str, functions) -> dict[str, ca.Function] | None:
@@ -157,22 +171,24 @@ _STAGES: dict[str, Stage] = {}
 
 
 def chain_stage(platform_spec, kinematics, perception, gravity_mps2: float, period_s: float,
-                derivatives: str = "stage") -> Stage:
+                derivatives: str = "stage", jerk_mps3: tuple[float, ...] | None = None) -> Stage:
     """The stage of a platform (its spec ``platform_spec``, built as ``kinematics``) with the
     rider's ``perception`` models at ``period_s`` [s], built once per process for each.
     ``derivatives``: what its compiled library holds beside the step: "stage" its ``jacobian`` and
     ``hessian`` (IPOPT's derivatives, assembled by ``problem``), "map" the derivatives CasADi's
     differentiation of a map of the step asks for (its Jacobian, first-order forward and reverse
     modes and the Jacobian of the reverse mode: fatrop's), "none" nothing (the MPC differentiates
-    its kinematics apart)."""
+    its kinematics apart). ``jerk_mps3``: each axis' jerk limit [units/s^3] (inf: none), for a
+    stage whose legs also give their mean jerks and braking rates."""
     if derivatives not in ("stage", "map", "none"):
         raise ValueError(f"derivatives: 'stage', 'map' or 'none', not {derivatives!r}")
-    key = repr((platform_spec, perception, gravity_mps2, period_s, derivatives))
+    jerk_mps3 = None if jerk_mps3 is None else tuple(float(j) for j in jerk_mps3)
+    key = repr((platform_spec, perception, gravity_mps2, period_s, derivatives, jerk_mps3))
     if key not in _STAGES:
         if len(_STAGES) >= 8:
             _STAGES.clear()
-        name = f"optimal_stage_{platform_spec.type}_{derivatives}"
-        _STAGES[key] = _stage(name, kinematics, perception, gravity_mps2, period_s, derivatives)
+        name = f"optimal_stage_{platform_spec.type}_{derivatives}{'' if jerk_mps3 is None else '_jerk'}"
+        _STAGES[key] = _stage(name, kinematics, perception, gravity_mps2, period_s, derivatives, jerk_mps3)
     return _STAGES[key]
 
 
@@ -190,26 +206,29 @@ def planning_limits(platform) -> tuple[AxisLimits, ...]:
                             jerks(a.max_jerk, t.max_jerk)) for a, t in zip(own, tracking.limits, strict=True))
 
 
-def limit_bounds(platform) -> tuple[np.ndarray, np.ndarray]:
+def limit_bounds(platform, jerk: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Bounds of (lengths, rates, accelerations) of every axis (``planning_limits``), inside the
-    limits by LIMIT_SHRINK."""
-    lim = planning_limits(platform)
-    inset = lambda x: x.half_range * LIMIT_SHRINK
-    lower = [x.min_position + inset(x) for x in lim] + [-(1 - LIMIT_SHRINK) * x.max_velocity for x in lim] \
-        + [-(1 - LIMIT_SHRINK) * x.max_acceleration for x in lim]
-    upper = [x.max_position - inset(x) for x in lim] + [(1 - LIMIT_SHRINK) * x.max_velocity for x in lim] \
-        + [(1 - LIMIT_SHRINK) * x.max_acceleration for x in lim]
-    return np.array(lower), np.array(upper)
+    limits by LIMIT_SHRINK; ``jerk``: for a jerk-limited platform, those of a jerk-limited stage's
+    legs (``Stage``: the mean jerks and braking rates follow), every one TRACKED_MARGIN inside."""
+    lim, jerks = planning_limits(platform), jerk_limits(platform)
+    with_jerk = jerk and jerks is not None
+    share = TRACKED_MARGIN if with_jerk else LIMIT_SHRINK
+    rates = np.array([[x.max_velocity, x.max_acceleration] for x in lim]).T.ravel()
+    upper = np.r_[[x.max_position - share * x.half_range for x in lim], (1 - share) * rates]
+    lower = np.r_[[x.min_position + share * x.half_range for x in lim], -upper[len(lim):]]
+    if with_jerk:
+        velocity = slice(len(lim), 2 * len(lim))
+        lower = np.r_[lower, -(1 - share) * jerks, lower[velocity]]
+        upper = np.r_[upper, (1 - share) * jerks, upper[velocity]]
+    return lower, upper
 
 
-def jerk_bounds(platform) -> np.ndarray | None:
-    """Every axis' bound on its mean jerk over a sample period, (a[k+1] - a[k]) / dt as the
-    evaluation counts it (``planning_limits``, inside by LIMIT_SHRINK; inf for an axis without
-    one), or None where no axis has a jerk limit."""
+def jerk_limits(platform) -> np.ndarray | None:
+    """Every axis' limit on its mean jerk over a sample period, (a[k+1] - a[k]) / dt as the
+    evaluation counts it (``planning_limits``; inf for an axis without one), or None where no
+    axis has a jerk limit."""
     jerk = [x.max_jerk for x in planning_limits(platform)]
-    if all(j is None for j in jerk):
-        return None
-    return np.array([np.inf if j is None else (1 - LIMIT_SHRINK) * j for j in jerk])
+    return None if all(j is None for j in jerk) else np.array([np.inf if j is None else j for j in jerk])
 
 
 def jets_command(t_s: np.ndarray, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray,
