@@ -356,7 +356,8 @@ _LIMIT_MEANINGS = {
 }
 _TRACKING_MEANINGS = {
     "tracker": "\"ideal\": the actuators follow their references exactly; \"ruckig\": jerk-limited and "
-               "position-safe tracking at the study's sample period",
+               "position-safe tracking at the study's sample period (MPC cueing and `workbench optimize` "
+               "then plan within the tracker's limits, its jerk included)",
     "preview_s": "how far ahead of each sample the tracker takes the reference, at least one sample period "
                  "(default: one sample period; needs tracker = \"ruckig\")",
     "jerk_mps3": "jerk limit of the tracker",
