@@ -13,7 +13,9 @@ import numpy as np
 import pytest
 from conftest import ROOT, run_workbench
 
+import workbench.optimal.problem as problem
 from workbench.chain import run_study
+from workbench.evaluation.limits import mean_jerk
 from workbench.optimal.objective import objective_value
 from workbench.optimal.problem import InfeasibleProblem, optimize_study
 from workbench.study import load_study, parse_study, read_study_document
@@ -222,9 +224,6 @@ def test_behind_a_jerk_limited_tracker_the_optimum_is_followed_without_a_gap(tmp
     period's mean jerk) and braking rate (v + a |a| / 2j), every limit TRACKED_MARGIN inside, and
     the tracker follows it: measured gaps 7e-9 m, objective 31.5 (the MPC: 61.6). Without the jerk
     rows the tracker falls behind (gaps of centimetres, FAIL)."""
-    import workbench.optimal.problem as problem
-    from workbench.evaluation.limits import mean_jerk
-
     study = load_study(_study(tmp_path, extra='\n[tracking]\ntracker = "ruckig"\njerk_mps3 = 20.0\n'))
 
     def solved():
