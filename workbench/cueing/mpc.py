@@ -63,6 +63,7 @@ from workbench.evaluation.perception import sensor_model
 from workbench.optimal.objective import error_weights, perceived_reference
 from workbench.optimal.stage import (
     LIMIT_SHRINK,
+    braking_rate,
     chain_stage,
     compile_functions,
     jerk_limits,
@@ -298,8 +299,7 @@ class MpcCueing(CueingAlgorithm):
             before, start = a_acc[previous], now[previous]
             before[0], start[0] = 0.0, a_now                 # the present is fixed
             mean = (now - start) / lengths
-            # v + a |a| / (2 j): the rate once the acceleration is brought to zero at the jerk limit
-            braked = legs[rates].T + now * np.abs(now) / (2 * jerk)
+            braked = braking_rate(legs[rates].T, now, jerk)
             d_braked = a_legs[:, rates] + (np.abs(now) / jerk)[:, :, None] * a_acc
             rows = np.concatenate([((a_acc - before) / lengths[:, :, None]).reshape(-1, n_u),
                                    d_braked.reshape(-1, n_u)])
@@ -353,7 +353,7 @@ class MpcCueing(CueingAlgorithm):
                 next_legs = plant.outputs[1]
                 held = (next_legs >= self._lower).all() and (next_legs <= self._upper).all()
                 if n_jerks:
-                    braked = next_legs[rates] + next_legs[acc] * np.abs(next_legs[acc]) / (2 * jerk)
+                    braked = braking_rate(next_legs[rates], next_legs[acc], jerk)
                     held &= bool((np.abs(next_legs[acc] - a_now) <= jerk * dt).all()
                                  and (braked >= self._lower[rates]).all()
                                  and (braked <= self._upper[rates]).all())

@@ -26,8 +26,8 @@ from workbench.evaluation.limits import AxisLimits
 from workbench.evaluation.perception import sensor_model
 from workbench.platforms.base import DOFS
 
-__all__ = ["LIMIT_SHRINK", "TRACKED_MARGIN", "Stage", "chain_stage", "jerk_limits", "jets_command",
-           "limit_bounds", "planning_limits"]
+__all__ = ["LIMIT_SHRINK", "TRACKED_MARGIN", "Stage", "braking_rate", "chain_stage", "jerk_limits",
+           "jets_command", "limit_bounds", "planning_limits"]
 
 LIMIT_SHRINK = 1e-7
 """The limits the solvers hold, inside the platform's by this share of each (the evaluation
@@ -118,7 +118,7 @@ def _stage(name: str, kinematics, perception, gravity_mps2: float, period_s: flo
     if jerk_mps3 is not None:
         na = legs.numel() // 3
         acc_now, rate, acc = pose(x[:3 * n])[0][2 * na:], legs[na:2 * na], legs[2 * na:]
-        legs = ca.vertcat(legs, (acc - acc_now) / dt, rate + acc * ca.fabs(acc) / (2 * constants[1 + nc:]))
+        legs = ca.vertcat(legs, (acc - acc_now) / dt, braking_rate(rate, acc, constants[1 + nc:]))
     held = sensors.held(xs)
     xs_next, _ = sensors.step(xs, ca.vertcat(held, felt - f0), coefficients)
     _, perceived = sensors.step(xs, ca.vertcat(held, held), coefficients)
@@ -221,6 +221,13 @@ def limit_bounds(platform, jerk: bool = False) -> tuple[np.ndarray, np.ndarray]:
         lower = np.r_[lower, -(1 - share) * jerks, lower[velocity]]
         upper = np.r_[upper, (1 - share) * jerks, upper[velocity]]
     return lower, upper
+
+
+def braking_rate(rate, acceleration, jerk):
+    """v + a |a| / 2j: the rate an axis at rate v and acceleration a reaches once a is brought to
+    zero at the jerk limit j (what a jerk-limited tracker's safety filter checks); numpy arrays or
+    CasADi expressions."""
+    return rate + acceleration * abs(acceleration) / (2 * jerk)
 
 
 def jerk_limits(platform) -> np.ndarray | None:
