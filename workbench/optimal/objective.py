@@ -11,12 +11,10 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 
 import numpy as np
 
-from workbench.cache import cache_dir
+from workbench.cache import cache_dir, write_atomically
 from workbench.evaluation.perception import PerceptionModel, perceive
 from workbench.optimal.spec import OptimizeSpec
 
@@ -75,15 +73,8 @@ def _optimum_file(study, signal):
 def record_optimum(study, signal, value: float) -> None:
     """Keep the optimum's objective for the reports of other runs on the same input (best effort:
     an unwritable cache only loses the comparison)."""
-    path = _optimum_file(study, signal)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent)
-        with os.fdopen(fd, "w") as f:
-            json.dump({"objective": value, "study": study.name}, f)
-        os.replace(tmp, path)
-    except OSError:
-        pass
+    write_atomically(_optimum_file(study, signal),
+                     lambda f: json.dump({"objective": value, "study": study.name}, f))
 
 
 def known_optimum(result) -> float | None:

@@ -26,7 +26,6 @@ import functools
 import hashlib
 import json
 import os
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,6 +33,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from workbench.cache import write_atomically
 from workbench.chain import RunResult, run_study
 from workbench.cueing.base import CueingResult, PlatformMotion
 from workbench.errors import InputError
@@ -362,15 +362,8 @@ def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None
 def _keep(path: Path, s0: int, x, u, guess_x, guess_u, windows: list[WindowStats]) -> None:
     """The windows solved so far, for a resumed run (best effort: an unwritable folder only loses
     the resumption); written beside and renamed, so a kill leaves the last whole checkpoint."""
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz")
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, s0=s0, x=x, u=u, guess_x=guess_x, guess_u=guess_u,
-                     windows=json.dumps([w.__dict__ for w in windows]))
-        os.replace(tmp, path)
-    except OSError:
-        pass
+    write_atomically(path, lambda f: np.savez(f, s0=s0, x=x, u=u, guess_x=guess_x, guess_u=guess_u,
+                                              windows=json.dumps([w.__dict__ for w in windows])), binary=True)
 
 
 def _resumed(path: Path, x_shape: tuple, u_shape: tuple):
