@@ -190,7 +190,7 @@ class PerSampleCylindricalWashout(CylindricalWashout):
                     a_in = rotation_zyx(eta_t + eta_hp).T @ w_in
                 eta_t = tilt(a_lp - a_in)
             eta_w = eta_t + eta_hp
-            w_as = rotation_zyx(eta_w) @ a_s[k]
+            w_as = rotation_zyx(eta_w if p.translation_frame == "cabin" else eta_hp) @ a_s[k]
             u_cyl = np.array([w_as[0], w_as[1] / xi[0], w_as[2]])
             return u_cyl, euler_rates_from_body_rates(eta_w, w1[k]), eta_t, a_lp, a_in
 

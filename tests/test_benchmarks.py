@@ -52,7 +52,8 @@ def test_per_sample_cylindrical_washout_matches_the_library():
     lap = study.load_signal()   # the Monza lap at the robot's period: braking, corners, kerbs
     assert abs(lap.period_s - platform.control_period_s) < 1e-12
     short = type(lap)(lap.t_s[:3000], lap.specific_force_mps2[:3000], lap.angular_velocity_radps[:3000])
-    for params in (study.cueing, dataclasses.replace(study.cueing, inertial_compensation=False)):
+    for params in (study.cueing, dataclasses.replace(study.cueing, inertial_compensation=False),
+                   dataclasses.replace(study.cueing, translation_frame="cabin")):
         got = params.build(platform).run(short)   # what run_study runs
         ref = PerSampleCylindricalWashout(params.resolved(platform.neutral_position_m)).run(short)
         for name in ("position_m", "velocity_mps", "acceleration_mps2", "euler_rad", "euler_rate_radps"):

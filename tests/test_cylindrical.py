@@ -12,14 +12,15 @@ G = 9.81
 DT = 0.01
 
 
-def _lateral_step(compensation: bool):
+def _lateral_step(compensation: bool, frame: str = "cabin"):
     """Seed 000 §II-C: P_a = (0, 4, 0) m/s^2 constant, w_n = 0.5, zeta = 1, w_b = 1.2 on all three
-    channels, no tilt-rate limit, head starting at (2.5, 0)."""
+    channels, no tilt-rate limit, head starting at (2.5, 0); P_aS expressed in F_W as the seed
+    prints it (``frame`` "cabin") unless asked otherwise."""
     hp = HighPass3(1.0, 0.5, 1.2)
     t = np.arange(0, 20 + DT / 2, DT)
     signal = MotionSignal(t, np.tile([0.0, 4.0, G], (t.size, 1)), np.zeros((t.size, 3)))
     params = CylindricalWashoutParams(translational=CylindricalChannels(hp, hp, hp),
-                                      inertial_compensation=compensation)
+                                      inertial_compensation=compensation, translation_frame=frame)
     res = CylindricalWashout(params).run(signal)
     m = res.motion
     felt = np.einsum("nji,nj->ni", rotation_zyx(m.euler_rad), m.acceleration_mps2 + [0.0, 0.0, G])
@@ -71,6 +72,22 @@ def test_fig5_pitch_compensates_and_without_it_a_forward_dip_appears(compensated
     assert np.abs(res_nc.channels["tilt_euler_rad"][:, 1]).max() < 1e-12
     # Fig. 5(b): the uncompensated forward specific force dips by the centripetal -0.6 m/s^2.
     assert felt_nc[t > 0.05, 0].min() == pytest.approx(-0.6, abs=0.05)
+
+
+def test_untilted_translation_keeps_the_head_at_its_height_and_the_felt_cues():
+    """The seed's P_aS -> F_W through the whole orientation eta_W feeds the sustained lateral 4
+    m/s^2, rotated by the 0.42 rad roll, into HP_A's vertical channel as 4 sin(0.42) = 1.6 m/s^2:
+    the head rises about 1 m (beyond a KR 500's reach, see test_serial_robot). Rotated by eta_HP
+    only (the default), the head stays at its height and the desired motion's felt cues are as
+    close to the input (measured: lateral 3.99..4.09, forward -0.00..0.00 m/s^2)."""
+    t, res_seed, _ = _lateral_step(True)
+    t, res, felt = _lateral_step(True, "untilted")
+    assert res_seed.motion.position_m[:, 2].max() > 0.9
+    assert np.abs(res.motion.position_m[:, 2]).max() < 1e-9
+    after = t > 0.05
+    assert np.abs(felt[after, 1] - 4.0).max() < 0.1
+    assert np.abs(felt[after, 0]).max() < 0.01
+    assert CylindricalWashoutParams().translation_frame == "untilted"
 
 
 def test_tilt_arcsin_identities(compensated):

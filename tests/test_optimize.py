@@ -245,11 +245,50 @@ def test_behind_a_jerk_limited_tracker_the_optimum_is_followed_without_a_gap(tmp
     assert not result.run.passed and gap > 0.01 and jerk > 20.0
 
 
-def test_the_serial_robot_is_refused_with_the_reason(tmp_path):
-    doc = read_study_document(ROOT / "studies" / "cms_lateral_step.toml")
-    study = parse_study(doc, ROOT / "studies" / "cms_lateral_step.toml")
-    with pytest.raises(Exception, match="parallel platforms"):
-        optimize_study(study, study.optimize)
+def _robot_step(duration_s: float = 1.2):
+    """Seed 000 §II-C's lateral step (studies/cms_lateral_step.toml) cut to ``duration_s``."""
+    path = ROOT / "studies" / "cms_lateral_step.toml"
+    doc = read_study_document(path)
+    doc["input"]["step"]["duration_s"] = duration_s
+    return parse_study(doc, path)
+
+
+@pytest.fixture(scope="module")
+def robot_optimum():
+    study = _robot_step()
+    return study, optimize_study(study, study.optimize)
+
+
+def test_the_serial_robots_optimum_plans_its_joints_and_holds_every_limit(robot_optimum):
+    """The robot is planned in its joints (jerk the control): the run realises that joint motion
+    as it is (no IK; the head's path is its forward kinematics, so nothing lags), every joint
+    limit holds, jerk included, the solver converged, and its cost is the report's objective."""
+    study, result = robot_optimum
+    run = result.run
+    assert result.converged and run.limits_passed and run.passed
+    window = result.windows[0]
+    assert window.primal_infeasibility <= study.optimize.tolerance
+    assert window.dual_infeasibility <= study.optimize.tolerance
+    assert run.realisation.code_path["ik"] == "none: joints as planned"
+    assert all(d.series.max() == 0.0 for d in run.realisation.deviations.values())
+    dt = run.signal.period_s
+    jerk = np.abs(mean_jerk(run.realisation.motion.acceleration, dt)).max(axis=0)
+    assert np.all(jerk <= [a.limits.max_jerk for a in run.platform.axes])
+    assert window.cost == pytest.approx(result.objective + result.regularisation, rel=1e-6)
+
+
+def test_the_serial_robots_optimum_bounds_its_washouts(robot_optimum):
+    """No washout of the lateral step scores better than the optimum: the study's own (the warm
+    start) and variants of its scale and high-pass frequency, all through the IK."""
+    study, result = robot_optimum
+    assert result.objective < result.warm_start_objective
+    for scale, omega_n in ((0.5, 0.5), (1.0, 1.0), (0.25, 2.0)):
+        doc = read_study_document(study.path)
+        doc["input"]["step"]["duration_s"] = 1.2
+        doc["cueing"]["acceleration"] = {"scale": {"x": scale, "y": scale, "z": scale}}
+        doc["cueing"]["translational"]["y"]["omega_n_radps"] = omega_n
+        washout = run_study(parse_study(doc, study.path), result.run.signal)
+        assert washout.limits_passed and objective_value(washout, study.optimize) > result.objective
 
 
 def test_ctrl_c_during_a_solve_stops_the_command_and_writes_nothing(optimum, tmp_path):
@@ -300,20 +339,23 @@ def test_fatrop_finds_the_same_optimum_as_ipopt(optimum):
     assert by["fatrop"].code_path.startswith("optimal control (fatrop)")
 
 
-def test_ipopts_assembled_derivatives_are_casadis_differentiation_of_the_same_nlp(optimum):
+@pytest.mark.parametrize("robot", [False, True], ids=["3dof", "serial_robot"])
+def test_ipopts_assembled_derivatives_are_casadis_differentiation_of_the_same_nlp(optimum, robot):
     """jac_g and hess_lag, placed from the stage's own Jacobian and Hessian, equal CasADi's
     differentiation of the window's NLP (built on the stage's SX step), at a random point with
-    random multipliers: a misplaced block or a wrong sign fails."""
+    random multipliers: a misplaced block or a wrong sign fails. The robot's stage is planned in
+    its joints, with their jerk limits."""
     import casadi as ca
 
     from workbench.optimal.problem import _Window
-    from workbench.optimal.stage import chain_stage, limit_bounds
+    from workbench.optimal.stage import chain_stage, jerk_limits, limit_bounds
 
-    study, _ = optimum
+    study = _robot_step() if robot else optimum[0]
     platform = study.platform.build()
+    jerk = jerk_limits(platform) if robot else None
     stage = chain_stage(study.platform, platform.kinematics, study.perception, study.cueing.gravity_mps2,
-                        0.02)
-    lower, upper = limit_bounds(platform)
+                        0.02, jerk_mps3=jerk)
+    lower, upper = limit_bounds(platform, jerk=robot)
     window = _Window(stage, lower, upper, 7, study.optimize)
     reference = _Window(replace(stage, step=stage.step_sx), lower, upper, 7, study.optimize).solver
     jac_g, hess_lag = (window.solver.get_function(f) for f in ("nlp_jac_g", "nlp_hess_l"))

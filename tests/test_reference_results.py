@@ -35,6 +35,22 @@ def test_committed_tuning_reproduces(study, folder):
     assert tuned.name == f"{study}_tuned"
 
 
+@pytest.mark.skipif(shutil.which("g++") is None, reason="recorded with the compiled IK loop")
+def test_the_committed_robot_tuning_does_not_hang_on_round_off():
+    """Five copies of the Monza lap's input with 1e-12 relative noise (draws the tuning's own
+    robustness check did not use) move the committed robot tuned set's objective by less than
+    0.1 % and never change its feasibility. Before the IK's gains came down to 3 rad/s and its
+    wishes inside the limits, such noise moved the objective by 1-2 % and made draws infeasible."""
+    summary = json.loads((ROOT / "results" / "cms_f1_lap_tune" / "summary.json").read_text())
+    spec = load_spec(ROOT / "studies" / "cms_f1_lap_tune.toml")
+    params = summary["best"]["parameters"]
+    clean = evaluate(spec, params)
+    for seed in range(10, 15):
+        noisy = evaluate(spec, params, perturbation=seed)
+        assert noisy.objectives[0] == pytest.approx(clean.objectives[0], rel=1e-3)
+        assert noisy.feasible == clean.feasible
+
+
 @pytest.mark.parametrize("study", ["pneumatic_3dof_mpc", "pneumatic_3dof_monza_mpc"])
 def test_committed_mpc_run_reproduces(study):
     from workbench.chain import run_study

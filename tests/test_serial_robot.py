@@ -81,7 +81,8 @@ def _reference_from_joints(t, q, dq, ddq):
 
 def test_ik_reproduces_a_feasible_reference():
     """A reference made by FK of a smooth joint motion (well inside the limits) is tracked to
-    0.1 mm / 0.1 mrad once the start transient (the robot starts at rest) has died out."""
+    0.1 mm / 0.1 mrad once the start transient (the robot starts at rest; the task error decays
+    at 3 rad/s) has died out (measured 2.6e-5 m, 2.5e-5 rad)."""
     dt = 0.004
     t = np.arange(0, 6, dt)
     amp = np.radians([10, 5, 5, 5, 5, 5])
@@ -90,7 +91,7 @@ def test_ik_reproduces_a_feasible_reference():
     dq = amp * w * np.cos(np.outer(t, w))
     ddq = -amp * w * w * np.sin(np.outer(t, w))
     motion = best_feasible_motion(ROBOT, t, *_reference_from_joints(t, q, dq, ddq))
-    settled = t > 2.0
+    settled = t > 4.0
     assert np.abs(motion.task_error[settled, :3]).max() < 1e-4
     assert np.abs(motion.task_error[settled, 3:]).max() < 1e-4
     assert not motion.braked.any()
@@ -243,20 +244,23 @@ def test_every_pose_the_joints_give_is_inside_the_reach_and_a_straight_arm_is_on
     assert abs(robot.reach_excess_m(head.position_m[None], head.rotation[None])[0]) < 1e-9
 
 
-def test_the_lateral_step_commands_a_head_path_beyond_the_arm_and_the_report_says_so(tmp_path):
-    """Issue finding on `studies/cms_lateral_step.toml` (seed 000 §II-C input, the washout as
-    printed): the desired head rises about 1 m and the wrist centre would have to be up to about
-    0.44 m beyond the arm's reach for about 4 s. The report gives that share and the worst excess."""
+def test_the_seeds_lateral_step_commands_a_head_path_beyond_the_arm_and_the_report_says_so(tmp_path):
+    """Issue finding on `studies/cms_lateral_step.toml` (seed 000 §II-C input) with the washout as
+    the seed prints it (``translation_frame = "cabin"``): the desired head rises about 1 m and the
+    wrist centre would have to be up to about 0.46 m beyond the arm's reach for about 4.7 s. The
+    report gives that share and the worst excess. With the default frame the path stays inside."""
     import json
 
     from conftest import STUDIES
 
     from workbench.chain import run_study
     from workbench.reports.run_report import write_run
-    from workbench.study import load_study
+    from workbench.study import load_study, parse_study, read_study_document
 
-    study = load_study(STUDIES / "cms_lateral_step.toml")
-    result = run_study(study)
+    path = STUDIES / "cms_lateral_step.toml"
+    doc = read_study_document(path)
+    doc["cueing"]["translation_frame"] = "cabin"
+    result = run_study(parse_study(doc, path))
     reach = result.realisation.diagnostics["reach"]
     assert 3.5 < reach["commanded_outside_s"] < 6.0 and 0.35 < reach["worst_excess_m"] < 0.55
     assert result.t_s[0] < reach["worst_at_s"] < result.t_s[-1]
@@ -264,6 +268,8 @@ def test_the_lateral_step_commands_a_head_path_beyond_the_arm_and_the_report_say
     report = json.loads((out / "report.json").read_text())
     assert report["diagnostics"]["reach"] == pytest.approx(reach)
     assert "Reach: commanded outside s" in (out / "report.md").read_text()
+    inside = run_study(load_study(path)).realisation.diagnostics["reach"]
+    assert inside["commanded_outside_s"] == 0.0 and inside["worst_excess_m"] == 0.0
 
 
 @pytest.mark.skipif(platform.machine() != "x86_64", reason="OpenBLAS's x86 kernels")

@@ -1,5 +1,6 @@
 """workbench tune / compare: search-space errors, constraints, resume, reproducibility, outputs."""
 
+import dataclasses
 import datetime
 import functools
 import json
@@ -123,6 +124,37 @@ def test_best_is_always_feasible_and_constraints_are_recorded(tmp_path):
     assert run.best.values[0] == min(t.values[0] for t in feasible)
     # An infeasible trial with a better objective exists and was not chosen.
     assert any(t.values[0] < run.best.values[0] for t in complete if not is_feasible(t))
+
+
+def test_a_best_whose_feasibility_hangs_on_round_off_is_passed_over(tmp_path, monkeypatch):
+    """The tuned set must also be feasible on perturbed copies of its inputs (1e-12 relative
+    noise). Here the best feasible trial is made infeasible on them (its constraints as a chaotic
+    chain would move them); the next one becomes the tuned set and the report says why."""
+    from workbench.tuning import runner
+
+    spec = load_spec(_tune_study(tmp_path, trials=6))
+    real, calls, doomed = runner.evaluate, [], []
+
+    def fragile(spec_, values, inputs=None, against_optimum=False, perturbation=None):
+        out = real(spec_, values, inputs, against_optimum, perturbation)
+        if perturbation is not None:
+            calls.append(perturbation)
+            doomed[:] = doomed or [values]   # the first trial checked: the best feasible
+            if values == doomed[0]:
+                out = dataclasses.replace(out, constraints={**out.constraints, "A1.velocity": 0.01})
+        return out
+
+    monkeypatch.setattr(runner, "evaluate", fragile)
+    run = run_tuning(spec, tmp_path / "out")
+    ranked = sorted((t for t in run.study.trials if is_feasible(t)), key=lambda t: (t.values[0], t.number))
+    assert len(ranked) >= 2 and doomed == [ranked[0].params]
+    assert run.best.number == ranked[1].number and run.not_robust == (ranked[0].number,)
+    assert calls == [0, 0, 1]   # the best fails on its first copy, the next holds on both
+    summary = write_tuning(run, tmp_path / "out")
+    assert summary["robustness"]["passed_over"] == [ranked[0].number]
+    assert any(f"(trial {ranked[0].number}) was passed over" in c for c in summary["conclusions"])
+    calls.clear()
+    assert runner.robust_best(spec, run.study) == (run.best, run.not_robust) and not calls  # kept
 
 
 def test_no_feasible_trial_is_said_plainly(tmp_path):

@@ -244,7 +244,7 @@ def _refine(spec, run):
     import dataclasses
 
     from workbench.tuning.refine import refine
-    from workbench.tuning.runner import best_feasible
+    from workbench.tuning.runner import robust_best
 
     print(f"{spec.name}: refining trial {run.best.number} with IPOPT on the CasADi model ...",
           file=sys.stderr)
@@ -253,7 +253,8 @@ def _refine(spec, run):
     print(f"{spec.name}: refinement {refinement.ipopt_status} after {refinement.iterations} iterations: "
           f"objective {refinement.start_objective:.6g} -> {refinement.refined_objective:.6g} ({verdict})",
           file=sys.stderr)
-    return dataclasses.replace(run, best=best_feasible(run.study)), refinement
+    best, passed_over = robust_best(spec, run.study)
+    return dataclasses.replace(run, best=best, not_robust=passed_over), refinement
 
 
 def _storage_proxy(args: argparse.Namespace) -> int:

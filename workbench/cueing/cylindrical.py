@@ -9,7 +9,7 @@ Per sample::
 
     P_a   = f + P_g,  P_g = (0, 0, -g)       vehicle acceleration without gravity (level vehicle frame)
     P_aS  = clip(k_a * P_a, +-limit)        scaled and limited
-    W_aS  = W_R_P(eta_W) P_aS
+    W_aS  = W_R_P(eta_HP) P_aS              (translation_frame "untilted"; "cabin": W_R_P(eta_W))
     xi''  = C(xi) W_aS = (a_x, a_y / R, a_z)                      eq. 1
     xi_HP = double integral of HP_A(s) xi'',  HP_A = s^2/(s^2 + 2 zeta w_n s + w_n^2) * s/(s + w_b)
     P_aLP = LP(s) P_aS,  LP = 1 - HP_A                             (same zeta, w_n, w_b per axis)
@@ -19,7 +19,18 @@ Per sample::
     eta_HP = integral of HP_w(s) (T(eta) * k_w * omega)
     eta_W = eta_T + eta_HP,  eta_d = eta_W + (0, 0, alpha)
 
-The seed prints the Coriolis term as 2 R theta'; it is 2 R' alpha'. The HP_A states are advanced
+The seed prints the Coriolis term as 2 R theta'; it is 2 R' alpha'.
+
+The seed expresses P_aS in F_W through the whole cabin orientation eta_W, tilt included
+(``translation_frame = "cabin"``, reproduces its Fig. 3). The sustained input then leaves a
+sustained component along the tilted axes: on its §II-C step (4 m/s^2 lateral, roll 0.42 rad) a
+vertical 4 sin(0.42) = 1.6 m/s^2 that HP_A turns into a 1 m rise of the head, which takes the
+wrist up to 0.46 m beyond a KR 500's reach for 4.7 s. The default ("untilted") rotates P_aS only
+by the high-pass angles eta_HP: the tilt reproduces the sustained part through gravity, so the
+translation need not follow it. The felt cues of the desired motion stay as close to P_a
+(lateral 3.99..4.09 m/s^2, forward 0 on that step) and the head stays at its height.
+
+The HP_A states are advanced
 exactly for inputs linear between samples; the loop through C(xi), W_R_P(eta) and the
 compensation is solved implicitly per sample by fixed-point passes; one period is a CasADi
 function, compiled over the signal (``steps.StepLoop``). Tilt-angle rates and accelerations are central
@@ -32,6 +43,7 @@ import dataclasses
 import functools
 import math
 from dataclasses import dataclass, field
+from typing import Literal
 
 import casadi
 import numpy as np
@@ -84,6 +96,7 @@ class CylindricalWashoutParams:
     translational: CylindricalChannels = field(default_factory=CylindricalChannels)
     rotational: RotationalChannel = field(default_factory=RotationalChannel)
     inertial_compensation: bool = True   # tilt input P_aT = P_aLP - P_aIN (false: P_aIN = 0)
+    translation_frame: Literal["untilted", "cabin"] = "untilted"   # P_aS -> F_W: by eta_HP, or eta_W (seed)
 
     algorithm = "cylindrical"
 
@@ -138,7 +151,7 @@ def _coefficients(p: CylindricalWashoutParams, dt: float) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=4)
-def _cylindrical_step(inertial_compensation: bool) -> casadi.Function:
+def _cylindrical_step(inertial_compensation: bool, tilted_translation: bool) -> casadi.Function:
     """One period of the washout, (state_k, (a_S[k], a_S[k+1], omega1[k], omega1[k+1]), c) ->
     (state_k+1, outputs at k: the 9 triples of ``_OUTPUTS``), its coefficients c
     (``_coefficients``) inputs, so one build serves every parameter set; ``steps.StepLoop``
@@ -188,7 +201,7 @@ def _cylindrical_step(inertial_compensation: bool) -> casadi.Function:
                 a_in = rotation_zyx_sx(*casadi.vertsplit(eta_t + eta_hp)).T @ w_in
             eta_t = tilt(a_lp - a_in)
         eta_w = eta_t + eta_hp
-        w_as = rotation_zyx_sx(*casadi.vertsplit(eta_w)) @ a_s
+        w_as = rotation_zyx_sx(*casadi.vertsplit(eta_w if tilted_translation else eta_hp)) @ a_s
         u_cyl = casadi.vertcat(w_as[0], w_as[1] / xi[0], w_as[2])
         return u_cyl, euler_rates_sx(eta_w[0], eta_w[1], w1), eta_t, a_lp, a_in
 
@@ -212,13 +225,14 @@ def _cylindrical_step(inertial_compensation: bool) -> casadi.Function:
         u_cyl_n, u_rot_n, *_ = inputs(xc, x_lp_next, xr, a_n, w_n)
     x_cyl_next = phi3 @ x_cyl + gam3 @ ((u_cyl_n - u_cyl) / dt)
     x_rot_next = phi2 @ x_rot + gam2 @ ((u_rot_n - u_rot) / dt)
-    return casadi.Function(f"cylindrical_step_{int(inertial_compensation)}", [state, io, c],
+    name = f"cylindrical_step_{int(inertial_compensation)}{int(tilted_translation)}"
+    return casadi.Function(name, [state, io, c],
                            [casadi.vertcat(x_cyl_next, x_lp_next, x_rot_next), casadi.densify(outputs)])
 
 
 @functools.lru_cache(maxsize=4)
-def _loop(inertial_compensation: bool) -> StepLoop:
-    return StepLoop(_cylindrical_step(inertial_compensation))
+def _loop(inertial_compensation: bool, tilted_translation: bool) -> StepLoop:
+    return StepLoop(_cylindrical_step(inertial_compensation, tilted_translation))
 
 
 class CylindricalWashout(CueingAlgorithm):
@@ -243,7 +257,7 @@ class CylindricalWashout(CueingAlgorithm):
         x0 = np.concatenate([np.zeros(12), np.zeros(9), a_s[0], np.zeros(9)])
         nxt = lambda arr: np.vstack([arr[1:], arr[-1:]])   # the last sample's successor is unused
         inputs = np.hstack([a_s, nxt(a_s), w1, nxt(w1)])
-        loop = _loop(self.params.inertial_compensation)
+        loop = _loop(self.params.inertial_compensation, self.params.translation_frame == "cabin")
         self.code_path = loop.code_path
         _, outputs = loop.run(x0, inputs, _coefficients(self.params, dt))
         return {name: outputs[:, 3 * i:3 * i + 3] for i, name in enumerate(_OUTPUTS)}

@@ -264,10 +264,16 @@ def _dof_motion(motion: PlatformMotion, dofs: tuple[str, ...]) -> tuple[np.ndarr
 def covered_platform(study: Study):
     """The study's platform, built, if the transcription covers it (else InputError naming why)."""
     platform = study.platform.build()
-    if not hasattr(getattr(platform, "kinematics", None), "symbolic"):
+    kinematics = getattr(platform, "kinematics", None)
+    if not (hasattr(kinematics, "symbolic") or hasattr(kinematics, "symbolic_joints")):
         raise InputError(f"{study.path}: optimize covers the parallel platforms (pneumatic 3-DOF, Stewart "
-                         f"hexapod), not '{study.platform.type}' yet")
+                         f"hexapod) and the serial robot, not '{study.platform.type}'")
     return platform
+
+
+def _in_joints(platform) -> bool:
+    """Whether the platform is planned in its joints (``JointSpace``) rather than in its pose."""
+    return hasattr(platform.kinematics, "symbolic_joints")
 
 
 def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None = None,
@@ -287,6 +293,8 @@ def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None
     t_start = time.perf_counter()
     signal = study.load_signal() if signal is None else signal
     platform = covered_platform(study)
+    if platform.control_period_s is not None:           # planned at the period it runs at
+        signal = signal.resampled(platform.control_period_s)
     washout = run_study(study, signal, platform)        # the warm start
     dt, total = signal.period_s, signal.n_samples
     jerk = jerk_limits(platform)
@@ -302,7 +310,7 @@ def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None
 
     ref = perceived_reference(study.perception, washout.vehicle_cues, dt)
     factors = error_weights(spec, study.perception)
-    guess_x, guess_u = _warm_start(stage, washout, dofs)
+    guess_x, guess_u = _warm_start(stage, washout, _planned_motion(platform, washout, dofs))
     window = _window(stage, lower, upper, size, spec)
 
     x, u = guess_x.copy(), guess_u.copy()                # overwritten window by window
@@ -346,13 +354,17 @@ def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None
             break
         s0 = end
 
-    motion, tilt_rate = jets_command(signal.t_s, x[:, :n], x[:, n:2 * n], x[:, 2 * n:3 * n], dofs)
+    jets = (x[:, :n], x[:, n:2 * n], x[:, 2 * n:3 * n])
+    if _in_joints(platform):
+        motion, tilt_rate, axes = platform.kinematics.planned(signal.t_s, *jets)
+    else:
+        (motion, tilt_rate), axes = jets_command(signal.t_s, *jets, dofs), None
     solver_name = {"ipopt": "IPOPT (MUMPS)", "fatrop": "fatrop"}[spec.solver]
     where = "compiled (external)" if stage.compiled else "in CasADi's virtual machine (no C++ compiler)"
     code_path = f"optimal control ({solver_name}), stage {where}"
     cueing = CueingResult(motion, washout.vehicle_cues, channels={"tilt_euler_rate_radps": tilt_rate},
                           code_path={"cueing": code_path})
-    run = run_study(study, signal, platform, cueing=cueing, cueing_params=spec)
+    run = run_study(study, signal, platform, cueing=cueing, cueing_params=spec, axes=axes)
     regularisation = spec.jerk_weight * float(np.mean(np.sum(u**2, axis=1)))
     return OptimizeResult(run, spec, objective_value(run, spec), regularisation, tuple(windows),
                           time.perf_counter() - t_start, code_path, objective_value(washout, spec),
@@ -380,11 +392,22 @@ def _resumed(path: Path, x_shape: tuple, u_shape: tuple):
     return (s0, *arrays, windows)
 
 
-def _warm_start(stage: Stage, washout: RunResult, dofs: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
-    """States (N, nx) and controls (N - 1, n_dofs): the washout's motion of the same degrees of
-    freedom (its jerk run through the stage from its first state, so that the sensors' states
-    follow it), the solvers' first guess (only its start may differ from rest)."""
-    q, dq, ddq = _dof_motion(washout.cueing.motion, dofs)
+def _planned_motion(platform, washout: RunResult, dofs: tuple[str, ...]) -> tuple[np.ndarray, ...]:
+    """(q, q', q'') (N, n_dofs) of the degrees of freedom the stage plans, as the washout moved
+    them: the joints' offsets from home where the platform is planned in its joints (the motion
+    its inverse kinematics made), else the commanded pose's."""
+    if not _in_joints(platform):
+        return _dof_motion(washout.cueing.motion, dofs)
+    m = washout.realisation.motion
+    return m.position - np.array([a.rest for a in platform.axes]), m.velocity, m.acceleration
+
+
+def _warm_start(stage: Stage, washout: RunResult, jets: tuple[np.ndarray, ...]
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """States (N, nx) and controls (N - 1, n_dofs): the washout's motion ``jets`` (q, q', q'') of
+    the stage's degrees of freedom (its jerk run through the stage from its first state, so that
+    the sensors' states follow it), the solvers' first guess (only its start may differ from rest)."""
+    q, dq, ddq = jets
     dt, total = washout.signal.period_s, washout.signal.n_samples
     jerk = np.diff(ddq, axis=0) / dt
     x0 = np.zeros(stage.n_states)

@@ -4,7 +4,9 @@ offline optimum (``problem``) and the MPC cueing (``cueing.mpc``) both optimise 
 State x = (q, q', q'' of the platform's degrees of freedom (``realised_dofs``, n_dofs each), the
 six perception sensors' states); control u = q''' (the jerk, constant over the period, so q, q'
 and q'' follow exactly). The legs come from the platform's own one-sample model
-(``kinematics.symbolic``, the model ``run`` evaluates); the sensors are the step
+(``kinematics.symbolic``, the model ``run`` evaluates; a platform planned in its joints gives
+``symbolic_joints``: its degrees of freedom are the joints' offsets from home, its legs the
+joints, its felt cues by forward kinematics); the sensors are the step
 ``perception.sensor_model`` gives ``perceive``, fed with the felt cues' deviation from those at
 rest in the neutral pose (the run's start, as ``perceive`` settles them on the first sample).
 
@@ -110,8 +112,11 @@ def _stage(name: str, kinematics, perception, gravity_mps2: float, period_s: flo
     dqn = dq + dt * ddq + dt**2 / 2 * u
     ddqn = ddq + dt * u
     z = ca.SX.sym("z", 3 * n)
-    (p, e), (v, w), (a, wd) = (_jets(z[k * n:(k + 1) * n], dofs) for k in range(3))
-    legs, felt = kinematics.symbolic(p, v, a, e, w, wd, gravity_mps2)
+    if hasattr(kinematics, "symbolic_joints"):   # planned in its joints (a serial robot)
+        legs, felt = kinematics.symbolic_joints(z[:n], z[n:2 * n], z[2 * n:], gravity_mps2)
+    else:
+        (p, e), (v, w), (a, wd) = (_jets(z[k * n:(k + 1) * n], dofs) for k in range(3))
+        legs, felt = kinematics.symbolic(p, v, a, e, w, wd, gravity_mps2)
     pose = ca.Function(f"{name}_pose", [z], [ca.densify(legs), felt])
     f0 = np.array(pose(np.zeros(3 * n))[1]).ravel()
     legs, felt = pose(ca.vertcat(qn, dqn, ddqn))
@@ -197,22 +202,30 @@ def planning_limits(platform) -> tuple[AxisLimits, ...]:
     tracker follows the plan (``[tracking] tracker = "ruckig"``), the tracker's (the tighter of
     each, and its jerk limit): a plan inside them is one the tracker follows without a gap."""
     own = tuple(a.limits for a in platform.axes)
-    tracking = getattr(platform, "tracking", None)
-    if tracking is None or tracking.tracker == "ideal":
+    if not _tracked(platform):
         return own
+    tracking = platform.tracking
     jerks = lambda *values: min((j for j in values if j is not None), default=None)
     return tuple(AxisLimits(max(a.min_position, t.min_position), min(a.max_position, t.max_position),
                             min(a.max_velocity, t.max_velocity), min(a.max_acceleration, t.max_acceleration),
                             jerks(a.max_jerk, t.max_jerk)) for a, t in zip(own, tracking.limits, strict=True))
 
 
+def _tracked(platform) -> bool:
+    """Whether a jerk-limited tracker follows the platform's plans (``[tracking]``)."""
+    tracking = getattr(platform, "tracking", None)
+    return tracking is not None and tracking.tracker != "ideal"
+
+
 def limit_bounds(platform, jerk: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Bounds of (lengths, rates, accelerations) of every axis (``planning_limits``), inside the
     limits by LIMIT_SHRINK; ``jerk``: for a jerk-limited platform, those of a jerk-limited stage's
-    legs (``Stage``: the mean jerks and braking rates follow), every one TRACKED_MARGIN inside."""
+    legs (``Stage``: the mean jerks and braking rates follow), every one TRACKED_MARGIN inside
+    behind a jerk-limited tracker (a platform with jerk limits of its own, the serial robot, keeps
+    LIMIT_SHRINK)."""
     lim, jerks = planning_limits(platform), jerk_limits(platform)
     with_jerk = jerk and jerks is not None
-    share = TRACKED_MARGIN if with_jerk else LIMIT_SHRINK
+    share = TRACKED_MARGIN if with_jerk and _tracked(platform) else LIMIT_SHRINK
     rates = np.array([[x.max_velocity, x.max_acceleration] for x in lim]).T.ravel()
     upper = np.r_[[x.max_position - share * x.half_range for x in lim], (1 - share) * rates]
     lower = np.r_[[x.min_position + share * x.half_range for x in lim], -upper[len(lim):]]

@@ -129,3 +129,9 @@ class Platform(ABC):
     @abstractmethod
     def realise(self, motion: PlatformMotion, gravity_mps2: float) -> Realisation:
         """Realise the command ``motion`` (relative to the neutral pose; sampled uniformly)."""
+
+    def realise_axes(self, motion: AxisMotion, gravity_mps2: float) -> Realisation:
+        """Realise a motion planned in the axes themselves (a serial robot's joint-space optimum):
+        the axes move as given, no inverse kinematics. Platforms planned in pose space (whose
+        inverse kinematics is exact) do not take one."""
+        raise NotImplementedError(f"{type(self).__name__} takes pose commands only")

@@ -19,6 +19,12 @@ the wrist away from its singular pose (A5 = 0, where A4 and A6 align), which the
 
 Forward kinematics gives the head pose, its twist and its acceleration from (q, q', q''), so
 the specific force and angular velocity felt at the head follow from joint motion.
+
+Continuity. The IK's joint motion must be a continuous function of its input, or results hang
+on round-off (a 1e-12 relative perturbation of the lap's input moved a tuned objective by 1 %).
+Two choices make it so (measured in ``IkParams``): task gains critically damped at 3 rad/s,
+and every wish strictly inside the acceleration and velocity limits, so that the safety filter
+reaches it exactly instead of falling back on a zero-acceleration target on round-off.
 """
 
 from __future__ import annotations
@@ -30,6 +36,7 @@ from typing import ClassVar
 
 import casadi as ca
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from workbench.config import build, check_positive, check_range, to_table
 from workbench.cueing.base import PlatformMotion
@@ -38,12 +45,17 @@ from workbench.evaluation.limits import Axis, AxisLimits
 from workbench.platforms import ik_native
 from workbench.platforms.base import AxisMotion, Deviation, Platform, Pose, Realisation, commanded_pose
 from workbench.platforms.box_qp import BoxSolver
-from workbench.rotations import rotation_zyx, rotation_zyx_sx, world_omega_from_euler_rates
+from workbench.rotations import (
+    euler_rates_from_body_rates,
+    rotation_zyx,
+    rotation_zyx_sx,
+    world_omega_from_euler_rates,
+)
 from workbench.steps import InPlaceCall
 from workbench.tracking.ruckig_tracker import RuckigTracker
 
-__all__ = ["HeadState", "IkParams", "JointLimits", "JointMotion", "SerialRobot", "SerialRobotGeometry",
-           "best_feasible_motion"]
+__all__ = ["HeadState", "IkParams", "JointLimits", "JointMotion", "JointSpace", "SerialRobot",
+           "SerialRobotGeometry", "best_feasible_motion"]
 
 Vec3 = tuple[float, float, float]
 Vec6 = tuple[float, float, float, float, float, float]
@@ -248,7 +260,8 @@ class IkParams:
     Each period the joint accelerations minimise ||W (J q'' + J' q' - a_cmd)||^2 + damping ||q''||^2
     (a bounded least-squares problem, i.e. a QP with box constraints, solved exactly by an
     active-set iteration, scipy's BVLS where that does not settle), with
-    a_cmd = a_ref + kd (v_ref - v) + kp (x_ref - x) for the head's position and orientation. The
+    a_cmd = a_ref + kd (v_ref - v) + kp (x_ref - x) for the head's position and orientation, a_ref
+    the reference's acceleration at the period's end, where the joints reach q''. The
     boxes keep every joint inside its acceleration limit, its velocity limit at the end of the
     period, and a position from which it can still brake to a stop inside its range (stopping
     distance v^2 / (2 a_max) + v (dt + a_max / j_max)). Jerk limits are honoured whenever that
@@ -257,8 +270,8 @@ class IkParams:
     """
 
     period_s: float = 0.004   # control period: one bounded least-squares problem per period
-    kp_1ps2: float = 100.0  # with kd: critically damped task error, 10 rad/s (slow enough for the
-    kd_1ps: float = 20.0    # jerk limits: at 400 / 40 the jerk-limited loop oscillates)
+    kp_1ps2: float = 9.0    # with kd: critically damped task error at 3 rad/s (at 10 rad/s, kp 100 and
+    kd_1ps: float = 6.0     # kd 20, the saturated loop is chaotic: module docstring, "Continuity")
     position_weight: float = 1.0        # weight in W of the head's position error
     orientation_weight_m: float = 1.0   # orientation errors count like position errors of 1 m * rad
     damping: float = 1e-4               # weight of the damping term ||q''||^2 of the least squares
@@ -351,8 +364,11 @@ def _ik_period(robot: SerialRobot, p: IkParams) -> ca.Function:
                      ref[15:18] + p.kd_1ps * (ref[9:12] - omega) + p.kp_1ps2 * e_rot)
     b_lo, b_hi = _braking_bounds(q, dq, lo, hi, a_max, j_max, dt)
     step_jerk = ca.DM(j_max * dt * (1 - 1e-6))  # strictly inside, so the target below is exactly reachable
-    x_lo = ca.fmax(ca.fmax(ca.DM(-a_max), (ca.DM(-v_max) - dq) / dt), ca.fmax(b_lo, ddq_prev - step_jerk))
-    x_hi = ca.fmin(ca.fmin(ca.DM(a_max), (ca.DM(v_max) - dq) / dt), ca.fmin(b_hi, ddq_prev + step_jerk))
+    inside = 1 - 1e-6
+    x_lo = ca.fmax(ca.fmax(ca.DM(-a_max * inside), (ca.DM(-v_max * inside) - dq) / dt),
+                   ca.fmax(b_lo, ddq_prev - step_jerk))
+    x_hi = ca.fmin(ca.fmin(ca.DM(a_max * inside), (ca.DM(v_max * inside) - dq) / dt),
+                   ca.fmin(b_hi, ddq_prev + step_jerk))
     x_lo, x_hi = ca.fmin(x_lo, x_hi), ca.fmax(x_lo, x_hi + 1e-15)  # the step after the solve keeps it safe
     w = ca.DM(np.diag([p.position_weight] * 3 + [p.orientation_weight_m] * 3))
     a_mat = ca.vertcat(w @ jac, math.sqrt(p.damping) * ca.DM.eye(6))
@@ -384,6 +400,9 @@ def best_feasible_motion(robot: SerialRobot, t_s, head_position_m, head_euler_ra
     reference = (head_position_m, head_euler_rad, head_velocity_mps, head_angular_velocity_radps,
                  head_acceleration_mps2, head_angular_acceleration_radps2)
     refs = np.hstack([np.asarray(x, dtype=float) for x in reference])
+    # The wish is the acceleration at the period's end: feed forward the reference's there (the
+    # last sample's own). On a smooth reference this cuts the settled lag five times.
+    refs[:-1, 12:] = refs[1:, 12:]
     period_fn = _ik_period(robot, p)
     lib = ik_native.load(period_fn) if compiled is not False else None
     if compiled and lib is None:
@@ -489,6 +508,41 @@ class SerialRobotSpec:
                 "home_q_rad": robot_kinematics(self.geometry, self.joint_limits).home_q.tolist()}
 
 
+class JointSpace:
+    """The robot as an optimal-control stage plans it (``optimal.stage``): its degrees of freedom
+    are the joints' offsets from the home pose [rad], and its "legs" (the limited axes) are the
+    joints themselves."""
+
+    def __init__(self, robot: SerialRobot):
+        self.robot = robot
+        self.realised_dofs = robot.joint_names
+
+    def symbolic_joints(self, q, dq, ddq, gravity_mps2: float):
+        """CasADi: offsets from home, rates and accelerations (6 each) -> (joints (18,): positions,
+        rates, accelerations; felt cues (6,): f = R^T (a + (0, 0, g)) and R^T omega at the head)."""
+        home = ca.DM(self.robot.home_q)
+        _, rot, _, acc, omega, *_ = self.robot._head_fn(home + q, dq, ddq)
+        felt = ca.vertcat(rot.T @ (acc + ca.DM([0.0, 0.0, gravity_mps2])), rot.T @ omega)
+        return ca.vertcat(home + q, dq, ddq), felt
+
+    def planned(self, t_s: np.ndarray, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray):
+        """A joint-space plan ((N, 6) offsets from home, rates, accelerations) as (its head path,
+        a command relative to the home pose with the tilt-rate channel (N, 3) = the head's roll
+        and pitch rates; the joints' motion)."""
+        robot, n = self.robot, len(t_s)
+        joints = robot.home_q + q
+        pos, rot, vel, acc, omega, *_ = (np.array(x) for x in robot._head_fn.map(n)(joints.T, dq.T, ddq.T))
+        rotation = rot.reshape(3, n, 3).transpose(1, 0, 2)
+        euler = Rotation.from_matrix(rotation).as_euler("ZYX")[:, ::-1]
+        body = np.einsum("nji,jn->ni", rotation, omega)
+        rate = euler_rates_from_body_rates(euler, body)
+        dt = float(t_s[1] - t_s[0])
+        motion = PlatformMotion(t_s, pos.T - robot.head(robot.home_q).position_m, vel.T, acc.T, euler, rate,
+                                np.gradient(rate, dt, axis=0))
+        tilt_rate = np.column_stack([rate[:, :2], np.zeros(n)])
+        return motion, tilt_rate, AxisMotion(t_s, joints, dq, ddq)
+
+
 class SerialRobotPlatform(Platform):
     """The robot in the chain: the head follows home + the command through
     ``best_feasible_motion`` at the IK's control period; the joints are the axes."""
@@ -498,6 +552,7 @@ class SerialRobotPlatform(Platform):
     def __init__(self, robot: SerialRobot, ik: IkParams):
         self.robot, self.ik = robot, ik
         self.control_period_s = ik.period_s
+        self.kinematics = JointSpace(robot)
         self.axes = tuple(Axis(name, f"q{j + 1}", "rad", float(robot.home_q[j]), lim)
                           for j, (name, lim) in enumerate(zip(robot.joint_names, robot.axis_limits)))
 
@@ -506,26 +561,40 @@ class SerialRobotPlatform(Platform):
         return self.robot.head(self.robot.home_q).position_m
 
     def realise(self, motion: PlatformMotion, gravity_mps2: float) -> Realisation:
-        from scipy.spatial.transform import Rotation
-
         robot, m = self.robot, motion
         dt = float((m.t_s[-1] - m.t_s[0]) / (len(m.t_s) - 1))
         target = commanded_pose(self.neutral_position_m, m)
         omega = world_omega_from_euler_rates(m.euler_rad, m.euler_rate_radps)
         joints = best_feasible_motion(robot, m.t_s, target.position_m, m.euler_rad, m.velocity_mps, omega,
                                       m.acceleration_mps2, np.gradient(omega, dt, axis=0), self.ik)
-        position, rotation, felt = robot.felt_cues(joints.q_rad, joints.dq_radps, joints.ddq_radps2,
-                                                   gravity_mps2)
-        euler = Rotation.from_matrix(rotation).as_euler("ZYX")[:, ::-1]
         err = joints.task_error
-        lag = {"head.position_error": Deviation(np.linalg.norm(err[:, :3], axis=1), "m", "max_head_error_m"),
-               "head.orientation_error": Deviation(np.linalg.norm(err[:, 3:], axis=1), "rad",
-                                                   "max_head_error_rad")}
+        lag = (np.linalg.norm(err[:, :3], axis=1), np.linalg.norm(err[:, 3:], axis=1))
         ik = "compiled (ik_loop.cpp)" if joints.compiled else "Python"
-        return Realisation(AxisMotion(m.t_s, joints.q_rad, joints.dq_radps, joints.ddq_radps2), felt,
-                           Pose(position, euler), target, deviations=lag, braking=joints.braked,
-                           code_path={"ik": f"best feasible motion every {self.ik.period_s:g} s, {ik}"},
-                           diagnostics={"reach": self._reach(m.t_s, target.position_m, m.euler_rad)})
+        return self._realisation(AxisMotion(m.t_s, joints.q_rad, joints.dq_radps, joints.ddq_radps2),
+                                 gravity_mps2, target, lag, joints.braked,
+                                 f"best feasible motion every {self.ik.period_s:g} s, {ik}")
+
+    def realise_axes(self, motion: AxisMotion, gravity_mps2: float) -> Realisation:
+        """The joints move as given (a joint-space plan): the head's path is their forward
+        kinematics, commanded and made alike (no lag)."""
+        zero = np.zeros(len(motion.t_s))
+        return self._realisation(motion, gravity_mps2, None, (zero, zero), None, "none: joints as planned")
+
+    def _realisation(self, joints: AxisMotion, gravity_mps2: float, target: Pose | None, lag, braked,
+                     ik: str) -> Realisation:
+        """The run's realisation from the joints' motion: felt cues and pose by forward kinematics,
+        ``target`` the commanded pose (None: the pose made), ``lag`` the head's position and
+        orientation error series [m, rad]."""
+        position, rotation, felt = self.robot.felt_cues(joints.position, joints.velocity, joints.acceleration,
+                                                        gravity_mps2)
+        pose = Pose(position, Rotation.from_matrix(rotation).as_euler("ZYX")[:, ::-1])
+        target = pose if target is None else target
+        deviations = {"head.position_error": Deviation(lag[0], "m", "max_head_error_m"),
+                      "head.orientation_error": Deviation(lag[1], "rad", "max_head_error_rad")}
+        return Realisation(joints, felt, pose, target, deviations=deviations, braking=braked,
+                           code_path={"ik": ik},
+                           diagnostics={"reach": self._reach(joints.t_s, target.position_m,
+                                                             target.euler_rad)})
 
     def _reach(self, t_s: np.ndarray, position_m: np.ndarray, euler_rad: np.ndarray) -> dict:
         """Where the commanded head path leaves the arm's reach (``SerialRobot.reach_excess_m``)."""

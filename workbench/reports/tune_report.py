@@ -17,9 +17,9 @@ import tomli_w
 from workbench.reports.output import private_folder
 from workbench.reports.plots import figure, save
 from workbench.tuning import ledger
-from workbench.tuning.evaluate import TILT_RATE, TrialOutcome, evaluate, headroom, is_axis_limit
+from workbench.tuning.evaluate import PERTURBATION, TILT_RATE, TrialOutcome, evaluate, headroom, is_axis_limit
 from workbench.tuning.ledger import census
-from workbench.tuning.runner import TuneRun, is_feasible, validate
+from workbench.tuning.runner import ROBUSTNESS_DRAWS, TuneRun, is_feasible, validate
 from workbench.tuning.space import METRICS
 
 __all__ = ["ON_LIMIT_PCT", "conclusions", "write_tuning"]
@@ -144,6 +144,8 @@ def _summary(run: TuneRun, trials) -> dict:
         "baseline": (_outcome_dict(run.baseline, spec, validate(spec, run.baseline))
                      if run.baseline and run.baseline.values else None),
         "best": _outcome_dict(run.best, spec, validate(spec, run.best)) if run.best else None,
+        "robustness": {"perturbed_copies": ROBUSTNESS_DRAWS, "relative_noise": PERTURBATION,
+                       "passed_over": list(run.not_robust)},
     }
     if run.best is None:
         closest = None
@@ -198,6 +200,14 @@ def conclusions(s: dict) -> list[str]:
                 text += f" (counted from the limit less the {_pct(100 * margin)} design margin)"
         out.append(text + ".")
         return out
+
+    robust = s.get("robustness") or {}
+    if robust.get("passed_over"):
+        skipped = robust["passed_over"]
+        out.append(f"{len(skipped)} better feasible trial{'s' if len(skipped) > 1 else ''} (trial "
+                   f"{', '.join(str(n) for n in skipped)}) {'were' if len(skipped) > 1 else 'was'} passed "
+                   f"over: infeasible on a copy of the inputs perturbed by {robust['relative_noise']:g} "
+                   "relative noise, so their feasibility hangs on round-off.")
 
     val, bval = best.get("validation"), (base or {}).get("validation")
     if val is not None and bval is not None:
@@ -403,7 +413,9 @@ def _markdown(run: TuneRun, s: dict) -> str:
               "limit − 1; ≤ 0 is inside)" + margin + ", over the run, the phases before and after it and "
               "all inputs"
               + (f", and so is every tolerance on the motion made versus commanded ({tolerances[2:]})"
-                 if tolerances else "") + tilt + "; only trials that respect all of them can be best.", ""]
+                 if tolerances else "") + tilt + "; only trials that respect all of them can be best, and "
+              f"only one that also respects them on {ROBUSTNESS_DRAWS} copies of its inputs perturbed by "
+              f"{PERTURBATION:g} relative noise (round-off sized).", ""]
     for label in ("baseline", "best"):
         shown = []
         for k, o in enumerate((s.get(label) or {}).get("objective_vs_optimum", [])):

@@ -18,7 +18,7 @@ from workbench.config import check_positive
 from workbench.errors import InputError
 from workbench.sources.car import CARS
 from workbench.sources.drive import DriveSpec, synthesize_drive
-from workbench.sources.motion import MotionSignal, read_motion_csv
+from workbench.sources.motion import GRAVITY_MPS2, MotionSignal, read_motion_csv
 from workbench.sources.telemetry import TelemetrySpec, import_telemetry
 from workbench.sources.tracks import available_tracks
 
@@ -46,8 +46,11 @@ def check_cues(signal: MotionSignal, where: str) -> None:
 
 @dataclass(frozen=True)
 class StepInput:
-    """Constant vehicle cues from t = 0 (a step from rest at t = 0, e.g. seed 000 §II-C).
+    """A step from rest at t = 0 to constant vehicle cues (e.g. seed 000 §II-C).
 
+    The sample at t = 0 is the vehicle at rest (specific force (0, 0, g), no rotation), every later
+    one the step's value, so that every part of the chain starts from the same rest: the washout's
+    filters and the perception models, which take the first sample as the state held before it.
     duration_s: length of the input (samples from t = 0 to duration_s).
     specific_force_mps2: the constant specific force f = a - g in the vehicle frame (x forward,
     y left, z up); the default (0, 0, 9.81) is the vehicle at rest.
@@ -63,8 +66,10 @@ class StepInput:
 
     def signal(self, period_s: float) -> MotionSignal:
         t = np.arange(int(math.floor(self.duration_s / period_s + 1e-9)) + 1) * period_s
-        return MotionSignal(t, np.tile(self.specific_force_mps2, (t.size, 1)),
-                            np.tile(self.angular_velocity_radps, (t.size, 1)))
+        force = np.tile(self.specific_force_mps2, (t.size, 1))
+        rate = np.tile(self.angular_velocity_radps, (t.size, 1))
+        force[0], rate[0] = (0.0, 0.0, GRAVITY_MPS2), 0.0
+        return MotionSignal(t, force, rate)
 
 
 @dataclass(frozen=True)

@@ -20,6 +20,7 @@ the tilt rate; ``headroom`` undoes it for reports.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from dataclasses import dataclass, field
@@ -34,8 +35,8 @@ from workbench.evaluation.limits import KINDS
 from workbench.sources.motion import MotionSignal
 from workbench.tuning.space import Objective, TuneSpec
 
-__all__ = ["TILT_RATE", "TrialOutcome", "constraint_values", "evaluate", "headroom", "is_axis_limit",
-           "metric_values", "objective_value", "peak_tilt_rate"]
+__all__ = ["PERTURBATION", "TILT_RATE", "TrialOutcome", "constraint_values", "evaluate", "headroom",
+           "is_axis_limit", "metric_values", "objective_value", "peak_tilt_rate", "perturbed"]
 
 TILT_RATE = "tilt_rate"
 """Name of the tilt-rate constraint."""
@@ -139,17 +140,33 @@ class TrialOutcome:
         return all(v <= 0 for v in self.constraints.values())
 
 
+PERTURBATION = 1e-12
+"""Relative size of the noise on a perturbed copy of an input (``perturbed``)."""
+
+
+def perturbed(signal: MotionSignal, seed: int) -> MotionSignal:
+    """The input with its specific force and angular velocity each multiplied by 1 + e, e drawn
+    from N(0, PERTURBATION^2) per sample and axis (round-off sized): a result that changes on
+    such a copy hangs on round-off."""
+    rng = np.random.default_rng(seed)
+    noisy = lambda x: x * (1.0 + PERTURBATION * rng.standard_normal(x.shape))
+    return dataclasses.replace(signal, specific_force_mps2=noisy(signal.specific_force_mps2),
+                               angular_velocity_radps=noisy(signal.angular_velocity_radps))
+
+
 def evaluate(spec: TuneSpec, values: dict[str, Any], inputs: tuple[dict, ...] | None = None,
-             against_optimum: bool = False) -> TrialOutcome:
+             against_optimum: bool = False, perturbation: int | None = None) -> TrialOutcome:
     """Run ``values`` on ``inputs`` (default: the training inputs); ``against_optimum``: also
-    give each run's objective against the optimum on its input (``TrialOutcome.optimum``)."""
+    give each run's objective against the optimum on its input (``TrialOutcome.optimum``);
+    ``perturbation``: on copies of the inputs perturbed with that seed (``perturbed``)."""
     from workbench.optimal import objective as optimal
 
     inputs = spec.training_inputs if inputs is None else inputs
     per_input, constraints, tilt, optimum = [], {}, {}, []
     for table in inputs:
         study = spec.study_with(values, table)
-        result = run_study(study, _signal(study))
+        signal = _signal(study)
+        result = run_study(study, signal if perturbation is None else perturbed(signal, perturbation))
         per_input.append(tuple(objective_value(result, o) for o in spec.objectives))
         for k, v in constraint_values(result, spec.margin, spec.max_tilt_rate_radps).items():
             constraints[k] = max(constraints.get(k, -np.inf), v)

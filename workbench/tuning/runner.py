@@ -64,8 +64,9 @@ from workbench.tuning.storage import (
 )
 from workbench.workers import one_blas_thread
 
-__all__ = ["MAX_JOBS", "MAX_TRIALS", "TuneRun", "best_feasible", "check_counts", "check_output",
-           "is_feasible", "load_spec", "run_tuning", "tuning_folder", "validate"]
+__all__ = ["MAX_JOBS", "MAX_TRIALS", "ROBUSTNESS_DRAWS", "TuneRun", "best_feasible", "check_counts",
+           "check_output", "is_feasible", "load_spec", "robust_best", "run_tuning", "tuning_folder",
+           "validate"]
 
 optuna.logging.set_verbosity(optuna.logging.WARNING)
 warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
@@ -222,16 +223,48 @@ def is_feasible(trial: optuna.trial.FrozenTrial) -> bool:
 def best_feasible(study: optuna.Study) -> optuna.trial.FrozenTrial | None:
     """The best trial that respects every limit. Two objectives: the feasible Pareto point with the
     smallest sum of objectives normalised by their ranges over the feasible Pareto front."""
+    ranked = _preference(study)
+    return ranked[0] if ranked else None
+
+
+ROBUSTNESS_DRAWS = 2
+"""How many perturbed copies of its inputs (``evaluate.perturbed``) the tuned set must also be
+feasible on."""
+
+
+def _preference(study: optuna.Study) -> list[optuna.trial.FrozenTrial]:
+    """The feasible trials, best first (``best_feasible``'s order; two objectives: the feasible
+    Pareto front by the knee score, then the rest by theirs over the front's ranges)."""
     feasible = [t for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
                 if is_feasible(t)]
-    if not feasible:
-        return None
-    if len(feasible[0].values) == 1:
-        return min(feasible, key=lambda t: (t.values[0], t.number))
-    front = [t for t in study.best_trials if is_feasible(t)]   # Optuna's front of the feasible trials
-    lo = [min(t.values[k] for t in front) for k in range(2)]
-    span = [max(t.values[k] for t in front) - lo[k] or 1.0 for k in range(2)]
-    return min(front, key=lambda t: (sum((t.values[k] - lo[k]) / span[k] for k in range(2)), t.number))
+    if not feasible or len(feasible[0].values) == 1:
+        return sorted(feasible, key=lambda t: (t.values[0], t.number))
+    front = {t.number for t in study.best_trials if is_feasible(t)}
+    ranked = [t for t in feasible if t.number in front]
+    lo = [min(t.values[k] for t in ranked) for k in range(2)]
+    span = [max(t.values[k] for t in ranked) - lo[k] or 1.0 for k in range(2)]
+    score = lambda t: sum((t.values[k] - lo[k]) / span[k] for k in range(2))
+    return sorted(feasible, key=lambda t: (t.number not in front, score(t), t.number))
+
+
+def robust_best(spec: TuneSpec, study: optuna.Study
+                ) -> tuple[optuna.trial.FrozenTrial | None, tuple[int, ...]]:
+    """The best feasible trial that stays feasible on ``ROBUSTNESS_DRAWS`` perturbed copies of its
+    inputs, and the better trials passed over because they did not (their feasibility hung on
+    round-off). Each verdict is kept in the study (a user attribute), so a resumed tuning or a
+    second call does not run it again."""
+    passed_over = []
+    for trial in _preference(study):
+        key = f"robust_{trial.number}"
+        verdict = study.user_attrs.get(key)
+        if verdict is None:
+            verdict = all(evaluate(spec, trial.params, perturbation=seed).feasible
+                          for seed in range(ROBUSTNESS_DRAWS))
+            study.set_user_attr(key, verdict)
+        if verdict:
+            return trial, tuple(passed_over)
+        passed_over.append(trial.number)
+    return None, tuple(passed_over)
 
 
 # --- workers ----------------------------------------------------------------------------------------
@@ -305,6 +338,8 @@ class TuneRun:
     baseline: optuna.trial.FrozenTrial | None
     elapsed_s: float
     trials_run: int
+    not_robust: tuple[int, ...] = ()
+    """Feasible trials better than ``best`` passed over: infeasible on a perturbed copy of an input."""
 
 
 @contextlib.contextmanager
@@ -417,7 +452,8 @@ def _run(spec: TuneSpec, study: optuna.Study, out_dir: Path, total: int, jobs: i
     finished = _finished(study)
     trials_run = sum(t.user_attrs.get(ledger.WORKER) in ours and t.datetime_start >= began for t in finished)
     base = next((t for t in finished if t.user_attrs.get("baseline")), None)
-    return TuneRun(spec, study, best_feasible(study), base, time.monotonic() - start, trials_run)
+    best, passed_over = robust_best(spec, study)
+    return TuneRun(spec, study, best, base, time.monotonic() - start, trials_run, passed_over)
 
 
 def _watch(procs, stop: StopSignals, report) -> None:
