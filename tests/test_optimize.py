@@ -339,6 +339,23 @@ def test_fatrop_finds_the_same_optimum_as_ipopt(optimum):
     assert by["fatrop"].code_path.startswith("optimal control (fatrop)")
 
 
+def test_the_robot_planned_at_50_hz_holds_every_limit_at_its_4_ms_period(monkeypatch):
+    """Planned every 20 ms, run every 4 ms: between the plan's samples the joints move exactly
+    (constant jerk), and the plan keeps velocities and positions j dt^2 / 2 and a dt^2 / 2 inside
+    their limits, what they can overshoot there. Without that the 4 ms run breaks a limit."""
+    from workbench.optimal import stage
+
+    study = _robot_step(4.0)
+    doc = read_study_document(study.path)
+    doc["input"]["step"]["duration_s"], doc["input"]["sample_rate_hz"] = 4.0, 50.0
+    study = parse_study(doc, study.path)
+    result = optimize_study(study, study.optimize)
+    assert result.converged and result.run.passed and result.run.signal.period_s == pytest.approx(0.004)
+    real = stage.limit_bounds
+    monkeypatch.setattr(problem, "limit_bounds", lambda p, jerk, between_s: real(p, jerk))
+    assert not optimize_study(study, study.optimize).run.limits_passed
+
+
 @pytest.mark.parametrize("robot", [False, True], ids=["3dof", "serial_robot"])
 def test_ipopts_assembled_derivatives_are_casadis_differentiation_of_the_same_nlp(optimum, robot):
     """jac_g and hess_lag, placed from the stage's own Jacobian and Hessian, equal CasADi's

@@ -291,26 +291,29 @@ def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None
     From rest in the neutral pose the problem is always feasible (staying there is a solution);
     from another start it may not be: InfeasibleProblem."""
     t_start = time.perf_counter()
-    signal = study.load_signal() if signal is None else signal
+    signal = study.load_signal() if signal is None else signal   # planned at its period
     platform = covered_platform(study)
-    if platform.control_period_s is not None:           # planned at the period it runs at
-        signal = signal.resampled(platform.control_period_s)
-    washout = run_study(study, signal, platform)        # the warm start
+    washout = run_study(study, signal, platform)        # the warm start (at the platform's period)
     dt, total = signal.period_s, signal.n_samples
     jerk = jerk_limits(platform)
     stage = chain_stage(study.platform, platform.kinematics, study.perception, study.cueing.gravity_mps2,
                         dt, derivatives="map" if spec.solver == "fatrop" else "stage", jerk_mps3=jerk)
     dofs, n = tuple(platform.kinematics.realised_dofs), stage.n_dofs
-    lower, upper = (tuple(b) for b in limit_bounds(platform, jerk=jerk is not None))
+    finer = platform.control_period_s is not None and platform.control_period_s < dt * (1 - 1e-9)
+    lower, upper = (tuple(b) for b in limit_bounds(platform, jerk=jerk is not None,
+                                                   between_s=dt if finer else 0.0))
     keep = max(1, int(round(spec.window_s / dt)))        # periods each window keeps
     size = min(total, keep + int(round(spec.overlap_s / dt)) + 1)   # samples each window solves
     if size == total:
         keep = total - 1
     n_windows = 1 + max(0, -(-(total - size) // keep))
 
-    ref = perceived_reference(study.perception, washout.vehicle_cues, dt)
+    cues = np.hstack([signal.specific_force_mps2, signal.angular_velocity_radps])
+    ref = perceived_reference(study.perception, cues, dt)
     factors = error_weights(spec, study.perception)
-    guess_x, guess_u = _warm_start(stage, washout, _planned_motion(platform, washout, dofs))
+    jets = (np.column_stack([np.interp(signal.t_s, washout.t_s, c) for c in j.T])
+            for j in _planned_motion(platform, washout, dofs))
+    guess_x, guess_u = _warm_start(stage, tuple(jets), dt)
     window = _window(stage, lower, upper, size, spec)
 
     x, u = guess_x.copy(), guess_u.copy()                # overwritten window by window
@@ -354,17 +357,18 @@ def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None
             break
         s0 = end
 
-    jets = (x[:, :n], x[:, n:2 * n], x[:, 2 * n:3 * n])
+    run_signal = washout.signal                          # at the platform's period, where it has one
+    jets = _between(run_signal.t_s, signal.t_s, x[:, :3 * n], u)
     if _in_joints(platform):
-        motion, tilt_rate, axes = platform.kinematics.planned(signal.t_s, *jets)
+        motion, tilt_rate, axes = platform.kinematics.planned(run_signal.t_s, *jets)
     else:
-        (motion, tilt_rate), axes = jets_command(signal.t_s, *jets, dofs), None
+        (motion, tilt_rate), axes = jets_command(run_signal.t_s, *jets, dofs), None
     solver_name = {"ipopt": "IPOPT (MUMPS)", "fatrop": "fatrop"}[spec.solver]
     where = "compiled (external)" if stage.compiled else "in CasADi's virtual machine (no C++ compiler)"
     code_path = f"optimal control ({solver_name}), stage {where}"
     cueing = CueingResult(motion, washout.vehicle_cues, channels={"tilt_euler_rate_radps": tilt_rate},
                           code_path={"cueing": code_path})
-    run = run_study(study, signal, platform, cueing=cueing, cueing_params=spec, axes=axes)
+    run = run_study(study, run_signal, platform, cueing=cueing, cueing_params=spec, axes=axes)
     regularisation = spec.jerk_weight * float(np.mean(np.sum(u**2, axis=1)))
     return OptimizeResult(run, spec, objective_value(run, spec), regularisation, tuple(windows),
                           time.perf_counter() - t_start, code_path, objective_value(washout, spec),
@@ -402,13 +406,24 @@ def _planned_motion(platform, washout: RunResult, dofs: tuple[str, ...]) -> tupl
     return m.position - np.array([a.rest for a in platform.axes]), m.velocity, m.acceleration
 
 
-def _warm_start(stage: Stage, washout: RunResult, jets: tuple[np.ndarray, ...]
-                ) -> tuple[np.ndarray, np.ndarray]:
+def _between(t_s: np.ndarray, t_plan_s: np.ndarray, jets: np.ndarray,
+             jerk: np.ndarray) -> tuple[np.ndarray, ...]:
+    """(q, q', q'') at the times ``t_s`` of a plan whose jets (N, 3 n) hold (q, q', q'') at
+    ``t_plan_s`` (N,) and whose jerk (N - 1, n) is constant over each period: exact in between."""
+    n = jerk.shape[1]
+    k = np.clip(np.searchsorted(t_plan_s, t_s, side="right") - 1, 0, len(t_plan_s) - 2)
+    tau = (t_s - t_plan_s[k])[:, None]
+    q, dq, ddq, j = jets[k, :n], jets[k, n:2 * n], jets[k, 2 * n:], jerk[k]
+    return (q + dq * tau + ddq * tau**2 / 2 + j * tau**3 / 6, dq + ddq * tau + j * tau**2 / 2, ddq + j * tau)
+
+
+def _warm_start(stage: Stage, jets: tuple[np.ndarray, ...], dt: float) -> tuple[np.ndarray, np.ndarray]:
     """States (N, nx) and controls (N - 1, n_dofs): the washout's motion ``jets`` (q, q', q'') of
-    the stage's degrees of freedom (its jerk run through the stage from its first state, so that
-    the sensors' states follow it), the solvers' first guess (only its start may differ from rest)."""
+    the stage's degrees of freedom, sampled every ``dt`` (its jerk run through the stage from its
+    first state, so that the sensors' states follow it), the solvers' first guess (only its start
+    may differ from rest)."""
     q, dq, ddq = jets
-    dt, total = washout.signal.period_s, washout.signal.n_samples
+    total = len(q)
     jerk = np.diff(ddq, axis=0) / dt
     x0 = np.zeros(stage.n_states)
     n = stage.n_dofs

@@ -217,18 +217,25 @@ def _tracked(platform) -> bool:
     return tracking is not None and tracking.tracker != "ideal"
 
 
-def limit_bounds(platform, jerk: bool = False) -> tuple[np.ndarray, np.ndarray]:
+def limit_bounds(platform, jerk: bool = False, between_s: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Bounds of (lengths, rates, accelerations) of every axis (``planning_limits``), inside the
     limits by LIMIT_SHRINK; ``jerk``: for a jerk-limited platform, those of a jerk-limited stage's
     legs (``Stage``: the mean jerks and braking rates follow), every one TRACKED_MARGIN inside
     behind a jerk-limited tracker (a platform with jerk limits of its own, the serial robot, keeps
-    LIMIT_SHRINK)."""
+    LIMIT_SHRINK). ``between_s``: the plan's period where the platform runs at a finer one (a
+    robot planned at 50 Hz, run every 4 ms): between two of the plan's samples a joint's velocity
+    can overshoot its values there by up to j dt^2 / 2 and its position by a dt^2 / 2 (the
+    extremum where the acceleration or velocity crosses zero), so those bounds are held that much
+    further inside."""
     lim, jerks = planning_limits(platform), jerk_limits(platform)
     with_jerk = jerk and jerks is not None
     share = TRACKED_MARGIN if with_jerk and _tracked(platform) else LIMIT_SHRINK
-    rates = np.array([[x.max_velocity, x.max_acceleration] for x in lim]).T.ravel()
-    upper = np.r_[[x.max_position - share * x.half_range for x in lim], (1 - share) * rates]
-    lower = np.r_[[x.min_position + share * x.half_range for x in lim], -upper[len(lim):]]
+    vel, acc = (np.array([getattr(x, k) for x in lim]) for k in ("max_velocity", "max_acceleration"))
+    rise = acc if jerks is None else np.minimum(np.where(np.isfinite(jerks), jerks * between_s / 2, acc), acc)
+    over_v, over_q = rise * between_s, acc * between_s**2 / 2     # overshoots between the plan's samples
+    rates = np.r_[(1 - share) * vel - over_v, (1 - share) * acc]
+    upper = np.r_[[x.max_position - share * x.half_range for x in lim] - over_q, rates]
+    lower = np.r_[[x.min_position + share * x.half_range for x in lim] + over_q, -rates]
     if with_jerk:
         velocity = slice(len(lim), 2 * len(lim))
         lower = np.r_[lower, -(1 - share) * jerks, lower[velocity]]
