@@ -527,14 +527,18 @@ def bench_tuning_storage(trials: int) -> list[dict]:
     return rows
 
 
-def bench_optimize(name: str, study: Path, seconds_of_input: float | None) -> dict:
+def bench_optimize(name: str, study: Path, seconds_of_input: float | None,
+                   rate_hz: float | None = None) -> dict:
     """`workbench optimize`'s computation (``optimize_study``: the washout warm start, the windows'
-    solves, the evaluation) on ``study``'s input (its first ``seconds_of_input``; None: all), the
-    stage library built beforehand; baseline: the study's washout run on the same input."""
+    solves, the evaluation) on ``study``'s input (its first ``seconds_of_input``; None: all;
+    planned at ``rate_hz``, default the input's), the stage library built beforehand; baseline:
+    the study's washout run on the same input."""
     from workbench.optimal.problem import optimize_study
 
     study = load_study(study)
     signal = study.load_signal()
+    if rate_hz is not None:
+        signal = signal.resampled(1.0 / rate_hz)
     if seconds_of_input is not None:
         signal = _head(signal, int(round(seconds_of_input / signal.period_s)) + 1)
     warm = _head(signal, min(signal.n_samples, 201))
@@ -616,6 +620,8 @@ def main() -> None:
             *bench_tuning_storage(8 if args.quick else 60),
             bench_optimize("optimize_3dof_monza_100hz", ROOT / "studies" / "pneumatic_3dof_monza.toml",
                            20.0 if args.quick else None),
+            bench_optimize("optimize_robot_monza_50hz", ROOT / "studies" / "cms_f1_lap.toml",
+                           20.0 if args.quick else None, rate_hz=50.0),
             bench_mpc("mpc_3dof_100hz", ROOT / "studies" / "pneumatic_3dof_mpc.toml"),
             bench_mpc("mpc_3dof_monza_100hz", ROOT / "studies" / "pneumatic_3dof_monza_mpc.toml",
                       20.0 if args.quick else None)]

@@ -21,10 +21,11 @@ Forward kinematics gives the head pose, its twist and its acceleration from (q, 
 the specific force and angular velocity felt at the head follow from joint motion.
 
 Continuity. The IK's joint motion must be a continuous function of its input, or results hang
-on round-off (a 1e-12 relative perturbation of the lap's input moved a tuned objective by 1 %).
-Two choices make it so (measured in ``IkParams``): task gains critically damped at 3 rad/s,
-and every wish strictly inside the acceleration and velocity limits, so that the safety filter
-reaches it exactly instead of falling back on a zero-acceleration target on round-off.
+on round-off. Two choices make it so: task gains critically damped at 3 rad/s (at 10 rad/s the
+saturated loop is chaotic), and every wish strictly inside the acceleration and velocity limits,
+so that the safety filter reaches it exactly instead of falling back on a zero-acceleration
+target on round-off. 1e-12 relative noise on the Monza lap's input moved the reference tuned
+set's objective by 0.9-2.1 % before, by about 1e-6 of itself now.
 """
 
 from __future__ import annotations
@@ -210,13 +211,18 @@ class SerialRobot:
         call()
         return HeadState(*(x.copy() for x in call.outputs))
 
+    def head_path(self, q, dq, ddq) -> tuple[np.ndarray, ...]:
+        """For (N, 6) joint trajectories: the head's positions (N, 3), rotations (N, 3, 3),
+        velocities, accelerations and angular velocities (N, 3), all in F_0."""
+        n = len(q)
+        pos, rot, vel, acc, w, *_ = self._head_fn.map(n)(np.asarray(q).T, np.asarray(dq).T, np.asarray(ddq).T)
+        rot = np.array(rot).reshape(3, n, 3).transpose(1, 0, 2)   # blocks [R_0 R_1 ...] -> (N, 3, 3)
+        return np.array(pos).T, rot, *(np.array(x).T for x in (vel, acc, w))
+
     def felt_cues(self, q, dq, ddq, gravity_mps2: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """For (N, 6) joint trajectories: head positions (N, 3) and rotations (N, 3, 3) in F_0, and
         the felt specific force and angular velocity (N, 6) in the head frame."""
-        n = len(q)
-        pos, rot, _, acc, w, *_ = self._head_fn.map(n)(np.asarray(q).T, np.asarray(dq).T, np.asarray(ddq).T)
-        pos, acc, w = (np.array(x).T for x in (pos, acc, w))
-        rot = np.array(rot).reshape(3, n, 3).transpose(1, 0, 2)   # blocks [R_0 R_1 ...] -> (N, 3, 3)
+        pos, rot, _, acc, w = self.head_path(q, dq, ddq)
         f = np.einsum("nji,nj->ni", rot, acc + [0.0, 0.0, gravity_mps2])
         return pos, rot, np.hstack([f, np.einsum("nji,nj->ni", rot, w)])
 
@@ -508,6 +514,11 @@ class SerialRobotSpec:
                 "home_q_rad": robot_kinematics(self.geometry, self.joint_limits).home_q.tolist()}
 
 
+def _euler(rotation: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotations -> (N, 3) roll, pitch, yaw (ZYX, ``rotations.rotation_zyx``'s convention)."""
+    return Rotation.from_matrix(rotation).as_euler("ZYX")[:, ::-1]
+
+
 class JointSpace:
     """The robot as an optimal-control stage plans it (``optimal.stage``): its degrees of freedom
     are the joints' offsets from the home pose [rad], and its "legs" (the limited axes) are the
@@ -529,17 +540,13 @@ class JointSpace:
         """A joint-space plan ((N, 6) offsets from home, rates, accelerations) as (its head path,
         a command relative to the home pose with the tilt-rate channel (N, 3) = the head's roll
         and pitch rates; the joints' motion)."""
-        robot, n = self.robot, len(t_s)
-        joints = robot.home_q + q
-        pos, rot, vel, acc, omega, *_ = (np.array(x) for x in robot._head_fn.map(n)(joints.T, dq.T, ddq.T))
-        rotation = rot.reshape(3, n, 3).transpose(1, 0, 2)
-        euler = Rotation.from_matrix(rotation).as_euler("ZYX")[:, ::-1]
-        body = np.einsum("nji,jn->ni", rotation, omega)
-        rate = euler_rates_from_body_rates(euler, body)
-        dt = float(t_s[1] - t_s[0])
-        motion = PlatformMotion(t_s, pos.T - robot.head(robot.home_q).position_m, vel.T, acc.T, euler, rate,
-                                np.gradient(rate, dt, axis=0))
-        tilt_rate = np.column_stack([rate[:, :2], np.zeros(n)])
+        robot, joints = self.robot, self.robot.home_q + q
+        pos, rot, vel, acc, omega = robot.head_path(joints, dq, ddq)
+        euler = _euler(rot)
+        rate = euler_rates_from_body_rates(euler, np.einsum("nji,nj->ni", rot, omega))
+        motion = PlatformMotion(t_s, pos - robot.head(robot.home_q).position_m, vel, acc, euler, rate,
+                                np.gradient(rate, float(t_s[1] - t_s[0]), axis=0))
+        tilt_rate = np.column_stack([rate[:, :2], np.zeros(len(t_s))])
         return motion, tilt_rate, AxisMotion(t_s, joints, dq, ddq)
 
 
@@ -587,7 +594,7 @@ class SerialRobotPlatform(Platform):
         orientation error series [m, rad]."""
         position, rotation, felt = self.robot.felt_cues(joints.position, joints.velocity, joints.acceleration,
                                                         gravity_mps2)
-        pose = Pose(position, Rotation.from_matrix(rotation).as_euler("ZYX")[:, ::-1])
+        pose = Pose(position, _euler(rotation))
         target = pose if target is None else target
         deviations = {"head.position_error": Deviation(lag[0], "m", "max_head_error_m"),
                       "head.orientation_error": Deviation(lag[1], "rad", "max_head_error_rad")}
