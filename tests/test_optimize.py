@@ -277,6 +277,17 @@ def test_the_serial_robots_optimum_plans_its_joints_and_holds_every_limit(robot_
     assert window.cost == pytest.approx(result.objective + result.regularisation, rel=1e-6)
 
 
+def test_a_step_input_starts_at_rest_so_that_the_objective_sees_the_step(robot_optimum):
+    """The perception models take an input's first sample as the state held before it: a step's
+    first sample is the vehicle at rest, or the step would be perceived as no change at all
+    (the optimum was then to stay at home, objective 4e-11)."""
+    study, result = robot_optimum
+    signal = study.load_signal()
+    np.testing.assert_array_equal(signal.specific_force_mps2[0], [0.0, 0.0, 9.81])
+    np.testing.assert_array_equal(signal.specific_force_mps2[1], [0.0, 4.0, 9.81])
+    assert result.objective > 1.0 and np.abs(result.run.felt_cues[:, 1]).max() > 3.0
+
+
 def test_the_serial_robots_optimum_bounds_its_washouts(robot_optimum):
     """No washout of the lateral step scores better than the optimum: the study's own (the warm
     start) and variants of its scale and high-pass frequency, all through the IK."""
