@@ -231,8 +231,11 @@ def limit_bounds(platform, jerk: bool = False, between_s: float = 0.0) -> tuple[
     with_jerk = jerk and jerks is not None
     share = TRACKED_MARGIN if with_jerk and _tracked(platform) else LIMIT_SHRINK
     vel, acc = (np.array([getattr(x, k) for x in lim]) for k in ("max_velocity", "max_acceleration"))
-    rise = acc if jerks is None else np.minimum(np.where(np.isfinite(jerks), jerks * between_s / 2, acc), acc)
-    over_v, over_q = rise * between_s, acc * between_s**2 / 2     # overshoots between the plan's samples
+    over_v = over_q = np.zeros(len(lim))                # what can overshoot between the plan's samples
+    if between_s:
+        jerk_max = np.inf if jerks is None else jerks
+        over_v = np.minimum(jerk_max * between_s / 2, acc) * between_s
+        over_q = acc * between_s**2 / 2
     rates = np.r_[(1 - share) * vel - over_v, (1 - share) * acc]
     upper = np.r_[[x.max_position - share * x.half_range for x in lim] - over_q, rates]
     lower = np.r_[[x.min_position + share * x.half_range for x in lim] + over_q, -rates]
