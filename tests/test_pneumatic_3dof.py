@@ -76,6 +76,20 @@ def test_forward_kinematics_refuses_unreachable_lengths():
         P.forward_kinematics(np.array([[0.1, 2.0, 0.1]]))
 
 
+def test_follow_finds_the_pose_of_legs_that_jump():
+    """Each sample's Newton starts from the previous pose; where the legs jump farther than that
+    converges from, the pose is found afresh: still the pose of the legs, to round-off."""
+    x = _grid()[:40]
+    legs = P.legs(x)   # a grid: every sample far from the one before
+    zero = np.zeros_like(legs)
+    got = P.follow(np.arange(len(x)) * 0.01, legs, zero, zero)
+    np.testing.assert_allclose(got.actuator_m, legs, atol=1e-11)
+    np.testing.assert_allclose(np.column_stack([got.position_m[:, 2] - P.geometry.rest_heave_m,
+                                                got.euler_rad[:, :2]]), x, atol=1e-9)
+    with pytest.raises(InputError, match="not reachable"):
+        P.follow([0.0, 0.01], np.vstack([legs[0], [0.1, 2.0, 0.1]]), zero[:2], zero[:2])
+
+
 def _smooth_pose(t):
     """A smooth multi-sine pose and its exact first and second derivatives."""
     amp = np.array([0.03, 0.12, 0.1])

@@ -183,37 +183,58 @@ class Pneumatic3Dof(LegKinematics):
         """One sample, CasADi expressions: independent coordinates (heave, roll, pitch) x and their
         derivatives dx, ddx (3 each) -> (P, P', P'', euler (roll, pitch, yaw), omega, omega', leg
         lengths, rates, accelerations: 3 each, frame A; P'', omega and e_z in frame B), the
-        constraints' residual [m]."""
+        constraints' residual [m]. The dependent (p_x, p_y, yaw) by Newton from 0."""
         import casadi as ca
-
-        h, a, b = x[0], x[1], x[2]
-        dh, da, db = dx[0], dx[1], dx[2]
-        ddh, dda, ddb = ddx[0], ddx[1], ddx[2]
-        A, B, nrm, n_dot_a = self._a, self._b, self._n, self._n_dot_a
-        pz = self.geometry.rest_heave_m + h
-        ez = ca.DM([0.0, 0.0, 1.0])
-
-        def joints(gamma):
-            r = rotation_zyx_sx(a, b, gamma)
-            return [ca.mtimes(r, ca.DM(B[i])) for i in range(3)]
-
-        def matrix(r):
-            """d(constraints)/d(p_x, p_y, yaw); row i = [n_ix, n_iy, n_i . (e_z x r_i)]."""
-            return ca.vertcat(*[ca.horzcat(nrm[i, 0], nrm[i, 1], nrm[i, 1] * r[i][0] - nrm[i, 0] * r[i][1])
-                                for i in range(3)])
-
-        def constraints(d, r):
-            return ca.vertcat(*[nrm[i, 0] * d[0] + nrm[i, 1] * d[1] + nrm[i, 2] * pz
-                                + ca.dot(ca.DM(nrm[i]), r[i]) - n_dot_a[i] for i in range(3)])
 
         d = ca.DM.zeros(3)
         for _ in range(self.SYMBOLIC_NEWTON_STEPS):
-            r = joints(d[2])
-            d = d - ca.solve(matrix(r), constraints(d, r))
+            r = self._joints_sx(x, d[2])
+            d = d - ca.solve(self._constraint_matrix_sx(r), self._constraints_sx(x, d, r))
+        return self._motion_sx(x, d, dx, ddx)
+
+    def _joints_sx(self, x, yaw):
+        """r_i = R B_i in frame A (three 3-vectors) for independent x and yaw, CasADi."""
+        import casadi as ca
+
+        rot = rotation_zyx_sx(x[1], x[2], yaw)
+        return [ca.mtimes(rot, ca.DM(self._b[i])) for i in range(3)]
+
+    def _constraint_matrix_sx(self, r):
+        """d(constraints)/d(p_x, p_y, yaw); row i = [n_ix, n_iy, n_i . (e_z x r_i)]."""
+        import casadi as ca
+
+        nrm = self._n
+        return ca.vertcat(*[ca.horzcat(nrm[i, 0], nrm[i, 1], nrm[i, 1] * r[i][0] - nrm[i, 0] * r[i][1])
+                            for i in range(3)])
+
+    def _constraints_sx(self, x, d, r):
+        """n_i . (P + r_i - A_i), i = 1..3 [m]: zero on the mechanism."""
+        import casadi as ca
+
+        nrm, pz = self._n, self.geometry.rest_heave_m + x[0]
+        return ca.vertcat(*[nrm[i, 0] * d[0] + nrm[i, 1] * d[1] + nrm[i, 2] * pz
+                            + ca.dot(ca.DM(nrm[i]), r[i]) - self._n_dot_a[i] for i in range(3)])
+
+    def _legs_sx(self, x, d, r):
+        """Leg vectors s_i = P + r_i - A_i (three 3-vectors), frame A."""
+        import casadi as ca
+
+        p = ca.vertcat(d[0], d[1], self.geometry.rest_heave_m + x[0])
+        return [p + r[i] - ca.DM(self._a[i]) for i in range(3)]
+
+    def _motion_sx(self, x, d, dx, ddx):
+        """``_sample`` given the dependent coordinates d = (p_x, p_y, yaw) of x."""
+        import casadi as ca
+
+        a, b = x[1], x[2]
+        dh, da, db = dx[0], dx[1], dx[2]
+        ddh, dda, ddb = ddx[0], ddx[1], ddx[2]
+        nrm = self._n
+        ez = ca.DM([0.0, 0.0, 1.0])
         gamma = d[2]
-        r = joints(gamma)
-        residual = ca.mmax(ca.fabs(constraints(d, r)))
-        m = matrix(r)
+        r = self._joints_sx(x, gamma)
+        residual = ca.mmax(ca.fabs(self._constraints_sx(x, d, r)))
+        m = self._constraint_matrix_sx(r)
         sb, cb, sg, cg = ca.sin(b), ca.cos(b), ca.sin(gamma), ca.cos(gamma)
         k2 = ca.vertcat(-sg, cg, 0)
         k3 = ca.vertcat(cg * cb, sg * cb, -sb)
@@ -233,12 +254,11 @@ class Pneumatic3Dof(LegKinematics):
                             for i in range(3)])
         ax, ay, ddgamma = ca.vertsplit(ca.solve(m, rhs))
         omega_dot = wdot_known + ddgamma * ez
-        p = ca.vertcat(d[0], d[1], pz)
+        p = ca.vertcat(d[0], d[1], self.geometry.rest_heave_m + x[0])
         v = ca.vertcat(vx, vy, dh)
         acc = ca.vertcat(ax, ay, ddh)
         lengths, rates, accs = [], [], []
-        for i in range(3):
-            s = p + r[i] - ca.DM(A[i])
+        for i, s in enumerate(self._legs_sx(x, d, r)):
             ds = v + wxr[i]
             dds = acc + ca.cross(omega_dot, r[i]) + cen[i]
             length = ca.norm_2(s)
@@ -252,10 +272,50 @@ class Pneumatic3Dof(LegKinematics):
                 ca.mtimes(rt, acc), ca.mtimes(rt, omega), rt[:, 2])
         return pose, residual
 
+    FOLLOW_NEWTON_STEPS = 3
+    """Newton steps per sample of ``follow_model``, from the previous sample's pose: at 1 kHz the
+    legs move at most 0.2 mm per sample (0.2 m/s), which 2 steps resolve to round-off."""
+
+    def follow_model(self):
+        """The pose of the legs' motion, one sample, for ``steps.StepLoop``: (state z = (heave,
+        roll, pitch, p_x, p_y, yaw) of the previous sample (6,), legs' lengths, rates and
+        accelerations (9,), no coefficients) -> (z, the twelve 3-vectors of ``_sample`` of the
+        pose with its constraints' residual and the largest leg-length error [m] (38,)).
+        Forward kinematics by Newton on the legs and the constraints together; then the exact
+        velocity and acceleration maps of ``_motion_sx`` solved for x' and x''."""
+        import casadi as ca
+
+        z0, q = ca.SX.sym("z", 6), ca.SX.sym("q", 9)
+        target, rates, accs = q[0:3], q[3:6], q[6:9]
+
+        def equations(z, lengths_m):
+            r = self._joints_sx(z[0:3], z[5])
+            lengths = ca.vertcat(*[ca.norm_2(s) for s in self._legs_sx(z[0:3], z[3:6], r)])
+            return ca.vertcat(lengths - lengths_m, self._constraints_sx(z[0:3], z[3:6], r))
+
+        zs, ls = ca.SX.sym("zs", 6), ca.SX.sym("ls", 3)
+        e = equations(zs, ls)
+        newton = ca.Function("newton", [zs, ls], [zs - ca.solve(ca.jacobian(e, zs), e)])
+        z = z0
+        for _ in range(self.FOLLOW_NEWTON_STEPS):
+            z = newton(z, target)
+        x, d = z[0:3], z[3:6]
+        dx_s, ddx_s = ca.SX.sym("dx", 3), ca.SX.sym("ddx", 3)
+        (*_, legs_mps, legs_mps2, _, _, _), _ = self._motion_sx(x, d, dx_s, ddx_s)
+        jac = ca.jacobian(legs_mps, dx_s)   # dl/dx: l' and l'' are linear in x' and x'' respectively
+        dx = ca.solve(jac, rates)
+        zero = ca.DM.zeros(3)
+        velocity_term = ca.substitute(legs_mps2, ca.vertcat(dx_s, ddx_s), ca.vertcat(dx, zero))
+        ddx = ca.solve(ca.substitute(jac, dx_s, dx), accs - velocity_term)
+        pose, residual = self._motion_sx(x, d, dx, ddx)
+        length_error = ca.mmax(ca.fabs(equations(z, target)[0:3]))
+        return ca.Function("pneumatic_3dof_follow", [z0, q, ca.SX.sym("c", 0)],
+                           [z, ca.densify(ca.vertcat(*pose, residual, length_error))])
+
     @property
     def code_path(self) -> str:
         """Which implementation evaluates the sample model."""
-        return f"3-DOF sample model, {_sample_loop(self.geometry).code_path}"
+        return f"3-DOF sample model and forward kinematics, {_sample_loop(self.geometry).code_path}"
 
     def sample_model(self):
         """``_sample`` as a step function for ``steps.StepLoop``: (no state, x dx ddx (9,), no
@@ -291,15 +351,25 @@ class Pneumatic3Dof(LegKinematics):
         )
 
     def follow(self, t_s, actuator_m, actuator_mps, actuator_mps2) -> PlatformTrajectory:
-        """x = FK(l); x' = J^-1 l'; x'' = J^-1 (l'' - J' x'), where J' x' = l''(x, x', x'' = 0)."""
-        x = self.forward_kinematics(actuator_m)
-        jac = self.leg_jacobian(x)
-        dx = np.linalg.solve(jac, np.asarray(actuator_mps, dtype=float)[..., None])[..., 0]
-        zero = np.zeros_like(x)
-        velocity_term = self.trajectory(t_s, x, dx, zero).actuator_mps2
-        rhs = np.asarray(actuator_mps2, dtype=float) - velocity_term
-        ddx = np.linalg.solve(jac, rhs[..., None])[..., 0]
-        return self.trajectory(t_s, x, dx, ddx)
+        """The pose, twist and leg motion of the legs' motion (N, 3 each): ``follow_model``
+        sample by sample (compiled, ``steps.StepLoop``), each sample's Newton started from the
+        previous sample's pose; the first sample's, and any sample's whose Newton leaves the
+        legs more than 1e-11 m off, from ``forward_kinematics`` (which refuses lengths that no
+        pose has)."""
+        q = np.hstack([np.atleast_2d(np.asarray(v, dtype=float)) for v in (actuator_m, actuator_mps,
+                                                                          actuator_mps2)])
+        loop = _follow_loop(self.geometry)
+        parts, k = [], 0
+        while k < len(q):
+            x = self.forward_kinematics(q[k:k + 1, 0:3])
+            _, y = loop.run(np.hstack([x[0], self.dependent_coordinates(x)[0]]), q[k:], np.zeros(0))
+            bad = ~((y[:, 36] <= 1e-11) & (y[:, 37] <= 1e-11))
+            n_good = int(np.argmax(bad)) if bad.any() else len(y)
+            parts.append(y[:max(n_good, 1)])
+            k += max(n_good, 1)
+        y = np.vstack(parts) if len(parts) > 1 else parts[0]
+        cols = [y[:, i:i + 3] for i in range(0, 36, 3)]
+        return PlatformTrajectory(np.asarray(t_s, dtype=float), *cols[:9], body_frame=tuple(cols[9:]))
 
     def forward_kinematics(self, actuator_m: np.ndarray, tol_m: float = 1e-12) -> np.ndarray:
         """Leg lengths (N, 3) -> (heave, roll, pitch) (N, 3) by Newton with the exact Jacobian."""
@@ -314,6 +384,14 @@ class Pneumatic3Dof(LegKinematics):
         k = int(np.argmax(np.max(np.abs(res), axis=1)))
         raise InputError(f"3-DOF forward kinematics: leg lengths {target[k].tolist()} are not reachable "
                          f"(sample {k})")
+
+
+@functools.lru_cache(maxsize=8)
+def _follow_loop(geometry: Pneumatic3DofGeometry):
+    """The compiled ``follow_model`` of ``geometry``, built once per process."""
+    from workbench.steps import StepLoop
+
+    return StepLoop(Pneumatic3Dof(geometry).follow_model())
 
 
 @functools.lru_cache(maxsize=8)
