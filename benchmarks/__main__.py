@@ -558,18 +558,18 @@ def bench_optimize(name: str, study: Path, seconds_of_input: float | None,
                 seconds=elapsed)
 
 
-def bench_mpc(name: str, study: Path, seconds_of_input: float | None = None) -> dict:
-    """`workbench run` of an MPC study (``_as_run``: the MPC's QP per sample, the legs, limits,
-    fidelity, perception) on its input (its first ``seconds_of_input``; None: all), the compiled
-    parts built beforehand; the controller's own time per sample from the run
-    (``mpc_step_seconds``: its p99 and worst); baseline: the classical washout of
-    pneumatic_3dof_paper.toml run the same way on the same input."""
+def bench_mpc(name: str, study: Path, seconds_of_input: float | None = None,
+              washout_study: str = "pneumatic_3dof_paper.toml") -> dict:
+    """`workbench run` of an MPC study (``_as_run``: the MPC's QP per sample, the legs or joints,
+    limits, fidelity, perception) on its input (its first ``seconds_of_input``; None: all), the
+    compiled parts built beforehand; the controller's own time per sample from the run
+    (``mpc_step_seconds``: its p99 and worst); baseline: the washout of ``washout_study`` run the
+    same way on the same input."""
     study = load_study(study)
     signal = study.load_signal()
     if seconds_of_input is not None:
         signal = _head(signal, int(round(seconds_of_input / signal.period_s)) + 1)
-    paper = load_study(ROOT / "studies" / "pneumatic_3dof_paper.toml")
-    washout = dataclasses.replace(study, cueing=paper.cueing)
+    washout = dataclasses.replace(study, cueing=load_study(ROOT / "studies" / washout_study).cueing)
     run_study(study, _head(signal, 101))          # builds (or loads) the compiled parts
     _as_run(washout, signal)
     base_s = _best_time(lambda: _as_run(washout, signal), repeat=1)
@@ -586,7 +586,7 @@ def bench_mpc(name: str, study: Path, seconds_of_input: float | None = None) -> 
                 f"{signal.n_samples} samples, {signal.duration_s / elapsed:.1f}x real time; MPC horizon "
                 f"{c.horizon_s:g} s in {c.step_s:g} s stages, preview {c.preview}: per sample mean "
                 f"{steps.mean() * 1e3:.3f} ms, p99 {p99 * 1e3:.3f} ms, worst {worst * 1e3:.3f} ms; "
-                f"{run.cueing.code_path['cueing']}; baseline: the paper's classical washout, same input",
+                f"{run.cueing.code_path['cueing']}; baseline: {washout_study}'s washout, same input",
                 realtime_factor=signal.duration_s / elapsed, step_p99_ms=p99 * 1e3, step_max_ms=worst * 1e3)
 
 
@@ -604,27 +604,55 @@ def tracked_hexapod(baseline_samples: int) -> dict:
                          "without input limiting)")
 
 
+def _rows(quick: bool) -> dict:
+    """Every row, by name: a function that measures it."""
+    base_n = 600 if quick else 2000
+    short = 20.0 if quick else None
+    return {
+        "run_3dof_100hz": lambda: bench_3dof(100.0, base_n),
+        "run_3dof_1khz": lambda: bench_3dof(1000.0, base_n),
+        "run_3dof_tracked_1khz": lambda: tracked_3dof(base_n),
+        f"run_3dof_{6.0 if quick else 60.0:g}min_1khz": lambda: bench_long_run(6.0 if quick else 60.0),
+        "run_hexapod_tracked_100hz": lambda: tracked_hexapod(base_n),
+        "ruckig_tracker_3_axes": lambda: bench_ruckig(3),
+        "ruckig_tracker_6_axes": lambda: bench_ruckig(6),
+        "run_robot_250hz": lambda: bench_cms(2.0 if quick else 8.0),
+        f"motion_csv_{100 if quick else 1000}k_rows_run": lambda: bench_csv(100_000 if quick else 1_000_000),
+        "tune_pneumatic_3dof_tune": lambda: bench_tuning("pneumatic_3dof_tune", 8 if quick else 150),
+        "tune_monza_1khz_jobs2": lambda: bench_tune_command(
+            "tune_monza_1khz_jobs2", ROOT / "studies" / "pneumatic_3dof_monza_tune.toml",
+            10 if quick else 200),
+        "tune_robot_jobs2": lambda: bench_tuning("cms_f1_lap_tune", 4 if quick else 24, repeat=1,
+                                                 name="tune_robot_jobs2"),
+        "tune_storages_jobs2": lambda: bench_tuning_storage(8 if quick else 60),
+        "optimize_3dof_monza_100hz": lambda: bench_optimize(
+            "optimize_3dof_monza_100hz", ROOT / "studies" / "pneumatic_3dof_monza.toml", short),
+        "optimize_robot_monza_50hz": lambda: bench_optimize(
+            "optimize_robot_monza_50hz", ROOT / "studies" / "cms_f1_lap.toml", short, rate_hz=50.0),
+        "mpc_3dof_100hz": lambda: bench_mpc("mpc_3dof_100hz", ROOT / "studies" / "pneumatic_3dof_mpc.toml"),
+        "mpc_3dof_monza_100hz": lambda: bench_mpc(
+            "mpc_3dof_monza_100hz", ROOT / "studies" / "pneumatic_3dof_monza_mpc.toml", short),
+        "mpc_robot_monza_250hz": lambda: bench_mpc(
+            "mpc_robot_monza_250hz", ROOT / "studies" / "cms_f1_lap_mpc.toml", 10.0 if quick else None,
+            washout_study="cms_f1_lap.toml"),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(prog="python -m benchmarks")
     parser.add_argument("--quick", action="store_true", help="smaller baselines and fewer tuning trials")
+    parser.add_argument("--only", metavar="NAMES",
+                        help="comma-separated rows to measure; the others keep their results.json entries")
     args = parser.parse_args()
-    base_n = 600 if args.quick else 2000
-    rows = [bench_3dof(100.0, base_n), bench_3dof(1000.0, base_n), tracked_3dof(base_n),
-            bench_long_run(6.0 if args.quick else 60.0), tracked_hexapod(base_n),
-            bench_ruckig(3), bench_ruckig(6), bench_cms(2.0 if args.quick else 8.0),
-            bench_csv(100_000 if args.quick else 1_000_000),
-            bench_tuning("pneumatic_3dof_tune", 8 if args.quick else 150),
-            bench_tune_command("tune_monza_1khz_jobs2", ROOT / "studies" / "pneumatic_3dof_monza_tune.toml",
-                               10 if args.quick else 200),
-            bench_tuning("cms_f1_lap_tune", 4 if args.quick else 24, repeat=1, name="tune_robot_jobs2"),
-            *bench_tuning_storage(8 if args.quick else 60),
-            bench_optimize("optimize_3dof_monza_100hz", ROOT / "studies" / "pneumatic_3dof_monza.toml",
-                           20.0 if args.quick else None),
-            bench_optimize("optimize_robot_monza_50hz", ROOT / "studies" / "cms_f1_lap.toml",
-                           20.0 if args.quick else None, rate_hz=50.0),
-            bench_mpc("mpc_3dof_100hz", ROOT / "studies" / "pneumatic_3dof_mpc.toml"),
-            bench_mpc("mpc_3dof_monza_100hz", ROOT / "studies" / "pneumatic_3dof_monza_mpc.toml",
-                      20.0 if args.quick else None)]
+    table = _rows(args.quick)
+    names = list(table) if args.only is None else args.only.split(",")
+    unknown = [n for n in names if n not in table]
+    if unknown:
+        parser.error(f"--only: unknown rows {unknown}; rows: {', '.join(table)}")
+    rows = []
+    for name in names:
+        got = table[name]()
+        rows += got if isinstance(got, list) else [got]
     print(f"{'chain':34} {'samples/s':>12} {'baseline/s':>12} {'speedup':>8} {'peak MB':>8}")
     fmt = lambda x, width, spec: format(x, f"{width}{spec}") if x is not None else format("—", f">{width}")
     for r in rows:
@@ -632,6 +660,10 @@ def main() -> None:
               f"{fmt(r['baseline_samples_per_s'], 12, '.4g')} {fmt(r['speedup'], 8, '.2f')} "
               f"{fmt(r['peak_memory_mb'], 8, '.1f')}")
     path = Path(__file__).resolve().parent / "results.json"
+    if args.only is not None and path.is_file():   # the rows measured replace theirs, the rest stay
+        fresh = {r["chain"]: r for r in rows}
+        kept = json.loads(path.read_text())
+        rows = [fresh.pop(r["chain"], r) for r in kept] + list(fresh.values())
     path.write_text(json.dumps(rows, indent=2) + "\n")
     print(f"wrote {path}")
 

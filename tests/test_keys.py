@@ -145,6 +145,9 @@ def _more_documents() -> list[dict]:
     start = _minimal("serial_robot", "cylindrical")
     start["cueing"].update(start_radius_m=2.5, start_height_m=1.3)
     docs.append(start)
+    damped = _minimal("pneumatic_3dof", "mpc")
+    damped["cueing"]["step_damping"] = 0.1
+    docs.append(damped)
     return docs
 
 

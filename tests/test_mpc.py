@@ -168,6 +168,7 @@ _cli = functools.partial(run_workbench, timeout=600)
     ('preview = "psychic"', "cueing.preview"),
     ("step_s = 3.0", "cueing: step_s"),
     ("limit_margin = 0.7", "cueing: limit_margin"),
+    ("step_damping = 0.0", "cueing: step_damping"),
     ("omega_n_radps = 1.0", "unknown key 'omega_n_radps'"),
 ])
 def test_bad_mpc_values_are_refused_naming_the_key(tmp_path, cueing, key):
@@ -176,16 +177,22 @@ def test_bad_mpc_values_are_refused_naming_the_key(tmp_path, cueing, key):
     assert not (tmp_path / "out").exists()
 
 
-def test_the_serial_robot_is_refused_with_the_reason(tmp_path):
-    text = (STUDIES / "cms_lateral_step.toml").read_text()
+def test_workbench_run_plans_the_serial_robots_joints(tmp_path):
+    """`workbench run` of an MPC study on the robot (seed 000's lateral step, cut to 1 s): PASS,
+    the joints moved as planned (no IK, no head lag), the MPC's own columns written."""
+    text = (STUDIES / "cms_lateral_step.toml").read_text().replace("duration_s = 20.0", "duration_s = 1.0")
     head, _, rest = text.partition("[cueing]")
     rest = rest[rest.index("\n[", 1):]
     while rest.lstrip().startswith("[cueing."):
         rest = rest[rest.index("\n[", 1):]
     path = tmp_path / "robot_mpc.toml"
     path.write_text(head + '[cueing]\nalgorithm = "mpc"\n' + rest)
-    proc = _cli("run", path, "--out", tmp_path / "out")
-    assert proc.returncode == 2 and "covers the parallel platforms" in proc.stderr, proc.stderr
+    proc = _cli("run", path, "--out", tmp_path / "out", "--no-plots")
+    assert proc.returncode == 0 and ": PASS" in proc.stdout.splitlines()[0], proc.stdout + proc.stderr
+    report = json.loads((tmp_path / "out" / "report.json").read_text())
+    assert report["code_path"]["ik"] == "none: joints as planned"
+    assert report["code_path"]["cueing"].startswith("MPC (real-time iteration")
+    assert "mpc_fallback" in (tmp_path / "out" / "timeseries.csv").read_text().splitlines()[0]
 
 
 def test_run_writes_the_mpc_columns_and_code_path(tmp_path):

@@ -288,6 +288,25 @@ def test_a_step_input_starts_at_rest_so_that_the_objective_sees_the_step(robot_o
     assert result.objective > 1.0 and np.abs(result.run.felt_cues[:, 1]).max() > 3.0
 
 
+def test_the_serial_robots_mpc_plans_its_joints_between_its_washout_and_its_optimum(robot_optimum):
+    """MPC cueing on the robot plans its joints (the optimum's stage): the run realises that joint
+    motion as it is, every joint limit holds, jerk included, and it scores between the optimum and
+    the study's washout through the IK. On this 1.2 s step it stays well above the optimum
+    (measured 1.74x with 0.1 s stages: the step's first tenths of a second, where one Gauss-Newton
+    step per sample lags the optimum's plan; 10 steps per sample give the same, a 3 s horizon
+    1.6x); on the 20 s step 6.92 against 6.42."""
+    from workbench.cueing.mpc import MpcParams
+
+    study, result = robot_optimum
+    mpc = replace(study, cueing=MpcParams(horizon_s=1.5, step_s=0.1, preview="oracle"))
+    run = run_study(mpc)
+    assert run.passed and run.realisation.code_path["ik"] == "none: joints as planned"
+    assert run.cueing.code_path["cueing"].startswith("MPC (real-time iteration")
+    jerk = np.abs(mean_jerk(run.realisation.motion.acceleration, run.signal.period_s)).max(axis=0)
+    assert np.all(jerk <= [a.limits.max_jerk for a in run.platform.axes])
+    assert result.objective < objective_value(run, study.optimize) < result.warm_start_objective
+
+
 def test_the_serial_robots_optimum_bounds_its_washouts(robot_optimum):
     """No washout of the lateral step scores better than the optimum: the study's own (the warm
     start) and variants of its scale and high-pass frequency, all through the IK."""

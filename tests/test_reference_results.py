@@ -51,7 +51,7 @@ def test_the_committed_robot_tuning_does_not_hang_on_round_off():
         assert noisy.feasible == clean.feasible
 
 
-@pytest.mark.parametrize("study", ["pneumatic_3dof_mpc", "pneumatic_3dof_monza_mpc"])
+@pytest.mark.parametrize("study", ["pneumatic_3dof_mpc", "pneumatic_3dof_monza_mpc", "cms_f1_lap_mpc"])
 def test_committed_mpc_run_reproduces(study):
     from workbench.chain import run_study
     from workbench.optimal.objective import objective_value

@@ -132,13 +132,12 @@ def _check(platform: Platform, motion: AxisMotion) -> LimitCheck:
 
 
 def run_study(study: Study, signal: MotionSignal | None = None, platform: Platform | None = None,
-              cueing: CueingResult | None = None, cueing_params: object = None,
-              axes: AxisMotion | None = None) -> RunResult:
+              cueing: CueingResult | None = None, cueing_params: object = None) -> RunResult:
     """Simulate ``study`` on ``signal`` (default: the study's own input), on ``platform``
     (default: built from the study; pass one to reuse it over many signals). ``cueing``: a
     command computed elsewhere (e.g. the optimum) instead of the study's cueing algorithm's,
-    made by ``cueing_params``; ``axes``: with it, the axes' motion that command was planned as
-    (a joint-space optimum), realised as it is (``Platform.realise_axes``)."""
+    made by ``cueing_params``. A command planned in the platform's axes (``CueingResult.axes``: a
+    joint-space plan) is realised as it is (``Platform.realise_axes``)."""
     signal = study.load_signal() if signal is None else signal
     try:
         platform = study.platform.build() if platform is None else platform
@@ -154,8 +153,8 @@ def run_study(study: Study, signal: MotionSignal | None = None, platform: Platfo
         _finite(m.t_s, (m.position_m, m.euler_rad, m.acceleration_mps2, m.euler_acc_radps2),
                 "the cueing algorithm's command")
         gravity = study.cueing.gravity_mps2
-        real = (platform.realise(cueing.motion, gravity) if axes is None
-                else platform.realise_axes(axes, gravity))
+        real = (platform.realise(cueing.motion, gravity) if cueing.axes is None
+                else platform.realise_axes(cueing.axes, gravity))
         _finite(real.motion.t_s, (real.motion.position, real.motion.acceleration, real.felt_cues),
                 f"the platform's motion ({platform.axis_kind}s and felt cues)")
     except InputError as exc:

@@ -4,10 +4,14 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from workbench.sources.motion import MotionSignal
+
+if TYPE_CHECKING:
+    from workbench.platforms.base import AxisMotion
 
 __all__ = ["CueingAlgorithm", "CueingResult", "PlatformMotion"]
 
@@ -49,6 +53,9 @@ class CueingResult:
         algorithm gives "tilt_euler_rate_radps" (N, 3), the tilt coordination's Euler rates.
     columns: named (N,) signals for the run's timeseries.csv.
     code_path: which implementation ran the algorithm's recursion, for the report.
+    axes: where the algorithm planned the platform's axes themselves (a serial robot's joint-space
+        plan, whose ``motion`` is then the head path it makes): their motion, realised as it is
+        (``Platform.realise_axes``, no inverse kinematics); None: ``motion`` is the command.
     """
 
     motion: PlatformMotion
@@ -56,6 +63,7 @@ class CueingResult:
     channels: dict[str, np.ndarray] = field(default_factory=dict)
     columns: dict[str, np.ndarray] = field(default_factory=dict)
     code_path: dict[str, str] = field(default_factory=dict)
+    axes: AxisMotion | None = None
 
 
 class CueingAlgorithm(ABC):

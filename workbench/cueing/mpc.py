@@ -67,8 +67,8 @@ from workbench.optimal.stage import (
     chain_stage,
     compile_functions,
     jerk_limits,
-    jets_command,
     limit_bounds,
+    planned_command,
 )
 from workbench.sources.motion import GRAVITY_MPS2, MotionSignal
 from workbench.steps import InPlaceCall, StepLoop
@@ -77,16 +77,22 @@ __all__ = ["MpcCueing", "MpcParams"]
 
 FEASIBILITY_TOL = 1e-9
 """How far a QP's solution may break its linearised leg bounds [m, m/s, m/s^2] and still count."""
+DEFAULT_DAMPING = {"pose": 1e-2, "joints": 1.0}
+"""``step_damping`` where the study gives none, for a platform planned in its pose (the parallel
+platforms) and one planned in its joints (the serial robot), measured with 0.2 s steps and the
+constant preview:
+
+- 3-DOF, seed 001's drive: 0.01 / 0.1 / 0.3 score 83.90 / 88.22 / 90.52; without damping the
+  plan's far end (which the cost barely sees) drifts where the linearisation fails (every QP
+  infeasible after 1.7 s).
+- Serial robot, Monza lap: 0.1 / 0.3 / 1 / 3 score 4827 / 4537 / 4442 / 4771; with 0.1 felt f_z
+  still rings at 2.5 Hz (63-72 s). Seed 000's lateral step (8 s): 0.01 rings (felt lateral -1.5
+  to 8.4 m/s^2 about the 4 m/s^2 step, 18.46), 0.1 and 1 do not (3.6-3.8 m/s^2, 15.40, 15.39)."""
 ELASTIC_WEIGHT = 1e6
 """Weight of the bounds' relaxation in the fallback QP (the cost's terms are O(1-100))."""
 MAX_ITERATIONS = 3
 """QPs per sample at most: a sample whose applied period breaks a leg limit on the nonlinear model
 (the QP saw it linearised) is planned again about the new plan (Gauss-Newton iterations)."""
-STEP_DAMPING = 1e-2
-"""Levenberg-Marquardt damping of each sample's change of the planned jerks [(m/s^3)^-2, (rad/s^3)^-2
-on the cost's scale]. Without it the plan's far end (which the cost barely sees) drifts where the
-linearisation fails (every QP infeasible after 1.7 s of the seed-001 drive); with 1e-3, 1e-2 or
-1e-1 the drive's objective is 63.58, 63.55 and 63.60 (oracle preview, 0.1 s steps)."""
 
 
 @dataclass(frozen=True)
@@ -105,6 +111,11 @@ class MpcParams:
     limit_margin: float = 0.1
     """Share of each leg limit the plan's nodes after the first keep clear of: room for the motion
     between nodes, which the QP does not see."""
+    step_damping: float | None = None
+    """Levenberg-Marquardt damping of each sample's change of the planned jerks [(m/s^3)^-2,
+    (rad/s^3)^-2 on the cost's scale]; None: the platform's (``DEFAULT_DAMPING``). Too little and
+    the closed loop rings at twice the grid's step (the horizon's grid is fixed in time, so the
+    controller is periodic in step_s); too much and the plans follow the cues late."""
 
     algorithm = "mpc"
 
@@ -118,6 +129,8 @@ class MpcParams:
             raise InputError(f"step_s: {self.step_s!r} s is longer than horizon_s ({self.horizon_s!r} s)")
         if not (math.isfinite(self.limit_margin) and 0 <= self.limit_margin < 0.5):
             raise InputError(f"limit_margin: expected a number in [0, 0.5), got {self.limit_margin!r}")
+        if self.step_damping is not None and not (math.isfinite(self.step_damping) and self.step_damping > 0):
+            raise InputError(f"step_damping: expected a finite number > 0, got {self.step_damping!r}")
 
     def build(self, platform=None, study=None) -> MpcCueing:
         """The MPC of ``study`` on ``platform`` (both needed: the plan is the platform's motion and
@@ -234,13 +247,15 @@ def _pose_jacobians(stage, n_nodes: int) -> InPlaceCall:
 
 
 class MpcCueing(CueingAlgorithm):
-    """Model predictive cueing on a parallel platform (see the module's docstring)."""
+    """Model predictive cueing (see the module's docstring) on a platform with a stage model: a
+    parallel platform planned in its pose, or the serial robot planned in its joints (whose plan
+    is then realised as it is: ``CueingResult.axes``)."""
 
     def __init__(self, params: MpcParams, platform, study):
         kinematics = getattr(platform, "kinematics", None)
-        if not hasattr(kinematics, "symbolic"):
+        if not (hasattr(kinematics, "symbolic") or hasattr(kinematics, "symbolic_joints")):
             raise InputError("cueing.algorithm = 'mpc' covers the parallel platforms (pneumatic 3-DOF, "
-                             f"Stewart hexapod), not '{study.platform.type}' yet")
+                             f"Stewart hexapod) and the serial robot, not '{study.platform.type}'")
         self.params, self.platform, self.study = params, platform, study
         self._chain_stage = functools.partial(chain_stage, study.platform, kinematics, study.perception,
                                               params.gravity_mps2, derivatives="none")
@@ -270,6 +285,10 @@ class MpcCueing(CueingAlgorithm):
             scale = np.r_[scale, np.tile(np.where(np.isfinite(jerk), jerk, 1.0), n_stages + 1),
                           np.tile(half[n_axes:2 * n_axes], n_stages + 1)]
         elastic = _elastic_qp(n_u, n_rows, scale)
+        damping = self.params.step_damping
+        if damping is None:
+            planned_in = "joints" if hasattr(self.platform.kinematics, "symbolic_joints") else "pose"
+            damping = DEFAULT_DAMPING[planned_in]
 
         cues = np.hstack([signal.specific_force_mps2, signal.angular_velocity_radps])
         target = self._targets(signal, cues)
@@ -323,7 +342,7 @@ class MpcCueing(CueingAlgorithm):
             dy = dy.transpose(1, 0, 2).reshape(6 * n_stages, n_u)            # node-major
             wdy = hz.weights[:, None] * dy
             h = 2 * dy.T @ wdy
-            h.flat[::n_u + 1] += hz.jerk_weights + STEP_DAMPING
+            h.flat[::n_u + 1] += hz.jerk_weights + damping
             g = 2 * wdy.T @ (y - target(k, hz)) + hz.jerk_weights * u_plan
             # the legs' bounds, and the plan's end at rest (linear in U: exact)
             a = np.concatenate([np.matmul(jl, tz).reshape((n_stages + 1) * n_legs, n_u), tz[-2, nu:]])
@@ -388,7 +407,7 @@ class MpcCueing(CueingAlgorithm):
     def _result(self, signal, stage, states, fallback, iterated, seconds, cues) -> CueingResult:
         n = stage.n_dofs
         q, dq, ddq = states[:, :n], states[:, n:2 * n], states[:, 2 * n:3 * n]
-        motion, tilt_rate = jets_command(signal.t_s, q, dq, ddq, self.platform.kinematics.realised_dofs)
+        motion, tilt_rate, axes = planned_command(self.platform.kinematics, signal.t_s, q, dq, ddq)
         where = "compiled" if stage.compiled else "in CasADi's virtual machine (no C++ compiler)"
         return CueingResult(
             motion, cues, channels={"tilt_euler_rate_radps": tilt_rate, "mpc_step_seconds": seconds},
@@ -396,7 +415,8 @@ class MpcCueing(CueingAlgorithm):
             code_path={"cueing": f"MPC (real-time iteration, qpOASES QP per sample, preview "
                                   f"{self.params.preview}), chain stage {where}; "
                                   f"{int(fallback.sum())} fallback steps (QP bounds relaxed), "
-                                  f"{int(np.count_nonzero(iterated))} samples re-linearised"})
+                                  f"{int(np.count_nonzero(iterated))} samples re-linearised"},
+            axes=axes)
 
 
 def _elastic_qp(n_variables: int, n_constraints: int, scale: np.ndarray):

@@ -39,7 +39,7 @@ from workbench.cueing.base import CueingResult, PlatformMotion
 from workbench.errors import InputError
 from workbench.optimal.objective import error_weights, objective_value, optimum_key, perceived_reference
 from workbench.optimal.spec import OptimizeSpec
-from workbench.optimal.stage import Stage, chain_stage, jerk_limits, jets_command, limit_bounds
+from workbench.optimal.stage import Stage, chain_stage, jerk_limits, limit_bounds, planned_command
 from workbench.platforms.base import DOFS
 from workbench.sources.motion import MotionSignal
 from workbench.steps import run_steps
@@ -359,16 +359,13 @@ def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None
 
     run_signal = washout.signal                          # at the platform's period, where it has one
     jets = _between(run_signal.t_s, signal.t_s, x[:, :3 * n], u)
-    if _in_joints(platform):
-        motion, tilt_rate, axes = platform.kinematics.planned(run_signal.t_s, *jets)
-    else:
-        (motion, tilt_rate), axes = jets_command(run_signal.t_s, *jets, dofs), None
+    motion, tilt_rate, axes = planned_command(platform.kinematics, run_signal.t_s, *jets)
     solver_name = {"ipopt": "IPOPT (MUMPS)", "fatrop": "fatrop"}[spec.solver]
     where = "compiled (external)" if stage.compiled else "in CasADi's virtual machine (no C++ compiler)"
     code_path = f"optimal control ({solver_name}), stage {where}"
     cueing = CueingResult(motion, washout.vehicle_cues, channels={"tilt_euler_rate_radps": tilt_rate},
-                          code_path={"cueing": code_path})
-    run = run_study(study, run_signal, platform, cueing=cueing, cueing_params=spec, axes=axes)
+                          code_path={"cueing": code_path}, axes=axes)
+    run = run_study(study, run_signal, platform, cueing=cueing, cueing_params=spec)
     regularisation = spec.jerk_weight * float(np.mean(np.sum(u**2, axis=1)))
     return OptimizeResult(run, spec, objective_value(run, spec), regularisation, tuple(windows),
                           time.perf_counter() - t_start, code_path, objective_value(washout, spec),

@@ -29,7 +29,7 @@ from workbench.evaluation.perception import sensor_model
 from workbench.platforms.base import DOFS
 
 __all__ = ["LIMIT_SHRINK", "TRACKED_MARGIN", "Stage", "braking_rate", "chain_stage", "jerk_limits",
-           "jets_command", "limit_bounds", "planning_limits"]
+           "jets_command", "limit_bounds", "planned_command", "planning_limits"]
 
 LIMIT_SHRINK = 1e-7
 """The limits the solvers hold, inside the platform's by this share of each (the evaluation
@@ -274,3 +274,12 @@ def jets_command(t_s: np.ndarray, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray
     tilt_rate = np.zeros((len(t_s), 3))
     tilt_rate[:, :2] = w[:, :2]
     return PlatformMotion(t_s, p, v, a, e, w, wd), tilt_rate
+
+
+def planned_command(kinematics, t_s: np.ndarray, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray):
+    """A plan of the stage's degrees of freedom ((N, n_dofs) q, q', q'') as (the command, its
+    ``tilt_euler_rate_radps`` channel (N, 3), the axes' motion where the platform is planned in
+    its joints (``JointSpace.planned``: the command is then the head path it makes), else None)."""
+    if hasattr(kinematics, "planned"):
+        return kinematics.planned(t_s, q, dq, ddq)
+    return (*jets_command(t_s, q, dq, ddq, tuple(kinematics.realised_dofs)), None)
