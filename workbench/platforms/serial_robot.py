@@ -52,7 +52,7 @@ from workbench.rotations import (
     rotation_zyx_sx,
     world_omega_from_euler_rates,
 )
-from workbench.steps import InPlaceCall
+from workbench.steps import InPlaceCall, StepLoop
 from workbench.tracking.ruckig_tracker import RuckigTracker
 
 __all__ = ["HeadState", "IkParams", "JointLimits", "JointMotion", "JointSpace", "SerialRobot",
@@ -214,10 +214,19 @@ class SerialRobot:
     def head_path(self, q, dq, ddq) -> tuple[np.ndarray, ...]:
         """For (N, 6) joint trajectories: the head's positions (N, 3), rotations (N, 3, 3),
         velocities, accelerations and angular velocities (N, 3), all in F_0."""
-        n = len(q)
-        pos, rot, vel, acc, w, *_ = self._head_fn.map(n)(np.asarray(q).T, np.asarray(dq).T, np.asarray(ddq).T)
-        rot = np.array(rot).reshape(3, n, 3).transpose(1, 0, 2)   # blocks [R_0 R_1 ...] -> (N, 3, 3)
-        return np.array(pos).T, rot, *(np.array(x).T for x in (vel, acc, w))
+        y = self._path_loop.run(np.zeros(0), np.hstack([q, dq, ddq]), np.zeros(0))[1]
+        rot = y[:, 3:12].reshape(-1, 3, 3)
+        return y[:, 0:3], rot, y[:, 12:15], y[:, 15:18], y[:, 18:21]
+
+    @functools.cached_property
+    def _path_loop(self) -> StepLoop:
+        """``_head_fn`` sample by sample for ``steps.StepLoop`` (compiled where a compiler is
+        found): (no state, (q, q', q'') (18,), no coefficients) -> (no state, head position,
+        rotation row by row, velocity, acceleration, angular velocity (21,))."""
+        u = ca.SX.sym("u", 18)
+        pos, rot, vel, acc, w, *_ = self._head_fn(u[:6], u[6:12], u[12:])
+        return StepLoop(ca.Function("head_path", [ca.SX.sym("x", 0), u, ca.SX.sym("c", 0)],
+                                    [ca.SX.zeros(0), ca.vertcat(pos, ca.vec(rot.T), vel, acc, w)]))
 
     def felt_cues(self, q, dq, ddq, gravity_mps2: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """For (N, 6) joint trajectories: head positions (N, 3) and rotations (N, 3, 3) in F_0, and
