@@ -46,53 +46,76 @@ inline void gradient(int n, const double* h, const double* g, const double* x, d
     }
 }
 
-// 1 with the exact minimiser in x (KKT conditions hold), 0 when the iteration did not settle.
+// 1 with the exact minimiser in x (KKT conditions hold), 0 when it was not found within
+// ``iterations`` active-set changes. A primal active set: from the unconstrained minimiser
+// clipped into the box (its clipped variables held at their bounds), each step solves for the
+// free variables with the held ones fixed; a step that would leave the box stops at the first
+// bound it meets and holds that variable there; a step inside releases the held variable whose
+// multiplier has the wrong sign (the largest), until none has. The cost falls at every step, so
+// no working set repeats.
 inline int box_least_squares(int n, const double* h, const double* g, const double* lo, const double* hi,
-                         int iterations, double* x) {
+                             int iterations, double* x) {
     if (n > kMax || !solve(n, h, g, x)) return 0;
     bool inside = true;
     for (int i = 0; i < n; ++i) inside = inside && x[i] >= lo[i] && x[i] <= hi[i];
     if (inside) return 1;
-    for (int i = 0; i < n; ++i) x[i] = std::min(std::max(x[i], lo[i]), hi[i]);
-    double grad[kMax], x_new[kMax], sub[kMax * kMax], rhs[kMax], y[kMax];
-    bool fixed[kMax];
+    bool held[kMax];
+    for (int i = 0; i < n; ++i) {
+        held[i] = x[i] < lo[i] || x[i] > hi[i];
+        x[i] = std::min(std::max(x[i], lo[i]), hi[i]);
+    }
+    double gmax = 0.0;
+    for (int i = 0; i < n; ++i) gmax = std::max(gmax, std::abs(g[i]));
+    const double tol = 1e-9 * (gmax + 1.0);
+    double grad[kMax], sub[kMax * kMax], rhs[kMax], y[kMax];
     int free_index[kMax];
     for (int it = 0; it < iterations; ++it) {
-        gradient(n, h, g, x, grad);
         int m = 0;
+        for (int i = 0; i < n; ++i)
+            if (!held[i]) free_index[m++] = i;
+        for (int r = 0; r < m; ++r) {
+            const int i = free_index[r];
+            double s = g[i];
+            for (int k = 0; k < n; ++k)
+                if (held[k]) s -= h[i * n + k] * x[k];
+            rhs[r] = s;
+            for (int c = 0; c < m; ++c) sub[r * m + c] = h[i * n + free_index[c]];
+        }
+        if (m > 0 && !solve(m, sub, rhs, y)) return 0;
+        double step = 1.0;   // the longest step toward y that stays in the box
+        int blocking = -1;
+        for (int r = 0; r < m; ++r) {
+            const int i = free_index[r];
+            const double d = y[r] - x[i];
+            const double room = d < 0 ? lo[i] - x[i] : hi[i] - x[i];
+            if (d != 0.0 && room / d < step) {
+                step = std::max(room / d, 0.0);
+                blocking = i;
+            }
+        }
+        for (int r = 0; r < m; ++r) {
+            const int i = free_index[r];
+            x[i] = (blocking < 0) ? y[r] : x[i] + step * (y[r] - x[i]);
+        }
+        if (blocking >= 0) {   // onto its bound exactly, and held there
+            x[blocking] = (std::abs(x[blocking] - lo[blocking]) <= std::abs(x[blocking] - hi[blocking]))
+                              ? lo[blocking] : hi[blocking];
+            held[blocking] = true;
+            continue;
+        }
+        gradient(n, h, g, x, grad);   // the held variables' multipliers: +grad at lo, -grad at hi
+        int release = -1;
+        double worst = tol;
         for (int i = 0; i < n; ++i) {
-            fixed[i] = (x[i] <= lo[i] && grad[i] > 0) || (x[i] >= hi[i] && grad[i] < 0);
-            if (!fixed[i]) free_index[m++] = i;
-        }
-        std::memcpy(x_new, x, sizeof(double) * n);
-        if (m > 0) {
-            for (int r = 0; r < m; ++r) {
-                const int i = free_index[r];
-                double s = g[i];
-                for (int k = 0; k < n; ++k)
-                    if (fixed[k]) s -= h[i * n + k] * x[k];
-                rhs[r] = s;
-                for (int c = 0; c < m; ++c) sub[r * m + c] = h[i * n + free_index[c]];
+            if (!held[i]) continue;
+            const double wrong = (x[i] <= lo[i]) ? -grad[i] : grad[i];
+            if (wrong > worst) {
+                worst = wrong;
+                release = i;
             }
-            if (!solve(m, sub, rhs, y)) return 0;
-            for (int r = 0; r < m; ++r) x_new[free_index[r]] = y[r];
         }
-        inside = true;
-        for (int i = 0; i < n; ++i) inside = inside && x_new[i] >= lo[i] && x_new[i] <= hi[i];
-        for (int i = 0; i < n; ++i) x[i] = std::min(std::max(x_new[i], lo[i]), hi[i]);
-        if (inside) {
-            gradient(n, h, g, x, grad);
-            double gmax = 0.0;
-            for (int i = 0; i < n; ++i) gmax = std::max(gmax, std::abs(g[i]));
-            const double scale = 1e-9 * (gmax + 1.0);
-            bool kkt = true;
-            for (int i = 0; i < n; ++i) {
-                if (!fixed[i] && std::abs(grad[i]) > scale) kkt = false;
-                if (x[i] <= lo[i] && grad[i] < -scale) kkt = false;
-                if (x[i] >= hi[i] && grad[i] > scale) kkt = false;
-            }
-            if (kkt) return 1;
-        }
+        if (release < 0) return 1;
+        held[release] = false;
     }
     return 0;
 }

@@ -20,27 +20,36 @@ from workbench import native
 __all__ = ["BoxSolver", "box_least_squares_py"]
 
 
-def box_least_squares_py(h: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, iterations: int = 12):
-    """The minimiser (n,), or None unless the KKT conditions hold (then the answer is exact)."""
+def box_least_squares_py(h: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, iterations: int = 50):
+    """The minimiser (n,), or None if not found within ``iterations`` active-set changes (the
+    primal active set of ``box_qp.hpp``, step for step)."""
     x = np.linalg.solve(h, g)
     if np.all(x >= lo) and np.all(x <= hi):   # the unconstrained minimum is inside: no bound is active
         return x
+    held = (x < lo) | (x > hi)
     x = np.clip(x, lo, hi)
+    tol = 1e-9 * (np.abs(g).max() + 1.0)
     for _ in range(iterations):
-        grad = h @ x - g
-        fixed = ((x <= lo) & (grad > 0)) | ((x >= hi) & (grad < 0))
-        free = ~fixed
-        x_new = x.copy()
-        if free.any():
-            x_new[free] = np.linalg.solve(h[np.ix_(free, free)], g[free] - h[np.ix_(free, fixed)] @ x[fixed])
-        inside = np.all(x_new >= lo) and np.all(x_new <= hi)
-        x = np.clip(x_new, lo, hi)
-        if inside:
-            grad = h @ x - g
-            scale = 1e-9 * (np.abs(g).max() + 1.0)
-            if (np.all(np.abs(grad[free]) <= scale) and np.all(grad[x <= lo] >= -scale)
-                    and np.all(grad[x >= hi] <= scale)):
-                return x
+        free = ~held
+        y = np.linalg.solve(h[np.ix_(free, free)], g[free] - h[np.ix_(free, held)] @ x[held])
+        d = y - x[free]
+        room = np.where(d < 0, lo[free] - x[free], hi[free] - x[free])
+        step, blocking = 1.0, -1
+        for r, i in enumerate(np.flatnonzero(free)):   # the longest step toward y inside the box
+            if d[r] != 0.0 and room[r] / d[r] < step:
+                step, blocking = max(room[r] / d[r], 0.0), i
+        x[free] = y if blocking < 0 else x[free] + step * d
+        if blocking >= 0:   # onto its bound exactly, and held there
+            near_lo = abs(x[blocking] - lo[blocking]) <= abs(x[blocking] - hi[blocking])
+            x[blocking] = lo[blocking] if near_lo else hi[blocking]
+            held[blocking] = True
+            continue
+        grad = h @ x - g   # the held variables' multipliers: +grad at lo, -grad at hi
+        wrong = np.where(held, np.where(x <= lo, -grad, grad), -np.inf)
+        release = int(np.argmax(wrong))
+        if not wrong[release] > tol:
+            return x
+        held[release] = False
     return None
 
 
@@ -60,7 +69,7 @@ class BoxSolver:
 
     h must hold a symmetric matrix: the compiled solver reads it row-major whatever its order."""
 
-    def __init__(self, h: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, iterations: int = 12,
+    def __init__(self, h: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, iterations: int = 50,
                  compiled: bool | None = None):
         for a in (h, g, lo, hi):
             if a.dtype != np.float64 or not (a.flags.c_contiguous or a.flags.f_contiguous):

@@ -72,7 +72,7 @@ int64_t wb_ik_run(void* handle, int64_t k0, int64_t n, double* state, const doub
         for (int i = 0; i < 6; ++i) err[6 * k + i] = e[i];
         if (k == k0 && wish0 != nullptr) {
             for (int i = 0; i < 6; ++i) wish[i] = wish0[i];
-        } else if (!wb_box::box_least_squares(6, h, g, lo, hi, 12, wish)) {
+        } else if (!wb_box::box_least_squares(6, h, g, lo, hi, 50, wish)) {
             return k;
         }
         for (int i = 0; i < 6; ++i) {

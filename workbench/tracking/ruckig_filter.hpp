@@ -18,6 +18,7 @@ namespace wb_filter {
 using namespace ruckig;
 
 constexpr double kRangeTol = 1e-12;   // _RANGE_TOL_M
+constexpr double kSegmentTol = 1e-12;   // _SEGMENT_TOL
 
 struct Limits {
     double p_min, p_max, v_max, a_max, j_max;
@@ -125,8 +126,29 @@ inline bool is_safe(Filter& f, const Limits& lim, double p, double v, double a) 
     return lo >= lim.p_min - kRangeTol && hi <= lim.p_max + kRangeTol;
 }
 
+// Whether constant jerk over one period T leads from (p, v, a) to (pt, vt, at) inside the jerk,
+// acceleration and velocity limits (see one_jerk_segment in Python).
+inline bool one_jerk_segment(const Limits& lim, double T, double p, double v, double a, double pt, double vt,
+                             double at) {
+    const double j = (at - a) / T;
+    if (std::abs(j) > lim.j_max || std::abs(a) > lim.a_max || std::abs(at) > lim.a_max) return false;
+    if (std::abs(v) > lim.v_max || std::abs(vt) > lim.v_max) return false;
+    const double v_end = v + a * T + j * T * T / 2;
+    const double p_end = p + v * T + a * T * T / 2 + j * T * T * T / 6;
+    if (std::abs(v_end - vt) > kSegmentTol * lim.v_max) return false;
+    if (std::abs(p_end - pt) > kSegmentTol * (lim.p_max - lim.p_min)) return false;
+    if (j != 0.0 && 0.0 < -a / j && -a / j < T) return std::abs(v - a * a / (2 * j)) <= lim.v_max;
+    return true;
+}
+
 inline bool toward(Filter& f, const Limits& lim, double p, double v, double a, double pt, double vt, double at,
             double out[3]) {
+    if (f.preview == f.period && one_jerk_segment(lim, f.period, p, v, a, pt, vt, at)) {
+        out[0] = pt;   // Ruckig's trajectory of that minimum duration ends there
+        out[1] = vt;
+        out[2] = at;
+        return true;
+    }
     set_limits(f, lim);
     f.input.control_interface = ControlInterface::Position;
     f.input.current_position[0] = p;

@@ -40,6 +40,9 @@ __all__ = ["RuckigTracker"]
 
 _OK = (ruckig.Result.Working, ruckig.Result.Finished)
 _RANGE_TOL_M = 1e-12
+_SEGMENT_TOL = 1e-12
+"""How closely (share of the velocity limit, of the position range) a target must be where one
+constant-jerk period leads (``one_jerk_segment``)."""
 
 
 def _position_range(traj, p0: float) -> tuple[float, float]:
@@ -74,6 +77,31 @@ def _roundoff(x: float, lo: float, hi: float) -> float:
     if lo - tol <= x < lo:
         return lo
     return x
+
+
+def one_jerk_segment(lim: AxisLimits, period_s: float, p: float, v: float, a: float, pt: float, vt: float,
+                     at: float) -> bool:
+    """Whether constant jerk over one period leads from (p, v, a) to (pt, vt, at) (to
+    ``_SEGMENT_TOL``) inside the jerk, acceleration and velocity limits (the velocity's extremum
+    within the period included). Then Ruckig's trajectory to that target with the period as its
+    minimum duration lasts exactly the period (the segment is a feasible way, so the time-optimal
+    one is no longer) and ends there: the filter takes the target without calling Ruckig. The
+    serial robot's IK asks for such targets (its wish, reached with constant jerk)."""
+    T = period_s
+    j = (at - a) / T
+    if abs(j) > lim.max_jerk or abs(a) > lim.max_acceleration or abs(at) > lim.max_acceleration:
+        return False
+    if abs(v) > lim.max_velocity or abs(vt) > lim.max_velocity:
+        return False
+    v_end = v + a * T + j * T * T / 2
+    p_end = p + v * T + a * T * T / 2 + j * T * T * T / 6
+    if abs(v_end - vt) > _SEGMENT_TOL * lim.max_velocity:
+        return False
+    if abs(p_end - pt) > _SEGMENT_TOL * (lim.max_position - lim.min_position):
+        return False
+    if j != 0.0 and 0.0 < -a / j < T:
+        return abs(v - a * a / (2 * j)) <= lim.max_velocity
+    return True
 
 
 def stop_excursion_bound(v: float, a: float, lim: AxisLimits) -> float:
@@ -177,6 +205,8 @@ class RuckigTracker(Tracker):
 
     def _toward(self, j: int, p, v, a, pt, vt, at, duration):
         """State after one period on the time-optimal way to (pt, vt, at), or None if infeasible."""
+        if duration == self.period_s and one_jerk_segment(self.limits[j], duration, p, v, a, pt, vt, at):
+            return pt, vt, at   # Ruckig's trajectory of that minimum duration ends there
         inp = self._inputs[j]
         inp.control_interface = ruckig.ControlInterface.Position
         inp.current_position, inp.current_velocity, inp.current_acceleration = [p], [v], [a]
