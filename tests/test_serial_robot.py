@@ -288,3 +288,19 @@ def test_robot_motion_does_not_depend_on_the_cpus_blas_kernel():
                                         env={**os.environ, "OPENBLAS_CORETYPE": kernel}).stdout
     prints = {run(kernel) for kernel in ("", "Sandybridge")}
     assert len(prints) == 1, prints
+
+
+@pytest.mark.skipif(shutil.which("g++") is None, reason="counts the compiled loop's hand-overs to Python")
+def test_the_box_least_squares_settles_on_every_period_of_the_monza_lap(monkeypatch):
+    """The compiled IK loop hands a period to scipy's BVLS only where its box least squares does
+    not settle; the exact active set settles on all 20,695 periods of the seed's lap (the former
+    clip-and-resolve iteration failed on 402 of them)."""
+    from workbench.chain import run_study
+    from workbench.platforms import ik_native
+    from workbench.study import load_study
+
+    calls = []
+    run = ik_native.CompiledIk.run
+    monkeypatch.setattr(ik_native.CompiledIk, "run", lambda self, *args: calls.append(1) or run(self, *args))
+    result = run_study(load_study(ROOT / "studies" / "cms_f1_lap.toml"))
+    assert result.limits_passed and len(calls) == 1

@@ -234,3 +234,38 @@ def test_start_phase_moves_from_a_distinct_park_position(tmp_path):
     np.testing.assert_allclose(park.position[-1], [0.70, 0.75, 0.75], atol=1e-12)
     assert np.all(start.velocity[[0, -1]] == 0)
     assert res.phase_limits["start"].passed and res.phase_limits["park"].passed
+
+
+def test_a_target_one_constant_jerk_period_reaches_is_where_ruckig_ends():
+    """Where the preview is one period and constant jerk over it leads to the target inside the
+    limits, the filter takes the target without calling Ruckig (the serial robot's IK asks for such
+    targets): Ruckig's own trajectory there gives the same state to 1e-9, on random states; other
+    targets still go to Ruckig."""
+    from workbench.tracking import ruckig_tracker
+
+    lim = AxisLimits(-1.0, 1.0, 1.5, 3.0, 30.0)
+    dt = 0.004
+    tracker = RuckigTracker((lim,), dt, native=False)
+    rng = np.random.default_rng(3)
+    shortcut = 0
+    for _ in range(300):
+        p, v, a = rng.uniform(-0.5, 0.5), rng.uniform(-1.2, 1.2), rng.uniform(-2.5, 2.5)
+        j = rng.uniform(-35.0, 35.0)
+        at = a + j * dt
+        vt, pt = v + a * dt + j * dt**2 / 2, p + v * dt + a * dt**2 / 2 + j * dt**3 / 6
+        taken = tracker._toward(0, p, v, a, pt, vt, at, dt)
+        reachable = ruckig_tracker.one_jerk_segment(lim, dt, p, v, a, pt, vt, at)
+        shortcut += reachable
+        if reachable:
+            assert taken == (pt, vt, at)
+            saved = ruckig_tracker.one_jerk_segment
+            try:
+                ruckig_tracker.one_jerk_segment = lambda *args: False
+                by_ruckig = tracker._toward(0, p, v, a, pt, vt, at, dt)
+            finally:
+                ruckig_tracker.one_jerk_segment = saved
+            np.testing.assert_allclose(by_ruckig, taken, rtol=0, atol=1e-9)
+        else:
+            assert abs(j) > lim.max_jerk or abs(at) > lim.max_acceleration or abs(vt) > lim.max_velocity \
+                or abs(v - a * a / (2 * j)) > lim.max_velocity
+    assert 150 < shortcut < 300
