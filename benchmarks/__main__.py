@@ -622,7 +622,7 @@ def _rows(quick: bool) -> dict:
         "tune_monza_1khz_jobs2": lambda: bench_tune_command(
             "tune_monza_1khz_jobs2", ROOT / "studies" / "pneumatic_3dof_monza_tune.toml",
             10 if quick else 200),
-        "tune_robot_jobs2": lambda: bench_tuning("cms_f1_lap_tune", 4 if quick else 24, repeat=1,
+        "tune_robot_jobs2": lambda: bench_tuning("cms_f1_lap_tune", 4 if quick else 150, repeat=1,
                                                  name="tune_robot_jobs2"),
         "tune_storages_jobs2": lambda: bench_tuning_storage(8 if quick else 60),
         "optimize_3dof_monza_100hz": lambda: bench_optimize(
