@@ -273,8 +273,8 @@ class IkParams:
     """Differential inverse kinematics at a fixed control period.
 
     Each period the joint accelerations minimise ||W (J q'' + J' q' - a_cmd)||^2 + damping ||q''||^2
-    (a bounded least-squares problem, i.e. a QP with box constraints, solved exactly by an
-    active-set iteration, scipy's BVLS where that does not settle), with
+    (a bounded least-squares problem, i.e. a QP with box constraints, solved exactly by a primal
+    active set, ``box_qp``; scipy's BVLS should that not settle within 50 changes), with
     a_cmd = a_ref + kd (v_ref - v) + kp (x_ref - x) for the head's position and orientation, a_ref
     the reference's acceleration at the period's end, where the joints reach q''. The
     boxes keep every joint inside its acceleration limit, its velocity limit at the end of the
