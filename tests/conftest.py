@@ -40,6 +40,16 @@ def with_input(study: Study, **changes) -> Study:
     return dataclasses.replace(study, input=dataclasses.replace(study.input, **changes))
 
 
+def with_cueing(text: str, cueing: str) -> str:
+    """A study's TOML ``text`` with its [cueing] table and sub-tables replaced by ``cueing`` (the
+    lines of a new [cueing] table, header included)."""
+    head, _, rest = text.partition("[cueing]")
+    rest = rest[rest.index("\n[", 1):]
+    while rest.lstrip().startswith("[cueing."):
+        rest = rest[rest.index("\n[", 1):]
+    return head + cueing.rstrip("\n") + "\n" + rest
+
+
 def without_root_override() -> list[str]:
     """A command prefix under which chmod 0o555 stops this process: none for a normal user; for
     root, setpriv dropping CAP_DAC_OVERRIDE (root may write anywhere with it). Skips where neither

@@ -7,7 +7,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import ROOT, STUDIES, run_workbench
+from conftest import ROOT, STUDIES, run_workbench, with_cueing
 
 import workbench.cueing.mpc as mpc
 from workbench.chain import run_study
@@ -181,12 +181,8 @@ def test_workbench_run_plans_the_serial_robots_joints(tmp_path):
     """`workbench run` of an MPC study on the robot (seed 000's lateral step, cut to 1 s): PASS,
     the joints moved as planned (no IK, no head lag), the MPC's own columns written."""
     text = (STUDIES / "cms_lateral_step.toml").read_text().replace("duration_s = 20.0", "duration_s = 1.0")
-    head, _, rest = text.partition("[cueing]")
-    rest = rest[rest.index("\n[", 1):]
-    while rest.lstrip().startswith("[cueing."):
-        rest = rest[rest.index("\n[", 1):]
     path = tmp_path / "robot_mpc.toml"
-    path.write_text(head + '[cueing]\nalgorithm = "mpc"\n' + rest)
+    path.write_text(with_cueing(text, '[cueing]\nalgorithm = "mpc"'))
     proc = _cli("run", path, "--out", tmp_path / "out", "--no-plots")
     assert proc.returncode == 0 and ": PASS" in proc.stdout.splitlines()[0], proc.stdout + proc.stderr
     report = json.loads((tmp_path / "out" / "report.json").read_text())

@@ -7,7 +7,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import ROOT
+from conftest import ROOT, with_cueing
 
 from workbench.chain import run_study
 from workbench.errors import InputError
@@ -119,6 +119,12 @@ def test_compare_two_robot_studies(tmp_path):
     assert "## Joint peaks and margins" in report and "head.position_error peak" in report
     assert "`cueing.inertial_compensation`" in report
     assert (out / "joints.png").is_file() and (out / "cues.png").is_file()
+    # a washout beside an MPC, whose joints move as planned (nothing brakes)
+    mpc = _write(tmp_path, "mpc", with_cueing(STEP, '[cueing]\nalgorithm = "mpc"'))
+    proc = subprocess.run([sys.executable, "-m", "workbench", "compare", a, mpc, "--out",
+                           tmp_path / "cmp_mpc"], capture_output=True, text=True, env=env, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "| braking share (any axis) |" in (tmp_path / "cmp_mpc" / "report.md").read_text()
     mixed = subprocess.run(
         [sys.executable, "-m", "workbench", "compare", a, ROOT / "studies" / "pneumatic_3dof_paper.toml",
          "--out", tmp_path / "mixed"],

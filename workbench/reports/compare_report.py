@@ -93,9 +93,10 @@ def _markdown(results: list[RunResult], comparison: dict, n_params: int) -> str:
     for dev in comparison["deviations"][names[0]]:
         lines.append(row(f"{dev} peak [{comparison['deviations'][names[0]][dev]['unit']}]",
                          [_cell(comparison["deviations"][n][dev]["peak"], 3) for n in names]))
-    if comparison["braking_share"][names[0]] is not None:
-        lines.append(row("braking share (any axis)",
-                         [f"{100 * max(comparison['braking_share'][n].values()):.1f} %" for n in names]))
+    shares = [comparison["braking_share"][n] for n in names]
+    if any(share is not None for share in shares):   # None: nothing brakes (e.g. joints as planned)
+        cells = ["—" if share is None else f"{100 * max(share.values()):.1f} %" for share in shares]
+        lines.append(row("braking share (any axis)", cells))
     for group, title in (("vehicle_fidelity", "Felt versus unscaled vehicle cues"),
                          ("fidelity", "Felt versus desired cues"), ("perception", "Perceived cues")):
         lines += ["", f"## {title}: RMS error / correlation / delay [s]", "", head, sep]
