@@ -147,9 +147,11 @@ class _Window:
                        "fatrop": {"print_level": 0, "tol": spec.tolerance, "max_iter": spec.max_iterations}}
         else:
             shown = int(os.environ.get("WORKBENCH_IPOPT_PRINT", "0"))   # IPOPT's log, for diagnosis
+            # constr_viol_tol: a converged window meets its constraints to the tolerance unscaled
+            # too (IPOPT's default allows 1e-4 where the scaled error is below tol)
             options = {"ipopt": {"print_level": shown, "sb": "yes", "tol": spec.tolerance,
-                                 "max_iter": spec.max_iterations, "bound_relax_factor": 0.0,
-                                 "linear_solver": "mumps"},
+                                 "constr_viol_tol": spec.tolerance, "max_iter": spec.max_iterations,
+                                 "bound_relax_factor": 0.0, "linear_solver": "mumps"},
                        "calc_lam_p": False, "no_nlp_grad": True,   # (each would differentiate the step again)
                        **_derivatives(stage, w, pm, g, (xk, uk, constants),
                                       (ref, weight, factors, jerk_weight), x_last)}
@@ -181,8 +183,12 @@ class _Window:
         stats = self.solver.stats()
         iterations = stats.get("iterations", {})
         last = lambda key: float(iterations[key][-1]) if iterations.get(key) else None
+        # the solution's own constraint violation (the recorded iterations' last inf_pr can be an
+        # earlier iterate's: 1.4e-8 where IPOPT ends at 9e-11)
+        g = np.asarray(out["g"]).ravel()
+        inf_pr = float(max(np.max(self.lbg - g, initial=0.0), np.max(g - self.ubg, initial=0.0)))
         return (np.asarray(out["x"]).ravel(), float(out["f"]), stats.get("return_status", "?"),
-                bool(stats.get("success", False)), int(stats.get("iter_count", -1)), last("inf_pr"),
+                bool(stats.get("success", False)), int(stats.get("iter_count", -1)), inf_pr,
                 last("inf_du"), time.perf_counter() - t0)
 
 

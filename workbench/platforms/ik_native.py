@@ -41,11 +41,25 @@ def _build(generated: str) -> ctypes.CDLL | None:
     return lib
 
 
+_LOADED: dict[int, tuple[ca.Function, ctypes.CDLL | None]] = {}
+
+
 def load(period_fn: ca.Function) -> ctypes.CDLL | None:
-    """The compiled loop around ``period_fn``, built if needed; None when it cannot be built."""
+    """The compiled loop around ``period_fn``, built if needed; None when it cannot be built.
+    Kept per function object (generating its code takes 10-20 ms; ``_ik_period`` gives a tuning's
+    trials one object)."""
+    if native.mode() == "off":
+        return None
+    hit = _LOADED.get(id(period_fn))
+    if hit is not None and hit[0] is period_fn:
+        return hit[1]
     generator = ca.CodeGenerator("ik_period_generated.c", {"with_header": False})
     generator.add(period_fn)
-    return _build(generator.dump())
+    lib = _build(generator.dump())
+    if len(_LOADED) >= 16:
+        _LOADED.clear()
+    _LOADED[id(period_fn)] = (period_fn, lib)
+    return lib
 
 
 class CompiledIk:

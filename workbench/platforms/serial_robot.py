@@ -362,12 +362,14 @@ def _rotation_vector(r):
     return ca.if_else(cos > -0.99, small, near_pi)
 
 
+@functools.lru_cache(maxsize=16)
 def _ik_period(robot: SerialRobot, p: IkParams) -> ca.Function:
     """One period's problem of ``best_feasible_motion``, as one CasADi function:
     (q, q', q''_prev (6 each), reference (18: head position, ZYX Euler angles, velocity, angular
     velocity, acceleration, angular acceleration, F_0)) -> (H (6, 6), g (6), x_lo, x_hi (6),
     task error (6: position, rotation vector), A (12, 6), b (12)): the bounded least squares
-    min ||A q'' - b||^2 = 0.5 q''H q'' - g'q'' + const over x_lo <= q'' <= x_hi."""
+    min ||A q'' - b||^2 = 0.5 q''H q'' - g'q'' + const over x_lo <= q'' <= x_hi. Built once per
+    robot and IK parameters (a tuning's trials share them)."""
     dt = p.period_s
     lo, hi, v_max, a_max, j_max = _limit_arrays(robot)
     q, dq, ddq_prev = ca.SX.sym("q", 6), ca.SX.sym("dq", 6), ca.SX.sym("ddq_prev", 6)
@@ -418,7 +420,8 @@ def best_feasible_motion(robot: SerialRobot, t_s, head_position_m, head_euler_ra
     # The wish is the acceleration at the period's end: feed forward the reference's there (the
     # last sample's own). On a smooth reference this cuts the settled lag five times.
     refs[:-1, 12:] = refs[1:, 12:]
-    period_fn, lib = _ik_loop(robot, p) if compiled is not False else (_ik_period(robot, p), None)
+    period_fn = _ik_period(robot, p)
+    lib = ik_native.load(period_fn) if compiled is not False else None
     if compiled and lib is None:
         raise RuntimeError("the compiled IK loop cannot be built here (needs g++ and the ruckig wheel's "
                            "headers)")
@@ -454,14 +457,6 @@ def best_feasible_motion(robot: SerialRobot, t_s, head_position_m, head_euler_ra
         target_q = q + dq * dt + 0.5 * ddq_prev * dt * dt + jerk * dt**3 / 6
         q, dq, ddq_prev, braked[k] = joints.step_all(q, dq, ddq_prev, target_q, target_v, wish)
     return JointMotion(np.asarray(t_s, dtype=float), out_q, out_dq, out_ddq, err, braked, False)
-
-
-@functools.lru_cache(maxsize=16)
-def _ik_loop(robot: SerialRobot, p: IkParams):
-    """(``_ik_period``, its compiled loop or None), built once per robot and IK parameters (a
-    tuning's trials share them; generating the period's code alone takes 10 ms)."""
-    period_fn = _ik_period(robot, p)
-    return period_fn, ik_native.load(period_fn)
 
 
 def _limit_arrays(robot: SerialRobot) -> tuple[np.ndarray, ...]:
