@@ -212,9 +212,8 @@ def bench_ruckig(axes: int, steps: int = 3000) -> dict:
 
 def bench_cms(baseline_seconds_of_input: float) -> dict:
     """`workbench run` of the robot study, the Monza lap at 250 Hz: ``run_study``. The baseline
-    (on the lap's first seconds) runs the same ``run_study`` with every loop in Python: the
-    washout's per-sample loop, the Python IK loop, box least squares and safety filter (tests
-    hold each equal to its twin)."""
+    (on the lap's first seconds) runs the same ``run_study`` with the washout's per-sample loop,
+    the Python IK loop, box least squares and safety filter (tests hold each equal to its twin)."""
     from unittest import mock
 
     from benchmarks.baseline import PerSampleCylindricalWashout
@@ -236,9 +235,10 @@ def bench_cms(baseline_seconds_of_input: float) -> dict:
     return _row("run_robot_250hz", signal.n_samples, seconds, short.n_samples, base_seconds,
                 _peak_mb(lambda: _as_run(study, signal)),
                 f"Monza lap, {signal.n_samples} periods in {seconds:.2f} s, run_study: cylindrical washout "
-                "(CasADi's virtual machine) + best-feasible IK (compiled loop: generated period code, box "
-                "QP, Ruckig filter) + FK + limit check + the report's figures (fidelity, perception); "
-                "baseline: run_study with every loop in Python")
+                "(compiled step) + best-feasible IK (compiled loop: generated period code, box QP, Ruckig "
+                "filter) + FK (compiled head path) + limit check + the report's figures (fidelity, "
+                "perception); baseline: run_study with the washout, IK, box QP and filter loops in Python "
+                "(the head path's FK compiled in both)")
 
 
 _CSV_RUN = """

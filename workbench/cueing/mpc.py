@@ -66,9 +66,11 @@ from workbench.optimal.stage import (
     braking_rate,
     chain_stage,
     compile_functions,
+    has_stage,
     jerk_limits,
     limit_bounds,
     planned_command,
+    planned_in_joints,
 )
 from workbench.sources.motion import GRAVITY_MPS2, MotionSignal
 from workbench.steps import InPlaceCall, StepLoop
@@ -253,7 +255,7 @@ class MpcCueing(CueingAlgorithm):
 
     def __init__(self, params: MpcParams, platform, study):
         kinematics = getattr(platform, "kinematics", None)
-        if not (hasattr(kinematics, "symbolic") or hasattr(kinematics, "symbolic_joints")):
+        if not has_stage(kinematics):
             raise InputError("cueing.algorithm = 'mpc' covers the parallel platforms (pneumatic 3-DOF, "
                              f"Stewart hexapod) and the serial robot, not '{study.platform.type}'")
         self.params, self.platform, self.study = params, platform, study
@@ -287,8 +289,7 @@ class MpcCueing(CueingAlgorithm):
         elastic = _elastic_qp(n_u, n_rows, scale)
         damping = self.params.step_damping
         if damping is None:
-            planned_in = "joints" if hasattr(self.platform.kinematics, "symbolic_joints") else "pose"
-            damping = DEFAULT_DAMPING[planned_in]
+            damping = DEFAULT_DAMPING["joints" if planned_in_joints(self.platform.kinematics) else "pose"]
 
         cues = np.hstack([signal.specific_force_mps2, signal.angular_velocity_radps])
         target = self._targets(signal, cues)

@@ -39,7 +39,15 @@ from workbench.cueing.base import CueingResult, PlatformMotion
 from workbench.errors import InputError
 from workbench.optimal.objective import error_weights, objective_value, optimum_key, perceived_reference
 from workbench.optimal.spec import OptimizeSpec
-from workbench.optimal.stage import Stage, chain_stage, jerk_limits, limit_bounds, planned_command
+from workbench.optimal.stage import (
+    Stage,
+    chain_stage,
+    has_stage,
+    jerk_limits,
+    limit_bounds,
+    planned_command,
+    planned_in_joints,
+)
 from workbench.platforms.base import DOFS
 from workbench.sources.motion import MotionSignal
 from workbench.steps import run_steps
@@ -270,16 +278,10 @@ def _dof_motion(motion: PlatformMotion, dofs: tuple[str, ...]) -> tuple[np.ndarr
 def covered_platform(study: Study):
     """The study's platform, built, if the transcription covers it (else InputError naming why)."""
     platform = study.platform.build()
-    kinematics = getattr(platform, "kinematics", None)
-    if not (hasattr(kinematics, "symbolic") or hasattr(kinematics, "symbolic_joints")):
+    if not has_stage(getattr(platform, "kinematics", None)):
         raise InputError(f"{study.path}: optimize covers the parallel platforms (pneumatic 3-DOF, Stewart "
                          f"hexapod) and the serial robot, not '{study.platform.type}'")
     return platform
-
-
-def _in_joints(platform) -> bool:
-    """Whether the platform is planned in its joints (``JointSpace``) rather than in its pose."""
-    return hasattr(platform.kinematics, "symbolic_joints")
 
 
 def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None = None,
@@ -403,7 +405,7 @@ def _planned_motion(platform, washout: RunResult, dofs: tuple[str, ...]) -> tupl
     """(q, q', q'') (N, n_dofs) of the degrees of freedom the stage plans, as the washout moved
     them: the joints' offsets from home where the platform is planned in its joints (the motion
     its inverse kinematics made), else the commanded pose's."""
-    if not _in_joints(platform):
+    if not planned_in_joints(platform.kinematics):
         return _dof_motion(washout.cueing.motion, dofs)
     m = washout.realisation.motion
     return m.position - np.array([a.rest for a in platform.axes]), m.velocity, m.acceleration

@@ -28,8 +28,9 @@ from workbench.evaluation.limits import AxisLimits
 from workbench.evaluation.perception import sensor_model
 from workbench.platforms.base import DOFS
 
-__all__ = ["LIMIT_SHRINK", "TRACKED_MARGIN", "Stage", "braking_rate", "chain_stage", "jerk_limits",
-           "jets_command", "limit_bounds", "planned_command", "planning_limits"]
+__all__ = ["LIMIT_SHRINK", "TRACKED_MARGIN", "Stage", "braking_rate", "chain_stage", "has_stage",
+           "jerk_limits", "jets_command", "limit_bounds", "planned_command", "planned_in_joints",
+           "planning_limits"]
 
 LIMIT_SHRINK = 1e-7
 """The limits the solvers hold, inside the platform's by this share of each (the evaluation
@@ -90,6 +91,17 @@ class Stage:
         return np.r_[period_s, sensor_model(self.perception, period_s).coefficients, self.jerk_mps3 or ()]
 
 
+def planned_in_joints(kinematics) -> bool:
+    """Whether a platform's stage plans its joints (``symbolic_joints``, the serial robot's
+    ``JointSpace``) rather than its pose (``symbolic``, the parallel platforms)."""
+    return hasattr(kinematics, "symbolic_joints")
+
+
+def has_stage(kinematics) -> bool:
+    """Whether a platform's kinematics give a stage (``_stage``) at all, in its pose or its joints."""
+    return hasattr(kinematics, "symbolic") or planned_in_joints(kinematics)
+
+
 def _jets(values, dofs: tuple[str, ...]):
     """The platform's degree-of-freedom vector -> (linear (3,), angular (3,)) with zeros elsewhere."""
     full = [ca.SX(0)] * 6
@@ -112,7 +124,7 @@ def _stage(name: str, kinematics, perception, gravity_mps2: float, period_s: flo
     dqn = dq + dt * ddq + dt**2 / 2 * u
     ddqn = ddq + dt * u
     z = ca.SX.sym("z", 3 * n)
-    if hasattr(kinematics, "symbolic_joints"):   # planned in its joints (a serial robot)
+    if planned_in_joints(kinematics):
         legs, felt = kinematics.symbolic_joints(z[:n], z[n:2 * n], z[2 * n:], gravity_mps2)
     else:
         (p, e), (v, w), (a, wd) = (_jets(z[k * n:(k + 1) * n], dofs) for k in range(3))
@@ -280,6 +292,6 @@ def planned_command(kinematics, t_s: np.ndarray, q: np.ndarray, dq: np.ndarray, 
     """A plan of the stage's degrees of freedom ((N, n_dofs) q, q', q'') as (the command, its
     ``tilt_euler_rate_radps`` channel (N, 3), the axes' motion where the platform is planned in
     its joints (``JointSpace.planned``: the command is then the head path it makes), else None)."""
-    if hasattr(kinematics, "planned"):
+    if planned_in_joints(kinematics):
         return kinematics.planned(t_s, q, dq, ddq)
     return (*jets_command(t_s, q, dq, ddq, tuple(kinematics.realised_dofs)), None)
