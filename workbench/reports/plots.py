@@ -56,7 +56,12 @@ def figure(nrows: int = 1, ncols: int = 1, figsize=None, **kwargs):
 
 
 def save(fig, path: Path, dpi: int = 110) -> None:
-    """Lay out ``fig`` and write it to ``path`` (PNG)."""
+    """Lay out ``fig`` and write it to ``path`` (PNG). A figure's title sits 0.1 in below the top
+    edge (matplotlib's default, 2 % of the height, put it 0.5 in down a 25 in figure, into the
+    first row's axis titles, which ``tight_layout`` then does not clear)."""
+    title = fig.get_suptitle()
+    if title:
+        fig.suptitle(title, y=1.0 - 0.1 / fig.get_figheight())
     fig.tight_layout()
     fig.savefig(path, dpi=dpi)
 
