@@ -10,8 +10,11 @@ step(x_k, u_k, c) -> (x_k+1, y_k):
 - c: ``coefficients(parameters)``, the parameter vector (``PARAMETERS``) followed by the
   filters' exact first-order-hold matrices (``filters.first_order_hold_sx``, a Taylor matrix
   exponential equal to scipy's to round-off), so one build serves every parameter set;
-- x (32,): tilt low-pass (2 x 3: z, z', held input), rotational high-pass (3 x 3), the previous
-  period's Euler-rate slope u' (3), translational high-pass (3 x 4), rate-limited tilt (2);
+- x (40,): tilt low-pass (2 x 3: z, z', held input), rotational high-pass (3 x 3), the previous
+  period's Euler-rate slope u' (3), translational high-pass (3 x 4), rate-limited tilt (2), then
+  the tilt target's jets at this sample (roll, pitch: value, rate, acceleration) and the
+  arcsines' arguments (2), which the previous step computed (each is evaluated once per sample;
+  so is a2, the translational filter's held input);
 - y (``OUTPUTS``, 36,): the desired motion (position, velocity, acceleration of the centroid,
   ZYX Euler angles, their rates and accelerations, base frame), the tilt (roll, pitch) and its
   rate, the high-passed angles, the base-frame acceleration a2, the shaped cues f1, w1 and the
@@ -59,7 +62,7 @@ OUTPUTS = {"position_m": slice(0, 3), "velocity_mps": slice(3, 6), "acceleration
            "base_frame_acceleration_mps2": slice(25, 28), "shaped_cues": slice(28, 34),
            "tilt_asin_arguments": slice(34, 36)}
 N_INPUTS = 14
-N_STATES = 32
+N_STATES = 40
 
 
 def parameter_vector(params, period_s: float) -> np.ndarray:
@@ -259,6 +262,13 @@ def washout_functions(mode: str, angle_limited: bool, rate_limited: bool):
         roll, pitch = tilt_jets(*jets, mode, max_angle, CasadiOps, check=lambda u, _: args.append(u))
         return roll, pitch, (ca.vertcat(*args) if args else ca.DM.zeros(2))
 
+    def base_frame_acceleration(euler, fs):
+        return ca.mtimes(rotation_zyx_sx(euler[0], euler[1], euler[2]), fs) - g_rest
+
+    def carried(target):
+        """The target's jets and arguments as the state holds them."""
+        return ca.vertcat(*target[0], *target[1], target[2])
+
     def foh_next(foh, x, u_next, u_now):
         phi, gam = foh
         nxt = ca.mtimes(phi, x) + gam * ((u_next - u_now) / dt)
@@ -286,12 +296,13 @@ def washout_functions(mode: str, angle_limited: bool, rate_limited: bool):
     vprev = x[15:18]
     xa = [x[18:22], x[22:26], x[26:30]]
     xi = x[30:32]
+    target0 = ((x[32], x[33], x[34]), (x[35], x[36], x[37]), x[38:40])
+    a2_0 = ca.vertcat(*[xa[j][3] for j in range(3)])
     u = ca.SX.sym("u", N_INPUTS)
     f0, f1n, w0, w1n, first, last = u[0:3], u[3:6], u[6:9], u[9:12], u[12], u[13]
 
     fs0, ws0 = shaped(f0, w0)
     fs1, ws1 = shaped(f1n, w1n)
-    target0 = tilt_target(xt, fs0)
     xt_next = [foh_next(tilt_foh[j], xt[j], fs1[j], fs0[j]) for j in range(2)]
     target1 = tilt_target(xt_next, fs1)
     if rate_limited:
@@ -325,8 +336,7 @@ def washout_functions(mode: str, angle_limited: bool, rate_limited: bool):
     euler1 = ca.vertcat(tilt1[0] + xr_next[0][1], tilt1[1] + xr_next[1][1], xr_next[2][1])
 
     # Translational channel: a2 = R (f1 + g1) = R f1 - (0, 0, g), HP3 / s^2 per base-frame axis.
-    a2_0 = ca.mtimes(rotation_zyx_sx(euler[0], euler[1], euler[2]), fs0) - g_rest
-    a2_1 = ca.mtimes(rotation_zyx_sx(euler1[0], euler1[1], euler1[2]), fs1) - g_rest
+    a2_1 = base_frame_acceleration(euler1, fs1)
     dens = _Parameters.translational_denominators(p.trans)
     pos, vel, acc = [], [], []
     for j in range(3):
@@ -336,7 +346,7 @@ def washout_functions(mode: str, angle_limited: bool, rate_limited: bool):
         acc.append(a2_0[j] - (dens[j][3] * s[0] + dens[j][2] * s[1] + dens[j][1] * s[2]))
     xa_next = [foh_next(trans_foh[j], xa[j], a2_1[j], a2_0[j]) for j in range(3)]
 
-    x_next = ca.vertcat(*xt_next, *xr_next, v, *xa_next, xi_next)
+    x_next = ca.vertcat(*xt_next, *xr_next, v, *xa_next, xi_next, carried(target1))
     y = ca.vertcat(*pos, *vel, *acc, euler, euler_rate, euler_acc, roll0[0], pitch0[0], roll0[1], pitch0[1],
                    dz, a2_0, fs0, ws0, target0[2])
     step = ca.Function(f"washout_{mode}_{int(angle_limited)}{int(rate_limited)}", [x, u, c],
@@ -346,10 +356,13 @@ def washout_functions(mode: str, angle_limited: bool, rate_limited: bool):
     f_first, w_first = ca.SX.sym("f_first", 3), ca.SX.sym("w_first", 3)
     fs_init, ws_init = shaped(f_first, w_first)
     held = [ca.vertcat(0, 0, fs_init[j]) for j in range(2)]
-    roll_t, pitch_t, _ = tilt_target(held, fs_init)
-    u_init = euler_rates_sx(roll_t[0], pitch_t[0], ws_init)
-    a2_init = ca.mtimes(rotation_zyx_sx(roll_t[0], pitch_t[0], 0.0), fs_init) - g_rest
+    target_init = tilt_target(held, fs_init)
+    roll_t, pitch_t = target_init[0][0], target_init[1][0]
+    u_init = euler_rates_sx(roll_t, pitch_t, ws_init)
+    # Euler angles as the step forms them at rest: tilt + high-passed angle (0).
+    a2_init = base_frame_acceleration(ca.vertcat(roll_t + 0.0, pitch_t + 0.0, 0.0), fs_init)
     x0 = ca.vertcat(*held, *[ca.vertcat(0, 0, u_init[j]) for j in range(3)], ca.SX.zeros(3),
-                    *[ca.vertcat(0, 0, 0, a2_init[j]) for j in range(3)], roll_t[0], pitch_t[0])
+                    *[ca.vertcat(0, 0, 0, a2_init[j]) for j in range(3)], roll_t, pitch_t,
+                    carried(target_init))
     initial = ca.Function("washout_initial", [f_first, w_first, c], [x0])
     return coefficients, initial, step
