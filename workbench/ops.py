@@ -24,6 +24,8 @@ class NumpyOps:
     asin = staticmethod(np.arcsin)
     sin = staticmethod(np.sin)
     cos = staticmethod(np.cos)
+    atan2 = staticmethod(np.arctan2)
+    fmax = staticmethod(np.fmax)
 
     @staticmethod
     def rotation(euler):
@@ -41,6 +43,8 @@ class CasadiOps:
     asin = staticmethod(casadi.asin)
     sin = staticmethod(casadi.sin)
     cos = staticmethod(casadi.cos)
+    atan2 = staticmethod(casadi.atan2)
+    fmax = staticmethod(casadi.fmax)
 
     @staticmethod
     def rotation(euler):

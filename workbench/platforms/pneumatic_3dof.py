@@ -9,8 +9,11 @@ with the horizontal plane normal n_i = e_z x A_i / |e_z x A_i| the constraints (
 
 Given heave p_z, roll and pitch (the independent coordinates) they fix the dependent p_x, p_y and
 yaw. The printed closed forms eqs. 7-9 were checked against these constraints and hold for the
-printed geometry (tests/test_pneumatic_3dof.py); the solver here uses the constraints directly,
-so any geometry works. Legs: s_i = P + R B_i - A_i, l_i = |s_i| (eqs. 10-13).
+printed geometry (tests/test_pneumatic_3dof.py); the solution here (``_dependent``) is closed
+too, for any geometry: with v_i = Ry(pitch) Rx(roll) B_i the constraints are linear in
+(p_x, p_y, cos yaw, sin yaw), and the combination w of them that cancels p_x and p_y leaves
+a cos(yaw) + b sin(yaw) = c, solved for the yaw nearest 0. Legs: s_i = P + R B_i - A_i,
+l_i = |s_i| (eqs. 10-13).
 
 Velocities and accelerations of the dependent coordinates follow exactly from the first and
 second time derivatives of the constraints; leg rates from l' = s^ . s' and
@@ -31,6 +34,7 @@ import numpy as np
 from workbench.config import check_positive
 from workbench.cueing.base import PlatformMotion
 from workbench.errors import InputError
+from workbench.ops import CasadiOps, NumpyOps
 from workbench.platforms.parallel import LegKinematics, ParallelPlatformSpec, PlatformTrajectory
 from workbench.rotations import rotation_zyx, rotation_zyx_sx
 
@@ -83,11 +87,20 @@ class Pneumatic3Dof(LegKinematics):
         n = np.cross(_EZ, self._a)
         self._n = n / np.linalg.norm(n, axis=1, keepdims=True)
         self._n_dot_a = np.einsum("ij,ij->i", self._n, self._a)
+        # The constraints' combination free of p_x and p_y (w . n_x = w . n_y = 0), and the
+        # solve of (p_x, p_y) from the three (consistent) constraints once yaw is known.
+        self._w = np.cross(self._n[:, 0], self._n[:, 1])
+        self._n_xy_pinv = np.linalg.pinv(self._n[:, :2])
+        rest = np.zeros((1, 3))
         try:
-            self._rest = self.legs(np.zeros((1, 3)))[0]
-        except np.linalg.LinAlgError:
+            r = self._joint_vectors(rest, self.dependent_coordinates(rest)[:, 2])
+            fixed = abs(np.linalg.det(self._constraint_matrix(r)[0])) >= 1e-9
+        except InputError:   # no pose at rest at all
+            fixed = False
+        if not fixed:
             raise InputError("base_joints_m: the three leg planes do not fix the platform's surge, "
-                             "sway and yaw (two of them are parallel)") from None
+                             "sway and yaw (two of them are parallel)")
+        self._rest = self.legs(rest)[0]
 
     @property
     def rest_actuator_m(self) -> np.ndarray:
@@ -101,20 +114,43 @@ class Pneumatic3Dof(LegKinematics):
     # -- position level ---------------------------------------------------------------------
 
     def dependent_coordinates(self, x: np.ndarray) -> np.ndarray:
-        """(N, 3) independent (heave, roll, pitch) -> (N, 3) dependent (p_x, p_y, yaw) by Newton."""
+        """(N, 3) independent (heave, roll, pitch) -> (N, 3) dependent (p_x, p_y, yaw)
+        (``_dependent``); InputError for a pose the mechanism cannot take."""
         x = np.atleast_2d(np.asarray(x, dtype=float))
-        pz = self.geometry.rest_heave_m + x[:, 0]
-        d = np.zeros_like(x)
-        for _ in range(30):
-            r = self._joint_vectors(x, d[:, 2])
-            res = self._constraints(d[:, 0], d[:, 1], pz, r)
-            if np.max(np.abs(res)) < 1e-14:
-                return d
-            d -= np.linalg.solve(self._constraint_matrix(r), res[..., None])[..., 0]
-        if np.max(np.abs(res)) < 1e-11:
-            return d
-        k = int(np.argmax(np.max(np.abs(res), axis=1)))
-        raise InputError(f"3-DOF inverse kinematics: no solution for pose {x[k].tolist()} (sample {k})")
+        d = np.column_stack(self._dependent((x[:, 0], x[:, 1], x[:, 2]), NumpyOps))
+        r = self._joint_vectors(x, d[:, 2])
+        res = np.abs(self._constraints(d[:, 0], d[:, 1], self.geometry.rest_heave_m + x[:, 0], r))
+        bad = ~(np.max(res, axis=1) <= 1e-11)
+        if bad.any():
+            k = int(np.argmax(bad))
+            raise InputError(f"3-DOF inverse kinematics: no solution for pose {x[k].tolist()} (sample {k})")
+        return d
+
+    def _dependent(self, x, ops):
+        """(p_x, p_y, yaw) of independent (heave, roll, pitch) x, closed form (module docstring),
+        on numpy arrays (N,) or CasADi scalars (``ops``). No real solution (|c| > sqrt(a^2 + b^2))
+        leaves the constraints unmet, which their residual shows."""
+        tilt = ops.rotation((x[1], x[2], 0.0 * x[1]))   # Ry(pitch) Rx(roll)
+        pz = self.geometry.rest_heave_m + x[0]
+        # Constraint i: n_ix p_x + n_iy p_y + p_i cos(yaw) + q_i sin(yaw) + k_i = 0.
+        p, q, k = [], [], []
+        for i in range(3):
+            (nx, ny, nz), b = self._n[i], self._b[i]
+            v = [tilt[j][0] * b[0] + tilt[j][1] * b[1] + tilt[j][2] * b[2] for j in range(3)]
+            p.append(nx * v[0] + ny * v[1])
+            q.append(ny * v[0] - nx * v[1])
+            k.append(nz * pz + nz * v[2] - self._n_dot_a[i])
+        w = self._w
+        a, b = (w[0] * e[0] + w[1] * e[1] + w[2] * e[2] for e in (p, q))
+        c = -(w[0] * k[0] + w[1] * k[1] + w[2] * k[2])
+        h = ops.sqrt(ops.fmax(a * a + b * b - c * c, 0.0))
+        s = ops.where(b >= 0, 1.0, -1.0)   # of the two roots, the one with the larger cos(yaw)
+        yaw = ops.atan2(c * b - s * a * h, c * a + s * b * h)
+        cy, sy = ops.cos(yaw), ops.sin(yaw)
+        rhs = [-(p[i] * cy + q[i] * sy + k[i]) for i in range(3)]
+        m = self._n_xy_pinv
+        px, py = (m[j, 0] * rhs[0] + m[j, 1] * rhs[1] + m[j, 2] * rhs[2] for j in range(2))
+        return px, py, yaw
 
     def legs(self, x: np.ndarray) -> np.ndarray:
         """(N, 3) independent coordinates -> (N, 3) leg lengths [m] (eqs. 10-13)."""
@@ -174,23 +210,15 @@ class Pneumatic3Dof(LegKinematics):
                 for e in np.eye(3)]
         return np.stack(cols, axis=2)
 
-    SYMBOLIC_NEWTON_STEPS = 4
-    """Newton steps from d = 0 for the dependent coordinates in the sample model: the residual is
-    1e-16 after 2 steps for tilts up to 0.35 rad (tests/test_compiled_chain.py), 4 leave a
-    margin; the residual is an output, and ``trajectory`` refuses a pose it leaves above 1e-11 m."""
-
     def _sample(self, x, dx, ddx):
         """One sample, CasADi expressions: independent coordinates (heave, roll, pitch) x and their
         derivatives dx, ddx (3 each) -> (P, P', P'', euler (roll, pitch, yaw), omega, omega', leg
         lengths, rates, accelerations: 3 each, frame A; P'', omega and e_z in frame B), the
-        constraints' residual [m]. The dependent (p_x, p_y, yaw) by Newton from 0."""
+        constraints' residual [m] (``trajectory`` refuses a pose it leaves above 1e-11 m). The
+        dependent (p_x, p_y, yaw) in closed form (``_dependent``)."""
         import casadi as ca
 
-        d = ca.DM.zeros(3)
-        for _ in range(self.SYMBOLIC_NEWTON_STEPS):
-            r = self._joints_sx(x, d[2])
-            d = d - ca.solve(self._constraint_matrix_sx(r), self._constraints_sx(x, d, r))
-        return self._motion_sx(x, d, dx, ddx)
+        return self._motion_sx(x, ca.vertcat(*self._dependent((x[0], x[1], x[2]), CasadiOps)), dx, ddx)
 
     def _joints_sx(self, x, yaw):
         """r_i = R B_i in frame A (three 3-vectors) for independent x and yaw, CasADi."""
