@@ -90,6 +90,30 @@ def test_follow_finds_the_pose_of_legs_that_jump():
         P.follow([0.0, 0.01], np.vstack([legs[0], [0.1, 2.0, 0.1]]), zero[:2], zero[:2])
 
 
+def test_follow_stays_linear_in_the_samples_when_the_legs_jump_now_and_then(monkeypatch):
+    """Legs held at two far-apart poses in turn, 50 samples each, jump 99 times in 5000; each
+    jump restarts the compiled loop, which must not run over the rest of the input again (that
+    would be about N^2 / 2 = 125,000 samples here)."""
+    from workbench.platforms import pneumatic_3dof
+
+    x = np.repeat(np.tile([[0.04, 0.2, -0.2], [-0.04, -0.2, 0.2]], (50, 1)), 50, axis=0)
+    legs = P.legs(x)
+    zero = np.zeros_like(legs)
+    loop = pneumatic_3dof._follow_loop(P.geometry)
+    runs = []
+
+    class Counting:
+        def run(self, x0, inputs, c):
+            runs.append(len(inputs))
+            return loop.run(x0, inputs, c)
+
+    monkeypatch.setattr(pneumatic_3dof, "_follow_loop", lambda geometry: Counting())
+    got = P.follow(np.arange(len(x)) * 0.001, legs, zero, zero)
+    np.testing.assert_allclose(got.actuator_m, legs, atol=1e-11)
+    assert len(runs) >= 90   # the jumps did restart it
+    assert sum(runs) <= 2 * len(x) + P.FOLLOW_MIN_RUN * len(runs)
+
+
 def _smooth_pose(t):
     """A smooth multi-sine pose and its exact first and second derivatives."""
     amp = np.array([0.03, 0.12, 0.1])

@@ -304,6 +304,9 @@ class Pneumatic3Dof(LegKinematics):
     """Newton steps per sample of ``follow_model``, from the previous sample's pose: at 1 kHz the
     legs move at most 0.2 mm per sample (0.2 m/s), which 2 steps resolve to round-off."""
 
+    FOLLOW_MIN_RUN = 64
+    """Samples of ``follow``'s shortest run of the compiled loop after a fresh start."""
+
     def follow_model(self):
         """The pose of the legs' motion, one sample, for ``steps.StepLoop``: (state z = (heave,
         roll, pitch, p_x, p_y, yaw) of the previous sample (6,), legs' lengths, rates and
@@ -383,18 +386,21 @@ class Pneumatic3Dof(LegKinematics):
         sample by sample (compiled, ``steps.StepLoop``), each sample's Newton started from the
         previous sample's pose; the first sample's, and any sample's whose Newton leaves the
         legs more than 1e-11 m off, from ``forward_kinematics`` (which refuses lengths that no
-        pose has)."""
+        pose has). A run after a fresh start covers at most twice the samples the run before kept
+        (at least ``FOLLOW_MIN_RUN``), so the work stays linear in N however often the legs jump."""
         q = np.hstack([np.atleast_2d(np.asarray(v, dtype=float)) for v in (actuator_m, actuator_mps,
                                                                           actuator_mps2)])
         loop = _follow_loop(self.geometry)
-        parts, k = [], 0
+        parts, k, span = [], 0, len(q)
         while k < len(q):
             x = self.forward_kinematics(q[k:k + 1, 0:3])
-            _, y = loop.run(np.hstack([x[0], self.dependent_coordinates(x)[0]]), q[k:], np.zeros(0))
+            _, y = loop.run(np.hstack([x[0], self.dependent_coordinates(x)[0]]), q[k:k + span],
+                            np.zeros(0))
             bad = ~((y[:, 36] <= 1e-11) & (y[:, 37] <= 1e-11))
-            n_good = int(np.argmax(bad)) if bad.any() else len(y)
-            parts.append(y[:max(n_good, 1)])
-            k += max(n_good, 1)
+            n_kept = max(int(np.argmax(bad)) if bad.any() else len(y), 1)
+            parts.append(y[:n_kept])
+            k += n_kept
+            span = max(2 * n_kept, self.FOLLOW_MIN_RUN)
         y = np.vstack(parts) if len(parts) > 1 else parts[0]
         cols = [y[:, i:i + 3] for i in range(0, 36, 3)]
         return PlatformTrajectory(np.asarray(t_s, dtype=float), *cols[:9], body_frame=tuple(cols[9:]))
