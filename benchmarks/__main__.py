@@ -336,9 +336,8 @@ def bench_tune_command(name: str, study: Path, trials: int) -> dict:
     done = two["complete"]
     return _row(name, trials, two["seconds"], trials, one["seconds"], None,
                 f"`workbench tune {study.relative_to(ROOT)} --trials {trials} --jobs 2`: "
-                f"{two['seconds']:.1f} s wall, {done} trials COMPLETE in the storage; at that rate 1000 "
-                f"trials take {1000 * two['seconds'] / trials:.0f} s; baseline: --jobs 1 "
-                f"({one['seconds']:.1f} s)",
+                f"{two['seconds']:.1f} s wall from start to exit, {done} trials COMPLETE in the storage; "
+                f"baseline: --jobs 1 ({one['seconds']:.1f} s)",
                 seconds=two["seconds"], trials=trials)
 
 
@@ -621,7 +620,7 @@ def _rows(quick: bool) -> dict:
         "tune_pneumatic_3dof_tune": lambda: bench_tuning("pneumatic_3dof_tune", 8 if quick else 150),
         "tune_monza_1khz_jobs2": lambda: bench_tune_command(
             "tune_monza_1khz_jobs2", ROOT / "studies" / "pneumatic_3dof_monza_tune.toml",
-            10 if quick else 200),
+            10 if quick else 1000),
         "tune_robot_jobs2": lambda: bench_tuning("cms_f1_lap_tune", 4 if quick else 150, repeat=1,
                                                  name="tune_robot_jobs2"),
         "tune_storages_jobs2": lambda: bench_tuning_storage(8 if quick else 60),
