@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from workbench.evaluation.fidelity import MAX_DELAY_S, cue_fidelity, estimate_delay_s
+from workbench.evaluation.fidelity import MAX_DELAY_S, cross_correlation, cue_fidelity, estimate_delay_s
 
 DT = 0.01
 T = np.arange(0.0, 30.0, DT)
@@ -31,3 +31,15 @@ def test_unrelated_or_constant_signals_have_no_delay():
     still = cue_fidelity(cues, np.zeros_like(cues), DT)
     assert all(f.delay_s is None and f.correlation is None for f in still)
     assert still[0].rms_error == pytest.approx(np.sqrt(np.mean(_chirp(T) ** 2)))
+
+
+@pytest.mark.parametrize("n,bound", [(500, 20), (16384, 100), (50001, 1000), (123457, 250)])
+def test_cross_correlation_is_the_direct_sum_on_whole_and_blocked_signals(n, bound):
+    """Short signals take one transform, long ones (n > 2 blocks) the blocked sum; both equal
+    sum_t d[t] r[t + lag] for |lag| <= bound (summed directly) to round-off."""
+    rng = np.random.default_rng(n)
+    d, r = rng.standard_normal(n), rng.standard_normal(n)
+    direct = np.array([d[max(0, -k):n - max(0, k)] @ r[max(0, k):n + min(0, k)]
+                       for k in range(-bound, bound + 1)])
+    got = cross_correlation(d, r, bound)
+    np.testing.assert_allclose(got, direct, rtol=0, atol=1e-11 * np.abs(direct).max())

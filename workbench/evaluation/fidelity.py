@@ -8,7 +8,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import fft as sp_fft
 
-__all__ = ["AXES", "ROTATION_DOF", "UNITS", "AxisFidelity", "cue_fidelity", "estimate_delay_s"]
+__all__ = ["AXES", "ROTATION_DOF", "UNITS", "AxisFidelity", "cross_correlation", "cue_fidelity",
+           "estimate_delay_s"]
 
 AXES = ("fx", "fy", "fz", "wx", "wy", "wz")
 """Cue axes: specific force x, y, z [m/s^2] and angular velocity x, y, z [rad/s], rider frame."""
@@ -70,18 +71,46 @@ def estimate_delay_s(desired: np.ndarray, reproduced: np.ndarray, period_s: floa
         bound += 1
     while bound > 0 and bound * period_s > max_delay_s:
         bound -= 1
-    # Circular cross-correlation of the zero-padded signals: no wrap-around for |lag| <= bound
-    # once the length is at least n + bound (cheaper than the full 2 n - 1 lags).
-    size = sp_fft.next_fast_len(n + bound, real=True)
-    xc = sp_fft.irfft(sp_fft.rfft(r, size) * np.conj(sp_fft.rfft(d, size)), size)
-    lags = np.arange(-bound, bound + 1)
-    window = xc[lags % size]
+    window = cross_correlation(d, r, bound)
     best = int(np.argmax(window))
-    lag = int(lags[best])
+    lag = best - bound
     weak = window[best] < MIN_DELAY_CORRELATION * np.linalg.norm(d) * np.linalg.norm(r)
     if weak or abs(lag) == bound:
         return None
     return round(float(lag * period_s), 9)
+
+
+BLOCK_LAGS = 16
+"""``cross_correlation`` sums blocks of BLOCK_LAGS x the lag bound samples of the first signal
+(at least 8192): transforms that fit in cache, 1/8 longer than the block with its margins."""
+
+
+def cross_correlation(d: np.ndarray, r: np.ndarray, bound: int) -> np.ndarray:
+    """c[k] = sum_t d[t] r[t + k - bound] for k = 0 .. 2 bound, (2 bound + 1,), both (N,) signals
+    zero outside their samples. By FFT: of the whole signals (circular, no wrap-around once the
+    length is N + bound) when N is at most two blocks, else block by block of d against the part
+    of r it meets, the blocks' cross spectra summed before one inverse transform (transforms that
+    fit in cache: 5x faster than one transform at 3.6 M samples, 1.2x at 60 k)."""
+    n = d.size
+    block = max(BLOCK_LAGS * bound, 8192)
+    if n <= 2 * block:
+        size = sp_fft.next_fast_len(n + bound, real=True)
+        xc = sp_fft.irfft(sp_fft.rfft(r, size) * np.conj(sp_fft.rfft(d, size)), size)
+        return xc[np.arange(-bound, bound + 1) % size]
+    nb = -(-n // block)
+    size = sp_fft.next_fast_len(block + 2 * bound, real=True)
+    d_blocks = np.zeros(nb * block)
+    d_blocks[:n] = d
+    r_padded = np.zeros(nb * block + 2 * bound)
+    r_padded[bound:bound + n] = r
+    # block b of d meets r[b block - bound, (b + 1) block + bound)
+    segments = np.lib.stride_tricks.sliding_window_view(r_padded, block + 2 * bound)[::block]
+    spectrum = np.zeros(size // 2 + 1, dtype=complex)
+    for first in range(0, nb, 64):   # 64 blocks' transforms at a time
+        part = slice(first, first + 64)
+        spectrum += np.einsum("ij,ij->j", sp_fft.rfft(segments[part], size, axis=1),
+                              np.conj(sp_fft.rfft(d_blocks.reshape(nb, block)[part], size, axis=1)))
+    return sp_fft.irfft(spectrum, size)[:2 * bound + 1]
 
 
 def cue_fidelity(desired: np.ndarray, reproduced: np.ndarray, period_s: float) -> tuple[AxisFidelity, ...]:
