@@ -52,7 +52,9 @@ class AxisFidelity:
 
 
 def _varies(x: np.ndarray) -> bool:
-    return float(np.ptp(x)) > 1e-12 * max(1.0, float(np.max(np.abs(x))))
+    """Not constant: peak-to-peak above 1e-12 of max(1, max |x|) (two passes over x)."""
+    hi, lo = float(np.max(x)), float(np.min(x))
+    return hi - lo > 1e-12 * max(1.0, hi, -lo)
 
 
 def estimate_delay_s(desired: np.ndarray, reproduced: np.ndarray, period_s: float,
