@@ -66,9 +66,9 @@ def test_washout_step_takes_its_parameters_as_inputs(paper_study):
     assert np.max(np.abs(y[:, 10] - run_study(paper_study, signal).cueing.motion.euler_rad[:, 1])) > 1e-3
 
 
-def test_model_newton_solve_converges_over_the_tilt_range(paper_study):
-    """The model's fixed Newton steps give the platform's leg lengths (converged to 1e-14) for
-    heave +-5 cm and roll/pitch up to 0.35 rad, well past the platform's range."""
+def test_model_kinematics_give_the_platforms_legs_over_the_tilt_range(paper_study):
+    """The model's closed-form dependent coordinates give the platform's leg lengths (to 1e-13 m)
+    for heave +-5 cm and roll/pitch up to 0.35 rad, well past the platform's range."""
     import casadi as ca
 
     model = ChainModel(paper_study, MotionSignal.at_rest(0.01, 0.01, paper_study.cueing.gravity_mps2), ())

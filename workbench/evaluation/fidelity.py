@@ -90,12 +90,13 @@ BLOCK_LAGS = 16
 def cross_correlation(d: np.ndarray, r: np.ndarray, bound: int) -> np.ndarray:
     """c[k] = sum_t d[t] r[t + k - bound] for k = 0 .. 2 bound, (2 bound + 1,), both (N,) signals
     zero outside their samples. By FFT: of the whole signals (circular, no wrap-around once the
-    length is N + bound) when N is at most two blocks, else block by block of d against the part
-    of r it meets, the blocks' cross spectra summed before one inverse transform (transforms that
-    fit in cache: 5x faster than one transform at 3.6 M samples, 1.2x at 60 k)."""
+    length is N + bound) when N is at most two blocks or 32768 samples, else block by block of d
+    against the part of r it meets, the blocks' cross spectra summed before one inverse
+    transform (transforms that fit in cache: 5x faster than one transform at 3.6 M samples, 1.2x
+    at 60 k)."""
     n = d.size
     block = max(BLOCK_LAGS * bound, 8192)
-    if n <= 2 * block:
+    if n <= max(2 * block, 1 << 15):
         size = sp_fft.next_fast_len(n + bound, real=True)
         xc = sp_fft.irfft(sp_fft.rfft(r, size) * np.conj(sp_fft.rfft(d, size)), size)
         return xc[np.arange(-bound, bound + 1) % size]

@@ -7,7 +7,7 @@ symbols:
   whose matrices are Taylor matrix exponentials of the parameters, the tilt coordination with its
   angle and rate limits, the implicit Euler-rate solve, the input limits);
 - the platform is its kinematics' own ``symbolic`` model of one sample (the 3-DOF platform: the
-  joint-plane constraints by a fixed number of Newton steps and their exact derivatives; the
+  joint-plane constraints solved in closed form and their exact derivatives; the
   hexapod: the very leg formulas its numpy run evaluates).
 tests/test_refine.py and tests/test_compiled_chain.py check that model and simulation agree.
 
