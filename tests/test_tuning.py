@@ -22,7 +22,7 @@ from conftest import DATA, ROOT, run_workbench
 from workbench.chain import run_study
 from workbench.errors import InputError
 from workbench.reports.tune_report import conclusions, write_tuning
-from workbench.tuning import load_spec, run_tuning
+from workbench.tuning import ledger, load_spec, run_tuning
 from workbench.tuning.evaluate import TILT_RATE, evaluate
 from workbench.tuning.runner import is_feasible
 from workbench.tuning.storage import open_storage
@@ -334,14 +334,21 @@ def test_timeout_stops_starting_trials_and_keeps_the_finished_ones(tmp_path, job
     study = tmp_path / "timed.toml"
     study.write_text(_tune_study(tmp_path, name="timed", trials=100000).read_text()
                      .replace("[tune]\n", "[tune]\ntimeout_s = 3.0\n"))
-    deadline = datetime.datetime.now() + datetime.timedelta(seconds=3.0)
     run = run_tuning(load_spec(study), tmp_path / "out", jobs=jobs)
     assert 1 <= run.trials_run < 100000
     assert all(t.state != optuna.trial.TrialState.RUNNING for t in run.study.trials)
     # After the deadline a worker starts a trial only if it has started none yet (a slow start-up
-    # on a busy machine): at most one per worker, however fast or slow the machine is.
-    late = [t for t in run.study.trials if t.datetime_start > deadline]
-    assert len(late) <= jobs
+    # on a busy machine). The deadline is set before any trial starts, so it is at the latest 3 s
+    # after the first trial's start: whatever starts later is a worker's first trial, however
+    # fast or slow the machine is (counting from before the call counted the set-up's time too).
+    trials = sorted(run.study.trials, key=lambda t: t.datetime_start)
+    latest_deadline = trials[0].datetime_start + datetime.timedelta(seconds=3.0)
+    by_worker = {}
+    for t in trials:
+        by_worker.setdefault(t.user_attrs[ledger.WORKER], []).append(t)
+    assert len(by_worker) <= jobs
+    for own in by_worker.values():
+        assert all(t.datetime_start <= latest_deadline for t in own[1:])
 
 
 # --- design margin, tilt-rate constraint, conclusions ------------------------------------------
