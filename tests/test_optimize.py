@@ -345,17 +345,20 @@ def test_ctrl_c_during_a_solve_stops_the_command_and_writes_nothing(optimum, tmp
     assert not out.exists()
 
 
-def test_the_committed_optimum_bounds_the_default_studys_washout():
-    """results/pneumatic_3dof_paper-optimum: its objective is the solver's, it holds every limit,
-    and the paper washout run now on the same drive is the README table's 3.27 times it."""
-    folder = ROOT / "results" / "pneumatic_3dof_paper-optimum"
+@pytest.mark.parametrize("name,ratio", [("pneumatic_3dof_paper", 3.27), ("pneumatic_3dof_monza", 1.51)])
+def test_the_committed_optimum_bounds_the_studys_washout(name, ratio):
+    """results/<name>-optimum (the seed-001 drive, the Monza lap): its objective is the solver's,
+    every window converged, it holds every limit, and the study's washout run now on the same
+    input is the README table's ``ratio`` times it."""
+    folder = ROOT / "results" / f"{name}-optimum"
     report = json.loads((folder / "report.json").read_text())
     solver = json.loads((folder / "solver.json").read_text())
     assert report["limits_pass"] and solver["converged"]
+    assert all(w["status"] == "Solve_Succeeded" for w in solver["windows"])
     assert report["objective"]["value"] == pytest.approx(solver["objective"], rel=1e-12)
-    study = load_study(ROOT / "studies" / "pneumatic_3dof_paper.toml")
+    study = load_study(ROOT / "studies" / f"{name}.toml")
     washout = objective_value(run_study(study), study.optimize)
-    assert washout / report["objective"]["value"] == pytest.approx(3.27, abs=0.01)   # the README's table
+    assert washout / report["objective"]["value"] == pytest.approx(ratio, abs=0.01)   # the README's table
 
 
 def test_fatrop_finds_the_same_optimum_as_ipopt(optimum):
