@@ -35,8 +35,8 @@ def test_unrelated_or_constant_signals_have_no_delay():
 
 @pytest.mark.parametrize("n,bound", [(500, 20), (16384, 100), (50001, 1000), (123457, 250)])
 def test_cross_correlation_is_the_direct_sum_on_whole_and_blocked_signals(n, bound):
-    """Short signals take one transform, long ones (n > 2 blocks) the blocked sum; both equal
-    sum_t d[t] r[t + lag] for |lag| <= bound (summed directly) to round-off."""
+    """Short signals take one transform, long ones (over 2 blocks and 32768 samples) the blocked
+    sum; both equal sum_t d[t] r[t + lag] for |lag| <= bound (summed directly) to round-off."""
     rng = np.random.default_rng(n)
     d, r = rng.standard_normal(n), rng.standard_normal(n)
     direct = np.array([d[max(0, -k):n - max(0, k)] @ r[max(0, k):n + min(0, k)]

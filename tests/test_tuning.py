@@ -341,7 +341,8 @@ def test_timeout_stops_starting_trials_and_keeps_the_finished_ones(tmp_path, job
     # on a busy machine). The deadline is set before any trial starts, so it is at the latest 3 s
     # after the first trial's start: whatever starts later is a worker's first trial, however
     # fast or slow the machine is (counting from before the call counted the set-up's time too).
-    trials = sorted(run.study.trials, key=lambda t: t.datetime_start)
+    trials = sorted((t for t in run.study.trials if t.datetime_start is not None),
+                    key=lambda t: t.datetime_start)
     latest_deadline = trials[0].datetime_start + datetime.timedelta(seconds=3.0)
     by_worker = {}
     for t in trials:
