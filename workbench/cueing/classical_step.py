@@ -359,8 +359,7 @@ def washout_functions(mode: str, angle_limited: bool, rate_limited: bool):
     target_init = tilt_target(held, fs_init)
     roll_t, pitch_t = target_init[0][0], target_init[1][0]
     u_init = euler_rates_sx(roll_t, pitch_t, ws_init)
-    # Euler angles as the step forms them at rest: tilt + high-passed angle (0).
-    a2_init = base_frame_acceleration(ca.vertcat(roll_t + 0.0, pitch_t + 0.0, 0.0), fs_init)
+    a2_init = base_frame_acceleration(ca.vertcat(roll_t, pitch_t, 0.0), fs_init)   # no high-passed angle
     x0 = ca.vertcat(*held, *[ca.vertcat(0, 0, u_init[j]) for j in range(3)], ca.SX.zeros(3),
                     *[ca.vertcat(0, 0, 0, a2_init[j]) for j in range(3)], roll_t, pitch_t,
                     carried(target_init))

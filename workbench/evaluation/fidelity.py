@@ -104,6 +104,7 @@ def cross_correlation(d: np.ndarray, r: np.ndarray, bound: int) -> np.ndarray:
     size = sp_fft.next_fast_len(block + 2 * bound, real=True)
     d_blocks = np.zeros(nb * block)
     d_blocks[:n] = d
+    d_blocks = d_blocks.reshape(nb, block)
     r_padded = np.zeros(nb * block + 2 * bound)
     r_padded[bound:bound + n] = r
     # block b of d meets r[b block - bound, (b + 1) block + bound)
@@ -112,7 +113,7 @@ def cross_correlation(d: np.ndarray, r: np.ndarray, bound: int) -> np.ndarray:
     for first in range(0, nb, 64):   # 64 blocks' transforms at a time
         part = slice(first, first + 64)
         spectrum += np.einsum("ij,ij->j", sp_fft.rfft(segments[part], size, axis=1),
-                              np.conj(sp_fft.rfft(d_blocks.reshape(nb, block)[part], size, axis=1)))
+                              np.conj(sp_fft.rfft(d_blocks[part], size, axis=1)))
     return sp_fft.irfft(spectrum, size)[:2 * bound + 1]
 
 
