@@ -116,21 +116,16 @@ def _unshare_works() -> bool:
     return shutil.which("unshare") is not None and probe.returncode == 0
 
 
-def test_a_killed_machines_trials_are_failed_by_heartbeat_and_run_again(tmp_path, postgres_url):
-    """Machine B (its own host name, so only its heartbeat tells it is alive) is killed with
-    kill -9, processes and workers, while it runs trials: machine A marks B's RUNNING trials
-    failed once their heartbeat stands still, runs them again, and the total stays exact."""
-    from workbench.tuning.ledger import HEARTBEAT, interrupted
+def _kill_while_running(study: Path, cwd: Path, url: str, hostname: str | None, env: dict) -> list[int]:
+    """Machine B started, then killed with kill -9 (processes and workers) once 3 trials are
+    finished and B runs one: the numbers of the trials the kill left RUNNING."""
+    from workbench.tuning.ledger import HEARTBEAT
 
-    study = _slow_study(tmp_path, "killed", trials=40)   # trials of tenths of a second: the kill lands in one
-    hostname = "machine-b" if _unshare_works() else None
-    # A beat every 0.5 s, dead after 8 s still (the defaults, 5 s and 60 s, would make this wait a minute).
-    beats = {"WORKBENCH_TUNE_HEARTBEAT_S": "0.5", "WORKBENCH_TUNE_STALE_S": "8"}
-    b = _machine(study, tmp_path / "b", postgres_url, "--jobs", 2, hostname=hostname, env=beats)
+    b = _machine(study, cwd, url, "--jobs", 2, hostname=hostname, env=env)
     deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:   # B has started trials and is running some
+    while time.monotonic() < deadline:
         try:
-            trials = _trials(postgres_url, "killed")
+            trials = _trials(url, study.stem)
         except KeyError:   # the study is not created yet
             trials = []
         running = [t for t in trials if t.state == optuna.trial.TrialState.RUNNING
@@ -138,12 +133,28 @@ def test_a_killed_machines_trials_are_failed_by_heartbeat_and_run_again(tmp_path
         if running and sum(t.state == optuna.trial.TrialState.COMPLETE for t in trials) >= 3:
             break
         time.sleep(0.05)
-    else:
-        pytest.fail("machine B did not start trials")
     os.killpg(b.pid, 9)
-    b.communicate(timeout=30)
-    left = [t.number for t in _trials(postgres_url, "killed") if t.state == optuna.trial.TrialState.RUNNING]
-    assert left, "the kill left no trial RUNNING; the test proves nothing"
+    said = b.communicate(timeout=30)
+    if time.monotonic() >= deadline:
+        pytest.fail("machine B did not start trials: " + "".join(said)[-2000:])
+    return [t.number for t in _trials(url, study.stem) if t.state == optuna.trial.TrialState.RUNNING]
+
+
+def test_a_killed_machines_trials_are_failed_by_heartbeat_and_run_again(tmp_path, postgres_url):
+    """Machine B (its own host name, so only its heartbeat tells it is alive) is killed with
+    kill -9, processes and workers, while it runs trials: machine A marks B's RUNNING trials
+    failed once their heartbeat stands still, runs them again, and the total stays exact."""
+    from workbench.tuning.ledger import interrupted
+
+    study = _slow_study(tmp_path, "killed", trials=40)   # trials of tenths of a second
+    hostname = "machine-b" if _unshare_works() else None
+    # A beat every 0.5 s, dead after 8 s still (the defaults, 5 s and 60 s, would make this wait a minute).
+    beats = {"WORKBENCH_TUNE_HEARTBEAT_S": "0.5", "WORKBENCH_TUNE_STALE_S": "8"}
+    for attempt in range(5):   # a kill between two trials of both workers leaves none RUNNING: again
+        left = _kill_while_running(study, tmp_path / f"b{attempt}", postgres_url, hostname, beats)
+        if left:
+            break
+    assert left, "five kills left no trial RUNNING; the test proves nothing"
     a = _machine(study, tmp_path / "a", postgres_url, "--jobs", 2, env=beats)
     code, said = _finish(a, timeout=300)
     assert code == 0, said
