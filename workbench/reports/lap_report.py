@@ -7,7 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from workbench.reports.output import atomic_directory, write_columns
+from workbench.reports.columns import write_columns
+from workbench.reports.output import atomic_directory
 from workbench.reports.plots import figure, save
 from workbench.sources.lap import Lap
 from workbench.sources.motion import CSV_COLUMNS, GRAVITY_MPS2

@@ -45,7 +45,7 @@ from pathlib import Path
 from workbench.errors import InputError
 
 __all__ = ["KINDS", "MARKER", "atomic_directory", "check_destination", "claim_directory", "private_folder",
-           "read_marker", "write_columns"]
+           "read_marker"]
 
 MARKER = ".workbench-output"
 KINDS = ("run", "optimize", "tune", "compare", "omct", "lap")
@@ -486,12 +486,3 @@ def _exchange(a: Path, b: Path) -> bool:
     if err in _UNSUPPORTED:
         return False
     raise OSError(err, os.strerror(err), str(b))
-
-
-def write_columns(path: Path, columns: dict) -> None:
-    """Write named (N,) columns as CSV with a header line (10 significant digits)."""
-    import numpy as np
-
-    with open(path, "w", newline="") as fh:
-        fh.write(",".join(columns) + "\n")
-        np.savetxt(fh, np.column_stack(list(columns.values())), delimiter=",", fmt="%.10g")

@@ -15,7 +15,8 @@ from workbench.evaluation.fidelity import ROTATION_DOF, UNITS
 from workbench.evaluation.perception import PerceptionModel, PerceptionResult, perception_code_path
 from workbench.optimal.objective import OBJECTIVE_DEFINITION, against_optimum, objective_terms
 from workbench.platforms.base import DOFS
-from workbench.reports.output import atomic_directory, write_columns
+from workbench.reports.columns import write_columns
+from workbench.reports.output import atomic_directory
 from workbench.reports.plots import plot_names, write_plots
 
 __all__ = ["DOFS", "axes_table", "cue_columns", "perception_markdown", "perception_report",
