@@ -116,24 +116,39 @@ def _repeated(one, minutes: float):
 
 
 _LONG_RUN = """
-import json, resource, sys, time
+import json, resource, shutil, sys, tempfile, time
+from pathlib import Path
 import numpy as np
-from benchmarks.__main__ import _as_run, _paper_study, _repeated
+from benchmarks.__main__ import _paper_study, _repeated
+from workbench.chain import run_study
+from workbench.reports.run_report import report_dict, write_run
 study = _paper_study(1000.0)
 signal = _repeated(study.load_signal(), float(sys.argv[1]))
-before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+rss = lambda: resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / 1e6
+before = rss()
 t0 = time.perf_counter()
-_as_run(study, signal)
-seconds = time.perf_counter() - t0
-peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-print(json.dumps({"n": signal.n_samples, "seconds": seconds, "memory_mb": peak / 1e6,
-                  "input_mb": 7 * 8 * signal.n_samples / 1e6, "before_mb": before / 1e6}))
+result = run_study(study, signal)
+report_dict(result, plots=False)
+t1 = time.perf_counter()
+peak = rss()
+folder = Path(tempfile.mkdtemp())
+try:
+    write_run(result, folder / "out")
+    t2 = time.perf_counter()
+    csv_mb = (folder / "out" / "timeseries.csv").stat().st_size / 1e6
+finally:
+    shutil.rmtree(folder)
+print(json.dumps({"n": signal.n_samples, "seconds": t1 - t0, "memory_mb": peak,
+                  "input_mb": 7 * 8 * signal.n_samples / 1e6, "before_mb": before,
+                  "files_seconds": t2 - t1, "files_memory_mb": rss(), "csv_mb": csv_mb}))
 """
 
 
 def bench_long_run(minutes: float) -> dict:
-    """`workbench run` (``_as_run``) of the default drive repeated to ``minutes`` at 1 kHz, in a
-    fresh process: its time and peak resident memory (the whole process, input included)."""
+    """`workbench run` of the default drive repeated to ``minutes`` at 1 kHz, in a fresh process:
+    the time and peak resident memory (the whole process, input included) of ``run_study`` and
+    the report's figures (``_as_run``), then apart those of writing its files (``write_run``:
+    report, timeseries.csv, plots)."""
     child = subprocess.run([sys.executable, "-c", _LONG_RUN, str(minutes)], cwd=ROOT, check=True,
                            capture_output=True, text=True, env=dict(os.environ, PYTHONPATH=str(ROOT)))
     run = json.loads(child.stdout.splitlines()[-1])
@@ -141,7 +156,10 @@ def bench_long_run(minutes: float) -> dict:
     return _row(f"run_3dof_{minutes:g}min_1khz", n, seconds, n, None, run["memory_mb"],
                 f"{n} samples ({n / 3.6e6:.2f} h at 1 kHz) through run_study + the report's figures in "
                 f"{seconds:.1f} s, {run['memory_mb']:.0f} MB peak resident memory (the input alone "
-                f"{run['input_mb']:.0f} MB; {run['before_mb']:.0f} MB before the run); no baseline")
+                f"{run['input_mb']:.0f} MB; {run['before_mb']:.0f} MB before the run); then writing its "
+                f"files (report, {run['csv_mb']:.0f} MB timeseries.csv, plots) {run['files_seconds']:.1f} s "
+                f"more, {run['files_memory_mb']:.0f} MB peak; no baseline",
+                files_seconds=run["files_seconds"], files_peak_memory_mb=run["files_memory_mb"])
 
 
 def _hexapod_study(rate_hz: float, compiled_scope: bool = False):
