@@ -26,7 +26,7 @@ from workbench.config import check_positive
 from workbench.cueing.classical import Axes
 from workbench.cueing.filters import FirstOrderHold
 from workbench.errors import InputError
-from workbench.evaluation.fidelity import AXES, UNITS, estimate_delay_s
+from workbench.evaluation.fidelity import AXES, AxisFidelity
 
 __all__ = ["CanalModel", "OtolithModel", "PerceptionMetrics", "PerceptionModel", "PerceptionResult",
            "SensorModel", "evaluate_perception", "perceive", "perception_code_path", "perception_metrics",
@@ -193,36 +193,21 @@ def perceive(model: PerceptionModel, cues: np.ndarray, period_s: float) -> np.nd
 
 
 @dataclass(frozen=True)
-class PerceptionMetrics:
-    """Per-axis metrics of the simulator's perceived cue against the vehicle's.
+class PerceptionMetrics(AxisFidelity):
+    """``AxisFidelity`` of the simulator's perceived cue (reproduced) against the vehicle's
+    (desired), per axis, and two shares of the samples:
 
-    error_above_threshold_share: share of samples where |perceived error| > threshold.
-    false_cue_share: share of samples where the simulator cue is perceived (above threshold) while
-    the vehicle's is not, or both are perceived with opposite signs.
+    error_above_threshold_share: where |perceived error| > threshold.
+    false_cue_share: where the simulator cue is perceived (above threshold) while the vehicle's
+    is not, or both are perceived with opposite signs.
     """
 
-    axis: str
-    rms_error: float
-    correlation: float | None
     error_above_threshold_share: float
     false_cue_share: float
-    signals: tuple = field(repr=False, compare=False)
-    """(vehicle's perceived (N,), simulator's perceived (N,), period [s]) for the delay."""
-
-    @functools.cached_property
-    def delay_s(self) -> float | None:
-        """Computed when first read (a tuning trial that does not use it does not pay for it)."""
-        return estimate_delay_s(*self.signals)
 
     def as_dict(self) -> dict:
-        return {
-            "unit": UNITS[self.axis],
-            "rms_error": self.rms_error,
-            "correlation": self.correlation,
-            "delay_s": self.delay_s,
-            "error_above_threshold_share": self.error_above_threshold_share,
-            "false_cue_share": self.false_cue_share,
-        }
+        return {**super().as_dict(), "error_above_threshold_share": self.error_above_threshold_share,
+                "false_cue_share": self.false_cue_share}
 
 
 def perception_metrics(model: PerceptionModel, vehicle_perceived: np.ndarray, sim_perceived: np.ndarray,
@@ -240,13 +225,9 @@ def perception_metrics(model: PerceptionModel, vehicle_perceived: np.ndarray, si
         false = sim_felt & (~veh_felt | (np.sign(s) != np.sign(v)))
         varies = np.ptp(v) > 0 and np.ptp(s) > 0
         out.append(PerceptionMetrics(
-            axis,
-            float(np.sqrt(np.mean(err**2))),
-            float(np.corrcoef(v, s)[0, 1]) if varies else None,
-            float(np.mean(np.abs(err) > th)),
-            float(np.mean(false)),
-            (v, s, period_s),
-        ))
+            axis, float(np.sqrt(np.mean(err**2))), float(np.corrcoef(v, s)[0, 1]) if varies else None,
+            signals=(v, s, period_s), error_above_threshold_share=float(np.mean(np.abs(err) > th)),
+            false_cue_share=float(np.mean(false))))
     return tuple(out)
 
 
