@@ -16,7 +16,7 @@ from conftest import ROOT, run_workbench
 import workbench.optimal.problem as problem
 from workbench.chain import run_study
 from workbench.evaluation.limits import mean_jerk
-from workbench.optimal.objective import objective_value
+from workbench.optimal.objective import known_optimum, objective_value, record_optimum
 from workbench.optimal.problem import InfeasibleProblem, optimize_study
 from workbench.study import load_study, parse_study, read_study_document
 
@@ -206,6 +206,7 @@ def test_the_command_writes_a_runs_files_and_other_runs_report_their_ratio_to_it
     ("tolerance = -1.0", "tolerance"),
     ("weights = { fx = -1.0 }", "fx"),
     ("horizon_s = 3.0", "unknown key 'horizon_s'"),
+    ('reference = "washout"', "reference"),
 ])
 def test_bad_optimize_values_are_refused_naming_the_key(tmp_path, table, key):
     path = tmp_path / "bad.toml"
@@ -257,6 +258,30 @@ def _robot_step(duration_s: float = 1.2):
 def robot_optimum():
     study = _robot_step()
     return study, optimize_study(study, study.optimize)
+
+
+def test_the_washout_planned_ahead_gives_seed_000s_lateral_step_on_the_robot():
+    """Seed 000 §II-C (Figs. 3(b), 7): felt lateral 4 +- 0.5 m/s^2 and forward within +-0.5 m/s^2
+    from 1 s after the step's onset to its end (20 s), every joint limit held, on the robot's
+    4 ms run. The washout through the IK, period by period, misses it (its lateral dips to 2.3,
+    its forward reaches 0.7); planned over the whole input (studies/cms_lateral_step_planned.toml,
+    reference = "cueing") it holds (measured 3.57..4.16 and -0.23..0.24). Not the optimum: its
+    objective is above the vehicle-referenced optimum's on the same input."""
+    study = load_study(ROOT / "studies" / "cms_lateral_step_planned.toml")
+    result = optimize_study(study, study.optimize)
+    run = result.run
+    band = run.t_s >= 1.02   # the step's onset: the 50 Hz input's second sample, at 20 ms
+    fx, fy = run.felt_cues[band, 0], run.felt_cues[band, 1]
+    assert result.converged and run.limits_passed
+    assert np.all(np.abs(fy - 4.0) <= 0.5) and np.all(np.abs(fx) <= 0.5), (fy.min(), fy.max(), fx.max())
+    through_ik = run_study(study)
+    np.testing.assert_array_equal(run.desired_cues, through_ik.desired_cues)   # the washout's desired
+    felt = through_ik.felt_cues[band]
+    assert felt[:, 1].min() < 3.5 and np.abs(felt[:, 0]).max() > 0.5   # what the greedy IK gives
+    vehicle = optimize_study(study, replace(study.optimize, reference="vehicle"))
+    assert vehicle.converged and vehicle.objective <= result.objective
+    record_optimum(study, run.signal, result.objective)   # not the bound: not kept for other reports
+    assert known_optimum(run) is None
 
 
 def test_the_serial_robots_optimum_plans_its_joints_and_holds_every_limit(robot_optimum):

@@ -98,8 +98,10 @@ def _optimize(args: argparse.Namespace) -> int:
     check_destination(out, "optimize", study.name, args.force)
     spec = study.optimize
     covered_platform(study)
-    print(f"{study.name}: optimal motion on {study.platform.type} ({spec.solver}, windows of "
-          f"{spec.window_s:g} s + {spec.overlap_s:g} s preview) -> {out}/", file=sys.stderr)
+    held_to = ("the vehicle's perceived cues" if spec.reference == "vehicle"
+               else f"the perceived cues its {study.cueing.algorithm} cueing desires")
+    print(f"{study.name}: optimal motion on {study.platform.type}, held to {held_to} ({spec.solver}, "
+          f"windows of {spec.window_s:g} s + {spec.overlap_s:g} s preview) -> {out}/", file=sys.stderr)
     try:   # the windows solved so far are kept in the cache: an interrupted run goes on from them
         result = optimize_study(study, spec, progress=_progress, checkpoints=cache_dir("optimize"))
     except KeyboardInterrupt:
@@ -110,7 +112,8 @@ def _optimize(args: argparse.Namespace) -> int:
     if result.converged and run.limits_passed:
         record_optimum(study, run.signal, result.objective)
     stats = result.as_dict()
-    lines = ("", f"The optimal motion (`workbench optimize`): objective {result.objective:.6g} "
+    lines = ("", f"The optimal motion held to {held_to} (`workbench optimize`): objective "
+             f"{result.objective:.6g} "
              f"(the study's own cueing: {result.warm_start_objective:.6g}), regularisation "
              f"{result.regularisation:.3g}; {len(result.windows)} window(s), solver "
              f"{'converged' if result.converged else 'DID NOT CONVERGE'} "
@@ -120,7 +123,8 @@ def _optimize(args: argparse.Namespace) -> int:
     if result.checkpoint is not None:
         result.checkpoint.unlink(missing_ok=True)
     verdict = "PASS" if run.passed and result.converged else "FAIL"
-    print(f"{study.name}: optimum {verdict}: objective {result.objective:.6g} vs "
+    what = "optimum" if spec.reference == "vehicle" else "planned motion"
+    print(f"{study.name}: {what} {verdict}: objective {result.objective:.6g} vs "
           f"{result.warm_start_objective:.6g} for its {study.cueing.algorithm} cueing "
           f"({run.t_s.size} samples, {len(result.windows)} window(s), {result.seconds:.1f} s; limits "
           f"{'PASS' if run.limits_passed else 'FAIL'}, solver "

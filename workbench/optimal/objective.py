@@ -72,7 +72,10 @@ def _optimum_file(study, signal):
 
 def record_optimum(study, signal, value: float) -> None:
     """Keep the optimum's objective for the reports of other runs on the same input (best effort:
-    an unwritable cache only loses the comparison)."""
+    an unwritable cache only loses the comparison). A motion held to the cueing's desired cues
+    (``[optimize] reference = "cueing"``) is not the optimum and is not kept."""
+    if study.optimize.reference != "vehicle":
+        return
     write_atomically(_optimum_file(study, signal),
                      lambda f: json.dump({"objective": value, "study": study.name}, f))
 

@@ -9,7 +9,9 @@ leg's length, rate and acceleration is a hard constraint on every sample (the li
 ``stage.planning_limits``: behind a jerk-limited tracker also its jerk, as each period's mean
 jerk, and the braking rate v + a |a| / 2j the tracker's safety filter checks, so that the tracker
 follows the optimum without a gap). Cost: the objective's
-terms sample by sample (``objective.error_weights``) plus ``jerk_weight`` x the squared jerk.
+terms sample by sample (``objective.error_weights``) plus ``jerk_weight`` x the squared jerk;
+with ``[optimize] reference = "cueing"`` the perceived cues are held to those of the cueing
+algorithm's desired cues instead of the vehicle's (the washout planned ahead, not the optimum).
 The stage and the derivatives the solvers ask for are compiled once into a library (cached on
 disk by the generated code); without a compiler the solver evaluates them in CasADi's virtual
 machine (same numbers, slower).
@@ -104,6 +106,7 @@ class OptimizeResult:
         """solver.json: the objective, the regularisation, and the solver's statistics per window."""
         return {
             "solver": self.spec.solver,
+            "reference": self.spec.reference,
             "code_path": self.code_path,
             "converged": self.converged,
             "objective": self.objective,
@@ -316,7 +319,12 @@ def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None
         keep = total - 1
     n_windows = 1 + max(0, -(-(total - size) // keep))
 
-    cues = np.hstack([signal.specific_force_mps2, signal.angular_velocity_radps])
+    if spec.reference == "vehicle":
+        target = washout.vehicle_cues
+        cues = np.hstack([signal.specific_force_mps2, signal.angular_velocity_radps])
+    else:   # the washout's desired cues (at the platform's period), at the plan's samples
+        target = washout.desired_cues
+        cues = np.column_stack([np.interp(signal.t_s, washout.t_s, c) for c in target.T])
     ref = perceived_reference(study.perception, cues, dt)
     factors = error_weights(spec, study.perception)
     jets = (np.column_stack([np.interp(signal.t_s, washout.t_s, c) for c in j.T])
@@ -371,7 +379,7 @@ def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None
     solver_name = {"ipopt": "IPOPT (MUMPS)", "fatrop": "fatrop"}[spec.solver]
     where = "compiled (external)" if stage.compiled else "in CasADi's virtual machine (no C++ compiler)"
     code_path = f"optimal control ({solver_name}), stage {where}"
-    cueing = CueingResult(motion, washout.vehicle_cues, channels={"tilt_euler_rate_radps": tilt_rate},
+    cueing = CueingResult(motion, target, channels={"tilt_euler_rate_radps": tilt_rate},
                           code_path={"cueing": code_path}, axes=axes)
     run = run_study(study, run_signal, platform, cueing=cueing, cueing_params=spec)
     regularisation = spec.jerk_weight * float(np.mean(np.sum(u**2, axis=1)))

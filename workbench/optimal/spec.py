@@ -9,10 +9,12 @@ import numpy as np
 from workbench.config import check_positive
 from workbench.errors import InputError
 
-__all__ = ["CueWeights", "OptimizeSpec", "SOLVERS"]
+__all__ = ["REFERENCES", "CueWeights", "OptimizeSpec", "SOLVERS"]
 
 SOLVERS = ("ipopt", "fatrop")
 """NLP solvers of the casadi wheel the transcription can use."""
+REFERENCES = ("vehicle", "cueing")
+"""What the optimised motion's perceived cues are held to (``OptimizeSpec.reference``)."""
 
 
 @dataclass(frozen=True)
@@ -62,6 +64,12 @@ class OptimizeSpec:
     """The solver's convergence tolerance on the scaled KKT residual."""
     max_iterations: int = 500
     """Iterations per window before the solver gives up (reported, not a crash)."""
+    reference: str = "vehicle"
+    """"vehicle": the perceived cues of the unscaled vehicle (the objective itself: the optimum, the
+    bound every report compares with); "cueing": those of the cues the study's cueing algorithm
+    desires (the platform motion that best reproduces its washout, planned over the whole input
+    with every limit held: an inverse kinematics that plans ahead; not the optimum, so no report
+    takes it as the bound)."""
 
     def __post_init__(self) -> None:
         check_positive(self, "window_s", "tolerance")
@@ -71,5 +79,8 @@ class OptimizeSpec:
             raise InputError(f"overlap_s: expected a finite number >= 0, got {self.overlap_s!r}")
         if self.solver not in SOLVERS:
             raise InputError(f"solver: expected one of {', '.join(map(repr, SOLVERS))}, got {self.solver!r}")
+        if self.reference not in REFERENCES:
+            raise InputError(f"reference: expected one of {', '.join(map(repr, REFERENCES))}, "
+                             f"got {self.reference!r}")
         if self.max_iterations < 1:
             raise InputError(f"max_iterations: expected a positive integer, got {self.max_iterations!r}")
