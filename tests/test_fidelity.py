@@ -43,3 +43,16 @@ def test_cross_correlation_is_the_direct_sum_on_whole_and_blocked_signals(n, bou
                        for k in range(-bound, bound + 1)])
     got = cross_correlation(d, r, bound)
     np.testing.assert_allclose(got, direct, rtol=0, atol=1e-11 * np.abs(direct).max())
+
+
+def test_the_change_ratio_is_the_felt_cues_chatter_against_the_desireds():
+    desired = np.sin(T)
+    chatter = desired + 0.01 * (-1.0) ** np.arange(T.size)   # +-0.01 every other sample
+    fid = cue_fidelity(np.column_stack([desired] * 5 + [1e-9 * desired]),   # the last: round-off
+                       np.column_stack([desired, chatter, 2 * desired, desired, desired, chatter]), DT)
+    wanted = np.sqrt(np.mean(np.diff(desired) ** 2))
+    assert fid[0].change_ratio == pytest.approx(1.0) and fid[2].change_ratio == pytest.approx(2.0)
+    assert fid[1].change_ratio == pytest.approx(np.sqrt(np.mean(np.diff(chatter) ** 2)) / wanted)
+    assert fid[1].change_ratio > 2.0        # 0.02 per sample against 0.01 of the sine's
+    assert fid[5].change_ratio is None      # the desired cue changes by round-off only
+    assert fid[1].as_dict()["change_ratio"] == fid[1].change_ratio

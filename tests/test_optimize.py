@@ -386,6 +386,40 @@ def test_the_committed_optimum_bounds_the_studys_washout(name, ratio):
     assert washout / report["objective"]["value"] == pytest.approx(ratio, abs=0.01)   # the README's table
 
 
+def _lap_slice(name: str, t0_s: float, t1_s: float):
+    study = load_study(ROOT / "studies" / f"{name}.toml")
+    sig = study.load_signal()
+    k = (sig.t_s >= t0_s) & (sig.t_s < t1_s)
+    return study, type(sig)(sig.t_s[k] - t0_s, sig.specific_force_mps2[k], sig.angular_velocity_radps[k])
+
+
+def test_the_washout_planned_ahead_does_not_chatter_on_the_lap():
+    """Issue 16: the felt cues carry no chatter the desired ones do not have (felt f_z's RMS change
+    per 4 ms at most 2x the desired's). On 10 s of the Monza lap (30-40 s) the washout through
+    the IK gives 5.4x (joints at their jerk limits); planned ahead with jerk_weight 10
+    (studies/cms_f1_lap_planned.toml) 1.3x, every joint limit held."""
+    study, lap = _lap_slice("cms_f1_lap_planned", 30.0, 40.0)
+    through_ik = run_study(study, lap)
+    assert through_ik.fidelity[2].change_ratio > 2.0
+    result = optimize_study(study, study.optimize, lap)
+    assert result.converged and result.run.limits_passed
+    assert result.run.fidelity[2].change_ratio <= 2.0
+
+
+def test_the_committed_planned_lap_is_smoother_and_closer_to_its_washout_than_the_ik():
+    """results/cms_f1_lap_planned-optimum (the whole lap, README): every joint limit held, every
+    window converged, no axis' felt cue changes more than 2x its desired from sample to sample,
+    and every axis' RMS error against the washout's desired cues below the IK's on the same input."""
+    folder = ROOT / "results" / "cms_f1_lap_planned-optimum"
+    report = json.loads((folder / "report.json").read_text())
+    solver = json.loads((folder / "solver.json").read_text())
+    assert report["pass"] and solver["converged"] and solver["reference"] == "cueing"
+    assert all(f["change_ratio"] <= 2.0 for f in report["fidelity"].values())
+    through_ik = run_study(load_study(ROOT / "studies" / "cms_f1_lap_planned.toml"))
+    assert all(report["fidelity"][f.axis]["rms_error"] < f.rms_error for f in through_ik.fidelity)
+    assert report["objective"]["value"] < objective_value(through_ik, through_ik.study.optimize)
+
+
 def test_fatrop_finds_the_same_optimum_as_ipopt(optimum):
     """Two solvers of the casadi wheel, one structure-exploiting, agree on a short stretch."""
     study, _ = optimum

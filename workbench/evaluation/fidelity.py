@@ -19,6 +19,10 @@ reaches the rider through translation and tilt both, so it has no single one).""
 UNITS = {"fx": "m/s^2", "fy": "m/s^2", "fz": "m/s^2", "wx": "rad/s", "wy": "rad/s", "wz": "rad/s"}
 MAX_DELAY_S = 1.0
 """Delays are searched within +-1 s (cueing lags are tens to hundreds of milliseconds)."""
+CHANGE_FLOOR = 1e-6
+"""A desired cue whose peak-to-peak is below this share of max(1, its size) counts as constant for
+``AxisFidelity.change_ratio`` (its changes are round-off: 3e-8 m/s^2 of forward cue on a lateral
+step; a ratio to them means nothing)."""
 MIN_DELAY_CORRELATION = 0.2
 """Below this normalised cross-correlation peak a delay means nothing (a choice): undetermined."""
 
@@ -29,7 +33,9 @@ class AxisFidelity:
     reproduced cue behind the desired one by cross-correlation (positive: reproduced lags).
     Correlation is None when either signal is constant; delay is None (undetermined) then too,
     and when the cross-correlation peaks at the search bound or is too weak to mean anything
-    (``estimate_delay_s``)."""
+    (``estimate_delay_s``). ``change_ratio``: chatter, the RMS of the reproduced cue's change from
+    sample to sample over the desired's (1: as smooth; None when the desired is constant to
+    ``CHANGE_FLOOR``)."""
 
     axis: str
     rms_error: float
@@ -42,19 +48,29 @@ class AxisFidelity:
         """Computed when first read (a tuning trial that does not use it does not pay for it)."""
         return estimate_delay_s(*self.signals)
 
+    @functools.cached_property
+    def change_ratio(self) -> float | None:
+        """Computed when first read, as ``delay_s``."""
+        desired, reproduced, _ = self.signals
+        if desired.size < 2 or not _varies(desired, CHANGE_FLOOR):
+            return None
+        change = lambda x: float(np.sqrt(np.mean(np.square(np.diff(x)))))
+        return change(reproduced) / change(desired)
+
     def as_dict(self) -> dict:
         return {
             "unit": UNITS[self.axis],
             "rms_error": self.rms_error,
             "correlation": self.correlation,
             "delay_s": self.delay_s,
+            "change_ratio": self.change_ratio,
         }
 
 
-def _varies(x: np.ndarray) -> bool:
-    """Not constant: peak-to-peak above 1e-12 of max(1, max |x|) (two passes over x)."""
+def _varies(x: np.ndarray, share: float = 1e-12) -> bool:
+    """Not constant: peak-to-peak above ``share`` of max(1, max |x|) (two passes over x)."""
     hi, lo = float(np.max(x)), float(np.min(x))
-    return hi - lo > 1e-12 * max(1.0, hi, -lo)
+    return hi - lo > share * max(1.0, hi, -lo)
 
 
 def estimate_delay_s(desired: np.ndarray, reproduced: np.ndarray, period_s: float,

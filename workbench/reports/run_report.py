@@ -23,7 +23,8 @@ __all__ = ["DOFS", "axes_table", "cue_columns", "perception_markdown", "percepti
            "report_dict", "timeseries_columns", "write_run"]
 
 FIDELITY_DEFINITION = (
-    "RMS of (felt - desired), Pearson correlation and delay by cross-correlation (positive: felt lags), per "
+    "RMS of (felt - desired), Pearson correlation, delay by cross-correlation (positive: felt lags) and "
+    "change ratio (chatter: RMS of the felt cue's change from sample to sample over the desired's), per "
     "axis; desired = the cues the cueing algorithm means the rider to feel (classical washout: the vehicle "
     "cues after scaling and limiting; cylindrical washout: the cues of its desired head motion; MPC and the "
     "optimum: the unscaled vehicle cues), felt = "
@@ -240,12 +241,12 @@ def _delay(x) -> str:
 
 
 def _fidelity_table(fidelity, realised_dofs) -> list[str]:
-    rows = ["| axis | RMS error | correlation | delay [s] |", "|---|---|---|---|"]
+    rows = ["| axis | RMS error | correlation | delay [s] | change ratio |", "|---|---|---|---|---|"]
     for f in fidelity:
         dof = ROTATION_DOF.get(f.axis)
         axis = f.axis if dof is None or dof in realised_dofs else f"{f.axis} (no {dof} on this platform)"
         rows.append(f"| {axis} | {f.rms_error:.4g} {UNITS[f.axis]} | {_fmt(f.correlation, 3)} "
-                    f"| {_delay(f.delay_s)} |")
+                    f"| {_delay(f.delay_s)} | {_fmt(f.change_ratio, 3)} |")
     return rows
 
 
