@@ -54,8 +54,8 @@ class AxisFidelity:
         desired, reproduced, _ = self.signals
         if desired.size < 2 or not _varies(desired, CHANGE_FLOOR):
             return None
-        change = lambda x: float(np.sqrt(np.mean(np.square(np.diff(x)))))
-        return change(reproduced) / change(desired)
+        dd, dr = np.diff(desired), np.diff(reproduced)
+        return float(np.sqrt(np.dot(dr, dr) / np.dot(dd, dd)))
 
     def as_dict(self) -> dict:
         return {
