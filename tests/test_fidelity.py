@@ -55,4 +55,3 @@ def test_the_change_ratio_is_the_felt_cues_chatter_against_the_desireds():
     assert fid[1].change_ratio == pytest.approx(np.sqrt(np.mean(np.diff(chatter) ** 2)) / wanted)
     assert fid[1].change_ratio > 2.0        # 0.02 per sample against 0.01 of the sine's
     assert fid[5].change_ratio is None      # the desired cue changes by round-off only
-    assert fid[1].as_dict()["change_ratio"] == fid[1].change_ratio

@@ -63,7 +63,6 @@ class AxisFidelity:
             "rms_error": self.rms_error,
             "correlation": self.correlation,
             "delay_s": self.delay_s,
-            "change_ratio": self.change_ratio,
         }
 
 

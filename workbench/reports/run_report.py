@@ -23,14 +23,15 @@ __all__ = ["DOFS", "axes_table", "cue_columns", "perception_markdown", "percepti
            "report_dict", "timeseries_columns", "write_run"]
 
 FIDELITY_DEFINITION = (
-    "RMS of (felt - desired), Pearson correlation, delay by cross-correlation (positive: felt lags) and "
-    "change ratio (chatter: RMS of the felt cue's change from sample to sample over the desired's), per "
-    "axis; desired = the cues the cueing algorithm means the rider to feel (classical washout: the vehicle "
-    "cues after scaling and limiting; cylindrical washout: the cues of its desired head motion; MPC and the "
-    "optimum: the unscaled vehicle cues), felt = "
-    "specific force and angular velocity at the rider's reference point (rider frame) on the motion the "
-    "platform makes; vehicle_fidelity: the same against the unscaled vehicle cues; commanded_fidelity: "
-    "against the cues of the commanded motion on ideal axes (where a tracker stands between)")
+    "RMS of (felt - desired), Pearson correlation and delay by cross-correlation (positive: felt lags), "
+    "per axis, and in fidelity the change ratio (chatter: the RMS of the felt cue's change from sample to "
+    "sample over the desired's); desired = the cues the cueing algorithm means the rider to feel "
+    "(classical washout: the vehicle cues after scaling and limiting; cylindrical washout: the cues of its "
+    "desired head motion; MPC and the optimum: the unscaled vehicle cues; a washout planned ahead, "
+    "[optimize] reference = \"cueing\": the washout's), felt = specific force and angular velocity at the "
+    "rider's reference point (rider frame) on the motion the platform makes; vehicle_fidelity: the same "
+    "against the unscaled vehicle cues; commanded_fidelity: against the cues of the commanded motion on "
+    "ideal axes (where a tracker stands between)")
 
 
 def write_run(result: RunResult, out_dir: str | Path, force: bool = False, plots: bool = True,
@@ -147,7 +148,7 @@ def report_dict(result: RunResult, plots: bool = True) -> dict:
                  "commanded": _ranges(real.commanded_pose), "made": _ranges(real.pose)},
         "notes": list(real.notes),
         "diagnostics": real.diagnostics,
-        "fidelity": {f.axis: f.as_dict() for f in result.fidelity},
+        "fidelity": {f.axis: {**f.as_dict(), "change_ratio": f.change_ratio} for f in result.fidelity},
         "vehicle_fidelity": {f.axis: f.as_dict() for f in result.vehicle_fidelity},
         "commanded_fidelity": None if result.commanded_fidelity is None else {
             f.axis: f.as_dict() for f in result.commanded_fidelity},
@@ -240,13 +241,15 @@ def _delay(x) -> str:
     return "undetermined" if x is None else _fmt(x, 3)
 
 
-def _fidelity_table(fidelity, realised_dofs) -> list[str]:
-    rows = ["| axis | RMS error | correlation | delay [s] | change ratio |", "|---|---|---|---|---|"]
+def _fidelity_table(fidelity, realised_dofs, chatter: bool = False) -> list[str]:
+    """The fidelity table of report.md; ``chatter``: with each axis' change ratio."""
+    rows = ["| axis | RMS error | correlation | delay [s] |" + (" change ratio |" if chatter else ""),
+            "|---|---|---|---|" + ("---|" if chatter else "")]
     for f in fidelity:
         dof = ROTATION_DOF.get(f.axis)
         axis = f.axis if dof is None or dof in realised_dofs else f"{f.axis} (no {dof} on this platform)"
         rows.append(f"| {axis} | {f.rms_error:.4g} {UNITS[f.axis]} | {_fmt(f.correlation, 3)} "
-                    f"| {_delay(f.delay_s)} | {_fmt(f.change_ratio, 3)} |")
+                    f"| {_delay(f.delay_s)} |" + (f" {_fmt(f.change_ratio, 3)} |" if chatter else ""))
     return rows
 
 
@@ -305,7 +308,7 @@ def _markdown(result: RunResult, report: dict, extra: tuple[str, ...] = ()) -> s
         lines += ["", "Share of samples in which the safety filter braked: " + ", ".join(
             f"{k} {100 * v:.1f} %" for k, v in report["braking_share"].items()) + "."]
     lines += ["", "## Cue fidelity", "", report["fidelity_definition"] + ".", "",
-              *_fidelity_table(result.fidelity, result.platform.realised_dofs)]
+              *_fidelity_table(result.fidelity, result.platform.realised_dofs, chatter=True)]
     if result.commanded_fidelity is not None:
         lines += ["", "Felt versus commanded (ideal axes):", "",
                   *_fidelity_table(result.commanded_fidelity, result.platform.realised_dofs)]
