@@ -61,7 +61,7 @@ def write_columns(path: Path, columns: dict[str, np.ndarray]) -> None:
                                    DIGITS, buffer, capacity)
             if size < 0:
                 raise RuntimeError(f"{path.name}: a block of rows did not fit its buffer")
-            return buffer.raw[:size]
+            return ctypes.string_at(buffer, size)
 
         workers = min(os.cpu_count() or 1, 8)
         with ThreadPoolExecutor(workers) as pool:
