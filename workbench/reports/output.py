@@ -143,6 +143,10 @@ def _check_once(final: Path, kind: str, study: str | None, force: bool, settled:
     writable = os.access(final, os.W_OK | os.X_OK)
     marker = None if empty or force else read_marker(final)
     same_folder()  # what was read is the folder at ``final``, not one a swap moved away meanwhile
+    if not writable and not settled and (os.access(final, os.W_OK | os.X_OK) or _identity(final) != before):
+        # a swap between the reads: a folder renamed away and back by then (its inode reused) passes
+        # same_folder, but the path check above met no folder there, which is never writable
+        raise _Moved
     if not writable:
         raise InputError(f"{final}: the output folder is not writable; give another --out")
     if empty or force:
