@@ -118,7 +118,6 @@ def _repeated(one, minutes: float):
 _LONG_RUN = """
 import json, resource, shutil, sys, tempfile, time
 from pathlib import Path
-import numpy as np
 from benchmarks.__main__ import _paper_study, _repeated
 from workbench.chain import run_study
 from workbench.reports.run_report import report_dict, write_run
