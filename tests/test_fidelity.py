@@ -3,7 +3,13 @@
 import numpy as np
 import pytest
 
-from workbench.evaluation.fidelity import MAX_DELAY_S, cross_correlation, cue_fidelity, estimate_delay_s
+from workbench.evaluation.fidelity import (
+    MAX_DELAY_S,
+    cross_correlation,
+    cue_fidelity,
+    estimate_delay_s,
+    pearson,
+)
 
 DT = 0.01
 T = np.arange(0.0, 30.0, DT)
@@ -43,6 +49,21 @@ def test_cross_correlation_is_the_direct_sum_on_whole_and_blocked_signals(n, bou
                        for k in range(-bound, bound + 1)])
     got = cross_correlation(d, r, bound)
     np.testing.assert_allclose(got, direct, rtol=0, atol=1e-11 * np.abs(direct).max())
+    # centred: the same sums of the signals less their means, and the centred signals' norms
+    offset = 3.0 + np.linspace(0.0, 1.0, n)            # a mean far from zero, and a drift
+    centred, norms = cross_correlation(d + 5.0, r + offset, bound, centred=True)
+    dc, rc = d + 5.0 - (d + 5.0).mean(), r + offset - (r + offset).mean()
+    np.testing.assert_allclose(centred, cross_correlation(dc, rc, bound), rtol=0,
+                               atol=1e-11 * np.abs(direct).max())
+    np.testing.assert_allclose(norms, (np.linalg.norm(dc), np.linalg.norm(rc)), rtol=1e-13)
+
+
+def test_pearson_is_numpys_correlation():
+    rng = np.random.default_rng(7)
+    d = 9.81 + 0.01 * rng.standard_normal(5000)           # a small cue on a large mean (f_z)
+    for r in (d + 0.02 * rng.standard_normal(5000), -d, 2 * d + 1):
+        assert pearson(d, r) == pytest.approx(np.corrcoef(d, r)[0, 1], abs=1e-13)
+    assert -1.0 <= pearson(d, -d) <= -1.0 + 1e-15 and 1.0 - 1e-15 <= pearson(d, 2 * d + 1) <= 1.0
 
 
 def test_the_change_ratio_is_the_felt_cues_chatter_against_the_desireds():

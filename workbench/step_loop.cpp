@@ -11,10 +11,11 @@ extern "C" {
 
 extern "C" {
 
-// n samples from state x (nx, updated in place) over inputs u (n, nu, one sample per row) with
-// coefficients c; writes y (ny, n): output j of sample k at y[j * n + k], so that each output is
-// one contiguous series. Returns n, or the sample whose evaluation failed.
-int64_t wb_steps(int64_t n, int64_t nx, int64_t nu, int64_t ny, double* x, const double* u,
+// n samples from state x (nx, updated in place) over inputs u (n rows of nu, row k at
+// u + k * u_stride: rows may overlap) with coefficients c; writes y (ny, n): output j of sample k
+// at y[j * n + k], so that each output is one contiguous series. Returns n, or the sample whose
+// evaluation failed.
+int64_t wb_steps(int64_t n, int64_t nx, int64_t u_stride, int64_t ny, double* x, const double* u,
                  const double* c, double* y) {
     casadi_int sz_arg, sz_res, sz_iw, sz_w;
     WB_STEP_WORK(&sz_arg, &sz_res, &sz_iw, &sz_w);
@@ -32,7 +33,7 @@ int64_t wb_steps(int64_t n, int64_t nx, int64_t nu, int64_t ny, double* x, const
     for (int64_t k0 = 0; k0 < n; k0 += kBlock) {
         const int64_t m = n - k0 < kBlock ? n - k0 : kBlock;
         for (int64_t i = 0; i < m; ++i) {
-            arg[1] = u + (k0 + i) * nu;
+            arg[1] = u + (k0 + i) * u_stride;
             res[1] = block.data() + i * ny;
             if (WB_STEP(arg.data(), res.data(), iw.data(), w.data(), 0)) return k0 + i;
             std::memcpy(x, next.data(), sizeof(double) * nx);

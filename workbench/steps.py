@@ -107,8 +107,13 @@ class StepLoop:
 
     def run(self, x0: np.ndarray, u: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(x after the last sample (nx,), y (n, ny)) for inputs u (n, nu) from state x0; y is
-        column-major (each output one contiguous series, ``y[:, j]`` cheap to read)."""
-        u = np.ascontiguousarray(u, dtype=np.float64).reshape(-1, self.nu)
+        column-major (each output one contiguous series, ``y[:, j]`` cheap to read). Rows of u
+        that lie evenly apart, each contiguous, are read where they lie (they may overlap: a
+        ``sliding_window_view``); other layouts are copied first."""
+        u = np.asarray(u, dtype=np.float64).reshape(-1, self.nu)
+        rows_apart = u.strides[0] // 8 if u.strides[1] == 8 and u.strides[0] % 8 == 0 else None
+        if self._lib is None or rows_apart is None or rows_apart < 0:
+            u, rows_apart = np.ascontiguousarray(u), self.nu
         c = np.ascontiguousarray(c, dtype=np.float64).ravel()
         x = np.array(x0, dtype=np.float64).ravel()
         if (x.size, c.size) != (self.nx, self.nc):
@@ -123,8 +128,8 @@ class StepLoop:
             states, y = run_steps(self.step, x, (u.T, repeated), n)
             return states[:, -1].copy(), np.asfortranarray(y.T)
         y = np.empty((self.ny, n))
-        done = self._lib.wb_steps(n, self.nx, self.nu, self.ny, x.ctypes.data, u.ctypes.data, c.ctypes.data,
-                                  y.ctypes.data)
+        done = self._lib.wb_steps(n, self.nx, rows_apart, self.ny, x.ctypes.data, u.ctypes.data,
+                                  c.ctypes.data, y.ctypes.data)
         if done != n:
             raise RuntimeError(f"{self.step.name()}: the compiled step failed at sample {done}")
         return x, y.T

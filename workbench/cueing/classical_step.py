@@ -61,7 +61,7 @@ OUTPUTS = {"position_m": slice(0, 3), "velocity_mps": slice(3, 6), "acceleration
            "tilt_rad": slice(18, 20), "tilt_rate_radps": slice(20, 22), "high_pass_euler_rad": slice(22, 25),
            "base_frame_acceleration_mps2": slice(25, 28), "shaped_cues": slice(28, 34),
            "tilt_asin_arguments": slice(34, 36)}
-N_INPUTS = 14
+N_INPUTS = 16
 N_STATES = 40
 
 
@@ -77,17 +77,15 @@ def parameter_vector(params, period_s: float) -> np.ndarray:
 
 
 def step_inputs(f: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """(N, 14) step inputs for specific force f and angular velocity w (N, 3) each."""
+    """(N, 16) step inputs for specific force f and angular velocity w (N, 3) each: row k holds
+    sample k's (f, w, first-sample flag, last-sample flag) and then sample k + 1's (the last
+    sample's repeated), as overlapping views of one (N + 1, 8) table."""
     n = len(f)
-    u = np.empty((n, N_INPUTS))
-    for col, arr in ((0, f), (6, w)):
-        u[:, col:col + 3] = arr
-        u[:-1, col + 3:col + 6] = arr[1:]
-        u[-1, col + 3:col + 6] = arr[-1]
-    u[:, 12:] = 0.0
-    u[0, 12] = 1.0
-    u[-1, 13] = 1.0
-    return u
+    table = np.empty((n + 1, N_INPUTS // 2))
+    table[:n, 0:3], table[:n, 3:6], table[:n, 6:] = f, w, 0.0
+    table[0, 6] = table[n - 1, 7] = 1.0
+    table[n] = table[n - 1]
+    return np.lib.stride_tricks.sliding_window_view(table.ravel(), N_INPUTS)[::N_INPUTS // 2]
 
 
 # -- the tilt coordination's jets: (value, first derivative, second derivative) of expressions --
@@ -299,7 +297,7 @@ def washout_functions(mode: str, angle_limited: bool, rate_limited: bool):
     target0 = ((x[32], x[33], x[34]), (x[35], x[36], x[37]), x[38:40])
     a2_0 = ca.vertcat(*[xa[j][3] for j in range(3)])
     u = ca.SX.sym("u", N_INPUTS)
-    f0, f1n, w0, w1n, first, last = u[0:3], u[3:6], u[6:9], u[9:12], u[12], u[13]
+    f0, w0, first, last, f1n, w1n = u[0:3], u[3:6], u[6], u[7], u[8:11], u[11:14]
 
     fs0, ws0 = shaped(f0, w0)
     fs1, ws1 = shaped(f1n, w1n)

@@ -26,7 +26,7 @@ from workbench.config import check_positive
 from workbench.cueing.classical import Axes
 from workbench.cueing.filters import FirstOrderHold
 from workbench.errors import InputError
-from workbench.evaluation.fidelity import AXES, AxisFidelity
+from workbench.evaluation.fidelity import AXES, AxisFidelity, pearson, varies
 
 __all__ = ["CanalModel", "OtolithModel", "PerceptionMetrics", "PerceptionModel", "PerceptionResult",
            "SensorModel", "evaluate_perception", "perceive", "perception_code_path", "perception_metrics",
@@ -182,11 +182,12 @@ def perceive(model: PerceptionModel, cues: np.ndarray, period_s: float) -> np.nd
     settled on the first sample (compiled, ``SensorModel``)."""
     sensors = sensor_model(model, period_s)
     cues = np.asarray(cues, dtype=float)
-    first = cues[0].copy()
-    u = np.empty((len(cues), 12))   # (v_k, v_k+1): the deviations from the first sample and successors
-    np.subtract(cues, first, out=u[:, :6])
-    u[:-1, 6:] = u[1:, :6]
-    u[-1, 6:] = u[-1, :6]
+    first, n = cues[0].copy(), len(cues)
+    deviations = np.empty((n + 1, 6))   # from the first sample; the last one repeated
+    np.subtract(cues, first, out=deviations[:n])
+    deviations[n] = deviations[n - 1]
+    # row k: (v_k, v_k+1), overlapping views of the deviations
+    u = np.lib.stride_tricks.sliding_window_view(deviations.ravel(), 12)[::6]
     _, y = _sensor_loop(sensors.step).run(np.zeros(sensors.n_states), u, sensors.coefficients)
     y += sensors.dc * first
     return y
@@ -217,15 +218,15 @@ def perception_metrics(model: PerceptionModel, vehicle_perceived: np.ndarray, si
     out = []
     thresholds = model.thresholds
     for j, axis in enumerate(AXES):
-        v = vehicle_perceived[:, j] - (vehicle_perceived[0, j] if j < 3 else 0.0)
-        s = sim_perceived[:, j] - (sim_perceived[0, j] if j < 3 else 0.0)
+        v, s = vehicle_perceived[:, j], sim_perceived[:, j]
+        if j < 3:
+            v, s = v - v[0], s - s[0]
         th = thresholds[j]
         err = s - v
         sim_felt, veh_felt = np.abs(s) > th, np.abs(v) > th
         false = sim_felt & (~veh_felt | (np.sign(s) != np.sign(v)))
-        varies = np.ptp(v) > 0 and np.ptp(s) > 0
         out.append(PerceptionMetrics(
-            axis, float(np.sqrt(np.mean(err**2))), float(np.corrcoef(v, s)[0, 1]) if varies else None,
+            axis, float(np.sqrt(np.mean(err**2))), pearson(v, s) if varies(v) and varies(s) else None,
             signals=(v, s, period_s), error_above_threshold_share=float(np.mean(np.abs(err) > th)),
             false_cue_share=float(np.mean(false))))
     return tuple(out)

@@ -60,7 +60,7 @@ def optimum_key(study, signal) -> str:
     spec = study.optimize
     digest = hashlib.sha256()
     for array in (signal.t_s, signal.specific_force_mps2, signal.angular_velocity_radps):
-        digest.update(np.ascontiguousarray(array, dtype=float).tobytes())
+        digest.update(memoryview(np.ascontiguousarray(array, dtype=float)).cast("B"))
     digest.update(repr((study.platform, study.perception, study.cueing.gravity_mps2, spec.weights,
                         spec.jerk_weight, spec.window_s, spec.overlap_s)).encode())
     return digest.hexdigest()[:32]

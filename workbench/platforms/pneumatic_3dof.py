@@ -194,11 +194,16 @@ class Pneumatic3Dof(LegKinematics):
         Evaluated sample by sample by ``sample_model`` (compiled, ``steps.StepLoop``).
         """
         x, dx, ddx = (np.atleast_2d(np.asarray(v, dtype=float)) for v in (x, dx, ddx))
-        _, y = _sample_loop(self.geometry).run(np.zeros(0), np.hstack([x, dx, ddx]), np.zeros(0))
+        return self._trajectory(t_s, np.hstack([x, dx, ddx]))
+
+    def _trajectory(self, t_s: np.ndarray, jets: np.ndarray) -> PlatformTrajectory:
+        """``trajectory`` of the jets (x, dx, ddx) side by side, (N, 9)."""
+        _, y = _sample_loop(self.geometry).run(np.zeros(0), jets, np.zeros(0))
         bad = ~(y[:, 36] <= 1e-11)
         if bad.any():
             k = int(np.argmax(bad))
-            raise InputError(f"3-DOF inverse kinematics: no solution for pose {x[k].tolist()} (sample {k})")
+            raise InputError(f"3-DOF inverse kinematics: no solution for pose {jets[k, :3].tolist()} "
+                             f"(sample {k})")
         cols = [y[:, i:i + 3] for i in range(0, 36, 3)]
         return PlatformTrajectory(np.asarray(t_s, dtype=float), *cols[:9], body_frame=tuple(cols[9:]))
 
@@ -373,13 +378,13 @@ class Pneumatic3Dof(LegKinematics):
 
     def inverse_kinematics(self, motion: PlatformMotion) -> PlatformTrajectory:
         """Heave, roll and pitch of the command; its surge, sway and yaw are not independent DOFs here."""
-        idx = lambda arr_pos, arr_ang: np.column_stack([arr_pos[:, 2], arr_ang[:, 0], arr_ang[:, 1]])
-        return self.trajectory(
-            motion.t_s,
-            idx(motion.position_m, motion.euler_rad),
-            idx(motion.velocity_mps, motion.euler_rate_radps),
-            idx(motion.acceleration_mps2, motion.euler_acc_radps2),
-        )
+        m = motion
+        jets = np.empty((len(m.t_s), 9))                   # (heave, roll, pitch) and derivatives
+        pairs = ((m.position_m, m.euler_rad), (m.velocity_mps, m.euler_rate_radps),
+                 (m.acceleration_mps2, m.euler_acc_radps2))
+        for k, (linear, angular) in enumerate(pairs):
+            jets[:, 3 * k], jets[:, 3 * k + 1:3 * k + 3] = linear[:, 2], angular[:, :2]
+        return self._trajectory(m.t_s, jets)
 
     def follow(self, t_s, actuator_m, actuator_mps, actuator_mps2) -> PlatformTrajectory:
         """The pose, twist and leg motion of the legs' motion (N, 3 each): ``follow_model``

@@ -104,8 +104,8 @@ def _checks(check) -> list[dict]:
 
 
 def _ranges(pose) -> dict[str, list[float]]:
-    values = np.hstack([pose.position_m, pose.euler_rad])
-    return {d: [float(values[:, j].min()), float(values[:, j].max())] for j, d in enumerate(DOFS)}
+    columns = [*pose.position_m.T, *pose.euler_rad.T]
+    return {d: [float(c.min()), float(c.max())] for d, c in zip(DOFS, columns, strict=True)}
 
 
 def report_dict(result: RunResult, plots: bool = True) -> dict:

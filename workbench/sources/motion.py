@@ -9,6 +9,7 @@ frame, expressed in the vehicle frame [rad/s].
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import math
 import os
@@ -87,9 +88,10 @@ class MotionSignal:
     def duration_s(self) -> float:
         return float(self.t_s[-1] - self.t_s[0])
 
-    @property
+    @functools.cached_property
     def is_uniform(self) -> bool:
-        """True when the sample period is constant (relative tolerance 1e-6)."""
+        """True when the sample period is constant (relative tolerance 1e-6; the arrays are
+        read-only, so computed once)."""
         dt = np.diff(self.t_s)
         return bool(np.all(np.abs(dt - dt.mean()) <= _UNIFORM_RTOL * dt.mean()))
 
