@@ -64,6 +64,7 @@ def test_pearson_is_numpys_correlation():
     for r in (d + 0.02 * rng.standard_normal(5000), -d, 2 * d + 1):
         assert pearson(d, r) == pytest.approx(np.corrcoef(d, r)[0, 1], abs=1e-13)
     assert -1.0 <= pearson(d, -d) <= -1.0 + 1e-15 and 1.0 - 1e-15 <= pearson(d, 2 * d + 1) <= 1.0
+    assert pearson(d, np.full_like(d, 9.81)) is None   # a constant signal has no correlation
 
 
 def test_the_change_ratio_is_the_felt_cues_chatter_against_the_desireds():

@@ -18,7 +18,7 @@ import numpy as np
 
 from workbench import native
 
-__all__ = ["InPlaceCall", "StepLoop", "run_steps"]
+__all__ = ["InPlaceCall", "StepLoop", "row_pairs", "run_steps"]
 
 CHUNK = 4096
 
@@ -40,6 +40,14 @@ def run_steps(step: ca.Function, x0, inputs: tuple[np.ndarray, ...], n: int,
         x = result[0][:, -1]
         parts.append(result)
     return [np.hstack(column) for column in zip(*parts)]
+
+
+def row_pairs(table: np.ndarray) -> np.ndarray:
+    """(N, 2 w) rows (table[k], table[k + 1]) of a C-contiguous (N + 1, w) table, as overlapping
+    views of it (``StepLoop.run`` reads them where they lie): a step's inputs at a sample and the
+    next."""
+    width = table.shape[1]
+    return np.lib.stride_tricks.sliding_window_view(table.ravel(), 2 * width)[::width]
 
 
 class InPlaceCall:

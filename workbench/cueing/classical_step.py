@@ -39,7 +39,7 @@ import numpy as np
 from workbench.cueing.filters import companion_sx, first_order_hold_sx
 from workbench.ops import CasadiOps
 from workbench.rotations import euler_rates_sx, rotation_zyx_sx
-from workbench.steps import StepLoop
+from workbench.steps import StepLoop, row_pairs
 
 __all__ = ["N_INPUTS", "OUTPUTS", "PARAMETERS", "WashoutModel", "parameter_vector", "step_inputs",
            "tilt_jets", "washout_functions", "washout_model"]
@@ -85,7 +85,7 @@ def step_inputs(f: np.ndarray, w: np.ndarray) -> np.ndarray:
     table[:n, 0:3], table[:n, 3:6], table[:n, 6:] = f, w, 0.0
     table[0, 6] = table[n - 1, 7] = 1.0
     table[n] = table[n - 1]
-    return np.lib.stride_tricks.sliding_window_view(table.ravel(), N_INPUTS)[::N_INPUTS // 2]
+    return row_pairs(table)
 
 
 # -- the tilt coordination's jets: (value, first derivative, second derivative) of expressions --

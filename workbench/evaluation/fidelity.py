@@ -73,9 +73,12 @@ def varies(x: np.ndarray, share: float = 1e-12) -> bool:
     return hi - lo > share * max(1.0, hi, -lo)
 
 
-def pearson(x: np.ndarray, y: np.ndarray) -> float:
+def pearson(x: np.ndarray, y: np.ndarray) -> float | None:
     """Pearson correlation of two (N,) signals, from their deviations from their means (as
-    ``np.corrcoef``, without stacking them into one (2, N) copy)."""
+    ``np.corrcoef``, without stacking them into one (2, N) copy); None when either is constant
+    (``varies``)."""
+    if not (varies(x) and varies(y)):
+        return None
     dx, dy = x - x.mean(), y - y.mean()
     return float(np.clip(np.dot(dx, dy) / np.sqrt(np.dot(dx, dx) * np.dot(dy, dy)), -1.0, 1.0))
 
@@ -131,7 +134,7 @@ def cross_correlation(d: np.ndarray, r: np.ndarray, bound: int, centred: bool = 
     r_at = 0 if whole else bound                       # r's first sample in its buffer
     for signal, buffer in ((d, d_blocks[:n]), (r, r_padded[r_at:r_at + n])):
         np.subtract(signal, signal.mean() if centred else 0.0, out=buffer)
-    norms = (np.linalg.norm(d_blocks[:n]), np.linalg.norm(r_padded[r_at:r_at + n]))
+    norms = (np.linalg.norm(d_blocks[:n]), np.linalg.norm(r_padded[r_at:r_at + n])) if centred else None
     if whole:
         xc = sp_fft.irfft(sp_fft.rfft(r_padded) * np.conj(sp_fft.rfft(d_blocks)), size)
         c = xc[np.arange(-bound, bound + 1) % size]
@@ -154,6 +157,5 @@ def cue_fidelity(desired: np.ndarray, reproduced: np.ndarray, period_s: float) -
     for j, axis in enumerate(AXES):
         d, r = desired[:, j], reproduced[:, j]
         rms = float(np.sqrt(np.mean((r - d) ** 2)))
-        corr = pearson(d, r) if varies(d) and varies(r) else None
-        out.append(AxisFidelity(axis, rms, corr, (d, r, period_s)))
+        out.append(AxisFidelity(axis, rms, pearson(d, r), (d, r, period_s)))
     return tuple(out)

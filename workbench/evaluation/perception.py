@@ -26,7 +26,8 @@ from workbench.config import check_positive
 from workbench.cueing.classical import Axes
 from workbench.cueing.filters import FirstOrderHold
 from workbench.errors import InputError
-from workbench.evaluation.fidelity import AXES, AxisFidelity, pearson, varies
+from workbench.evaluation.fidelity import AXES, AxisFidelity, pearson
+from workbench.steps import StepLoop, row_pairs
 
 __all__ = ["CanalModel", "OtolithModel", "PerceptionMetrics", "PerceptionModel", "PerceptionResult",
            "SensorModel", "evaluate_perception", "perceive", "perception_code_path", "perception_metrics",
@@ -167,8 +168,6 @@ def sensor_model(model: PerceptionModel, period_s: float) -> SensorModel:
 
 @functools.lru_cache(maxsize=32)
 def _sensor_loop(step: ca.Function):
-    from workbench.steps import StepLoop
-
     return StepLoop(step)
 
 
@@ -186,8 +185,7 @@ def perceive(model: PerceptionModel, cues: np.ndarray, period_s: float) -> np.nd
     deviations = np.empty((n + 1, 6))   # from the first sample; the last one repeated
     np.subtract(cues, first, out=deviations[:n])
     deviations[n] = deviations[n - 1]
-    # row k: (v_k, v_k+1), overlapping views of the deviations
-    u = np.lib.stride_tricks.sliding_window_view(deviations.ravel(), 12)[::6]
+    u = row_pairs(deviations)           # row k: (v_k, v_k+1)
     _, y = _sensor_loop(sensors.step).run(np.zeros(sensors.n_states), u, sensors.coefficients)
     y += sensors.dc * first
     return y
@@ -226,7 +224,7 @@ def perception_metrics(model: PerceptionModel, vehicle_perceived: np.ndarray, si
         sim_felt, veh_felt = np.abs(s) > th, np.abs(v) > th
         false = sim_felt & (~veh_felt | (np.sign(s) != np.sign(v)))
         out.append(PerceptionMetrics(
-            axis, float(np.sqrt(np.mean(err**2))), pearson(v, s) if varies(v) and varies(s) else None,
+            axis, float(np.sqrt(np.mean(err**2))), pearson(v, s),
             signals=(v, s, period_s), error_above_threshold_share=float(np.mean(np.abs(err) > th)),
             false_cue_share=float(np.mean(false))))
     return tuple(out)
