@@ -553,22 +553,18 @@ def bench_tuning_storage(trials: int) -> list[dict]:
     return rows
 
 
-def bench_optimize(name: str, study: Path, seconds_of_input: float | None,
-                   rate_hz: float | None = None) -> dict:
+def bench_optimize(name: str, study: Path, seconds_of_input: float | None) -> dict:
     """`workbench optimize`'s computation (``optimize_study``: the washout warm start, the windows'
-    solves, the evaluation) on ``study``'s input (its first ``seconds_of_input``; None: all;
-    planned at ``rate_hz``, default the input's), the stage library built beforehand; baseline:
-    the study's washout run on the same input."""
+    solves, the evaluation) on ``study``'s input (its first ``seconds_of_input``; None: all), the
+    stage library built beforehand; baseline: the study's washout run on the same input."""
     from workbench.optimal.problem import optimize_study
 
     study = load_study(study)
     signal = study.load_signal()
-    if rate_hz is not None:
-        signal = signal.resampled(1.0 / rate_hz)
     if seconds_of_input is not None:
         signal = _head(signal, int(round(seconds_of_input / signal.period_s)) + 1)
     warm = _head(signal, min(signal.n_samples, 201))
-    optimize_study(study, dataclasses.replace(study.optimize, window_s=1.0, overlap_s=0.0), warm)  # builds
+    optimize_study(study, dataclasses.replace(study.optimize, window_s=1.0, overlap_s=2.0), warm)  # builds
     t0 = time.perf_counter()
     _as_run(study, signal)
     base_s = time.perf_counter() - t0
@@ -654,7 +650,7 @@ def _rows(quick: bool) -> dict:
         "optimize_3dof_monza_100hz": lambda: bench_optimize(
             "optimize_3dof_monza_100hz", ROOT / "studies" / "pneumatic_3dof_monza.toml", short),
         "optimize_robot_monza_50hz": lambda: bench_optimize(
-            "optimize_robot_monza_50hz", ROOT / "studies" / "cms_f1_lap.toml", short, rate_hz=50.0),
+            "optimize_robot_monza_50hz", ROOT / "studies" / "cms_f1_lap_50hz.toml", short),
         "mpc_3dof_100hz": lambda: bench_mpc("mpc_3dof_100hz", ROOT / "studies" / "pneumatic_3dof_mpc.toml"),
         "mpc_3dof_monza_100hz": lambda: bench_mpc(
             "mpc_3dof_monza_100hz", ROOT / "studies" / "pneumatic_3dof_monza_mpc.toml", short),

@@ -179,6 +179,18 @@ def test_a_start_the_limits_cannot_recover_from_is_reported_as_infeasible(optimu
         optimize_study(study, replace(study.optimize, max_iterations=200), result.run.signal, start=start)
 
 
+def test_a_window_left_without_room_to_brake_is_blamed_on_the_windows_not_the_limits():
+    """Windows of 1 s with no preview on 4 s of the robot's lap (50 Hz): the second keeps a motion
+    that ends, at 2 s, where no joint motion keeps every limit; the input itself has a solution
+    (with 2 s of preview both windows converge), so the message names the overlap."""
+    study = load_study(ROOT / "studies" / "cms_f1_lap_50hz.toml")
+    s = study.load_signal()
+    short = type(s)(s.t_s[:201], s.specific_force_mps2[:201], s.angular_velocity_radps[:201])
+    with pytest.raises(InfeasibleProblem, match=r"t = 2\.00 s .*overlap_s"):
+        optimize_study(study, replace(study.optimize, window_s=1.0, overlap_s=0.0), short)
+    assert optimize_study(study, replace(study.optimize, window_s=1.0, overlap_s=2.0), short).converged
+
+
 _cli = functools.partial(run_workbench, timeout=600)
 
 
@@ -370,9 +382,11 @@ def test_ctrl_c_during_a_solve_stops_the_command_and_writes_nothing(optimum, tmp
     assert not out.exists()
 
 
-@pytest.mark.parametrize("name,ratio", [("pneumatic_3dof_paper", 3.27), ("pneumatic_3dof_monza", 1.51)])
+@pytest.mark.parametrize("name,ratio", [("pneumatic_3dof_paper", 3.27), ("pneumatic_3dof_monza", 1.51),
+                                        ("cms_f1_lap_50hz", 2.94)])
 def test_the_committed_optimum_bounds_the_studys_washout(name, ratio):
-    """results/<name>-optimum (the seed-001 drive, the Monza lap): its objective is the solver's,
+    """results/<name>-optimum (the seed-001 drive and the Monza lap on the 3-DOF, seed 000's lap
+    on the serial robot planned at 50 Hz): its objective is the solver's,
     every window converged, it holds every limit, and the study's washout run now on the same
     input is the README table's ``ratio`` times it."""
     folder = ROOT / "results" / f"{name}-optimum"

@@ -300,7 +300,8 @@ def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None
     what it needs.
 
     From rest in the neutral pose the problem is always feasible (staying there is a solution);
-    from another start it may not be: InfeasibleProblem."""
+    from another start it may not be, nor a later window where an earlier one's preview was too
+    short to brake in: InfeasibleProblem."""
     t_start = time.perf_counter()
     signal = study.load_signal() if signal is None else signal   # planned at its period
     platform = covered_platform(study)
@@ -355,9 +356,15 @@ def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None
         solution, cost, status, ok, iterations, inf_pr, inf_du, seconds = window.solve(
             x[s0], ref[samples], real.astype(float), factors, window.pack(guess_x[samples], gu))
         if not ok and status in ("Infeasible_Problem_Detected", "Restoration_Failed"):
+            # a later window starts where the previous one's kept part ends: with too short a
+            # preview that state may leave no room to brake, though the input has a solution
+            cause = ("the limits cannot hold on this input" if s0 == 0 else
+                     f"the previous window's kept motion ends there, and its {spec.overlap_s:g} s of "
+                     "preview ([optimize] overlap_s) left it no room to brake; give the windows more "
+                     "overlap")
             raise InfeasibleProblem(
                 f"{study.path}: optimize: no motion from t = {signal.t_s[s0]:.2f} s keeps every "
-                f"{platform.axis_kind} limit (the solver: {status}): the limits cannot hold on this input")
+                f"{platform.axis_kind} limit (the solver: {status}): {cause}")
         xs, us = window.unpack(solution)
         end = total - 1 if s0 + size >= total else s0 + keep       # the last sample kept
         x[s0:end + 1], u[s0:end] = xs[:end + 1 - s0], us[:end - s0]
