@@ -81,11 +81,6 @@ def _paper_study(rate_hz: float):
     return dataclasses.replace(study, input=dataclasses.replace(study.input, sample_rate_hz=rate_hz))
 
 
-def _head(signal, n: int):
-    """The first ``n`` samples of ``signal``."""
-    return type(signal)(signal.t_s[:n], signal.specific_force_mps2[:n], signal.angular_velocity_radps[:n])
-
-
 def bench_3dof(rate_hz: float, baseline_samples: int) -> dict:
     """`workbench run` of the default study at ``rate_hz`` (``_as_run``: the platform built,
     washout, IK, every leg against its limits, fidelity, perception, the report's figures)."""
@@ -95,7 +90,7 @@ def bench_3dof(rate_hz: float, baseline_samples: int) -> dict:
     chain()   # builds (or loads) the compiled steps once
     seconds = _best_time(chain)
     kinematics = study.platform.build().kinematics
-    short = _head(signal, baseline_samples)
+    short = signal.head(baseline_samples)
     base_seconds = _best_time(lambda: run_chain(study.cueing, kinematics, short), repeat=1)
     name = f"run_3dof_{rate_hz / 1000:g}khz" if rate_hz >= 1000 else f"run_3dof_{rate_hz:g}hz"
     return _row(name, signal.n_samples, seconds, baseline_samples, base_seconds, _peak_mb(chain),
@@ -196,7 +191,7 @@ def bench_tracked(chain_name: str, study, plain_cueing, baseline_samples: int, w
     seconds = _best_time(chain, repeat=2)
     platform = study.platform.build()
     tracker = platform.tracker(signal.period_s)
-    short = _head(signal, baseline_samples)
+    short = signal.head(baseline_samples)
 
     def baseline():
         legs, v, a, _ = run_chain(plain_cueing, platform.kinematics, short)
@@ -252,7 +247,7 @@ def bench_cms(baseline_seconds_of_input: float) -> dict:
     signal = study.load_signal()
     run_study(study, signal)   # builds (or loads) the compiled parts once
     seconds = _best_time(lambda: _as_run(study, signal), repeat=2)
-    short = _head(signal, int(baseline_seconds_of_input / signal.period_s) + 1)
+    short = signal.head(int(baseline_seconds_of_input / signal.period_s) + 1)
     # CylindricalWashoutParams.build looks CylindricalWashout up in its module when called.
     with mock.patch.object(cylindrical, "CylindricalWashout", PerSampleCylindricalWashout), \
             mock.patch.object(ruckig_native, "load", lambda: None), \
@@ -304,7 +299,7 @@ def bench_csv(rows: int) -> dict:
     from workbench.study import read_study_document
 
     one = _paper_study(1000.0).load_signal()
-    signal = _head(_repeated(one, rows / 60_000), rows)
+    signal = _repeated(one, rows / 60_000).head(rows)
     data = np.column_stack([signal.as_columns()[c] for c in motion.CSV_COLUMNS])
     doc = read_study_document(ROOT / "studies" / "pneumatic_3dof_paper.toml")
     doc.update(name="bench_csv", input={"csv": "drive.csv"})
@@ -562,8 +557,8 @@ def bench_optimize(name: str, study: Path, seconds_of_input: float | None) -> di
     study = load_study(study)
     signal = study.load_signal()
     if seconds_of_input is not None:
-        signal = _head(signal, int(round(seconds_of_input / signal.period_s)) + 1)
-    warm = _head(signal, min(signal.n_samples, 201))
+        signal = signal.head(int(round(seconds_of_input / signal.period_s)) + 1)
+    warm = signal.head(min(signal.n_samples, 201))
     optimize_study(study, dataclasses.replace(study.optimize, window_s=1.0, overlap_s=2.0), warm)  # builds
     t0 = time.perf_counter()
     _as_run(study, signal)
@@ -590,9 +585,9 @@ def bench_mpc(name: str, study: Path, seconds_of_input: float | None = None,
     study = load_study(study)
     signal = study.load_signal()
     if seconds_of_input is not None:
-        signal = _head(signal, int(round(seconds_of_input / signal.period_s)) + 1)
+        signal = signal.head(int(round(seconds_of_input / signal.period_s)) + 1)
     washout = dataclasses.replace(study, cueing=load_study(ROOT / "studies" / washout_study).cueing)
-    run_study(study, _head(signal, 101))          # builds (or loads) the compiled parts
+    run_study(study, signal.head(101))          # builds (or loads) the compiled parts
     _as_run(washout, signal)
     base_s = _best_time(lambda: _as_run(washout, signal), repeat=1)
     from workbench.reports.run_report import report_dict

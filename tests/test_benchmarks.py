@@ -51,7 +51,7 @@ def test_per_sample_cylindrical_washout_matches_the_library():
     platform = study.platform.build()
     lap = study.load_signal()   # the Monza lap at the robot's period: braking, corners, kerbs
     assert abs(lap.period_s - platform.control_period_s) < 1e-12
-    short = type(lap)(lap.t_s[:3000], lap.specific_force_mps2[:3000], lap.angular_velocity_radps[:3000])
+    short = lap.head(3000)
     for params in (study.cueing, dataclasses.replace(study.cueing, inertial_compensation=False),
                    dataclasses.replace(study.cueing, translation_frame="cabin")):
         got = params.build(platform).run(short)   # what run_study runs

@@ -81,8 +81,7 @@ def test_without_compiled_parts_the_robot_chain_gives_the_same_run(monkeypatch):
 
     study = load_study(ROOT / "studies" / "cms_lateral_step.toml")
     signal = study.load_signal()
-    short = type(signal)(signal.t_s[:500], signal.specific_force_mps2[:500],
-                         signal.angular_velocity_radps[:500])
+    short = signal.head(500)
     compiled = run_study(study, short)
     for module, name in ((ruckig_native, "load"), (box_qp, "_library")):
         monkeypatch.setattr(module, name, lambda *args: None)

@@ -185,7 +185,7 @@ def test_a_window_left_without_room_to_brake_is_blamed_on_the_windows_not_the_li
     (with 2 s of preview both windows converge), so the message names the overlap."""
     study = load_study(ROOT / "studies" / "cms_f1_lap_50hz.toml")
     s = study.load_signal()
-    short = type(s)(s.t_s[:201], s.specific_force_mps2[:201], s.angular_velocity_radps[:201])
+    short = s.head(201)
     with pytest.raises(InfeasibleProblem, match=r"t = 2\.00 s .*overlap_s"):
         optimize_study(study, replace(study.optimize, window_s=1.0, overlap_s=0.0), short)
     assert optimize_study(study, replace(study.optimize, window_s=1.0, overlap_s=2.0), short).converged
@@ -438,7 +438,7 @@ def test_fatrop_finds_the_same_optimum_as_ipopt(optimum):
     """Two solvers of the casadi wheel, one structure-exploiting, agree on a short stretch."""
     study, _ = optimum
     s = study.load_signal()
-    short = type(s)(s.t_s[:101], s.specific_force_mps2[:101], s.angular_velocity_radps[:101])
+    short = s.head(101)
     by = {s: optimize_study(study, replace(study.optimize, solver=s), short) for s in ("ipopt", "fatrop")}
     assert all(r.converged and r.run.limits_passed for r in by.values())
     assert by["fatrop"].objective == pytest.approx(by["ipopt"].objective, rel=1e-5)

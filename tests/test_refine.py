@@ -44,7 +44,7 @@ def short_paper():
     study = load_study(PAPER_STUDY)
     sig = study.load_signal()
     n = 2400  # the first 24 s: accelerating, a left turn, braking
-    return study, type(sig)(sig.t_s[:n], sig.specific_force_mps2[:n], sig.angular_velocity_radps[:n])
+    return study, sig.head(n)
 
 
 def _with(study, values):

@@ -20,7 +20,7 @@ def test_study_loads_and_runs_short(path):
     study = load_study(path)
     signal = study.load_signal()
     n = min(signal.n_samples, int(round(5.0 / signal.period_s)) + 1)  # first 5 s
-    short = type(signal)(signal.t_s[:n], signal.specific_force_mps2[:n], signal.angular_velocity_radps[:n])
+    short = signal.head(n)
     result = run_study(study, short)
     assert np.isfinite(result.realisation.motion.position).all() and np.isfinite(result.felt_cues).all()
     assert len(result.limits.axes) == len(result.platform.axes)

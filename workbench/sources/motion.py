@@ -88,6 +88,10 @@ class MotionSignal:
     def duration_s(self) -> float:
         return float(self.t_s[-1] - self.t_s[0])
 
+    def head(self, n: int) -> MotionSignal:
+        """The first ``n`` samples (n >= 2)."""
+        return MotionSignal(self.t_s[:n], self.specific_force_mps2[:n], self.angular_velocity_radps[:n])
+
     @functools.cached_property
     def is_uniform(self) -> bool:
         """True when the sample period is constant (relative tolerance 1e-6; the arrays are
