@@ -360,6 +360,33 @@ def test_a_temporary_folder_that_cannot_be_made_is_one_clear_error(tmp_path, mon
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_as_the_temporary_folder_is_made_leaves_nothing_behind(signum, tmp_path, monkeypatch):
+    """The signal lands between the folder's mkdir and its lock (test_interrupts met it so under
+    load): it takes effect once the folder is known, which is then removed."""
+    class Stopped(BaseException):
+        pass
+
+    def stop(*_):
+        raise Stopped
+
+    real_lock = output._lock_folder
+
+    def lock_after_a_signal(folder, *args):
+        signal.raise_signal(signum)
+        return real_lock(folder, *args)
+
+    monkeypatch.setattr(output, "_lock_folder", lock_after_a_signal)
+    previous = signal.signal(signum, stop)
+    try:
+        with pytest.raises(Stopped):
+            with atomic_directory(tmp_path / "out", "run"):
+                pytest.fail("the body ran despite the signal")
+    finally:
+        signal.signal(signum, previous)
+    assert list(tmp_path.iterdir()) == []
+
+
 def _writer(out: str, tag: str, exchange: bool, start, results) -> None:
     if not exchange:
         output._renameat2 = lambda: None

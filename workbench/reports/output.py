@@ -33,6 +33,7 @@ import platform
 import re
 import secrets
 import shutil
+import signal
 import socket
 import stat
 import sys
@@ -43,6 +44,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from workbench.errors import InputError
+from workbench.stopping import StopSignals
 
 __all__ = ["KINDS", "MARKER", "atomic_directory", "check_destination", "claim_directory", "private_folder",
            "read_marker"]
@@ -230,27 +232,37 @@ def _remove_made(made: list[Path]) -> None:
 def _temporary(final: Path) -> Iterator[Path]:
     """A new folder ``.<name>.tmp-<pid>@<host>-<random>`` beside ``final`` (mode 0o777 less the
     umask), locked while the body runs, removed unless the body moved it away."""
+    tmp = fd = None
+    try:
+        # A stop signal while the folder is made waits until its name is held here, so that the
+        # clean-up below sees it (else a SIGTERM just after the mkdir left the folder behind).
+        with StopSignals() as held:
+            tmp = _new_folder(final)
+            fd = _lock_folder(tmp)
+        if held.signum is not None:
+            signal.raise_signal(held.signum)   # now the command's own handler acts on it
+        yield tmp
+    finally:
+        try:
+            if tmp is not None:
+                shutil.rmtree(tmp, ignore_errors=True)  # after a swap: the old output, or nothing
+        finally:
+            if fd is not None:
+                os.close(fd)
+
+
+def _new_folder(final: Path) -> Path:
     prefix = f".{final.name}.tmp-{_owner()}-"
     for _ in range(100):
         tmp = final.with_name(prefix + secrets.token_hex(4))  # 8 characters, as _remove_stale reads
         try:
             os.mkdir(tmp, 0o777)
-            break
+            return tmp
         except FileExistsError:
             continue
         except OSError as exc:
             raise InputError(f"{final}: cannot create output folder ({_reason(exc)})") from None
-    else:
-        raise InputError(f"{final}: cannot create output folder (no free temporary name)")
-    fd = _lock_folder(tmp)
-    try:
-        yield tmp
-    finally:
-        try:
-            shutil.rmtree(tmp, ignore_errors=True)  # after a swap: the old output, or nothing
-        finally:
-            if fd is not None:
-                os.close(fd)
+    raise InputError(f"{final}: cannot create output folder (no free temporary name)")
 
 
 def _lock_folder(folder: Path, blocking: bool = True) -> int | None:
