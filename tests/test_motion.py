@@ -1,5 +1,7 @@
 """MotionSignal validation, CSV round trip and errors, resampling."""
 
+import pickle
+
 import numpy as np
 import pytest
 
@@ -55,6 +57,19 @@ def test_arrays_are_read_only_copies():
     assert s.specific_force_mps2[0, 0] == 0.0
     with pytest.raises(ValueError):
         s.t_s[0] = 1.0
+
+
+def test_the_cues_are_one_array_the_two_fields_view():
+    s = _signal()
+    assert s.cues.shape == (s.n_samples, 6)
+    np.testing.assert_array_equal(s.cues, np.hstack([s.specific_force_mps2, s.angular_velocity_radps]))
+    for field in (s.specific_force_mps2, s.angular_velocity_radps):
+        assert np.shares_memory(field, s.cues)   # no second copy of the input
+    with pytest.raises(ValueError):
+        s.cues[0, 0] = 1.0
+    again = pickle.loads(pickle.dumps(s))     # tuning workers receive signals pickled
+    np.testing.assert_array_equal(again.cues, s.cues)
+    assert np.shares_memory(again.specific_force_mps2, again.cues)
 
 
 def test_csv_round_trip_is_exact(tmp_path):

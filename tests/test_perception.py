@@ -7,6 +7,7 @@ import pytest
 from scipy import signal as sps
 
 from workbench.cueing.filters import simulate_transfer_function
+from workbench.evaluation.fidelity import estimate_delay_s
 from workbench.evaluation.perception import (
     CanalModel,
     OtolithModel,
@@ -103,6 +104,19 @@ def test_identical_cues_have_no_error_and_no_false_cue():
     for x in perception_metrics(m, p, p, DT):
         assert x.rms_error == 0.0 and x.false_cue_share == 0.0 and x.correlation == pytest.approx(1.0)
         assert x.delay_s == 0.0
+
+
+def test_the_delays_are_those_of_the_shifted_cues_without_keeping_a_shifted_copy():
+    m = PerceptionModel()
+    rng = np.random.default_rng(4)
+    vehicle = np.cumsum(rng.normal(scale=0.02, size=(3000, 6)), axis=0) + [0, 0, 9.81, 0, 0, 0]
+    sim = np.vstack([np.repeat(vehicle[:1], 7, axis=0), vehicle[:-7]])   # 70 ms behind
+    pv, ps = perceive(m, vehicle, DT), perceive(m, sim, DT)
+    for j, x in enumerate(perception_metrics(m, pv, ps, DT)):
+        assert np.shares_memory(x.signals[0], pv) and np.shares_memory(x.signals[1], ps)
+        v, s = (pv[:, j] - pv[0, j], ps[:, j] - ps[0, j]) if j < 3 else (pv[:, j], ps[:, j])
+        assert x.delay_s == estimate_delay_s(v, s, DT)
+        assert x.delay_s is not None
 
 
 def test_tilt_rate_limit_keeps_tilt_below_the_canal_threshold(paper_study):

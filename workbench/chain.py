@@ -72,10 +72,10 @@ class RunResult:
     reference_limits: LimitCheck | None
     tolerances: tuple[DeviationCheck, ...]
 
-    @functools.cached_property
+    @property
     def vehicle_cues(self) -> np.ndarray:
         """(N, 6) the unscaled vehicle cues (specific force, angular velocity)."""
-        return np.hstack([self.signal.specific_force_mps2, self.signal.angular_velocity_radps])
+        return self.signal.cues
 
     @functools.cached_property
     def fidelity(self) -> tuple[AxisFidelity, ...]:

@@ -153,7 +153,7 @@ def _point(study: Study, platform, test: OmctTest, omega: float, period_s: float
     signal = _sine_signal(test, omega, settle + length, period_s, study.cueing.gravity_mps2)
     result = run_study(study, signal, platform)
     t = result.t_s
-    vehicle = np.hstack([signal.specific_force_mps2, signal.angular_velocity_radps])
+    vehicle = signal.cues
     u = fundamental(t, vehicle[:, AXES.index(test.input)], omega, settle, length)
     y = fundamental(t, result.felt_cues[:, AXES.index(test.output)], omega, settle, length)
     ratio = y / u

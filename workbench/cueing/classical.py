@@ -252,17 +252,12 @@ class ClassicalWashout(CueingAlgorithm):
         if tc.mode == "exact":
             for j, which in enumerate(("pitch", "roll")):
                 _check_asin(out["tilt_asin_arguments"][:, j], which)
-        zero = np.zeros((len(y), 1))
         motion = PlatformMotion(signal.t_s, *(out[k] for k in (
             "position_m", "velocity_mps", "acceleration_mps2", "euler_rad", "euler_rate_radps",
             "euler_acc_radps2")))
-        channels = {
-            "tilt_euler_rad": np.hstack([out["tilt_rad"], zero]),
-            "tilt_euler_rate_radps": np.hstack([out["tilt_rate_radps"], zero]),
-            "high_pass_euler_rad": out["high_pass_euler_rad"],
-            "base_frame_acceleration_mps2": out["base_frame_acceleration_mps2"],
-        }
-        tilt = out["tilt_rad"]
-        columns = {"tilt_roll_rad": tilt[:, 0].copy(), "tilt_pitch_rad": tilt[:, 1].copy()}
+        channels = {k: out[k] for k in ("tilt_euler_rad", "tilt_euler_rate_radps", "high_pass_euler_rad",
+                                        "base_frame_acceleration_mps2")}
+        tilt = out["tilt_euler_rad"]
+        columns = {"tilt_roll_rad": tilt[:, 0], "tilt_pitch_rad": tilt[:, 1]}
         return CueingResult(motion, out["shaped_cues"], channels, columns,
                             {"cueing": f"classical washout step (classical_step.py), {model.loop.code_path}"})

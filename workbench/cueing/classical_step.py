@@ -15,10 +15,11 @@ step(x_k, u_k, c) -> (x_k+1, y_k):
   the tilt target's jets at this sample (roll, pitch: value, rate, acceleration) and the
   arcsines' arguments (2), which the previous step computed (each is evaluated once per sample;
   so is a2, the translational filter's held input);
-- y (``OUTPUTS``, 36,): the desired motion (position, velocity, acceleration of the centroid,
-  ZYX Euler angles, their rates and accelerations, base frame), the tilt (roll, pitch) and its
-  rate, the high-passed angles, the base-frame acceleration a2, the shaped cues f1, w1 and the
-  arguments of the tilt's arcsines (|.| >= 1: no tilt reproduces that cue).
+- y (``OUTPUTS``, 38,): the desired motion (position, velocity, acceleration of the centroid,
+  ZYX Euler angles, their rates and accelerations, base frame), the tilt as Euler angles (roll,
+  pitch, yaw = 0) and their rates, the high-passed angles, the base-frame acceleration a2, the
+  shaped cues f1, w1 and the arguments of the tilt's arcsines (|.| >= 1: no tilt reproduces that
+  cue).
 
 The equations are those of ``cueing.classical``'s docstring; the filters advance exactly for
 inputs linear between samples, the loop through T(phi) is solved at each sample by fixed point
@@ -58,9 +59,9 @@ the sample period [s]."""
 
 OUTPUTS = {"position_m": slice(0, 3), "velocity_mps": slice(3, 6), "acceleration_mps2": slice(6, 9),
            "euler_rad": slice(9, 12), "euler_rate_radps": slice(12, 15), "euler_acc_radps2": slice(15, 18),
-           "tilt_rad": slice(18, 20), "tilt_rate_radps": slice(20, 22), "high_pass_euler_rad": slice(22, 25),
-           "base_frame_acceleration_mps2": slice(25, 28), "shaped_cues": slice(28, 34),
-           "tilt_asin_arguments": slice(34, 36)}
+           "tilt_euler_rad": slice(18, 21), "tilt_euler_rate_radps": slice(21, 24),
+           "high_pass_euler_rad": slice(24, 27), "base_frame_acceleration_mps2": slice(27, 30),
+           "shaped_cues": slice(30, 36), "tilt_asin_arguments": slice(36, 38)}
 N_INPUTS = 16
 N_STATES = 40
 
@@ -217,7 +218,7 @@ class WashoutModel:
     loop: StepLoop
 
     def run(self, f: np.ndarray, w: np.ndarray, parameters: np.ndarray) -> np.ndarray:
-        """(N, 36) outputs for vehicle cues f, w (N, 3) and a ``parameter_vector``."""
+        """(N, 38) outputs for vehicle cues f, w (N, 3) and a ``parameter_vector``."""
         c = np.asarray(self.coefficients(parameters)).ravel()
         x0 = np.asarray(self.initial(f[0], w[0], c)).ravel()
         return self.loop.run(x0, step_inputs(f, w), c)[1]
@@ -345,8 +346,9 @@ def washout_functions(mode: str, angle_limited: bool, rate_limited: bool):
     xa_next = [foh_next(trans_foh[j], xa[j], a2_1[j], a2_0[j]) for j in range(3)]
 
     x_next = ca.vertcat(*xt_next, *xr_next, v, *xa_next, xi_next, carried(target1))
-    y = ca.vertcat(*pos, *vel, *acc, euler, euler_rate, euler_acc, roll0[0], pitch0[0], roll0[1], pitch0[1],
-                   dz, a2_0, fs0, ws0, target0[2])
+    tilt_euler = (roll0[0], pitch0[0], 0, roll0[1], pitch0[1], 0)   # channels of (N, 3) without a copy
+    y = ca.vertcat(*pos, *vel, *acc, euler, euler_rate, euler_acc, *tilt_euler, dz, a2_0, fs0, ws0,
+                   target0[2])
     step = ca.Function(f"washout_{mode}_{int(angle_limited)}{int(rate_limited)}", [x, u, c],
                        [x_next, ca.densify(y)])
 

@@ -291,7 +291,7 @@ class MpcCueing(CueingAlgorithm):
         if damping is None:
             damping = DEFAULT_DAMPING["joints" if planned_in_joints(self.platform.kinematics) else "pose"]
 
-        cues = np.hstack([signal.specific_force_mps2, signal.angular_velocity_radps])
+        cues = signal.cues
         target = self._targets(signal, cues)
         f0 = stage.felt_at_rest
         x = np.zeros(stage.n_states)

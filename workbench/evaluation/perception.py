@@ -216,7 +216,10 @@ def perception_metrics(model: PerceptionModel, vehicle_perceived: np.ndarray, si
     out = []
     thresholds = model.thresholds
     for j, axis in enumerate(AXES):
-        v, s = vehicle_perceived[:, j], sim_perceived[:, j]
+        # the delay, computed when read, from the cues as perceived: a constant shift does not
+        # move a centred cross-correlation, so no shifted copy is kept
+        signals = (vehicle_perceived[:, j], sim_perceived[:, j], period_s)
+        v, s = signals[:2]
         if j < 3:
             v, s = v - v[0], s - s[0]
         th = thresholds[j]
@@ -225,7 +228,7 @@ def perception_metrics(model: PerceptionModel, vehicle_perceived: np.ndarray, si
         false = sim_felt & (~veh_felt | (np.sign(s) != np.sign(v)))
         out.append(PerceptionMetrics(
             axis, float(np.sqrt(np.mean(err**2))), pearson(v, s),
-            signals=(v, s, period_s), error_above_threshold_share=float(np.mean(np.abs(err) > th)),
+            signals=signals, error_above_threshold_share=float(np.mean(np.abs(err) > th)),
             false_cue_share=float(np.mean(false))))
     return tuple(out)
 

@@ -322,7 +322,7 @@ def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None
 
     if spec.reference == "vehicle":
         target = washout.vehicle_cues
-        cues = np.hstack([signal.specific_force_mps2, signal.angular_velocity_radps])
+        cues = signal.cues
     else:   # the washout's desired cues (at the platform's period), at the plan's samples
         target = washout.desired_cues
         cues = np.column_stack([np.interp(signal.t_s, washout.t_s, c) for c in target.T])

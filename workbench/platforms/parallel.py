@@ -69,7 +69,11 @@ class PlatformTrajectory:
         frame B."""
         if self.body_frame is not None:
             acc_b, omega_b, ez_b = self.body_frame
-            return np.hstack([acc_b + gravity_mps2 * ez_b, omega_b])
+            cues = np.empty((len(acc_b), 6))
+            np.multiply(ez_b, gravity_mps2, out=cues[:, :3])
+            cues[:, :3] += acc_b
+            cues[:, 3:] = omega_b
+            return cues
         return felt_cues(rotation_zyx(self.euler_rad), self.acceleration_mps2, self.angular_velocity_radps,
                          gravity_mps2)
 

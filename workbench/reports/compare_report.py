@@ -113,7 +113,7 @@ def _markdown(results: list[RunResult], comparison: dict, n_params: int) -> str:
 
 def _overlay(results: list[RunResult], folder: Path) -> None:
     ref = results[0]
-    vehicle = np.hstack([ref.signal.specific_force_mps2, ref.signal.angular_velocity_radps])
+    vehicle = ref.signal.cues
     cue_grid(ref.t_s, [(vehicle, "vehicle", {"lw": 1.0, "color": "0.6"})]
              + [(r.felt_cues, r.study.name, {"lw": 1.0}) for r in results], "felt cues", folder / "cues.png")
     axes = ref.platform.axes

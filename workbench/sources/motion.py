@@ -44,9 +44,9 @@ class MotionSignal:
         specific_force_mps2: (N, 3) specific force f = a - g in the vehicle frame [m/s^2].
         angular_velocity_radps: (N, 3) body angular velocity in the vehicle frame [rad/s].
 
-    Construction copies the arrays, makes them read-only and raises ``InputError`` naming the
-    field and the first offending sample for wrong shapes, non-finite values or time that does
-    not increase.
+    Construction copies the arrays (both cues into one (N, 6) array, ``cues``, of which the two
+    fields are views), makes them read-only and raises ``InputError`` naming the field and the
+    first offending sample for wrong shapes, non-finite values or time that does not increase.
     """
 
     t_s: np.ndarray
@@ -54,7 +54,7 @@ class MotionSignal:
     angular_velocity_radps: np.ndarray
 
     def __post_init__(self) -> None:
-        t = _as_float_array("t_s", self.t_s)
+        t = _as_float_array("t_s", self.t_s, copy=True)
         f = _as_float_array("specific_force_mps2", self.specific_force_mps2)
         w = _as_float_array("angular_velocity_radps", self.angular_velocity_radps)
         if t.ndim != 1 or t.size < 2:
@@ -76,9 +76,21 @@ class MotionSignal:
                 f"MotionSignal.t_s: time does not increase at sample {k} "
                 f"({t[k - 1]!r} s -> {t[k]!r} s)"
             )
-        for name, arr in (("t_s", t), ("specific_force_mps2", f), ("angular_velocity_radps", w)):
+        cues = np.empty((t.size, 6))
+        cues[:, :3], cues[:, 3:] = f, w
+        for name, arr in (("t_s", t), ("_cues", cues), ("specific_force_mps2", cues[:, :3]),
+                          ("angular_velocity_radps", cues[:, 3:])):
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
+
+    def __reduce__(self):   # rebuilt (and checked) from its fields: the views stay views
+        return MotionSignal, (self.t_s, self.specific_force_mps2, self.angular_velocity_radps)
+
+    @property
+    def cues(self) -> np.ndarray:
+        """(N, 6) specific force [m/s^2] and angular velocity [rad/s] side by side: the vehicle
+        cues, in ``evaluation.fidelity.AXES`` order (no copy)."""
+        return self._cues
 
     @property
     def n_samples(self) -> int:
@@ -136,9 +148,9 @@ class MotionSignal:
         return cols
 
 
-def _as_float_array(name: str, value) -> np.ndarray:
+def _as_float_array(name: str, value, copy: bool = False) -> np.ndarray:
     try:
-        return np.array(value, dtype=float, copy=True)
+        return np.array(value, dtype=float) if copy else np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
         raise InputError(f"MotionSignal.{name}: not numeric ({exc})") from None
 

@@ -128,7 +128,7 @@ class ChainModel:
         'perception.rms_error' (as ``tuning.evaluate.metric_values`` computes it)."""
         felt = self.felt()
         n = self.signal.n_samples
-        vehicle = np.hstack([self.signal.specific_force_mps2, self.signal.angular_velocity_radps]).T
+        vehicle = self.signal.cues.T
         if metric == "vehicle.rms_error":
             ref, got = ca.DM(vehicle), felt
         elif metric == "fidelity.rms_error":
