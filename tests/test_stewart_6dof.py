@@ -81,6 +81,17 @@ def test_forward_kinematics_inverts_inverse_kinematics_in_few_newton_steps(kin):
     np.testing.assert_allclose(fk.pose, poses, rtol=0, atol=1e-10)
 
 
+def test_the_leg_jacobian_is_the_legs_derivative(kin):
+    """dl/dq (from the twist Jacobian, which the condition number shares) against central
+    differences of the legs by definition."""
+    q = _inside(kin, 0.05, 200, np.random.default_rng(5), [0.12, 0.12, 0.06, 0.2, 0.2, 0.35])
+    jac, h = kin.leg_jacobian(q), 1e-6
+    for j in range(6):
+        e = np.zeros(6)
+        e[j] = h
+        np.testing.assert_allclose(jac[:, :, j], (kin.legs(q + e) - kin.legs(q - e)) / (2 * h), atol=1e-8)
+
+
 def test_forward_kinematics_says_when_no_pose_has_the_legs(kin):
     """Legs 1 and 2 of 0.1 m cannot span their top joints (0.46 m apart) from base joints 0.16 m
     apart: no pose exists, and Newton reports it instead of failing."""

@@ -102,9 +102,11 @@ class LegKinematics(ABC):
         """(3,) the top's reference point in the neutral pose, base frame [m]."""
 
     @abstractmethod
-    def inverse_kinematics(self, motion: PlatformMotion) -> PlatformTrajectory:
+    def inverse_kinematics(self, motion: PlatformMotion, diagnose: bool = True) -> PlatformTrajectory:
         """The top's motion for the command (the degrees of freedom it can produce; dependent
-        motion included) and the legs' lengths, rates and accelerations, exactly."""
+        motion included) and the legs' lengths, rates and accelerations, exactly; ``diagnose``:
+        with the kinematics' figures of that pose in ``diagnostics`` (False where the report
+        gives another pose's: behind a tracker, the pose the legs make)."""
 
     @abstractmethod
     def forward_kinematics(self, actuator_m: np.ndarray) -> np.ndarray:
@@ -154,7 +156,7 @@ class ParallelPlatform(Platform):
         kin = self.kinematics
         period = float((motion.t_s[-1] - motion.t_s[0]) / (len(motion.t_s) - 1))
         tracker = self.tracker(period)
-        reference = kin.inverse_kinematics(motion)
+        reference = kin.inverse_kinematics(motion, diagnose=tracker is None)
         wish = AxisMotion(reference.t_s, reference.actuator_m, reference.actuator_mps,
                           reference.actuator_mps2)
         common = {"commanded_pose": commanded_pose(kin.neutral_position_m, motion), "notes": kin.notes}

@@ -376,8 +376,9 @@ class Pneumatic3Dof(LegKinematics):
 
     # -- LegKinematics interface ------------------------------------------------------------
 
-    def inverse_kinematics(self, motion: PlatformMotion) -> PlatformTrajectory:
-        """Heave, roll and pitch of the command; its surge, sway and yaw are not independent DOFs here."""
+    def inverse_kinematics(self, motion: PlatformMotion, diagnose: bool = True) -> PlatformTrajectory:
+        """Heave, roll and pitch of the command; its surge, sway and yaw are not independent DOFs
+        here (no figures to diagnose)."""
         m = motion
         jets = np.empty((len(m.t_s), 9))                   # (heave, roll, pitch) and derivatives
         pairs = ((m.position_m, m.euler_rad), (m.velocity_mps, m.euler_rate_radps),

@@ -230,22 +230,32 @@ class Stewart6Dof(LegKinematics):
         zero = np.zeros_like(q)
         return np.column_stack(self._jets(q, zero, zero)[0])
 
-    def leg_jacobian(self, q: np.ndarray) -> np.ndarray:
-        """dl/dq (N, 6 legs, 6 pose coordinates), from the exact rate formula."""
+    def twist_jacobian(self, q: np.ndarray) -> np.ndarray:
+        """dl/d(v, omega) (N, 6 legs, 6): each leg's unit vector u and r x u (r the top joint
+        from the reference point, frame A), the leg rate l' = u . (v + omega x r) = u . v +
+        (r x u) . omega of ``leg_jets``."""
         q = np.atleast_2d(np.asarray(q, dtype=float))
-        zero = np.zeros_like(q)
-        return np.stack([np.column_stack(self._jets(q, np.tile(e, (len(q), 1)), zero)[1]) for e in np.eye(6)],
-                        axis=2)
+        r = np.einsum("nij,kj->nki", rotation_zyx(q[:, 3:]), self.top_m)   # (N, 6 joints, 3)
+        s = (q[:, None, :3] + self._neutral) + r - self.base_m
+        u = s / np.linalg.norm(s, axis=2, keepdims=True)
+        return np.concatenate([u, np.cross(r, u)], axis=2)
+
+    def leg_jacobian(self, q: np.ndarray) -> np.ndarray:
+        """dl/dq (N, 6 legs, 6 pose coordinates): the twist Jacobian times d(v, omega)/dq, whose
+        angular block's columns are omega for a unit rate of each Euler angle (``angular_jets``)."""
+        q = np.atleast_2d(np.asarray(q, dtype=float))
+        jac = self.twist_jacobian(q)
+        euler, zero = _columns(q[:, 3:]), (0.0, 0.0, 0.0)
+        rates = np.stack([np.column_stack(angular_jets(euler, e, zero)[0]) for e in np.eye(3)], axis=2)
+        jac[:, :, 3:] = np.einsum("nlk,nkj->nlj", jac[:, :, 3:], rates)
+        return jac
 
     def condition_number(self, q: np.ndarray) -> np.ndarray:
         """(N,) condition number of the leg Jacobian dl/d(v, omega L) (the twist Jacobian, its
         angular columns divided by the top joints' mean radius L to make it dimensionless):
         1 is isotropic, infinite is singular (a pose the legs cannot hold or control)."""
-        q = np.atleast_2d(np.asarray(q, dtype=float))
-        r = np.einsum("nij,kj->nki", rotation_zyx(q[:, 3:]), self.top_m)   # (N, 6 joints, 3)
-        s = (q[:, None, :3] + self._neutral) + r - self.base_m
-        u = s / np.linalg.norm(s, axis=2, keepdims=True)
-        jac = np.concatenate([u, np.cross(r, u) / self.characteristic_length_m], axis=2)
+        jac = self.twist_jacobian(q)
+        jac[:, :, 3:] /= self.characteristic_length_m
         return np.linalg.cond(jac)
 
     def forward(self, actuator_m: np.ndarray, tol_m: float = 1e-13,
@@ -305,11 +315,11 @@ class Stewart6Dof(LegKinematics):
 
     code_path = "leg formulas vectorised over the run (numpy)"
 
-    def inverse_kinematics(self, motion: PlatformMotion) -> PlatformTrajectory:
+    def inverse_kinematics(self, motion: PlatformMotion, diagnose: bool = True) -> PlatformTrajectory:
         q = np.hstack([motion.position_m, motion.euler_rad])
         dq = np.hstack([motion.velocity_mps, motion.euler_rate_radps])
         ddq = np.hstack([motion.acceleration_mps2, motion.euler_acc_radps2])
-        return self.trajectory(motion.t_s, q, dq, ddq, self._conditioning(motion.t_s, q))
+        return self.trajectory(motion.t_s, q, dq, ddq, self._conditioning(motion.t_s, q) if diagnose else {})
 
     def follow(self, t_s, actuator_m, actuator_mps, actuator_mps2) -> PlatformTrajectory:
         """q = FK(l); q' = J^-1 l'; q'' = J^-1 (l'' - J' q'), where J' q' = l''(q, q', q'' = 0)."""
