@@ -235,7 +235,7 @@ class Stewart6Dof(LegKinematics):
         from the reference point, frame A), the leg rate l' = u . (v + omega x r) = u . v +
         (r x u) . omega of ``leg_jets``."""
         q = np.atleast_2d(np.asarray(q, dtype=float))
-        r = np.einsum("nij,kj->nki", rotation_zyx(q[:, 3:]), self.top_m)   # (N, 6 joints, 3)
+        r = np.matmul(rotation_zyx(q[:, 3:]), self.top_m.T).transpose(0, 2, 1)   # (N, 6 joints, 3)
         s = (q[:, None, :3] + self._neutral) + r - self.base_m
         u = s / np.linalg.norm(s, axis=2, keepdims=True)
         return np.concatenate([u, np.cross(r, u)], axis=2)
@@ -247,7 +247,7 @@ class Stewart6Dof(LegKinematics):
         jac = self.twist_jacobian(q)
         euler, zero = _columns(q[:, 3:]), (0.0, 0.0, 0.0)
         rates = np.stack([np.column_stack(angular_jets(euler, e, zero)[0]) for e in np.eye(3)], axis=2)
-        jac[:, :, 3:] = np.einsum("nlk,nkj->nlj", jac[:, :, 3:], rates)
+        jac[:, :, 3:] = np.matmul(jac[:, :, 3:], rates)
         return jac
 
     def condition_number(self, q: np.ndarray) -> np.ndarray:
