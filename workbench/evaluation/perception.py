@@ -216,10 +216,10 @@ def perception_metrics(model: PerceptionModel, vehicle_perceived: np.ndarray, si
     out = []
     thresholds = model.thresholds
     for j, axis in enumerate(AXES):
+        v, s = vehicle_perceived[:, j], sim_perceived[:, j]
         # the delay, computed when read, from the cues as perceived: a constant shift does not
         # move a centred cross-correlation, so no shifted copy is kept
-        signals = (vehicle_perceived[:, j], sim_perceived[:, j], period_s)
-        v, s = signals[:2]
+        signals = (v, s, period_s)
         if j < 3:
             v, s = v - v[0], s - s[0]
         th = thresholds[j]
