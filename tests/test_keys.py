@@ -148,6 +148,8 @@ def _more_documents() -> list[dict]:
     damped = _minimal("pneumatic_3dof", "mpc")
     damped["cueing"]["step_damping"] = 0.1
     docs.append(damped)
+    solver = {"optimize": {"solver": "fatrop", "tolerance": 1e-7}}
+    docs.append(_minimal("pneumatic_3dof", "classical") | solver)
     return docs
 
 

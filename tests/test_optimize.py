@@ -83,8 +83,8 @@ def test_the_optimum_holds_every_limit_and_its_solver_converged(optimum):
     assert result.converged and len(result.windows) == 1
     window = result.windows[0]
     # The KKT residual as IPOPT tests it: primal and dual infeasibility below its tolerance.
-    assert window.primal_infeasibility <= study.optimize.tolerance
-    assert window.dual_infeasibility <= study.optimize.tolerance
+    assert window.primal_infeasibility <= study.optimize.solver_tolerance
+    assert window.dual_infeasibility <= study.optimize.solver_tolerance
     # Every axis strictly inside: the peaks the evaluation finds are the solver's bounds at most.
     for check in run.limits.axes:
         assert check.peaks["velocity"] <= check.axis.limits.max_velocity
@@ -171,12 +171,14 @@ def test_a_finer_grid_and_a_longer_overlap_change_the_cost_by_less_than_one_perc
     assert b.objective >= coarse.objective * (1 - 1e-6)     # windows only restrict the one-window optimum
 
 
-def test_a_start_the_limits_cannot_recover_from_is_reported_as_infeasible(optimum):
+@pytest.mark.parametrize("solver", ["ipopt", "fatrop"])
+def test_a_start_the_limits_cannot_recover_from_is_reported_as_infeasible(optimum, solver):
     study, result = optimum
     start = np.zeros(9)
     start[3] = 5.0        # heave rate 5 m/s from the neutral pose: the legs are far beyond 0.2 m/s
+    spec = replace(study.optimize, max_iterations=200, solver=solver)
     with pytest.raises(InfeasibleProblem, match="cannot hold"):
-        optimize_study(study, replace(study.optimize, max_iterations=200), result.run.signal, start=start)
+        optimize_study(study, spec, result.run.signal, start=start)
 
 
 def test_a_window_left_without_room_to_brake_is_blamed_on_the_windows_not_the_limits():
@@ -304,8 +306,8 @@ def test_the_serial_robots_optimum_plans_its_joints_and_holds_every_limit(robot_
     run = result.run
     assert result.converged and run.limits_passed and run.passed
     window = result.windows[0]
-    assert window.primal_infeasibility <= study.optimize.tolerance
-    assert window.dual_infeasibility <= study.optimize.tolerance
+    assert window.primal_infeasibility <= study.optimize.solver_tolerance
+    assert window.dual_infeasibility <= study.optimize.solver_tolerance
     assert run.realisation.code_path["ik"] == "none: joints as planned"
     assert all(d.series.max() == 0.0 for d in run.realisation.deviations.values())
     dt = run.signal.period_s
@@ -434,15 +436,31 @@ def test_the_committed_planned_lap_is_smoother_and_closer_to_its_washout_than_th
     assert report["objective"]["value"] < objective_value(through_ik, through_ik.study.optimize)
 
 
-def test_fatrop_finds_the_same_optimum_as_ipopt(optimum):
-    """Two solvers of the casadi wheel, one structure-exploiting, agree on a short stretch."""
+def test_fatrop_finds_the_same_optimum_as_ipopt(optimum, monkeypatch):
+    """Two solvers of the casadi wheel, one structure-exploiting, agree on a short stretch: fatrop
+    fed the stage's compiled blocks through its optimal-control interface, and (without a
+    compiler) through CasADi's plugin, which differentiates the NLP itself. The residuals fatrop's
+    path reports are recomputed from its solution (constraint violation, and the gradient of the
+    Lagrangian with fatrop's multipliers): below its tolerance only if the blocks, their layout and
+    the multipliers' signs are right."""
     study, _ = optimum
-    s = study.load_signal()
-    short = s.head(101)
-    by = {s: optimize_study(study, replace(study.optimize, solver=s), short) for s in ("ipopt", "fatrop")}
-    assert all(r.converged and r.run.limits_passed for r in by.values())
-    assert by["fatrop"].objective == pytest.approx(by["ipopt"].objective, rel=1e-5)
-    assert by["fatrop"].code_path.startswith("optimal control (fatrop)")
+    short = study.load_signal().head(151)
+    solve = lambda solver: optimize_study(study, replace(study.optimize, solver=solver), short)
+    ipopt, fatrop = solve("ipopt"), solve("fatrop")
+    monkeypatch.setenv("WORKBENCH_NATIVE", "off")
+    plugin = solve("fatrop")
+    for result in (ipopt, fatrop, plugin):
+        assert result.converged and result.run.limits_passed
+        assert result.objective == pytest.approx(ipopt.objective, rel=1e-5)
+    assert fatrop.code_path == ("optimal control (fatrop), stage compiled into fatrop's optimal-control "
+                                "interface")
+    assert plugin.code_path.startswith("optimal control (fatrop), stage in CasADi's virtual machine")
+    tolerance = replace(study.optimize, solver="fatrop").solver_tolerance
+    assert tolerance == 1e-6 and study.optimize.solver_tolerance == 1e-8   # each solver's default
+    for window in fatrop.windows:
+        assert window.status == "Success"
+        assert window.primal_infeasibility <= tolerance and window.dual_infeasibility <= tolerance
+        assert window.cost == pytest.approx(fatrop.objective + fatrop.regularisation, rel=1e-6)
 
 
 def test_the_robot_planned_at_50_hz_holds_every_limit_at_its_4_ms_period(monkeypatch):

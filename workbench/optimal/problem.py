@@ -14,7 +14,9 @@ with ``[optimize] reference = "cueing"`` the perceived cues are held to those of
 algorithm's desired cues instead of the vehicle's (the washout planned ahead, not the optimum).
 The stage and the derivatives the solvers ask for are compiled once into a library (cached on
 disk by the generated code); without a compiler the solver evaluates them in CasADi's virtual
-machine (same numbers, slower).
+machine (same numbers, slower). IPOPT gets the whole NLP's Jacobian and Hessian assembled from the
+stage's blocks (``_derivatives``); fatrop gets the blocks themselves, stage by stage, through its
+optimal-control interface (``fatrop_native``), and without a compiler CasADi's fatrop plugin.
 
 Long inputs are solved in windows: each keeps ``window_s`` of its solution, having looked
 ``overlap_s`` further, and the next starts from the state it ends in (memory bounded by the
@@ -39,6 +41,8 @@ from workbench.cache import write_atomically
 from workbench.chain import RunResult, run_study
 from workbench.cueing.base import CueingResult, PlatformMotion
 from workbench.errors import InputError
+from workbench.optimal import fatrop_native
+from workbench.optimal.fatrop_native import FatropWindow
 from workbench.optimal.objective import error_weights, objective_value, optimum_key, perceived_reference
 from workbench.optimal.spec import OptimizeSpec
 from workbench.optimal.stage import (
@@ -113,7 +117,7 @@ class OptimizeResult:
             "regularisation": self.regularisation,
             "warm_start_objective": self.warm_start_objective,
             "seconds": self.seconds,
-            "tolerance": self.spec.tolerance,
+            "tolerance": self.spec.solver_tolerance,
             "windows": [w.__dict__ for w in self.windows],
         }
 
@@ -127,11 +131,15 @@ class _Window:
     that size."""
 
     def __init__(self, stage: Stage, lower: np.ndarray, upper: np.ndarray, n_samples: int,
-                 spec: OptimizeSpec):
+                 spec: OptimizeSpec, ocp_library=None):
         self.stage, self.n_samples, self.spec = stage, n_samples, spec
         nx, nu, nh = stage.n_states, stage.n_dofs, stage.n_legs
         n = n_samples - 1                                  # periods
         self.nz = nx + nu
+        self.native = None if ocp_library is None else FatropWindow(ocp_library, n_samples, nx, nu, nh,
+                                                                    stage.constants, lower, upper)
+        if self.native is not None:
+            return
         w = ca.MX.sym("w", n * self.nz + nx)
         z = ca.reshape(w[:n * self.nz], self.nz, n)
         xk, uk, x_last = z[:nx, :], z[nx:, :], w[n * self.nz:]
@@ -155,13 +163,14 @@ class _Window:
         if spec.solver == "fatrop":
             options = {"structure_detection": "manual", "N": n, "nx": [nx] * (n + 1), "nu": [nu] * n + [0],
                        "ng": [nx + nh] + [nh] * (n - 1) + [0],
-                       "fatrop": {"print_level": 0, "tol": spec.tolerance, "max_iter": spec.max_iterations}}
+                       "fatrop": {"print_level": 0, "tol": spec.solver_tolerance,
+                                  "max_iter": spec.max_iterations}}
         else:
             shown = int(os.environ.get("WORKBENCH_IPOPT_PRINT", "0"))   # IPOPT's log, for diagnosis
             # constr_viol_tol: a converged window meets its constraints to the tolerance unscaled
             # too (IPOPT's default allows 1e-4 where the scaled error is below tol)
-            options = {"ipopt": {"print_level": shown, "sb": "yes", "tol": spec.tolerance,
-                                 "constr_viol_tol": spec.tolerance, "max_iter": spec.max_iterations,
+            options = {"ipopt": {"print_level": shown, "sb": "yes", "tol": spec.solver_tolerance,
+                                 "constr_viol_tol": spec.solver_tolerance, "max_iter": spec.max_iterations,
                                  "bound_relax_factor": 0.0, "linear_solver": "mumps"},
                        "calc_lam_p": False, "no_nlp_grad": True,   # (each would differentiate the step again)
                        **_derivatives(stage, w, pm, g, (xk, uk, constants),
@@ -181,6 +190,8 @@ class _Window:
               guess: np.ndarray):
         """(variables, cost, status, converged, iterations, primal and dual infeasibility, seconds)
         from ``start`` (nx,) for references ``ref`` (n_samples, 6) of weight ``weight`` (n_samples,)."""
+        if self.native is not None:
+            return self._solve_native(start, ref, weight, factors, guess)
         p = np.concatenate([start, ref.ravel(), weight, factors, [self.spec.jerk_weight]])
         t0 = time.perf_counter()
         # CasADi turns the KeyboardInterrupt of a Ctrl-C inside a solve into a failed status and
@@ -201,6 +212,28 @@ class _Window:
         return (np.asarray(out["x"]).ravel(), float(out["f"]), stats.get("return_status", "?"),
                 bool(stats.get("success", False)), int(stats.get("iter_count", -1)), inf_pr,
                 last("inf_du"), time.perf_counter() - t0)
+
+    def _solve_native(self, start, ref, weight, factors, guess):
+        """``solve`` by fatrop over the stage's compiled blocks (``fatrop_native``); the cost as the
+        IPOPT transcription sums it (means over the window's samples and periods)."""
+        stage, spec, n = self.stage, self.spec, self.n_samples - 1
+        factors, jerk_weight = factors / self.n_samples, spec.jerk_weight / n
+        x0, u0 = self.unpack(guess)
+        t0 = time.perf_counter()
+        with StopSignals() as stop:
+            try:
+                with stop.trial():
+                    x, u, status, iterations, inf_pr, inf_du = self.native.solve(
+                        start, ref, weight, factors, jerk_weight, x0, u0, spec.solver_tolerance,
+                        spec.max_iterations)
+            except TrialStopped:
+                raise Interrupted(stop.signum) from None
+        constants = np.tile(stage.constants[:, None], (1, n))
+        costs = stage.cost.map(n)(x[:-1].T, u.T, constants, ref[:-1].T, weight[None, :-1],
+                                  np.tile(factors[:, None], (1, n)), jerk_weight)
+        cost = float(ca.sum2(costs) + stage.terminal(x[-1], stage.constants, ref[-1], weight[-1], factors))
+        return (self.pack(x, u), cost, status, status == "Success", iterations, inf_pr, inf_du,
+                time.perf_counter() - t0)
 
 
 def _derivatives(stage: Stage, w: ca.MX, pm: ca.MX, g: ca.MX, stages: tuple, cost_inputs: tuple,
@@ -264,8 +297,9 @@ def _placed(values: ca.MX, rows: np.ndarray, cols: np.ndarray, n_rows: int, n_co
 
 
 @functools.lru_cache(maxsize=4)
-def _window(stage: Stage, lower: tuple, upper: tuple, n_samples: int, spec: OptimizeSpec) -> _Window:
-    return _Window(stage, np.array(lower), np.array(upper), n_samples, spec)
+def _window(stage: Stage, lower: tuple, upper: tuple, n_samples: int, spec: OptimizeSpec,
+            ocp_library=None) -> _Window:
+    return _Window(stage, np.array(lower), np.array(upper), n_samples, spec, ocp_library)
 
 
 # -- the whole input ---------------------------------------------------------------------------
@@ -309,7 +343,7 @@ def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None
     dt, total = signal.period_s, signal.n_samples
     jerk = jerk_limits(platform)
     stage = chain_stage(study.platform, platform.kinematics, study.perception, study.cueing.gravity_mps2,
-                        dt, derivatives="map" if spec.solver == "fatrop" else "stage", jerk_mps3=jerk)
+                        dt, derivatives="ocp" if spec.solver == "fatrop" else "stage", jerk_mps3=jerk)
     dofs, n = tuple(platform.kinematics.realised_dofs), stage.n_dofs
     finer = platform.control_period_s is not None and platform.control_period_s < dt * (1 - 1e-9)
     lower, upper = (tuple(b) for b in limit_bounds(platform, jerk=jerk is not None,
@@ -331,7 +365,11 @@ def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None
     jets = (np.column_stack([np.interp(signal.t_s, washout.t_s, c) for c in j.T])
             for j in _planned_motion(platform, washout, dofs))
     guess_x, guess_u = _warm_start(stage, tuple(jets), dt)
-    window = _window(stage, lower, upper, size, spec)
+    ocp_library = fatrop_native.library(stage.ocp) if spec.solver == "fatrop" else None
+    if spec.solver == "fatrop" and ocp_library is None:   # no compiler: CasADi's plugin differentiates
+        stage = chain_stage(study.platform, platform.kinematics, study.perception, study.cueing.gravity_mps2,
+                            dt, derivatives="map", jerk_mps3=jerk)
+    window = _window(stage, lower, upper, size, spec, ocp_library)
 
     x, u = guess_x.copy(), guess_u.copy()                # overwritten window by window
     x[0] = 0.0                                           # rest in the neutral pose
@@ -355,7 +393,7 @@ def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None
         gu = guess_u[np.minimum(span[:-1], total - 2)] * real[1:, None]
         solution, cost, status, ok, iterations, inf_pr, inf_du, seconds = window.solve(
             x[s0], ref[samples], real.astype(float), factors, window.pack(guess_x[samples], gu))
-        if not ok and status in ("Infeasible_Problem_Detected", "Restoration_Failed"):
+        if not ok and status in ("Infeasible_Problem_Detected", "Restoration_Failed", "LocalInfeasibility"):
             # a later window starts where the previous one's kept part ends: with too short a
             # preview that state may leave no room to brake, though the input has a solution
             cause = ("the limits cannot hold on this input" if s0 == 0 else
@@ -384,7 +422,8 @@ def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None
     jets = _between(run_signal.t_s, signal.t_s, x[:, :3 * n], u)
     motion, tilt_rate, axes = planned_command(platform.kinematics, run_signal.t_s, *jets)
     solver_name = {"ipopt": "IPOPT (MUMPS)", "fatrop": "fatrop"}[spec.solver]
-    where = "compiled (external)" if stage.compiled else "in CasADi's virtual machine (no C++ compiler)"
+    where = ("compiled into fatrop's optimal-control interface" if window.native is not None else
+             "compiled (external)" if stage.compiled else "in CasADi's virtual machine (no C++ compiler)")
     code_path = f"optimal control ({solver_name}), stage {where}"
     cueing = CueingResult(motion, target, channels={"tilt_euler_rate_radps": tilt_rate},
                           code_path={"cueing": code_path}, axes=axes)

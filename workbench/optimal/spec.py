@@ -9,10 +9,12 @@ import numpy as np
 from workbench.config import check_positive
 from workbench.errors import InputError
 
-__all__ = ["REFERENCES", "CueWeights", "OptimizeSpec", "SOLVERS"]
+__all__ = ["DEFAULT_TOLERANCE", "REFERENCES", "CueWeights", "OptimizeSpec", "SOLVERS"]
 
 SOLVERS = ("ipopt", "fatrop")
 """NLP solvers of the casadi wheel the transcription can use."""
+DEFAULT_TOLERANCE = {"ipopt": 1e-8, "fatrop": 1e-6}
+"""Each solver's default ``OptimizeSpec.tolerance``."""
 REFERENCES = ("vehicle", "cueing")
 """What the optimised motion's perceived cues are held to (``OptimizeSpec.reference``)."""
 
@@ -59,9 +61,12 @@ class OptimizeSpec:
     overlap_s: float = 10.0
     """How far each window looks beyond what it keeps (its preview of the next window's input)."""
     solver: str = "ipopt"
-    """NLP solver: "ipopt" (MUMPS) or "fatrop" (structure-exploiting; its setup grows with the window)."""
-    tolerance: float = 1e-8
-    """The solver's convergence tolerance on the scaled KKT residual."""
+    """NLP solver: "ipopt" (MUMPS) or "fatrop" (structure-exploiting: a Riccati recursion over the
+    samples, fed the stage's compiled derivatives; 1.6x faster on the Monza lap, same optimum)."""
+    tolerance: float | None = None
+    """The solver's convergence tolerance on its scaled KKT residual (default: 1e-8 for ipopt, 1e-6
+    for fatrop, whose steps stall short of 1e-8 on the Monza lap: the objective then differs by
+    5e-8 of itself)."""
     max_iterations: int = 500
     """Iterations per window before the solver gives up (reported, not a crash)."""
     reference: str = "vehicle"
@@ -72,7 +77,7 @@ class OptimizeSpec:
     takes it as the bound)."""
 
     def __post_init__(self) -> None:
-        check_positive(self, "window_s", "tolerance")
+        check_positive(self, "window_s", *(() if self.tolerance is None else ("tolerance",)))
         if not (np.isfinite(self.jerk_weight) and self.jerk_weight >= 0):
             raise InputError(f"jerk_weight: expected a finite number >= 0, got {self.jerk_weight!r}")
         if not (np.isfinite(self.overlap_s) and self.overlap_s >= 0):
@@ -84,3 +89,8 @@ class OptimizeSpec:
                              f"got {self.reference!r}")
         if self.max_iterations < 1:
             raise InputError(f"max_iterations: expected a positive integer, got {self.max_iterations!r}")
+
+    @property
+    def solver_tolerance(self) -> float:
+        """``tolerance``, or the solver's default (``DEFAULT_TOLERANCE``)."""
+        return DEFAULT_TOLERANCE[self.solver] if self.tolerance is None else self.tolerance

@@ -65,7 +65,9 @@ class Stage:
     ``jacobian_pattern``), hessian(x, u, constants, multipliers (n_states + n_legs), cost
     multiplier, ref, weight, error_factors, jerk_weight) -> the nonzeros of the upper triangle
     of the Hessian in (x, u) of multipliers . (x_next, legs) + cost multiplier x cost (pattern
-    ``hessian_pattern``): the stage's part of an NLP's derivatives."""
+    ``hessian_pattern``): the stage's part of an NLP's derivatives; ``ocp``: the same functions in
+    the layout of fatrop's optimal-control interface (``_ocp_functions``; built for
+    ``derivatives="ocp"`` only)."""
 
     step: ca.Function
     step_sx: ca.Function
@@ -85,6 +87,7 @@ class Stage:
     compiled: bool
     perception: object
     jerk_mps3: tuple[float, ...] | None = None
+    ocp: tuple[ca.Function, ...] = ()
 
     def constants_at(self, period_s: float) -> np.ndarray:
         """The ``constants`` input of a stage of ``period_s`` [s]."""
@@ -152,18 +155,51 @@ def _stage(name: str, kinematics, perception, gravity_mps2: float, period_s: flo
     jac = ca.jacobian(outputs, xu)
     jacobian = ca.Function(f"{name}_jacobian", [x, u, constants], [jac.nz[:]])
     multipliers, cost_multiplier = ca.SX.sym("multipliers", outputs.numel()), ca.SX.sym("cost_multiplier")
-    hess = ca.triu(ca.hessian(ca.dot(multipliers, outputs) + cost_multiplier * stage_cost, xu)[0])
+    lagrangian = ca.dot(multipliers, outputs) + cost_multiplier * stage_cost
+    hess = ca.triu(ca.hessian(lagrangian, xu)[0])
     hessian = ca.Function(f"{name}_hessian", [x, u, constants, multipliers, cost_multiplier, ref, weight,
                                               factors, jerk_weight], [hess.nz[:]])
+    ocp = ()
     if derivatives == "map":      # built only here: the Jacobian of the reverse mode is large
         library = (step, step.jacobian(), step.forward(1), step.reverse(1), step.reverse(1).jacobian())
+    elif derivatives == "ocp":
+        ocp = _ocp_functions(x, u, constants, outputs, stage_cost, error, lagrangian,
+                             (multipliers, cost_multiplier), (ref, weight, factors, jerk_weight))
+        library = (step,)
     else:
         library = {"stage": (step, jacobian, hessian), "none": (step,)}[derivatives]
     compiled = compile_functions(name, library)
     external = (lambda f: f) if compiled is None else (lambda f: compiled.get(f.name(), f))
     return Stage(external(step), step, pose, f0, values, perceived_map, cost, terminal, external(jacobian),
                  jac.sparsity(), external(hessian), hess.sparsity(), n, x.numel(), legs.numel(),
-                 compiled is not None, perception, jerk_mps3)
+                 compiled is not None, perception, jerk_mps3, ocp)
+
+
+def _ocp_functions(x, u, constants, outputs, stage_cost, error, lagrangian, lagrangian_inputs,
+                   cost_inputs) -> tuple[ca.Function, ...]:
+    """The stage in the layout of fatrop's optimal-control interface (``fatrop_ocp.cpp``), each
+    stage's variables ordered z = (u, x), every matrix dense and column-major:
+    optimal_ocp_step(x, u, constants) -> (x_next, legs); optimal_ocp_jacobian(x, u, constants)
+    -> ((x_next, legs), their Jacobian in z); optimal_ocp_hessian(x, u, constants, multipliers,
+    cost multiplier s, ref, weight, factors, jerk_weight) -> (the Hessian in z of multipliers .
+    (x_next, legs) + s cost, its gradient); optimal_ocp_cost(x, u, constants, ref, weight,
+    factors, jerk_weight, s) -> (s cost, its gradient in z); optimal_ocp_terminal(x, constants,
+    ref, weight, factors, s) -> (s terminal cost, its gradient and Hessian in x)."""
+    ref, weight, factors, _ = cost_inputs
+    z, scale = ca.vertcat(u, x), ca.SX.sym("scale")
+    hess, grad = ca.hessian(lagrangian, z)
+    terminal_hess, terminal_grad = ca.hessian(scale * error, x)
+    dense = ca.densify
+    return (
+        ca.Function("optimal_ocp_step", [x, u, constants], [outputs[:x.numel()], outputs[x.numel():]]),
+        ca.Function("optimal_ocp_jacobian", [x, u, constants], [outputs, dense(ca.jacobian(outputs, z))]),
+        ca.Function("optimal_ocp_hessian", [x, u, constants, *lagrangian_inputs, *cost_inputs],
+                    [dense(hess), dense(grad)]),
+        ca.Function("optimal_ocp_cost", [x, u, constants, *cost_inputs, scale],
+                    [scale * stage_cost, dense(ca.gradient(scale * stage_cost, z))]),
+        ca.Function("optimal_ocp_terminal", [x, constants, ref, weight, factors, scale],
+                    [scale * error, dense(terminal_grad), dense(terminal_hess)]),
+    )
 
 
 def compile_functions(name: str, functions) -> dict[str, ca.Function] | None:
@@ -195,10 +231,11 @@ def chain_stage(platform_spec, kinematics, perception, gravity_mps2: float, peri
     ``hessian`` (IPOPT's derivatives, assembled by ``problem``), "map" the derivatives CasADi's
     differentiation of a map of the step asks for (its Jacobian, first-order forward and reverse
     modes and the Jacobian of the reverse mode: fatrop's), "none" nothing (the MPC differentiates
-    its kinematics apart). ``jerk_mps3``: each axis' jerk limit [units/s^3] (inf: none), for a
+    its kinematics apart), "ocp" the step and, uncompiled, ``Stage.ocp`` (``fatrop_native`` builds
+    them into its solver). ``jerk_mps3``: each axis' jerk limit [units/s^3] (inf: none), for a
     stage whose legs also give their mean jerks and braking rates."""
-    if derivatives not in ("stage", "map", "none"):
-        raise ValueError(f"derivatives: 'stage', 'map' or 'none', not {derivatives!r}")
+    if derivatives not in ("stage", "map", "ocp", "none"):
+        raise ValueError(f"derivatives: 'stage', 'map', 'ocp' or 'none', not {derivatives!r}")
     jerk_mps3 = None if jerk_mps3 is None else tuple(float(j) for j in jerk_mps3)
     key = repr((platform_spec, perception, gravity_mps2, period_s, derivatives, jerk_mps3))
     if key not in _STAGES:
