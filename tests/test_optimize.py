@@ -360,16 +360,27 @@ def test_the_serial_robots_optimum_bounds_its_washouts(robot_optimum):
         assert washout.limits_passed and objective_value(washout, study.optimize) > result.objective
 
 
-def test_ctrl_c_during_a_solve_stops_the_command_and_writes_nothing(optimum, tmp_path):
+@pytest.mark.parametrize("solver", ["ipopt", "fatrop"])
+def test_ctrl_c_during_a_solve_stops_the_command_and_writes_nothing(optimum, tmp_path, solver):
     """CasADi swallows a KeyboardInterrupt raised inside IPOPT (it returns a failed status and the
     windows would go on); the command must stop with 130 instead. The module's fixture has built
-    the stage library, so 5 s after start the 60 s drive is inside its first window's solve."""
+    the stage library, so 5 s after start the 60 s drive is inside its first window's solve.
+    fatrop runs in one C call that Python's handler cannot interrupt: the compiled driver notices
+    the signal at its next evaluation and ends the solve there, so with the whole drive in one
+    window no window is finished (its library built beforehand, here)."""
     import signal
     import time
 
+    study_file = ROOT / "studies" / "pneumatic_3dof_paper.toml"
+    if solver == "fatrop":
+        text = study_file.read_text() + '\n[optimize]\nsolver = "fatrop"\nwindow_s = 60.0\n'
+        study_file = tmp_path / "paper_fatrop.toml"
+        study_file.write_text(text)
+        study = load_study(study_file)
+        optimize_study(study, study.optimize, study.load_signal().head(101))   # builds the library
     out = tmp_path / "out"
-    proc = subprocess.Popen([sys.executable, "-m", "workbench", "optimize",
-                             ROOT / "studies" / "pneumatic_3dof_paper.toml", "--out", out, "--no-plots"],
+    proc = subprocess.Popen([sys.executable, "-m", "workbench", "optimize", study_file, "--out", out,
+                             "--no-plots"],
                             stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
                             env=dict(os.environ, PYTHONPATH=str(ROOT)),
                             # Ctrl-C's default action even where this test runs in a background job
@@ -382,6 +393,8 @@ def test_ctrl_c_during_a_solve_stops_the_command_and_writes_nothing(optimum, tmp
     assert proc.returncode == 130, err
     assert "interrupted; no output written" in err and "Traceback" not in err
     assert not out.exists()
+    if solver == "fatrop":
+        assert "window to t" not in err    # stopped inside the window, not after it
 
 
 @pytest.mark.parametrize("name,ratio", [("pneumatic_3dof_paper", 3.27), ("pneumatic_3dof_monza", 1.51),
@@ -395,7 +408,8 @@ def test_the_committed_optimum_bounds_the_studys_washout(name, ratio):
     report = json.loads((folder / "report.json").read_text())
     solver = json.loads((folder / "solver.json").read_text())
     assert report["limits_pass"] and solver["converged"]
-    assert all(w["status"] == "Solve_Succeeded" for w in solver["windows"])
+    assert all(w["status"] in ("Solve_Succeeded", "Success") for w in solver["windows"])   # IPOPT, fatrop
+    assert all(w["primal_infeasibility"] <= solver["tolerance"] for w in solver["windows"])
     assert report["objective"]["value"] == pytest.approx(solver["objective"], rel=1e-12)
     study = load_study(ROOT / "studies" / f"{name}.toml")
     washout = objective_value(run_study(study), study.optimize)

@@ -129,5 +129,5 @@ class FatropWindow:
         flag = self.lib.wb_fatrop_solve(ctypes.byref(window), tolerance, tolerance, max_iterations, shown,
                                         len(extra), names, _pointer(values), _pointer(x), _pointer(u),
                                         ctypes.byref(stats))
-        name = FLAGS[flag] if 0 <= flag < len(FLAGS) else f"flag {flag}"
+        name = FLAGS[flag] if 0 <= flag < len(FLAGS) else "Exception" if flag == -1 else f"flag {flag}"
         return x, u, name, stats.iterations, stats.primal_infeasibility, stats.dual_infeasibility

@@ -6,8 +6,10 @@
 // bounds (inequalities on stages 0 .. K-2); cost sum of the stage costs plus the terminal one.
 // fatrop orders each stage's variables (u, x); the generated functions already give theirs so.
 #include <blasfeo.h>
+#include <csignal>
 #include <cmath>
 #include <cstring>
+#include <stdexcept>
 #include <vector>
 
 #include "fatrop/ocp/OCPCInterface.h"
@@ -55,6 +57,47 @@ int call(Work* m, Generated f, std::initializer_list<const double*> in, std::ini
   return f(m->arg.data(), m->res.data(), m->iw.data(), m->rw.data(), 0);
 }
 
+// A stop signal (SIGINT, SIGTERM) during a solve: the handler the process had (Python's, which
+// records it) runs, and the next evaluation throws, which fatrop_ocp_c_solve catches: the window
+// ends within one evaluation instead of running to its end.
+volatile std::sig_atomic_t stop_signal = 0;
+struct sigaction previous[2];
+
+struct sigaction& previous_of(int signo) { return previous[signo == SIGINT ? 0 : 1]; }
+
+void on_stop(int signo) {
+  struct sigaction& before = previous_of(signo);
+  if (!(before.sa_flags & SA_SIGINFO) && before.sa_handler == SIG_IGN) return;
+  stop_signal = signo;
+  if (before.sa_flags & SA_SIGINFO) {
+    if (before.sa_sigaction != nullptr) before.sa_sigaction(signo, nullptr, nullptr);
+  } else if (before.sa_handler == SIG_DFL) {
+    sigaction(signo, &before, nullptr);   // the default action: end the process as it would have
+    raise(signo);
+  } else {
+    before.sa_handler(signo);
+  }
+}
+
+void check_stop() {
+  if (stop_signal) throw std::runtime_error("stopped by a signal");
+}
+
+struct StopHandlers {
+  StopHandlers() {
+    stop_signal = 0;
+    struct sigaction action {};
+    action.sa_handler = on_stop;
+    sigemptyset(&action.sa_mask);
+    sigaction(SIGINT, &action, &previous[0]);
+    sigaction(SIGTERM, &action, &previous[1]);
+  }
+  ~StopHandlers() {
+    sigaction(SIGINT, &previous[0], nullptr);
+    sigaction(SIGTERM, &previous[1], nullptr);
+  }
+};
+
 Work* work(void* user_data) { return static_cast<Work*>(user_data); }
 
 // (x_next, legs) and their Jacobian in (u, x) at (x, u): fatrop asks for the legs' rows and then
@@ -95,6 +138,7 @@ fatrop_int eval_BAbt(const double* x_next, const double* u, const double* x, con
 
 fatrop_int eval_b(const double* x_next, const double* u, const double* x, const double*, const double*,
                   double* res, fatrop_int, void* ud) {
+  check_stop();
   Work* m = work(ud);
   call(m, optimal_ocp_step, {x, u, m->w->constants}, {m->a.data(), m->a.data() + m->w->nx});
   for (int i = 0; i < m->w->nx; ++i) res[i] = m->a[i] - x_next[i];
@@ -152,6 +196,7 @@ bool last(const Window* w, int k) { return k == w->K - 1; }
 fatrop_int eval_RSQrqt(const double* scale, const double* u, const double* x, const double* lam_dyn,
                        const double* lam_eq, const double* lam_ineq, const double*, const double*,
                        struct blasfeo_dmat* res, fatrop_int k, void* ud) {
+  check_stop();
   Work* m = work(ud);
   const Window* w = m->w;
   const double* ref = w->ref + 6 * k;
@@ -284,7 +329,7 @@ struct WbFatropStats {
 };
 
 // Solve one window from the guess; writes x (K, nx), u (K - 1, nu). Returns fatrop's return flag
-// (its IpSolverReturnFlag: 0 solved), -1 where fatrop raised.
+// (its IpSolverReturnFlag: 0 solved), -1 where fatrop raised (a stop signal makes it raise).
 int wb_fatrop_solve(const Window* w, double tol, double constr_viol_tol, int max_iter, int print_level,
                     int n_options, const char** option_names, const double* option_values,
                     double* x_out, double* u_out, WbFatropStats* stats) {
@@ -347,7 +392,12 @@ int wb_fatrop_solve(const Window* w, double tol, double constr_viol_tol, int max
     else if (kind == 1) fatrop_ocp_c_set_option_int(solver, option_names[i], static_cast<int>(option_values[i]));
     else if (kind == 2) fatrop_ocp_c_set_option_bool(solver, option_names[i], option_values[i] != 0.0);
   }
-  if (fatrop_ocp_c_solve(solver) < 0) {
+  int solved;
+  {
+    StopHandlers handlers;
+    solved = fatrop_ocp_c_solve(solver);
+  }
+  if (solved < 0 || stop_signal) {
     fatrop_ocp_c_destroy(solver);
     return -1;
   }
