@@ -148,7 +148,7 @@ def _more_documents() -> list[dict]:
     damped = _minimal("pneumatic_3dof", "mpc")
     damped["cueing"]["step_damping"] = 0.1
     docs.append(damped)
-    solver = {"optimize": {"solver": "fatrop", "tolerance": 1e-7}}
+    solver = {"optimize": {"solver": "fatrop", "tolerance": 1e-7, "mu_init": 0.01}}
     docs.append(_minimal("pneumatic_3dof", "classical") | solver)
     return docs
 

@@ -110,10 +110,12 @@ class FatropWindow:
 
     def solve(self, start: np.ndarray, ref: np.ndarray, weight: np.ndarray, factors: np.ndarray,
               jerk_weight: float, x_guess: np.ndarray, u_guess: np.ndarray, tolerance: float,
-              max_iterations: int) -> tuple[np.ndarray, np.ndarray, str, int, float, float]:
+              max_iterations: int, options: dict[str, float] | None = None
+              ) -> tuple[np.ndarray, np.ndarray, str, int, float, float]:
         """(x (K, nx), u (K - 1, nu), fatrop's flag, iterations, primal and dual infeasibility) from
         ``start`` for references ``ref`` (K, 6) of weight ``weight`` (K,); ``factors`` and
-        ``jerk_weight`` as each stage's cost takes them."""
+        ``jerk_weight`` as each stage's cost takes them; ``options``: further fatrop options (numbers
+        by name), then those of $WORKBENCH_FATROP_OPTIONS (a JSON object, for diagnosis)."""
         k, nx, nu = self.n_samples, self.n_states, self.n_controls
         arrays = [np.ascontiguousarray(a, dtype=float) for a in
                   (self.constants, factors, ref, weight, start, self.lower, self.upper, x_guess, u_guess)]
@@ -123,7 +125,7 @@ class FatropWindow:
                          _pointer(x_guess), _pointer(u_guess))
         x, u, stats = np.empty((k, nx)), np.empty((k - 1, nu)), _Stats()
         shown = int(os.environ.get("WORKBENCH_FATROP_PRINT", "0"))   # fatrop's log, for diagnosis
-        extra = json.loads(os.environ.get("WORKBENCH_FATROP_OPTIONS", "{}"))
+        extra = {**(options or {}), **json.loads(os.environ.get("WORKBENCH_FATROP_OPTIONS", "{}"))}
         names = (ctypes.c_char_p * max(1, len(extra)))(*[k.encode() for k in extra])
         values = np.array(list(extra.values()) or [0.0], dtype=float)
         flag = self.lib.wb_fatrop_solve(ctypes.byref(window), tolerance, tolerance, max_iterations, shown,

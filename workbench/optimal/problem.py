@@ -160,18 +160,19 @@ class _Window:
         self.lbg = np.concatenate([zero, zero, lower, np.tile(np.concatenate([zero, lower]), n - 1)])
         self.ubg = np.concatenate([zero, zero, upper, np.tile(np.concatenate([zero, upper]), n - 1)])
         nlp = {"x": w, "p": pm, "f": f, "g": g}
+        barrier = {} if spec.mu_init is None else {"mu_init": spec.mu_init}
         if spec.solver == "fatrop":
             options = {"structure_detection": "manual", "N": n, "nx": [nx] * (n + 1), "nu": [nu] * n + [0],
                        "ng": [nx + nh] + [nh] * (n - 1) + [0],
                        "fatrop": {"print_level": 0, "tol": spec.solver_tolerance,
-                                  "max_iter": spec.max_iterations}}
+                                  "max_iter": spec.max_iterations, **barrier}}
         else:
             shown = int(os.environ.get("WORKBENCH_IPOPT_PRINT", "0"))   # IPOPT's log, for diagnosis
             # constr_viol_tol: a converged window meets its constraints to the tolerance unscaled
             # too (IPOPT's default allows 1e-4 where the scaled error is below tol)
             options = {"ipopt": {"print_level": shown, "sb": "yes", "tol": spec.solver_tolerance,
                                  "constr_viol_tol": spec.solver_tolerance, "max_iter": spec.max_iterations,
-                                 "bound_relax_factor": 0.0, "linear_solver": "mumps"},
+                                 "bound_relax_factor": 0.0, "linear_solver": "mumps", **barrier},
                        "calc_lam_p": False, "no_nlp_grad": True,   # (each would differentiate the step again)
                        **_derivatives(stage, w, pm, g, (xk, uk, constants),
                                       (ref, weight, factors, jerk_weight), x_last)}
@@ -225,7 +226,7 @@ class _Window:
                 with stop.trial():
                     x, u, status, iterations, inf_pr, inf_du = self.native.solve(
                         start, ref, weight, factors, jerk_weight, x0, u0, spec.solver_tolerance,
-                        spec.max_iterations)
+                        spec.max_iterations, {} if spec.mu_init is None else {"mu_init": spec.mu_init})
             except TrialStopped:
                 raise Interrupted(stop.signum) from None
         constants = np.tile(stage.constants[:, None], (1, n))

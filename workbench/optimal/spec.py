@@ -62,14 +62,17 @@ class OptimizeSpec:
     """How far each window looks beyond what it keeps (its preview of the next window's input)."""
     solver: str = "ipopt"
     """NLP solver: "ipopt" (MUMPS) or "fatrop" (structure-exploiting: a Riccati recursion over the
-    samples, fed the stage's compiled derivatives: on the Monza lap 1.4x faster for the 3-DOF, 5.5x
-    for the robot, the same optimum)."""
+    samples, fed the stage's compiled derivatives: 1.4x faster than IPOPT on the 3-DOF Monza lap and
+    5.5x on the robot's, to the same optimum)."""
     tolerance: float | None = None
     """The solver's convergence tolerance on its scaled KKT residual (default: 1e-8 for ipopt, 1e-6
     for fatrop, whose steps stall short of 1e-8 on the Monza lap: the objective then differs by
     5e-8 of itself)."""
     max_iterations: int = 500
     """Iterations per window before the solver gives up (reported, not a crash)."""
+    mu_init: float | None = None
+    """The interior-point solver's initial barrier parameter (default: the solver's own, 0.1). The
+    barrier's path decides which local optimum a non-convex window ends in, and how fast."""
     reference: str = "vehicle"
     """"vehicle": the perceived cues of the unscaled vehicle (the objective itself: the optimum, the
     bound every report compares with); "cueing": those of the cues the study's cueing algorithm
@@ -78,7 +81,8 @@ class OptimizeSpec:
     takes it as the bound)."""
 
     def __post_init__(self) -> None:
-        check_positive(self, "window_s", *(() if self.tolerance is None else ("tolerance",)))
+        given = tuple(k for k in ("tolerance", "mu_init") if getattr(self, k) is not None)
+        check_positive(self, "window_s", *given)
         if not (np.isfinite(self.jerk_weight) and self.jerk_weight >= 0):
             raise InputError(f"jerk_weight: expected a finite number >= 0, got {self.jerk_weight!r}")
         if not (np.isfinite(self.overlap_s) and self.overlap_s >= 0):
