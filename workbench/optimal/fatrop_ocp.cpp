@@ -211,7 +211,8 @@ fatrop_int eval_RSQrqt(const double* scale, const double* u, const double* x, co
   int nz = w->nu + w->nx;
   for (int i = 0; i < w->nx; ++i) m->c[i] = lam_dyn[i];
   for (int i = 0; i < w->nh; ++i) m->c[w->nx + i] = lam_ineq[i];
-  call(m, optimal_ocp_hessian, {x, u, w->constants, m->c.data(), scale, ref, weight, w->factors, &w->jerk_weight},
+  call(m, optimal_ocp_hessian,
+       {x, u, w->constants, m->c.data(), scale, ref, weight, w->factors, &w->jerk_weight},
        {m->b.data(), m->a.data()});
   if (k == 0)
     for (int i = 0; i < w->nx; ++i) m->a[w->nu + i] += lam_eq[i];
@@ -220,33 +221,31 @@ fatrop_int eval_RSQrqt(const double* scale, const double* u, const double* x, co
   return 0;
 }
 
-fatrop_int eval_rq(const double* scale, const double* u, const double* x, const double*, const double*,
-                   double* res, fatrop_int k, void* ud) {
-  Work* m = work(ud);
+// stage k's cost (into value) and its gradient in (u, x) (into grad), both times scale
+void stage_cost(Work* m, const double* scale, const double* u, const double* x, int k, double* value,
+                double* grad) {
   const Window* w = m->w;
   const double* ref = w->ref + 6 * k;
   const double* weight = w->weight + k;
   if (last(w, k))
     call(m, optimal_ocp_terminal, {x, w->constants, ref, weight, w->factors, scale},
-         {m->d.data(), res, m->b.data()});
+         {value, grad, m->b.data()});
   else
     call(m, optimal_ocp_cost, {x, u, w->constants, ref, weight, w->factors, &w->jerk_weight, scale},
-         {m->d.data(), res});
+         {value, grad});
+}
+
+fatrop_int eval_rq(const double* scale, const double* u, const double* x, const double*, const double*,
+                   double* res, fatrop_int k, void* ud) {
+  Work* m = work(ud);
+  stage_cost(m, scale, u, x, k, m->d.data(), res);
   return 0;
 }
 
 fatrop_int eval_L(const double* scale, const double* u, const double* x, const double*, const double*,
                   double* res, fatrop_int k, void* ud) {
   Work* m = work(ud);
-  const Window* w = m->w;
-  const double* ref = w->ref + 6 * k;
-  const double* weight = w->weight + k;
-  if (last(w, k))
-    call(m, optimal_ocp_terminal, {x, w->constants, ref, weight, w->factors, scale},
-         {res, m->a.data(), m->b.data()});
-  else
-    call(m, optimal_ocp_cost, {x, u, w->constants, ref, weight, w->factors, &w->jerk_weight, scale},
-         {res, m->a.data()});
+  stage_cost(m, scale, u, x, k, res, m->a.data());
   return 0;
 }
 
@@ -387,10 +386,11 @@ int wb_fatrop_solve(const Window* w, double tol, double constr_viol_tol, int max
   // at the 500-iteration cap; without it: 196 iterations, converged, the optimum IPOPT finds
   fatrop_ocp_c_set_option_bool(solver, "mu_allow_fast_monotone_decrease", 0);
   for (int i = 0; i < n_options; ++i) {   // further options by name: a double, an int or a bool
-    int kind = fatrop_ocp_c_option_type(option_names[i]);
-    if (kind == 0) fatrop_ocp_c_set_option_double(solver, option_names[i], option_values[i]);
-    else if (kind == 1) fatrop_ocp_c_set_option_int(solver, option_names[i], static_cast<int>(option_values[i]));
-    else if (kind == 2) fatrop_ocp_c_set_option_bool(solver, option_names[i], option_values[i] != 0.0);
+    const char* name = option_names[i];
+    int kind = fatrop_ocp_c_option_type(name);
+    if (kind == 0) fatrop_ocp_c_set_option_double(solver, name, option_values[i]);
+    else if (kind == 1) fatrop_ocp_c_set_option_int(solver, name, static_cast<int>(option_values[i]));
+    else if (kind == 2) fatrop_ocp_c_set_option_bool(solver, name, option_values[i] != 0.0);
   }
   int solved;
   {
