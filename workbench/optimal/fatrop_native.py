@@ -2,10 +2,10 @@
 compiled derivatives (``stage.Stage.ocp``, generated into the library with ``fatrop_ocp.cpp``).
 
 CasADi's fatrop plugin differentiates the whole NLP itself (the Jacobian of a map of the step with
-respect to every input, then the Hessian of that): 70 s to build a window of 1,500 samples and
-4.4 ms per sample and iteration to evaluate. Here each period's blocks come from the stage's
-functions in the layout fatrop asks for, as IPOPT's come from ``stage.jacobian`` and
-``stage.hessian``; fatrop's Riccati recursion does the rest.
+respect to every input, then the Hessian of that): 70 s to build a window of 1,500 samples of the
+3-DOF lap and 0.18 ms per sample and iteration to evaluate. Here each period's blocks come from
+the stage's functions in the layout fatrop asks for, as IPOPT's come from ``stage.jacobian`` and
+``stage.hessian`` (16 us per sample and iteration); fatrop's Riccati recursion does the rest.
 """
 
 from __future__ import annotations
