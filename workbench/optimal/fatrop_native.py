@@ -40,8 +40,7 @@ class _Window(ctypes.Structure):
 
 
 class _Stats(ctypes.Structure):
-    _fields_ = [("iterations", ctypes.c_int), ("return_flag", ctypes.c_int), ("seconds", ctypes.c_double),
-                ("eval_seconds", ctypes.c_double), ("primal_infeasibility", ctypes.c_double),
+    _fields_ = [("iterations", ctypes.c_int), ("primal_infeasibility", ctypes.c_double),
                 ("dual_infeasibility", ctypes.c_double)]
 
 

@@ -320,9 +320,6 @@ extern "C" {
 
 struct WbFatropStats {
   int iterations;
-  int return_flag;
-  double seconds;
-  double eval_seconds;
   double primal_infeasibility;   // max violation of the dynamics, the start and the legs' bounds
   double dual_infeasibility;     // max |d Lagrangian / d(u, x)| at the solution, unscaled
 };
@@ -410,10 +407,6 @@ int wb_fatrop_solve(const Window* w, double tol, double constr_viol_tol, int max
   const FatropOcpCStats* s = fatrop_ocp_c_get_stats(solver);
   stats->iterations = s->iterations_count;
   int flag = s->return_flag;
-  stats->return_flag = flag;
-  stats->seconds = s->time_total;
-  stats->eval_seconds = s->eval_hess_time + s->eval_jac_time + s->eval_cv_time + s->eval_grad_time
-                        + s->eval_obj_time;
   // the solution, its constraint violation and the stationarity of its Lagrangian
   double inf_pr = 0.0, inf_du = 0.0;
   std::vector<double> grad(nz), lam_stage(no);

@@ -42,7 +42,6 @@ from workbench.chain import RunResult, run_study
 from workbench.cueing.base import CueingResult, PlatformMotion
 from workbench.errors import InputError
 from workbench.optimal import fatrop_native
-from workbench.optimal.fatrop_native import FatropWindow
 from workbench.optimal.objective import error_weights, objective_value, optimum_key, perceived_reference
 from workbench.optimal.spec import OptimizeSpec
 from workbench.optimal.stage import (
@@ -136,8 +135,9 @@ class _Window:
         nx, nu, nh = stage.n_states, stage.n_dofs, stage.n_legs
         n = n_samples - 1                                  # periods
         self.nz = nx + nu
-        self.native = None if ocp_library is None else FatropWindow(ocp_library, n_samples, nx, nu, nh,
-                                                                    stage.constants, lower, upper)
+        self.barrier = {} if spec.mu_init is None else {"mu_init": spec.mu_init}   # both solvers' option
+        self.native = None if ocp_library is None else fatrop_native.FatropWindow(
+            ocp_library, n_samples, nx, nu, nh, stage.constants, lower, upper)
         if self.native is not None:
             return
         w = ca.MX.sym("w", n * self.nz + nx)
@@ -160,19 +160,18 @@ class _Window:
         self.lbg = np.concatenate([zero, zero, lower, np.tile(np.concatenate([zero, lower]), n - 1)])
         self.ubg = np.concatenate([zero, zero, upper, np.tile(np.concatenate([zero, upper]), n - 1)])
         nlp = {"x": w, "p": pm, "f": f, "g": g}
-        barrier = {} if spec.mu_init is None else {"mu_init": spec.mu_init}
         if spec.solver == "fatrop":
             options = {"structure_detection": "manual", "N": n, "nx": [nx] * (n + 1), "nu": [nu] * n + [0],
                        "ng": [nx + nh] + [nh] * (n - 1) + [0],
                        "fatrop": {"print_level": 0, "tol": spec.solver_tolerance,
-                                  "max_iter": spec.max_iterations, **barrier}}
+                                  "max_iter": spec.max_iterations, **self.barrier}}
         else:
             shown = int(os.environ.get("WORKBENCH_IPOPT_PRINT", "0"))   # IPOPT's log, for diagnosis
             # constr_viol_tol: a converged window meets its constraints to the tolerance unscaled
             # too (IPOPT's default allows 1e-4 where the scaled error is below tol)
             options = {"ipopt": {"print_level": shown, "sb": "yes", "tol": spec.solver_tolerance,
                                  "constr_viol_tol": spec.solver_tolerance, "max_iter": spec.max_iterations,
-                                 "bound_relax_factor": 0.0, "linear_solver": "mumps", **barrier},
+                                 "bound_relax_factor": 0.0, "linear_solver": "mumps", **self.barrier},
                        "calc_lam_p": False, "no_nlp_grad": True,   # (each would differentiate the step again)
                        **_derivatives(stage, w, pm, g, (xk, uk, constants),
                                       (ref, weight, factors, jerk_weight), x_last)}
@@ -195,14 +194,7 @@ class _Window:
             return self._solve_native(start, ref, weight, factors, guess)
         p = np.concatenate([start, ref.ravel(), weight, factors, [self.spec.jerk_weight]])
         t0 = time.perf_counter()
-        # CasADi turns the KeyboardInterrupt of a Ctrl-C inside a solve into a failed status and
-        # returns; StopSignals records the signal and stops the command once the solver is back.
-        with StopSignals() as stop:
-            try:
-                with stop.trial():
-                    out = self.solver(x0=guess, p=p, lbg=self.lbg, ubg=self.ubg)
-            except TrialStopped:
-                raise Interrupted(stop.signum) from None
+        out = _unless_stopped(lambda: self.solver(x0=guess, p=p, lbg=self.lbg, ubg=self.ubg))
         stats = self.solver.stats()
         iterations = stats.get("iterations", {})
         last = lambda key: float(iterations[key][-1]) if iterations.get(key) else None
@@ -221,20 +213,28 @@ class _Window:
         factors, jerk_weight = factors / self.n_samples, spec.jerk_weight / n
         x0, u0 = self.unpack(guess)
         t0 = time.perf_counter()
-        with StopSignals() as stop:
-            try:
-                with stop.trial():
-                    x, u, status, iterations, inf_pr, inf_du = self.native.solve(
-                        start, ref, weight, factors, jerk_weight, x0, u0, spec.solver_tolerance,
-                        spec.max_iterations, {} if spec.mu_init is None else {"mu_init": spec.mu_init})
-            except TrialStopped:
-                raise Interrupted(stop.signum) from None
+        x, u, status, iterations, inf_pr, inf_du = _unless_stopped(lambda: self.native.solve(
+            start, ref, weight, factors, jerk_weight, x0, u0, spec.solver_tolerance, spec.max_iterations,
+            self.barrier))
         constants = np.tile(stage.constants[:, None], (1, n))
         costs = stage.cost.map(n)(x[:-1].T, u.T, constants, ref[:-1].T, weight[None, :-1],
                                   np.tile(factors[:, None], (1, n)), jerk_weight)
         cost = float(ca.sum2(costs) + stage.terminal(x[-1], stage.constants, ref[-1], weight[-1], factors))
         return (self.pack(x, u), cost, status, status == "Success", iterations, inf_pr, inf_du,
                 time.perf_counter() - t0)
+
+
+def _unless_stopped(solve):
+    """``solve()``'s result, or Interrupted if a stop signal arrived meanwhile. CasADi turns the
+    KeyboardInterrupt of a Ctrl-C inside IPOPT into a failed status and returns, and the compiled
+    fatrop driver ends its solve at the signal; StopSignals records the signal and stops the
+    command once the solver is back."""
+    with StopSignals() as stop:
+        try:
+            with stop.trial():
+                return solve()
+        except TrialStopped:
+            raise Interrupted(stop.signum) from None
 
 
 def _derivatives(stage: Stage, w: ca.MX, pm: ca.MX, g: ca.MX, stages: tuple, cost_inputs: tuple,
