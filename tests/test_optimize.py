@@ -525,7 +525,7 @@ def test_ipopts_assembled_derivatives_are_casadis_differentiation_of_the_same_nl
     expected_jac = ca.Function("j", [w, p], [ca.jacobian(g, w)])(at, params).full()
     expected_hess = ca.Function("h", [w, p, lam_f, lam_g], [ca.triu(ca.hessian(
         lam_f * f + ca.dot(lam_g, g), w)[0])])(at, params, *multipliers).full()
-    assert np.abs(expected_jac).max() > 1 and np.abs(expected_hess).max() > 1
+    assert np.abs(expected_jac).max() >= 1 and np.abs(expected_hess).max() > 1
     np.testing.assert_allclose(jac_g(at, params)[1].full(), expected_jac, rtol=0, atol=1e-12)
     np.testing.assert_allclose(hess_lag(at, params, *multipliers).full(), expected_hess, rtol=0, atol=1e-12)
 

@@ -2,6 +2,7 @@
 
 import math
 
+import casadi as ca
 import numpy as np
 import pytest
 from scipy import signal as sps
@@ -14,6 +15,7 @@ from workbench.evaluation.perception import (
     PerceptionModel,
     perceive,
     perception_metrics,
+    sensor_model,
 )
 from workbench.omct import fundamental
 
@@ -131,3 +133,19 @@ def test_tilt_rate_limit_keeps_tilt_below_the_canal_threshold(paper_study):
     limited = run_study(dataclasses.replace(base, cueing=dataclasses.replace(base.cueing, tilt=limited_tilt)))
     assert free["pitch"] > 0.02  # the default study tilts faster than 3.6 deg/s at times
     assert limited.perception.tilt_rate_above_threshold_share == {"roll": 0.0, "pitch": 0.0}
+
+
+def test_the_sensors_without_held_inputs_perceive_what_perceive_does():
+    """SensorModel.shifted_step (the optimum's sensor states, one fewer per sensor) against the
+    compiled ``perceive`` on a random drive from rest: the same perceived cues to round-off."""
+    model, rng = PerceptionModel(), np.random.default_rng(7)
+    sensors = sensor_model(model, DT)
+    cues = np.vstack([np.zeros((1, 6)), np.cumsum(rng.normal(scale=0.05, size=(599, 6)), axis=0)])
+    xi, v = ca.SX.sym("xi", sum(sensors.orders)), ca.SX.sym("v", 6)
+    step = ca.Function("shifted", [xi, v], sensors.shifted_step(xi, v, sensors.coefficients))
+    assert sum(sensors.orders) == sensors.n_states - 6
+    state, perceived = np.zeros(sum(sensors.orders)), []
+    for cue in cues:
+        state, y = (np.asarray(a).ravel() for a in step(state, cue))
+        perceived.append(y)
+    np.testing.assert_allclose(perceived, perceive(model, cues, DT), rtol=0, atol=1e-12)

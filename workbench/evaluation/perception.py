@@ -125,6 +125,23 @@ class SensorModel:
         """(6,) the input each sensor was last advanced to, in the (symbolic) state ``x``."""
         return ca.vertcat(*[x[int(i)] for i in np.cumsum([n + 1 for n in self.orders]) - 1])
 
+    def shifted_step(self, xi, v, coefficients):
+        """The step in states that hold no input: (xi_next, y_k (6,)) from xi_k (``sum(orders)``,
+        symbolic) and the cues' deviations v_k (6,). Sensor j's filter state s advances as
+        s_k+1 = Phi s_k + G0 v_k + G1 v_k+1 (inputs linear between samples), y_k = c s_k + d v_k;
+        in xi_k = s_k - G1 v_k that is xi_k+1 = Phi xi_k + (Phi G1 + G0) v_k, y_k = c xi_k +
+        (c G1 + d) v_k: the same sensors (``step``, evaluated here with v_k+1 = 0, on which xi_k+1
+        does not depend), one state fewer each, at rest both zero."""
+        zero, i, a = ca.DM.zeros(6), 0, 0
+        g1, _ = self.step(ca.DM.zeros(self.n_states), ca.vertcat(zero, ca.DM.ones(6)), coefficients)
+        states, filters = [], []
+        for j, n in enumerate(self.orders):
+            states += [xi[i:i + n] + g1[a:a + n] * v[j], v[j]]
+            filters.append(slice(a, a + n))
+            i, a = i + n, a + n + 1
+        x_next, y = self.step(ca.vertcat(*states), ca.vertcat(v, zero), coefficients)
+        return ca.vertcat(*[x_next[f] for f in filters]), y
+
 
 @functools.lru_cache(maxsize=32)
 def _sensor_step(orders: tuple[int, ...]) -> ca.Function:

@@ -327,7 +327,7 @@ def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None
                    checkpoints: Path | None = None) -> OptimizeResult:
     """The optimal motion of ``study``'s platform on ``signal`` (default: the study's input),
     starting at rest in the neutral pose (``start``: another (q, q', q'') of the platform's degrees
-    of freedom, the sensors settled); ``progress(done, total, what)`` after each window.
+    of freedom, the sensors' states zero); ``progress(done, total, what)`` after each window.
 
     ``checkpoints``: a folder where the windows solved so far are kept after each window
     (``OptimizeResult.checkpoint``, named by everything the solution depends on); a later call on

@@ -3,10 +3,14 @@ offline optimum (``problem``) and the MPC cueing (``cueing.mpc``) both optimise 
 
 State x = (q, q', q'' of the platform's degrees of freedom (``realised_dofs``, n_dofs each), the
 six perception sensors' states); control u = q''' (the jerk, constant over the period, so q, q'
-and q'' follow exactly). The legs come from the platform's own one-sample model
-(``kinematics.symbolic``, the model ``run`` evaluates; a platform planned in its joints gives
-``symbolic_joints``: its degrees of freedom are the joints' offsets from home, its legs the
-joints, its felt cues by forward kinematics); the sensors are the step
+and q'' follow exactly). The sensors' states are their filters', shifted by each input's direct
+share (``SensorModel.shifted_step``: one state fewer per sensor than holding its input, 24
+instead of 30 on the 3-DOF), except in the MPC's stage (``derivatives="none"``): its QP takes the
+perceived cues as a linear map of the state, so each sensor there also holds its last input.
+The legs come from the platform's own one-sample model (``kinematics.symbolic``, the model
+``run`` evaluates; a platform planned in its joints gives ``symbolic_joints``: its degrees of
+freedom are the joints' offsets from home, its legs the joints, its felt cues by forward
+kinematics); the sensors are the step
 ``perception.sensor_model`` gives ``perceive``, fed with the felt cues' deviation from those at
 rest in the neutral pose (the run's start, as ``perceive`` settles them on the first sample).
 
@@ -57,8 +61,9 @@ class Stage:
     pose(z) -> (legs, felt cues (6,)) of the jets z = (q, q', q''), the stage's kinematics, and
     ``felt_at_rest`` (6,) its felt cues at rest in the neutral pose (what the sensors subtract);
     ``constants_at(period_s)``: the constants of another period;
-    perceived(x) = ``perceived_map`` @ x: the rider's perceived cues (6,) in the state x (a
-    linear map: the sensors' outputs on their held inputs);
+    ``perceived_map``: in the MPC's stage (its sensors holding their inputs) the rider's
+    perceived cues (6,) as a linear map of the state, perceived_map @ x; None in the others,
+    whose perceived cues also depend on the felt cues of x;
     cost(x, u, constants, ref (6), weight (1), error_factors (6), jerk_weight (1)) and
     terminal(x, constants, ref, weight, error_factors): a sample's terms of the cost;
     jacobian(x, u, constants) -> the nonzeros of d(x_next, legs)/d(x, u) (pattern
@@ -74,7 +79,7 @@ class Stage:
     pose: ca.Function
     felt_at_rest: np.ndarray
     constants: np.ndarray
-    perceived_map: np.ndarray
+    perceived_map: np.ndarray | None
     cost: ca.Function
     terminal: ca.Function
     jacobian: ca.Function
@@ -117,7 +122,9 @@ def _stage(name: str, kinematics, perception, gravity_mps2: float, period_s: flo
            derivatives: str, jerk_mps3: tuple[float, ...] | None) -> Stage:
     dofs = tuple(kinematics.realised_dofs)
     sensors = sensor_model(perception, period_s)
-    n, ns, nc = len(dofs), sensors.n_states, sensors.coefficients.size
+    held = derivatives == "none"      # the MPC's QP takes the perceived cues linear in the state
+    n, nc = len(dofs), sensors.coefficients.size
+    ns = sensors.n_states if held else sum(sensors.orders)
     x, u = ca.SX.sym("x", 3 * n + ns), ca.SX.sym("u", n)
     constants = ca.SX.sym("constants", 1 + nc + len(jerk_mps3 or ()))
     dt, coefficients = constants[0], constants[1:1 + nc]
@@ -134,36 +141,45 @@ def _stage(name: str, kinematics, perception, gravity_mps2: float, period_s: flo
         legs, felt = kinematics.symbolic(p, v, a, e, w, wd, gravity_mps2)
     pose = ca.Function(f"{name}_pose", [z], [ca.densify(legs), felt])
     f0 = np.array(pose(np.zeros(3 * n))[1]).ravel()
-    legs, felt = pose(ca.vertcat(qn, dqn, ddqn))
+    jets_next = ca.vertcat(qn, dqn, ddqn)
+    z_next = ca.SX.sym("z_next", 3 * n)                 # stands for jets_next until differentiated
+    legs, felt = pose(z_next)
+    legs_now, felt_now = pose(x[:3 * n])
     if jerk_mps3 is not None:
         na = legs.numel() // 3
-        acc_now, rate, acc = pose(x[:3 * n])[0][2 * na:], legs[na:2 * na], legs[2 * na:]
+        acc_now, rate, acc = legs_now[2 * na:], legs[na:2 * na], legs[2 * na:]
         legs = ca.vertcat(legs, (acc - acc_now) / dt, braking_rate(rate, acc, constants[1 + nc:]))
-    held = sensors.held(xs)
-    xs_next, _ = sensors.step(xs, ca.vertcat(held, felt - f0), coefficients)
-    _, perceived = sensors.step(xs, ca.vertcat(held, held), coefficients)
-    perceived_map = np.array(ca.evalf(ca.substitute(ca.jacobian(perceived, x), constants, ca.DM(values))))
-    x_next, legs = ca.vertcat(qn, dqn, ddqn, xs_next), ca.densify(legs)
-    step = ca.Function(name, [x, u, constants], [x_next, legs])
+    perceived_map = None
+    if held:
+        inputs = sensors.held(xs)
+        xs_next, _ = sensors.step(xs, ca.vertcat(inputs, felt - f0), coefficients)
+        _, perceived = sensors.step(xs, ca.vertcat(inputs, inputs), coefficients)
+        perceived_map = np.array(ca.evalf(ca.substitute(ca.jacobian(perceived, x), constants, ca.DM(values))))
+    else:
+        xs_next, perceived = sensors.shifted_step(xs, felt_now - f0, coefficients)
+    lifted = ca.vertcat(qn, dqn, ddqn, xs_next, ca.densify(legs))   # in (x, u, z_next)
+    outputs = ca.substitute(lifted, z_next, jets_next)
+    nx = x.numel()
+    step = ca.Function(name, [x, u, constants], [outputs[:nx], outputs[nx:]])
     ref, weight, factors, jerk_weight = (ca.SX.sym(s, k) for s, k in
                                          (("ref", 6), ("weight", 1), ("factors", 6), ("jerk_weight", 1)))
     error = weight * ca.dot(factors, (perceived - ref) ** 2)
     stage_cost = error + jerk_weight * ca.sumsqr(u)
     cost = ca.Function("stage_cost", [x, u, constants, ref, weight, factors, jerk_weight], [stage_cost])
     terminal = ca.Function("terminal_cost", [x, constants, ref, weight, factors], [error])
-    xu, outputs = ca.vertcat(x, u), ca.vertcat(x_next, legs)
-    jac = ca.jacobian(outputs, xu)
+    xu, through = ca.vertcat(x, u), _Through(z_next, jets_next)
+    jac = through.jacobian(lifted, xu)
     jacobian = ca.Function(f"{name}_jacobian", [x, u, constants], [jac.nz[:]])
     multipliers, cost_multiplier = ca.SX.sym("multipliers", outputs.numel()), ca.SX.sym("cost_multiplier")
-    lagrangian = ca.dot(multipliers, outputs) + cost_multiplier * stage_cost
-    hess = ca.triu(ca.hessian(lagrangian, xu)[0])
+    lagrangian = ca.dot(multipliers, lifted) + cost_multiplier * stage_cost
+    hess = ca.triu(through.hessian(lagrangian, xu)[0])
     hessian = ca.Function(f"{name}_hessian", [x, u, constants, multipliers, cost_multiplier, ref, weight,
                                               factors, jerk_weight], [hess.nz[:]])
     ocp = ()
     if derivatives == "map":      # built only here: the Jacobian of the reverse mode is large
         library = (step, step.jacobian(), step.forward(1), step.reverse(1), step.reverse(1).jacobian())
     elif derivatives == "ocp":
-        ocp = _ocp_functions(x, u, constants, outputs, stage_cost, error, lagrangian,
+        ocp = _ocp_functions(x, u, constants, lifted, through, stage_cost, error, lagrangian,
                              (multipliers, cost_multiplier), (ref, weight, factors, jerk_weight))
         library = (step,)
     else:
@@ -171,11 +187,40 @@ def _stage(name: str, kinematics, perception, gravity_mps2: float, period_s: flo
     compiled = compile_functions(name, library)
     external = (lambda f: f) if compiled is None else (lambda f: compiled.get(f.name(), f))
     return Stage(external(step), step, pose, f0, values, perceived_map, cost, terminal, external(jacobian),
-                 jac.sparsity(), external(hessian), hess.sparsity(), n, x.numel(), legs.numel(),
+                 jac.sparsity(), external(hessian), hess.sparsity(), n, nx, legs.numel(),
                  compiled is not None, perception, jerk_mps3, ocp)
 
 
-def _ocp_functions(x, u, constants, outputs, stage_cost, error, lagrangian, lagrangian_inputs,
+@dataclass(frozen=True)
+class _Through:
+    """Derivatives in the stage's variables v of expressions in (v, z_next), where the symbol
+    z_next stands for the jets at the period's end, ``jets_next`` (linear in v): the kinematics
+    are differentiated in their 3 n_dofs jets, then mapped by d jets_next / dv, instead of
+    through every variable of v (the 3-DOF's Lagrangian Hessian: 19,000 operations instead of
+    32,000), and z_next is substituted in the results."""
+
+    z_next: ca.SX
+    jets_next: ca.SX
+
+    def substitute(self, expressions):
+        return ca.substitute(expressions, self.z_next, self.jets_next)
+
+    def jacobian(self, f, v):
+        """d f / d v."""
+        return self.substitute(ca.jacobian(f, v) + ca.mtimes(ca.jacobian(f, self.z_next),
+                                                               ca.jacobian(self.jets_next, v)))
+
+    def hessian(self, f, v):
+        """(Hessian, gradient) in v of the scalar f."""
+        jn = ca.jacobian(self.jets_next, v)
+        h_vv, g_v = ca.hessian(f, v)
+        h_nn, g_n = ca.hessian(f, self.z_next)
+        cross = ca.mtimes(ca.jacobian(g_v, self.z_next), jn)
+        hess = h_vv + cross + cross.T + ca.mtimes([jn.T, h_nn, jn])
+        return self.substitute(hess), self.substitute(g_v + ca.mtimes(jn.T, g_n))
+
+
+def _ocp_functions(x, u, constants, lifted, through, stage_cost, error, lagrangian, lagrangian_inputs,
                    cost_inputs) -> tuple[ca.Function, ...]:
     """The stage in the layout of fatrop's optimal-control interface (``fatrop_ocp.cpp``), each
     stage's variables ordered z = (u, x), every matrix dense and column-major:
@@ -187,12 +232,13 @@ def _ocp_functions(x, u, constants, outputs, stage_cost, error, lagrangian, lagr
     ref, weight, factors, s) -> (s terminal cost, its gradient and Hessian in x)."""
     ref, weight, factors, _ = cost_inputs
     z, scale = ca.vertcat(u, x), ca.SX.sym("scale")
-    hess, grad = ca.hessian(lagrangian, z)
+    hess, grad = through.hessian(lagrangian, z)
+    outputs = through.substitute(lifted)
     terminal_hess, terminal_grad = ca.hessian(scale * error, x)
     dense = ca.densify
     return (
         ca.Function("optimal_ocp_step", [x, u, constants], [outputs[:x.numel()], outputs[x.numel():]]),
-        ca.Function("optimal_ocp_jacobian", [x, u, constants], [outputs, dense(ca.jacobian(outputs, z))]),
+        ca.Function("optimal_ocp_jacobian", [x, u, constants], [outputs, dense(through.jacobian(lifted, z))]),
         ca.Function("optimal_ocp_hessian", [x, u, constants, *lagrangian_inputs, *cost_inputs],
                     [dense(hess), dense(grad)]),
         ca.Function("optimal_ocp_cost", [x, u, constants, *cost_inputs, scale],
