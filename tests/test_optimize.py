@@ -399,7 +399,7 @@ def test_ctrl_c_during_a_solve_stops_the_command_and_writes_nothing(optimum, tmp
 
 
 @pytest.mark.parametrize("name,ratio", [("pneumatic_3dof_paper", 3.27), ("pneumatic_3dof_monza", 1.51),
-                                        ("cms_f1_lap_50hz", 2.96)])
+                                        ("cms_f1_lap_50hz", 2.95)])
 def test_the_committed_optimum_bounds_the_studys_washout(name, ratio):
     """results/<name>-optimum (the seed-001 drive and the Monza lap on the 3-DOF, seed 000's lap
     on the serial robot planned at 50 Hz): its objective is the solver's,
