@@ -29,6 +29,20 @@ STUDIES = ROOT / "studies"
 DATA = Path(__file__).resolve().parent / "data"
 PAPER_STUDY = STUDIES / "pneumatic_3dof_paper.toml"
 
+# The serial robot's IK, period by period at its limits, amplifies round-off: on seed 000's lap
+# (studies/cms_f1_lap_planned.toml) 1e-15 relative noise on the input moves its objective by 0.04 %,
+# and libm's variant (glibc picks one by the CPU's features) by 0.24 %: 5459.13 with the FMA
+# variant, 5472.11 without (GLIBC_TUNABLES=glibc.cpu.hwcaps=-FMA), 5465.74 on the machine that
+# recorded its figures. A robot figure recorded on one machine holds on another only to that
+# spread: ROBOT_OBJECTIVE_REL for objectives; ROBOT_FIGURE_REL for the report's peaks, ranges and
+# RMS errors (measured across those variants: up to 2.7 % on an RMS error, 1.7 % on a peak
+# velocity); its correlations, delays, shares and margins near zero are ill-conditioned (a
+# correlation of 0.005 becomes 0.014, a delay moves by 96 ms) and not compared.
+ROBOT_OBJECTIVE_REL = 0.01
+ROBOT_FIGURE_REL = 0.05
+ROBOT_ILL_CONDITIONED = ("correlation", "delay_s", "false_cue_share", "error_above_threshold_share",
+                         "margin_pct", "braking_share")
+
 
 @pytest.fixture(scope="session")
 def paper_study() -> Study:

@@ -6,7 +6,7 @@ import json
 import shutil
 
 import pytest
-from conftest import ROOT
+from conftest import ROBOT_OBJECTIVE_REL, ROOT
 
 from workbench.study import load_study
 from workbench.tuning import load_spec
@@ -28,7 +28,8 @@ def test_committed_tuning_reproduces(study, folder):
     spec = load_spec(ROOT / "studies" / f"{study}.toml")
     best, base = summary["best"], summary["baseline"]
     outcome = evaluate(spec, best["parameters"])
-    assert outcome.objectives[0] == pytest.approx(best["objectives"][0], rel=1e-6)
+    rel = ROBOT_OBJECTIVE_REL if study.startswith("cms") else 1e-6   # the robot's IK: conftest
+    assert outcome.objectives[0] == pytest.approx(best["objectives"][0], rel=rel)
     assert outcome.feasible
     assert best["objectives"][0] < base["objectives"][0] or not base["feasible"]
     tuned = load_study(ROOT / "results" / folder / "tuned.toml")   # accepted by `workbench run` as is

@@ -8,7 +8,7 @@ import math
 import shutil
 
 import pytest
-from conftest import DATA, ROOT
+from conftest import DATA, ROBOT_FIGURE_REL, ROBOT_ILL_CONDITIONED, ROBOT_OBJECTIVE_REL, ROOT
 
 from workbench.chain import run_study
 from workbench.reports.run_report import report_dict
@@ -44,31 +44,44 @@ def _figures(report: dict) -> dict:
     return flat
 
 
-def _same(got, want) -> bool:
+def _same(got, want, rel: float = 1e-9) -> bool:
     if isinstance(want, float) and isinstance(got, (int, float)):
-        return math.isclose(got, want, rel_tol=1e-9, abs_tol=1e-12)
+        return math.isclose(got, want, rel_tol=rel, abs_tol=1e-12)
     return got == want
+
+
+def _compared(name: str, key: str) -> bool:
+    """Whether a recorded figure is compared: the robot's ill-conditioned ones are not (conftest)."""
+    return not name.startswith("cms") or not any(part in key for part in ROBOT_ILL_CONDITIONED)
 
 
 @pytest.mark.parametrize("name", [pytest.param(n, marks=ROBOT) if n.startswith("cms") else n
                                   for n in STUDIES])
 def test_study_reproduces_the_recorded_figures(name):
+    """To 1e-9; the robot's to ROBOT_FIGURE_REL, where they hold across machines (conftest)."""
     recorded = json.loads((GOLDEN / f"{name}.json").read_text())["figures"]
     figures = _figures(report_dict(run_study(load_study(ROOT / "studies" / f"{name}.toml"))))
-    wrong = {k: (figures.get(k, "missing"), v) for k, v in recorded.items() if not _same(figures.get(k), v)}
+    rel = ROBOT_FIGURE_REL if name.startswith("cms") else 1e-9
+    wrong = {k: (figures.get(k, "missing"), v) for k, v in recorded.items()
+             if _compared(name, k) and not _same(figures.get(k), v, rel)}
     assert not wrong, wrong
 
 
 @pytest.mark.parametrize("name", ["pneumatic_3dof_tune", pytest.param("cms_f1_lap_tune", marks=ROBOT)])
 def test_committed_tunings_reevaluate_to_the_recorded_outcome(name):
-    """Objectives to 1e-9; constraints to 1e-8 absolute (they now hold the limit check's 1e-9
-    round-off allowance, evaluation/limits.py)."""
+    """Objectives to 1e-9 (the robot's to ROBOT_OBJECTIVE_REL, conftest); constraints to 1e-8
+    absolute (they now hold the limit check's 1e-9 round-off allowance, evaluation/limits.py),
+    the robot's each on the side of its limit it was recorded on."""
     recorded = json.loads((GOLDEN / f"tuning_{name}.json").read_text())
     spec = load_spec(ROOT / "studies" / f"{name}.toml")
     for which in ("best", "baseline"):
         want = recorded[which]
         got = evaluate(spec, want["parameters"])
-        assert got.objectives == pytest.approx(want["objectives"], rel=1e-9)
+        robot = name.startswith("cms")
+        assert got.objectives == pytest.approx(want["objectives"], rel=ROBOT_OBJECTIVE_REL if robot else 1e-9)
         assert set(got.constraints) >= set(want["constraints"])
         for key, value in want["constraints"].items():
-            assert got.constraints[key] == pytest.approx(value, rel=1e-9, abs=1e-8), key
+            if robot:
+                assert (got.constraints[key] <= 0) == (value <= 0), key
+            else:
+                assert got.constraints[key] == pytest.approx(value, rel=1e-9, abs=1e-8), key
