@@ -380,7 +380,8 @@ def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None
     s0 = 0
     checkpoint = None
     if checkpoints is not None:
-        problem = (optimum_key(study, signal), spec, None if start is None else x[0, :3 * n].tolist())
+        problem = (optimum_key(study, signal), spec, None if start is None else x[0, :3 * n].tolist(),
+                   _model_digest(stage))
         checkpoint = Path(checkpoints) / f"{hashlib.sha256(repr(problem).encode()).hexdigest()[:24]}.npz"
         saved = _resumed(checkpoint, x.shape, u.shape)
         if saved is not None:
@@ -433,6 +434,15 @@ def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None
     return OptimizeResult(run, spec, objective_value(run, spec), regularisation, tuple(windows),
                           time.perf_counter() - t_start, code_path, objective_value(washout, spec),
                           checkpoint)
+
+
+def _model_digest(stage: Stage) -> str:
+    """The stage's model as this code builds it (its step and costs, serialised): a checkpoint is
+    resumed only by code that poses the same problem, not one whose kinematics or sensors differ."""
+    digest = hashlib.sha256()
+    for function in (stage.step_sx, stage.cost, stage.terminal):
+        digest.update(function.serialize().encode())
+    return digest.hexdigest()[:24]
 
 
 def _keep(path: Path, s0: int, x, u, guess_x, guess_u, windows: list[WindowStats]) -> None:
