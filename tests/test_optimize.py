@@ -364,21 +364,24 @@ def test_the_serial_robots_optimum_bounds_its_washouts(robot_optimum):
 @pytest.mark.parametrize("solver", ["ipopt", "fatrop"])
 def test_ctrl_c_during_a_solve_stops_the_command_and_writes_nothing(optimum, tmp_path, solver):
     """CasADi swallows a KeyboardInterrupt raised inside IPOPT (it returns a failed status and the
-    windows would go on); the command must stop with 130 instead. The module's fixture has built
-    the stage library, so 5 s after start the 60 s drive is inside its first window's solve.
-    fatrop runs in one C call that Python's handler cannot interrupt: the compiled driver notices
-    the signal at its next evaluation and ends the solve there, so with the whole drive in one
-    window no window is finished (its library built beforehand, here)."""
+    windows would go on); the command must stop with 130 instead. Each solver gets its input in
+    one window, built beforehand, that takes many times the 5 s after which the signal comes
+    (IPOPT: the 60 s drive, about 25 s here; fatrop: the 83 s Monza lap, about 100 s), so the
+    signal lands inside the solve on a machine many times faster too. fatrop runs in one C call
+    that Python's handler cannot interrupt: the compiled driver notices the signal at its next
+    evaluation and ends the solve there, so no window is finished."""
     import signal
     import time
 
-    study_file = ROOT / "studies" / "pneumatic_3dof_paper.toml"
-    if solver == "fatrop":
-        text = study_file.read_text() + '\n[optimize]\nsolver = "fatrop"\nwindow_s = 60.0\n'
-        study_file = tmp_path / "paper_fatrop.toml"
-        study_file.write_text(text)
-        study = load_study(study_file)
-        optimize_study(study, study.optimize, study.load_signal().head(101))   # builds the library
+    name, window = ("pneumatic_3dof_monza", 90.0) if solver == "fatrop" else ("pneumatic_3dof_paper", 60.0)
+    text = (ROOT / "studies" / f"{name}.toml").read_text()
+    text = text.replace("[optimize]\n", f"[optimize]\nwindow_s = {window}\n") if "[optimize]\n" in text \
+        else text + f"\n[optimize]\nwindow_s = {window}\n"
+    study_file = tmp_path / f"{name}_one_window.toml"
+    study_file.write_text(text)
+    study = load_study(study_file)
+    assert study.optimize.solver == solver and study.optimize.window_s == window
+    optimize_study(study, study.optimize, study.load_signal().head(101))   # builds the library
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "workbench", "optimize", study_file, "--out", out,
                              "--no-plots"],

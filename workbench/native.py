@@ -24,7 +24,7 @@ from pathlib import Path
 
 from workbench.cache import cache_dir
 
-__all__ = ["NativeUnavailable", "build", "mode", "ruckig_build_args", "write_source"]
+__all__ = ["NativeUnavailable", "build", "for_this_cpu", "mode", "ruckig_build_args", "write_source"]
 
 MODES = ("auto", "off", "require")
 
@@ -121,6 +121,21 @@ def ruckig_build_args() -> tuple[str, ...] | None:
         _unavailable("the installed ruckig wheel ships no C++ headers or static library")
         return None
     return (f"-I{Path(headers[0]).resolve().parent.parent}", str(Path(libraries[0]).resolve()))
+
+
+@functools.cache
+def for_this_cpu() -> tuple[tuple[str, ...], bytes]:
+    """(Arguments that build for this machine's CPU, ``-O3 -march=native``, and what a build with
+    them must also be keyed by: the target the compiler resolves native to, so that a cache shared
+    with another CPU never loads code that CPU cannot run). No arguments where the compiler cannot
+    say (the build is then the portable one)."""
+    found = _compiler()
+    if found is None:
+        return (), b""
+    query = subprocess.run([found[0], "-march=native", "-Q", "--help=target"], capture_output=True, text=True)
+    if query.returncode != 0 or "-march=" not in query.stdout:
+        return (), b""
+    return ("-O3", "-march=native"), query.stdout.encode()
 
 
 def ruckig_key() -> bytes:

@@ -71,10 +71,13 @@ def _built(code: str) -> ctypes.CDLL | None:
     for dependency in ("libblasfeo.so", "libfatrop.so"):
         if (casadi / dependency).is_file():
             ctypes.CDLL(str(casadi / dependency), mode=ctypes.RTLD_GLOBAL)
-    args = (f"-I{folder}", f"-I{casadi / 'include'}", f"-L{casadi}", "-lfatrop", "-lblasfeo",
+    # for this CPU: the stage's derivatives 28 % (Hessian) and 40 % (Jacobian) faster, a window of
+    # the 3-DOF lap 13 % (5.36 s against 6.15 s, same iterations and cost)
+    cpu_args, cpu_key = native.for_this_cpu()
+    args = (f"-I{folder}", f"-I{casadi / 'include'}", f"-L{casadi}", "-lfatrop", "-lblasfeo", *cpu_args,
             f"-Wl,-rpath,{casadi}")
     lib = native.build(Path(__file__).with_name("fatrop_ocp.cpp"), args,
-                       key=code.encode() + _fatrop_version(casadi), name="fatrop_ocp")
+                       key=code.encode() + _fatrop_version(casadi) + cpu_key, name="fatrop_ocp")
     if lib is None:
         return None
     lib.wb_fatrop_solve.argtypes = [ctypes.POINTER(_Window), ctypes.c_double, ctypes.c_double, ctypes.c_int,
