@@ -533,9 +533,12 @@ def test_ipopts_assembled_derivatives_are_casadis_differentiation_of_the_same_nl
     np.testing.assert_allclose(hess_lag(at, params, *multipliers).full(), expected_hess, rtol=0, atol=1e-12)
 
 
-def test_an_interrupted_optimum_goes_on_after_its_last_finished_window(tmp_path):
+def test_an_interrupted_optimum_goes_on_after_its_last_finished_window(tmp_path, monkeypatch):
     """Stopped after two windows, the next call on the same problem starts at the third (the two
-    windows' statistics are the first run's) and ends where an uninterrupted run ends."""
+    windows' statistics are the first run's) and ends where an uninterrupted run ends. Neither
+    another problem nor code whose stage poses another model (its digest) takes the windows up."""
+    import workbench.optimal.problem as problem
+
     study = load_study(_study(tmp_path, name="windows", window=1.0, overlap=0.5))
     whole = optimize_study(study, study.optimize)
     assert len(whole.windows) >= 4
@@ -559,24 +562,9 @@ def test_an_interrupted_optimum_goes_on_after_its_last_finished_window(tmp_path)
     optimize_study(study, replace(study.optimize, jerk_weight=2e-6), progress=lambda *a: seen.append(a),
                    checkpoints=folder)
     assert seen and not any("resumed" in a[2] for a in seen)
-
-
-def test_a_checkpoint_is_resumed_only_by_code_that_poses_the_same_problem(tmp_path, monkeypatch):
-    """The windows kept by one version of the stage's model (its serialised step and costs) are not
-    taken up by another: a result never mixes windows of two models."""
-    import workbench.optimal.problem as problem
-
-    study = load_study(_study(tmp_path, name="windows", window=1.0, overlap=0.5))
-
-    def stop_after_two(done, total, what):
-        if done == 2:
-            raise KeyboardInterrupt
-
-    folder = tmp_path / "checkpoints"
-    with pytest.raises(KeyboardInterrupt):
-        optimize_study(study, study.optimize, progress=stop_after_two, checkpoints=folder)
+    seen.clear()
     digest = problem._model_digest
-    monkeypatch.setattr(problem, "_model_digest", lambda stage: digest(stage) + "-changed kinematics")
-    seen = []
+    monkeypatch.setattr(problem, "_model_digest", lambda stage: digest(stage) + "-other kinematics")
     optimize_study(study, study.optimize, progress=lambda *a: seen.append(a), checkpoints=folder)
     assert seen and not any("resumed" in a[2] for a in seen)
+
