@@ -44,6 +44,11 @@ ROBOT_ILL_CONDITIONED = ("correlation", "delay_s", "false_cue_share", "error_abo
                          "margin_pct", "braking_share")
 
 
+def robot_study(name: str) -> bool:
+    """Whether the study of that name (studies/<name>.toml) runs the serial robot."""
+    return name.startswith("cms")
+
+
 @pytest.fixture(scope="session")
 def paper_study() -> Study:
     return load_study(PAPER_STUDY)

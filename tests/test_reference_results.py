@@ -6,7 +6,7 @@ import json
 import shutil
 
 import pytest
-from conftest import ROBOT_OBJECTIVE_REL, ROOT
+from conftest import ROBOT_OBJECTIVE_REL, ROOT, robot_study
 
 from workbench.study import load_study
 from workbench.tuning import load_spec
@@ -28,7 +28,7 @@ def test_committed_tuning_reproduces(study, folder):
     spec = load_spec(ROOT / "studies" / f"{study}.toml")
     best, base = summary["best"], summary["baseline"]
     outcome = evaluate(spec, best["parameters"])
-    rel = ROBOT_OBJECTIVE_REL if study.startswith("cms") else 1e-6   # the robot's IK: conftest
+    rel = ROBOT_OBJECTIVE_REL if robot_study(study) else 1e-6   # the robot's IK: conftest
     assert outcome.objectives[0] == pytest.approx(best["objectives"][0], rel=rel)
     assert outcome.feasible
     assert best["objectives"][0] < base["objectives"][0] or not base["feasible"]

@@ -8,7 +8,7 @@ import math
 import shutil
 
 import pytest
-from conftest import DATA, ROBOT_FIGURE_REL, ROBOT_ILL_CONDITIONED, ROBOT_OBJECTIVE_REL, ROOT
+from conftest import DATA, ROBOT_FIGURE_REL, ROBOT_ILL_CONDITIONED, ROBOT_OBJECTIVE_REL, ROOT, robot_study
 
 from workbench.chain import run_study
 from workbench.reports.run_report import report_dict
@@ -52,16 +52,16 @@ def _same(got, want, rel: float = 1e-9) -> bool:
 
 def _compared(name: str, key: str) -> bool:
     """Whether a recorded figure is compared: the robot's ill-conditioned ones are not (conftest)."""
-    return not name.startswith("cms") or not any(part in key for part in ROBOT_ILL_CONDITIONED)
+    return not robot_study(name) or not any(part in key for part in ROBOT_ILL_CONDITIONED)
 
 
-@pytest.mark.parametrize("name", [pytest.param(n, marks=ROBOT) if n.startswith("cms") else n
+@pytest.mark.parametrize("name", [pytest.param(n, marks=ROBOT) if robot_study(n) else n
                                   for n in STUDIES])
 def test_study_reproduces_the_recorded_figures(name):
     """To 1e-9; the robot's to ROBOT_FIGURE_REL, where they hold across machines (conftest)."""
     recorded = json.loads((GOLDEN / f"{name}.json").read_text())["figures"]
     figures = _figures(report_dict(run_study(load_study(ROOT / "studies" / f"{name}.toml"))))
-    rel = ROBOT_FIGURE_REL if name.startswith("cms") else 1e-9
+    rel = ROBOT_FIGURE_REL if robot_study(name) else 1e-9
     wrong = {k: (figures.get(k, "missing"), v) for k, v in recorded.items()
              if _compared(name, k) and not _same(figures.get(k), v, rel)}
     assert not wrong, wrong
@@ -77,7 +77,7 @@ def test_committed_tunings_reevaluate_to_the_recorded_outcome(name):
     for which in ("best", "baseline"):
         want = recorded[which]
         got = evaluate(spec, want["parameters"])
-        robot = name.startswith("cms")
+        robot = robot_study(name)
         assert got.objectives == pytest.approx(want["objectives"], rel=ROBOT_OBJECTIVE_REL if robot else 1e-9)
         assert set(got.constraints) >= set(want["constraints"])
         for key, value in want["constraints"].items():

@@ -158,7 +158,8 @@ def _stage(name: str, kinematics, perception, gravity_mps2: float, period_s: flo
     else:
         xs_next, perceived = sensors.shifted_step(xs, felt_now - f0, coefficients)
     lifted = ca.vertcat(qn, dqn, ddqn, xs_next, ca.densify(legs))   # in (x, u, z_next)
-    outputs = ca.substitute(lifted, z_next, jets_next)
+    through = _Through(z_next, jets_next)
+    outputs = through.substitute(lifted)
     nx = x.numel()
     step = ca.Function(name, [x, u, constants], [outputs[:nx], outputs[nx:]])
     ref, weight, factors, jerk_weight = (ca.SX.sym(s, k) for s, k in
@@ -167,7 +168,7 @@ def _stage(name: str, kinematics, perception, gravity_mps2: float, period_s: flo
     stage_cost = error + jerk_weight * ca.sumsqr(u)
     cost = ca.Function("stage_cost", [x, u, constants, ref, weight, factors, jerk_weight], [stage_cost])
     terminal = ca.Function("terminal_cost", [x, constants, ref, weight, factors], [error])
-    xu, through = ca.vertcat(x, u), _Through(z_next, jets_next)
+    xu = ca.vertcat(x, u)
     jac = through.jacobian(lifted, xu)
     jacobian = ca.Function(f"{name}_jacobian", [x, u, constants], [jac.nz[:]])
     multipliers, cost_multiplier = ca.SX.sym("multipliers", outputs.numel()), ca.SX.sym("cost_multiplier")
@@ -179,7 +180,7 @@ def _stage(name: str, kinematics, perception, gravity_mps2: float, period_s: flo
     if derivatives == "map":      # built only here: the Jacobian of the reverse mode is large
         library = (step, step.jacobian(), step.forward(1), step.reverse(1), step.reverse(1).jacobian())
     elif derivatives == "ocp":
-        ocp = _ocp_functions(x, u, constants, lifted, through, stage_cost, error, lagrangian,
+        ocp = _ocp_functions(x, u, constants, lifted, outputs, through, stage_cost, error, lagrangian,
                              (multipliers, cost_multiplier), (ref, weight, factors, jerk_weight))
         library = (step,)
     else:
@@ -220,8 +221,8 @@ class _Through:
         return self.substitute(hess), self.substitute(g_v + ca.mtimes(jn.T, g_n))
 
 
-def _ocp_functions(x, u, constants, lifted, through, stage_cost, error, lagrangian, lagrangian_inputs,
-                   cost_inputs) -> tuple[ca.Function, ...]:
+def _ocp_functions(x, u, constants, lifted, outputs, through, stage_cost, error, lagrangian,
+                   lagrangian_inputs, cost_inputs) -> tuple[ca.Function, ...]:
     """The stage in the layout of fatrop's optimal-control interface (``fatrop_ocp.cpp``), each
     stage's variables ordered z = (u, x), every matrix dense and column-major:
     optimal_ocp_step(x, u, constants) -> (x_next, legs); optimal_ocp_jacobian(x, u, constants)
@@ -233,7 +234,6 @@ def _ocp_functions(x, u, constants, lifted, through, stage_cost, error, lagrangi
     ref, weight, factors, _ = cost_inputs
     z, scale = ca.vertcat(u, x), ca.SX.sym("scale")
     hess, grad = through.hessian(lagrangian, z)
-    outputs = through.substitute(lifted)
     terminal_hess, terminal_grad = ca.hessian(scale * error, x)
     dense = ca.densify
     return (
