@@ -202,3 +202,41 @@ def test_a_run_stopped_while_writing_removes_its_temporary_folder(tmp_path):
     assert code == 143 and err.strip() == "workbench: interrupted; no output written", err
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+def test_a_signal_inside_an_interruptible_computation_ends_it_however_the_computation_takes_it():
+    """CasADi may swallow the exception a signal raises inside one of its calls (SWIG takes it for
+    an argument that does not convert) or turn it into another error (a SystemError out of its
+    array conversion): ``interruptible`` turns each into Interrupted, at the next check where the
+    exception was swallowed, at the end where nothing checks."""
+    from workbench.stopping import Interrupted, interruptible
+
+    def swallowed():
+        try:
+            signal.raise_signal(signal.SIGINT)
+        except BaseException:
+            pass
+
+    def turned_into_another_error():
+        try:
+            signal.raise_signal(signal.SIGINT)
+        except BaseException as exc:
+            raise SystemError("returned a result with an exception set") from exc
+
+    checked = []
+    with pytest.raises(Interrupted) as stopped:
+        with interruptible() as stop:
+            swallowed()
+            checked.append("before")
+            stop.check()
+            checked.append("after")
+    assert stopped.value.signum == signal.SIGINT and checked == ["before"]
+    with pytest.raises(Interrupted):
+        with interruptible():
+            turned_into_another_error()
+    with pytest.raises(Interrupted):
+        with interruptible():
+            swallowed()
+    with interruptible() as stop:   # no signal: nothing to stop
+        stop.check()
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler

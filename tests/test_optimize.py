@@ -369,7 +369,9 @@ def test_ctrl_c_during_a_solve_stops_the_command_and_writes_nothing(optimum, tmp
     (IPOPT: the 60 s drive, about 25 s here; fatrop: the 83 s Monza lap, about 100 s), so the
     signal lands inside the solve on a machine many times faster too. fatrop runs in one C call
     that Python's handler cannot interrupt: the compiled driver notices the signal at its next
-    evaluation and ends the solve there, so no window is finished."""
+    evaluation and ends the solve there, so no window is finished. (A signal that lands earlier,
+    inside CasADi while the problem is built, or while fatrop builds its solver, is the next two
+    tests' and test_interrupts' case: the CI machine once sent it there.)"""
     import signal
     import time
 
@@ -399,6 +401,44 @@ def test_ctrl_c_during_a_solve_stops_the_command_and_writes_nothing(optimum, tmp
     assert not out.exists()
     if solver == "fatrop":
         assert "window to t" not in err    # stopped inside the window, not after it
+
+
+def test_a_signal_while_fatrop_builds_its_solver_ends_the_solve_before_its_first_iteration(optimum,
+                                                                                            monkeypatch):
+    """fatrop's solver is built and run in one C call; a signal once the driver watches for it
+    (while fatrop builds its solver, say: 0.3 s a window, longer on a slow machine) must end the
+    solve at once, though Python's handler cannot act until the call returns. Here the signal
+    comes as the watch starts, and the exception Python's handler raises is swallowed (as CasADi
+    would), so only the driver's record of it can stop the solve."""
+    import signal
+
+    from workbench.optimal import fatrop_native
+    from workbench.stopping import Interrupted, TrialStopped
+
+    study, _ = optimum
+    real_library, solves = fatrop_native.library, []
+
+    def library(functions):
+        lib = real_library(functions)
+        watch = lib.wb_watch_stop_signals
+
+        def watch_then_signal():
+            watch()
+            try:
+                signal.raise_signal(signal.SIGINT)
+            except TrialStopped:
+                pass
+
+        monkeypatch.setattr(lib, "wb_watch_stop_signals", watch_then_signal)
+        return lib
+
+    real_solve = fatrop_native.FatropWindow.solve
+    monkeypatch.setattr(fatrop_native, "library", library)
+    monkeypatch.setattr(fatrop_native.FatropWindow, "solve",
+                        lambda *args, **kw: solves.append(real_solve(*args, **kw)) or solves[-1])
+    with pytest.raises(Interrupted):
+        optimize_study(study, replace(study.optimize, solver="fatrop"), study.load_signal().head(151))
+    assert [(status, iterations) for _, _, status, iterations, _, _ in solves] == [("Exception", 0)]
 
 
 @pytest.mark.parametrize("name,ratio", [("pneumatic_3dof_paper", 3.27), ("pneumatic_3dof_monza", 1.51),

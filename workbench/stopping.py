@@ -1,8 +1,8 @@
 """Stopping a long command cleanly (a tuning, an optimisation): SIGINT and SIGTERM, worker
 processes that die with their parent.
 
-What follows is told for a tuning; ``optimize`` runs each solve inside :meth:`StopSignals.trial`
-the same way (CasADi would turn a KeyboardInterrupt inside IPOPT into a failed status and return).
+What follows is told for a tuning; ``optimize`` runs its whole computation as one trial
+(:func:`interruptible`: CasADi may swallow a KeyboardInterrupt raised inside its calls).
 
 A signal never lands inside Optuna's storage code (a journal write cut in half would corrupt or
 lock the storage): while :class:`StopSignals` is active a signal only records itself, and inside
@@ -31,7 +31,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 
 __all__ = ["STOP_SIGNALS", "Interrupted", "StopSignals", "TrialStopped", "block_stop_signals",
-           "die_with_parent", "exit_code", "parent_alive", "unblock_stop_signals"]
+           "die_with_parent", "exit_code", "interruptible", "parent_alive", "unblock_stop_signals"]
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
@@ -90,6 +90,11 @@ class StopSignals:
             self._in_trial = False
             raise TrialStopped
 
+    def check(self) -> None:
+        """Raise :class:`TrialStopped` if a signal arrived (where its first raise was swallowed)."""
+        if self.signum is not None:
+            raise TrialStopped
+
     @contextmanager
     def trial(self, trial=None) -> Iterator[None]:
         """The part of a trial a signal may cut short (the simulation, no storage access). Once a
@@ -108,6 +113,22 @@ class StopSignals:
             stopped = TrialStopped()
             stopped.trial = trial
             raise stopped from None
+
+
+@contextmanager
+def interruptible() -> Iterator[StopSignals]:
+    """A long computation much of which runs inside CasADi, as one :meth:`StopSignals.trial`.
+    A KeyboardInterrupt raised inside a CasADi call may be swallowed (SWIG takes it for an argument
+    that does not convert and tries the next overload) or come out as another error; here a stop
+    signal raises at once, ends the computation at its next :meth:`StopSignals.check` where that
+    raise was swallowed, and whatever the computation raised or returned after it becomes
+    :class:`Interrupted`."""
+    with StopSignals() as stop:
+        try:
+            with stop.trial():
+                yield stop
+        except TrialStopped:
+            raise Interrupted(stop.signum) from None
 
 
 @contextmanager

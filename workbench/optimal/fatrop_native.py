@@ -84,6 +84,7 @@ def _built(code: str) -> ctypes.CDLL | None:
                                     ctypes.c_int, ctypes.c_int, ctypes.POINTER(ctypes.c_char_p), _DOUBLES,
                                     _DOUBLES, _DOUBLES, ctypes.POINTER(_Stats)]
     lib.wb_fatrop_solve.restype = ctypes.c_int
+    lib.wb_watch_stop_signals.restype = lib.wb_unwatch_stop_signals.restype = None
     return lib
 
 
@@ -130,8 +131,14 @@ class FatropWindow:
         extra = {**(options or {}), **json.loads(os.environ.get("WORKBENCH_FATROP_OPTIONS", "{}"))}
         names = (ctypes.c_char_p * max(1, len(extra)))(*[k.encode() for k in extra])
         values = np.array(list(extra.values()) or [0.0], dtype=float)
-        flag = self.lib.wb_fatrop_solve(ctypes.byref(window), tolerance, tolerance, max_iterations, shown,
-                                        len(extra), names, _pointer(values), _pointer(x), _pointer(u),
-                                        ctypes.byref(stats))
+        # a signal before the watch starts reaches Python's handler as the call returns (CPython
+        # checks for signals after each call), one after it ends the solve
+        self.lib.wb_watch_stop_signals()
+        try:
+            flag = self.lib.wb_fatrop_solve(ctypes.byref(window), tolerance, tolerance, max_iterations,
+                                            shown, len(extra), names, _pointer(values), _pointer(x),
+                                            _pointer(u), ctypes.byref(stats))
+        finally:
+            self.lib.wb_unwatch_stop_signals()
         name = FLAGS[flag] if 0 <= flag < len(FLAGS) else "Exception" if flag == -1 else f"flag {flag}"
         return x, u, name, stats.iterations, stats.primal_infeasibility, stats.dual_infeasibility

@@ -59,7 +59,9 @@ int call(Work* m, Generated f, std::initializer_list<const double*> in, std::ini
 
 // A stop signal (SIGINT, SIGTERM) during a solve: the handler the process had (Python's, which
 // records it) runs, and the next evaluation throws, which fatrop_ocp_c_solve catches: the window
-// ends within one evaluation instead of running to its end.
+// ends within one evaluation instead of running to its end. The caller watches the signals
+// (wb_watch_stop_signals) before it calls wb_fatrop_solve and stops watching after: a signal in
+// between (while fatrop builds its solver, say) is then recorded here too, not only by Python.
 volatile std::sig_atomic_t stop_signal = 0;
 struct sigaction previous[2];
 
@@ -82,21 +84,6 @@ void on_stop(int signo) {
 void check_stop() {
   if (stop_signal) throw std::runtime_error("stopped by a signal");
 }
-
-struct StopHandlers {
-  StopHandlers() {
-    stop_signal = 0;
-    struct sigaction action {};
-    action.sa_handler = on_stop;
-    sigemptyset(&action.sa_mask);
-    sigaction(SIGINT, &action, &previous[0]);
-    sigaction(SIGTERM, &action, &previous[1]);
-  }
-  ~StopHandlers() {
-    sigaction(SIGINT, &previous[0], nullptr);
-    sigaction(SIGTERM, &previous[1], nullptr);
-  }
-};
 
 Work* work(void* user_data) { return static_cast<Work*>(user_data); }
 
@@ -318,6 +305,23 @@ void size(Work* m, int (*work_of)(casadi_int*, casadi_int*, casadi_int*, casadi_
 
 extern "C" {
 
+// From here until wb_unwatch_stop_signals, SIGINT and SIGTERM are recorded for wb_fatrop_solve
+// (then passed on to the handlers they had)
+void wb_watch_stop_signals() {
+  stop_signal = 0;
+  struct sigaction action {};
+  action.sa_handler = on_stop;
+  sigemptyset(&action.sa_mask);
+  sigaction(SIGINT, &action, &previous[0]);
+  sigaction(SIGTERM, &action, &previous[1]);
+}
+
+void wb_unwatch_stop_signals() {
+  sigaction(SIGINT, &previous[0], nullptr);
+  sigaction(SIGTERM, &previous[1], nullptr);
+  stop_signal = 0;
+}
+
 struct WbFatropStats {
   int iterations;
   double primal_infeasibility;   // max violation of the dynamics, the start and the legs' bounds
@@ -325,7 +329,7 @@ struct WbFatropStats {
 };
 
 // Solve one window from the guess; writes x (K, nx), u (K - 1, nu). Returns fatrop's return flag
-// (its IpSolverReturnFlag: 0 solved), -1 where fatrop raised (a stop signal makes it raise).
+// (its IpSolverReturnFlag: 0 solved), -1 where fatrop raised or a stop signal was recorded.
 int wb_fatrop_solve(const Window* w, double tol, double constr_viol_tol, int max_iter, int print_level,
                     int n_options, const char** option_names, const double* option_values,
                     double* x_out, double* u_out, WbFatropStats* stats) {
@@ -389,11 +393,7 @@ int wb_fatrop_solve(const Window* w, double tol, double constr_viol_tol, int max
     else if (kind == 1) fatrop_ocp_c_set_option_int(solver, name, static_cast<int>(option_values[i]));
     else if (kind == 2) fatrop_ocp_c_set_option_bool(solver, name, option_values[i] != 0.0);
   }
-  int solved;
-  {
-    StopHandlers handlers;
-    solved = fatrop_ocp_c_solve(solver);
-  }
+  int solved = stop_signal ? -1 : fatrop_ocp_c_solve(solver);
   if (solved < 0 || stop_signal) {
     fatrop_ocp_c_destroy(solver);
     return -1;

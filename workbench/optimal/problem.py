@@ -56,7 +56,7 @@ from workbench.optimal.stage import (
 from workbench.platforms.base import DOFS
 from workbench.sources.motion import MotionSignal
 from workbench.steps import run_steps
-from workbench.stopping import Interrupted, StopSignals, TrialStopped
+from workbench.stopping import StopSignals, interruptible
 from workbench.study import Study
 
 __all__ = ["InfeasibleProblem", "OptimizeResult", "WindowStats", "covered_platform", "optimize_study"]
@@ -194,7 +194,7 @@ class _Window:
             return self._solve_native(start, ref, weight, factors, guess)
         p = np.concatenate([start, ref.ravel(), weight, factors, [self.spec.jerk_weight]])
         t0 = time.perf_counter()
-        out = _unless_stopped(lambda: self.solver(x0=guess, p=p, lbg=self.lbg, ubg=self.ubg))
+        out = self.solver(x0=guess, p=p, lbg=self.lbg, ubg=self.ubg)
         stats = self.solver.stats()
         iterations = stats.get("iterations", {})
         last = lambda key: float(iterations[key][-1]) if iterations.get(key) else None
@@ -213,28 +213,15 @@ class _Window:
         factors, jerk_weight = factors / self.n_samples, spec.jerk_weight / n
         x0, u0 = self.unpack(guess)
         t0 = time.perf_counter()
-        x, u, status, iterations, inf_pr, inf_du = _unless_stopped(lambda: self.native.solve(
+        x, u, status, iterations, inf_pr, inf_du = self.native.solve(
             start, ref, weight, factors, jerk_weight, x0, u0, spec.solver_tolerance, spec.max_iterations,
-            self.barrier))
+            self.barrier)
         constants = np.tile(stage.constants[:, None], (1, n))
         costs = stage.cost.map(n)(x[:-1].T, u.T, constants, ref[:-1].T, weight[None, :-1],
                                   np.tile(factors[:, None], (1, n)), jerk_weight)
         cost = float(ca.sum2(costs) + stage.terminal(x[-1], stage.constants, ref[-1], weight[-1], factors))
         return (self.pack(x, u), cost, status, status == "Success", iterations, inf_pr, inf_du,
                 time.perf_counter() - t0)
-
-
-def _unless_stopped(solve):
-    """``solve()``'s result, or Interrupted if a stop signal arrived meanwhile. CasADi turns the
-    KeyboardInterrupt of a Ctrl-C inside IPOPT into a failed status and returns, and the compiled
-    fatrop driver ends its solve at the signal; StopSignals records the signal and stops the
-    command once the solver is back."""
-    with StopSignals() as stop:
-        try:
-            with stop.trial():
-                return solve()
-        except TrialStopped:
-            raise Interrupted(stop.signum) from None
 
 
 def _derivatives(stage: Stage, w: ca.MX, pm: ca.MX, g: ca.MX, stages: tuple, cost_inputs: tuple,
@@ -336,7 +323,15 @@ def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None
 
     From rest in the neutral pose the problem is always feasible (staying there is a solution);
     from another start it may not be, nor a later window where an earlier one's preview was too
-    short to brake in: InfeasibleProblem."""
+    short to brake in: InfeasibleProblem. A stop signal (SIGINT, SIGTERM) ends it with Interrupted
+    wherever it lands: inside CasADi, inside a solve (IPOPT returns a failed status at the signal,
+    the compiled fatrop driver ends its solve at its next evaluation), or between windows."""
+    with interruptible() as stop:
+        return _optimized(study, spec, signal, progress, start, checkpoints, stop)
+
+
+def _optimized(study: Study, spec: OptimizeSpec, signal: MotionSignal | None, progress,
+               start: np.ndarray | None, checkpoints: Path | None, stop: StopSignals) -> OptimizeResult:
     t_start = time.perf_counter()
     signal = study.load_signal() if signal is None else signal   # planned at its period
     platform = covered_platform(study)
@@ -393,8 +388,10 @@ def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None
         real = span < total
         samples = np.minimum(span, total - 1)            # padding repeats the last sample, weight 0
         gu = guess_u[np.minimum(span[:-1], total - 2)] * real[1:, None]
+        stop.check()                                     # a signal CasADi swallowed starts no solve
         solution, cost, status, ok, iterations, inf_pr, inf_du, seconds = window.solve(
             x[s0], ref[samples], real.astype(float), factors, window.pack(guess_x[samples], gu))
+        stop.check()                                     # a solve ended by a signal is not kept
         if not ok and status in ("Infeasible_Problem_Detected", "Restoration_Failed", "LocalInfeasibility"):
             # a later window starts where the previous one's kept part ends: with too short a
             # preview that state may leave no room to brake, though the input has a solution
