@@ -240,3 +240,26 @@ def test_a_signal_inside_an_interruptible_computation_ends_it_however_the_comput
     with interruptible() as stop:   # no signal: nothing to stop
         stop.check()
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_a_ctrl_c_that_casadi_swallows_still_stops_a_run_and_writes_nothing(tmp_path, monkeypatch):
+    """The signal's exception raised inside a CasADi call and swallowed there (as the robot's MPC
+    study's start-up did: exit 0 and its output written after a Ctrl-C): `workbench run` still
+    ends with 130 and writes nothing."""
+    import workbench.chain as chain
+    from workbench import cli
+
+    simulate = chain.run_study
+
+    def swallowing(*args, **kwargs):
+        try:
+            signal.raise_signal(signal.SIGINT)
+        except BaseException:
+            pass
+        return simulate(*args, **kwargs)
+
+    monkeypatch.setattr(chain, "run_study", swallowing)
+    out = tmp_path / "out"
+    study = ROOT / "studies" / "pneumatic_3dof_paper.toml"
+    assert cli.main(["run", str(study), "--out", str(out), "--no-plots"]) == 130
+    assert not out.exists()

@@ -33,6 +33,7 @@ import threading
 from pathlib import Path
 
 from workbench.errors import InputError
+from workbench.stopping import interruptible
 
 __all__ = ["main"]
 
@@ -57,7 +58,8 @@ def _run(args: argparse.Namespace) -> int:
     study = load_study(args.study)
     out = Path(args.out) if args.out else Path("results") / study.name
     check_destination(out, "run", study.name, args.force)  # before the simulation, not after
-    result = run_study(study)
+    with interruptible():   # a Ctrl-C inside CasADi stops it too (SWIG may swallow the exception)
+        result = run_study(study)
     write_run(result, out, force=args.force, plots=not args.no_plots)
     verdict = "PASS" if result.passed else "FAIL"
     kind = result.platform.axis_kind
@@ -157,7 +159,8 @@ def _omct(args: argparse.Namespace) -> int:
         tests = tuple(t for t in OMCT_TESTS if t.number in wanted)
     out = Path(args.out) if args.out else Path("results") / f"{study.name}-omct"
     check_destination(out, "omct", study.name, args.force)
-    points = run_omct(study, tests=tests, progress=_progress, jobs=args.jobs)
+    with interruptible():
+        points = run_omct(study, tests=tests, progress=_progress, jobs=args.jobs)
     write_omct(study, points, analytic_omct(study), out, force=args.force)
     print(f"{study.name}: OMCT of {len(points)} points; wrote {out}/ (omct.csv, omct.md, omct.png)")
     return 0
@@ -293,7 +296,8 @@ def _compare(args: argparse.Namespace) -> int:
         raise InputError(f"compare: study names must differ, got {', '.join(names)}")
     out = Path(args.out) if args.out else Path("results") / ("compare-" + "-vs-".join(names))
     check_destination(out, "compare", None, args.force)
-    results = [run_study(s) for s in studies]
+    with interruptible():
+        results = [run_study(s) for s in studies]
     write_comparison(results, out, force=args.force)
     print(f"compared {', '.join(names)}; wrote {out}/ (report.md, comparison.json, plots)")
     return 0

@@ -1,8 +1,9 @@
 """Stopping a long command cleanly (a tuning, an optimisation): SIGINT and SIGTERM, worker
 processes that die with their parent.
 
-What follows is told for a tuning; ``optimize`` runs its whole computation as one trial
-(:func:`interruptible`: CasADi may swallow a KeyboardInterrupt raised inside its calls).
+What follows is told for a tuning; ``run``, ``compare``, ``omct`` and ``optimize`` run their
+computation as one trial (:func:`interruptible`: CasADi may swallow a KeyboardInterrupt raised
+inside its calls).
 
 A signal never lands inside Optuna's storage code (a journal write cut in half would corrupt or
 lock the storage): while :class:`StopSignals` is active a signal only records itself, and inside
@@ -30,7 +31,7 @@ import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-__all__ = ["STOP_SIGNALS", "Interrupted", "StopSignals", "TrialStopped", "block_stop_signals",
+__all__ = ["STOP_SIGNALS", "Interrupted", "StopSignals", "TrialStopped", "block_stop_signals", "check_stop",
            "die_with_parent", "exit_code", "interruptible", "parent_alive", "unblock_stop_signals"]
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -115,20 +116,35 @@ class StopSignals:
             raise stopped from None
 
 
+_COMPUTING: list[StopSignals] = []
+"""The :func:`interruptible` computations under way, innermost last."""
+
+
 @contextmanager
 def interruptible() -> Iterator[StopSignals]:
-    """A long computation much of which runs inside CasADi, as one :meth:`StopSignals.trial`.
+    """A command's computation, much of which runs inside CasADi, as one :meth:`StopSignals.trial`.
     A KeyboardInterrupt raised inside a CasADi call may be swallowed (SWIG takes it for an argument
     that does not convert and tries the next overload) or come out as another error; here a stop
-    signal raises at once, ends the computation at its next :meth:`StopSignals.check` where that
-    raise was swallowed, and whatever the computation raised or returned after it becomes
+    signal raises at once, ends the computation at its next :func:`check_stop` where that raise was
+    swallowed, and whatever the computation raised or returned after it becomes
     :class:`Interrupted`."""
     with StopSignals() as stop:
+        _COMPUTING.append(stop)
         try:
             with stop.trial():
                 yield stop
         except TrialStopped:
             raise Interrupted(stop.signum) from None
+        finally:
+            _COMPUTING.remove(stop)
+
+
+def check_stop() -> None:
+    """Raise :class:`TrialStopped` if a stop signal reached the innermost :func:`interruptible`
+    computation (whose first raise something swallowed); nothing outside one. Called where a
+    computation may stop cleanly (between an optimisation's windows, before each MPC step)."""
+    if _COMPUTING:
+        _COMPUTING[-1].check()
 
 
 @contextmanager

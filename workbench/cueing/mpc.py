@@ -74,6 +74,7 @@ from workbench.optimal.stage import (
 )
 from workbench.sources.motion import GRAVITY_MPS2, MotionSignal
 from workbench.steps import InPlaceCall, StepLoop
+from workbench.stopping import check_stop
 
 __all__ = ["MpcCueing", "MpcParams"]
 
@@ -361,6 +362,7 @@ class MpcCueing(CueingAlgorithm):
 
         seconds = np.zeros(total)
         for k in range(total):
+            check_stop()                   # a Ctrl-C that CasADi swallowed ends the run here
             t0 = time.perf_counter()
             states[k] = x
             r = m - (k + 1) % m                              # samples of the second stage

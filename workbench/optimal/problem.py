@@ -56,7 +56,7 @@ from workbench.optimal.stage import (
 from workbench.platforms.base import DOFS
 from workbench.sources.motion import MotionSignal
 from workbench.steps import run_steps
-from workbench.stopping import StopSignals, interruptible
+from workbench.stopping import check_stop, interruptible
 from workbench.study import Study
 
 __all__ = ["InfeasibleProblem", "OptimizeResult", "WindowStats", "covered_platform", "optimize_study"]
@@ -326,12 +326,12 @@ def optimize_study(study: Study, spec: OptimizeSpec, signal: MotionSignal | None
     short to brake in: InfeasibleProblem. A stop signal (SIGINT, SIGTERM) ends it with Interrupted
     wherever it lands: inside CasADi, inside a solve (IPOPT returns a failed status at the signal,
     the compiled fatrop driver ends its solve at its next evaluation), or between windows."""
-    with interruptible() as stop:
-        return _optimized(study, spec, signal, progress, start, checkpoints, stop)
+    with interruptible():
+        return _optimized(study, spec, signal, progress, start, checkpoints)
 
 
 def _optimized(study: Study, spec: OptimizeSpec, signal: MotionSignal | None, progress,
-               start: np.ndarray | None, checkpoints: Path | None, stop: StopSignals) -> OptimizeResult:
+               start: np.ndarray | None, checkpoints: Path | None) -> OptimizeResult:
     t_start = time.perf_counter()
     signal = study.load_signal() if signal is None else signal   # planned at its period
     platform = covered_platform(study)
@@ -388,10 +388,10 @@ def _optimized(study: Study, spec: OptimizeSpec, signal: MotionSignal | None, pr
         real = span < total
         samples = np.minimum(span, total - 1)            # padding repeats the last sample, weight 0
         gu = guess_u[np.minimum(span[:-1], total - 2)] * real[1:, None]
-        stop.check()                                     # a signal CasADi swallowed starts no solve
+        check_stop()                                     # a signal CasADi swallowed starts no solve
         solution, cost, status, ok, iterations, inf_pr, inf_du, seconds = window.solve(
             x[s0], ref[samples], real.astype(float), factors, window.pack(guess_x[samples], gu))
-        stop.check()                                     # a solve ended by a signal is not kept
+        check_stop()                                     # a solve ended by a signal is not kept
         if not ok and status in ("Infeasible_Problem_Detected", "Restoration_Failed", "LocalInfeasibility"):
             # a later window starts where the previous one's kept part ends: with too short a
             # preview that state may leave no room to brake, though the input has a solution
