@@ -184,7 +184,9 @@ def test_workers_do_not_outlive_a_killed_command(study, tmp_path):
 
 def test_a_run_stopped_while_writing_removes_its_temporary_folder(tmp_path):
     """SIGTERM while `workbench run` writes its report: exit 143, one line, the earlier output as it
-    was and no temporary folder left (it unwinds like Ctrl-C)."""
+    was and no temporary folder left (it unwinds like Ctrl-C). The run is frozen (SIGSTOP) as soon
+    as its temporary folder appears and signalled while frozen, so that a busy machine cannot let
+    it finish writing first (the test once skipped itself so under -n 2, polling every 20 ms)."""
     study = ROOT / "studies" / "pneumatic_3dof_paper.toml"
     out = tmp_path / "out"
     first = _Command("run", study, "--out", out, "--no-plots")
@@ -194,8 +196,10 @@ def test_a_run_stopped_while_writing_removes_its_temporary_folder(tmp_path):
     deadline = time.monotonic() + 240
     while not any(p.name.startswith(".out.tmp-") for p in tmp_path.iterdir()):
         assert command.proc.poll() is None and time.monotonic() < deadline, "".join(command.lines)
-        time.sleep(0.02)
-    command.proc.send_signal(signal.SIGTERM)
+        time.sleep(0.001)
+    command.proc.send_signal(signal.SIGSTOP)
+    command.proc.send_signal(signal.SIGTERM)   # pending until the run goes on
+    command.proc.send_signal(signal.SIGCONT)
     code, err = command.wait()
     if code in (0, 1):
         pytest.skip("the run finished before the signal")
