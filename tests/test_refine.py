@@ -113,3 +113,30 @@ def test_cli_refine_reports_before_and_after(tmp_path):
     ref = summary["refinement"]
     assert ref["refined_feasible"] is not None and summary["best"]["objectives"][0] <= ref["start_objective"]
     assert "Gradient refinement" in (tmp_path / "out" / "report.md").read_text()
+
+
+def test_a_ctrl_c_that_casadi_swallows_stops_the_refinement_before_it_adds_a_trial(tmp_path, monkeypatch):
+    """The refinement builds its CasADi model and runs IPOPT, where a signal's exception can be
+    swallowed: it must still stop (Interrupted, which `workbench tune` reports with the finished
+    trials kept), before the refined set is run as a trial."""
+    import signal
+
+    import workbench.tuning.refine as refinement
+    from workbench.stopping import Interrupted
+
+    spec = load_spec(_tune_study(tmp_path, name="stopped", trials=3))
+    run = run_tuning(spec, tmp_path / "out")
+    trials = len(run.study.trials)
+
+    class Swallowing(ChainModel):
+        def __init__(self, *args, **kwargs):
+            try:
+                signal.raise_signal(signal.SIGINT)
+            except BaseException:
+                pass
+            super().__init__(*args, **kwargs)
+
+    monkeypatch.setattr(refinement, "ChainModel", Swallowing)
+    with pytest.raises(Interrupted):
+        refine(spec, run.study, max_iter=30)
+    assert len(run.study.trials) == trials

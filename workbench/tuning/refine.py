@@ -18,6 +18,7 @@ import numpy as np
 import optuna
 
 from workbench.errors import InputError
+from workbench.stopping import interruptible
 from workbench.tuning.casadi_model import PARAMETER_PATHS, ChainModel, covers
 from workbench.tuning.runner import _objective, best_feasible, is_feasible
 from workbench.tuning.space import TuneSpec
@@ -113,7 +114,6 @@ def refine(spec: TuneSpec, study: optuna.Study, max_iter: int = 60, progress=Non
     """Refine the best feasible trial of ``study``; the refined set is added as a trial.
     ``progress(iteration, objective, worst constraint excess)`` is called every IPOPT iteration."""
     _check_objective(spec)
-    objective = spec.objectives[0]
     best = best_feasible(study)
     if best is None:
         raise InputError("--refine needs a feasible trial to start from; none was found")
@@ -123,6 +123,27 @@ def refine(spec: TuneSpec, study: optuna.Study, max_iter: int = 60, progress=Non
     free = _free(spec)
     if not free:
         raise InputError("--refine: none of the tuned parameters is in the CasADi model")
+    with interruptible():   # a Ctrl-C inside CasADi stops it too; not the storage's writes below
+        x_opt, model_before, model_after, stats = _solved(spec, best, free, max_iter, progress)
+    values = dict(best.params)
+    values.update({p.name: float(v) for p, v in zip(free, x_opt)})
+    study.enqueue_trial(values, user_attrs={"refined_from": best.number})
+    study.optimize(_objective(spec), n_trials=1, catch=(InputError,))
+    trial = study.trials[-1]
+    feasible = trial.values is not None and is_feasible(trial)
+    return Refinement(
+        best.number, best.values[0], model_before, model_after,
+        stats.get("return_status", "?"), int(stats.get("iter_count", 0)), trial.number,
+        trial.values[0] if trial.values else None, feasible,
+        feasible and trial.values[0] < best.values[0], tuple(p.name for p in free),
+    )
+
+
+def _solved(spec: TuneSpec, best: optuna.trial.FrozenTrial, free: list, max_iter: int, progress):
+    """(refined values of the ``free`` parameters, the CasADi model's objective at the ``best``
+    trial's values and at the refined ones, IPOPT's statistics): IPOPT on the model of every
+    training input, from the best trial."""
+    objective = spec.objectives[0]
     x0 = np.array([best.params[p.name] for p in free])
     lo, hi = np.array([p.low for p in free]), np.array([p.high for p in free])
     opti_x = ca.MX.sym("x", len(free))
@@ -160,16 +181,4 @@ def refine(spec: TuneSpec, study: optuna.Study, max_iter: int = 60, progress=Non
     start = x0 if x_all.shape[0] == len(free) else np.append(x0, float(cost_fn(x0)))
     sol = solver(x0=start, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
     x_opt = np.clip(np.array(sol["x"]).ravel()[: len(free)], lo, hi)
-    stats = solver.stats()
-    values = dict(best.params)
-    values.update({p.name: float(v) for p, v in zip(free, x_opt)})
-    study.enqueue_trial(values, user_attrs={"refined_from": best.number})
-    study.optimize(_objective(spec), n_trials=1, catch=(InputError,))
-    trial = study.trials[-1]
-    feasible = trial.values is not None and is_feasible(trial)
-    return Refinement(
-        best.number, best.values[0], float(cost_fn(x0)), float(cost_fn(x_opt)),
-        stats.get("return_status", "?"), int(stats.get("iter_count", 0)), trial.number,
-        trial.values[0] if trial.values else None, feasible,
-        feasible and trial.values[0] < best.values[0], tuple(p.name for p in free),
-    )
+    return x_opt, float(cost_fn(x0)), float(cost_fn(x_opt)), solver.stats()
