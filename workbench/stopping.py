@@ -2,8 +2,8 @@
 processes that die with their parent.
 
 What follows is told for a tuning; ``run``, ``compare``, ``omct`` and ``optimize`` run their
-computation as one trial (:func:`interruptible`: CasADi may swallow a KeyboardInterrupt raised
-inside its calls).
+computation as one trial, and ``tune --refine`` its IPOPT refinement (:func:`interruptible`:
+CasADi may swallow a KeyboardInterrupt raised inside its calls).
 
 A signal never lands inside Optuna's storage code (a journal write cut in half would corrupt or
 lock the storage): while :class:`StopSignals` is active a signal only records itself, and inside
