@@ -213,7 +213,7 @@ def test_a_signal_inside_an_interruptible_computation_ends_it_however_the_comput
     an argument that does not convert) or turn it into another error (a SystemError out of its
     array conversion): ``interruptible`` turns each into Interrupted, at the next check where the
     exception was swallowed, at the end where nothing checks."""
-    from workbench.stopping import Interrupted, interruptible
+    from workbench.stopping import Interrupted, check_stop, interruptible
 
     def swallowed():
         try:
@@ -229,10 +229,10 @@ def test_a_signal_inside_an_interruptible_computation_ends_it_however_the_comput
 
     checked = []
     with pytest.raises(Interrupted) as stopped:
-        with interruptible() as stop:
+        with interruptible():
             swallowed()
             checked.append("before")
-            stop.check()
+            check_stop()
             checked.append("after")
     assert stopped.value.signum == signal.SIGINT and checked == ["before"]
     with pytest.raises(Interrupted):
@@ -241,8 +241,9 @@ def test_a_signal_inside_an_interruptible_computation_ends_it_however_the_comput
     with pytest.raises(Interrupted):
         with interruptible():
             swallowed()
-    with interruptible() as stop:   # no signal: nothing to stop
-        stop.check()
+    with interruptible():   # no signal: nothing to stop
+        check_stop()
+    check_stop()            # nor outside a computation
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 

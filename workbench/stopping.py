@@ -121,7 +121,7 @@ _COMPUTING: list[StopSignals] = []
 
 
 @contextmanager
-def interruptible() -> Iterator[StopSignals]:
+def interruptible() -> Iterator[None]:
     """A command's computation, much of which runs inside CasADi, as one :meth:`StopSignals.trial`.
     A KeyboardInterrupt raised inside a CasADi call may be swallowed (SWIG takes it for an argument
     that does not convert and tries the next overload) or come out as another error; here a stop
@@ -132,7 +132,7 @@ def interruptible() -> Iterator[StopSignals]:
         _COMPUTING.append(stop)
         try:
             with stop.trial():
-                yield stop
+                yield
         except TrialStopped:
             raise Interrupted(stop.signum) from None
         finally:
