@@ -53,6 +53,10 @@ def _random_reference(rng, n, kind):
         p = rng.normal(scale=0.2, size=n)
     elif kind == "far":
         p = np.where(rng.uniform(size=n) < 0.5, 10.0, -10.0)
+    elif kind == "smooth":   # within every limit: followed, Ruckig's trajectories last the preview
+        w = 2 * np.pi * rng.uniform(0.3, 0.6)
+        p = 0.05 * np.sin(w * t)
+        return t, p[:, None], (0.05 * w * np.cos(w * t))[:, None], (-w * w * p)[:, None]
     else:  # "chirp" near the limits
         p = 0.099 * np.sin(2 * np.pi * (0.1 + 2.0 * t / t[-1]) * t)
     v = rng.normal(scale=5.0, size=n) if kind != "chirp" else np.gradient(p, DT)
@@ -71,14 +75,19 @@ def test_limits_hold_on_adversarial_references(kind, seed, native):
 
 
 @pytest.mark.skipif(ruckig_native.load() is None, reason="no g++ here")
-@pytest.mark.parametrize("kind", ["steps", "noise", "far", "chirp"])
-def test_compiled_filter_computes_the_python_filter_states(kind):
+@pytest.mark.parametrize("kind", ["steps", "noise", "far", "chirp", "smooth"])
+@pytest.mark.parametrize("previews", [3, 10])
+def test_compiled_filter_computes_the_python_filter_states(kind, previews):
+    """The compiled filter, which takes Ruckig's step 2 alone where the trajectory lasts the
+    preview (``planned_to_preview``), gives the states of the Python filter, which asks Ruckig's
+    whole calculation every period."""
     rng = np.random.default_rng(11)
     t, p, v, a = _random_reference(rng, 1500, kind)
     p, v, a = (np.hstack([x, -0.5 * x]) for x in (p, v, a))
     lims = (LIM, AxisLimits(-0.05, 0.2, 0.3, 3.0, 40.0))
-    runs = [RuckigTracker(lims, DT, preview_s=3 * DT, native=n).track(t, p, v, a) for n in (False, True)]
-    assert runs[0].braking.any()   # the filter's braking branch is exercised
+    runs = [RuckigTracker(lims, DT, preview_s=previews * DT, native=n).track(t, p, v, a)
+            for n in (False, True)]
+    assert runs[0].braking.any() or kind == "smooth"   # the filter's braking branch is exercised
     np.testing.assert_array_equal(runs[0].braking, runs[1].braking)
     for name in ("position_m", "velocity_mps", "acceleration_mps2"):
         np.testing.assert_allclose(getattr(runs[1], name), getattr(runs[0], name), rtol=0, atol=1e-12)

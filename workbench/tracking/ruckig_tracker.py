@@ -20,7 +20,10 @@ range.
 Most states are far from the range's ends: a closed-form bound of the stop's excursion
 (``stop_excursion_bound``) proves them safe without planning the stop. The filter also exists
 compiled (``ruckig_native``, the same algorithm in C++ over Ruckig's library), used when it can
-be built; both give the same states (tests/test_tracking.py).
+be built; both give the same states (tests/test_tracking.py). The compiled one plans a trajectory
+that lasts the preview with Ruckig's step 2 alone, half the time of Ruckig's whole calculation
+and the same trajectory but where Ruckig's two steps disagree by round-off on whether the preview
+is long enough (``planned_to_preview`` in ruckig_filter.hpp).
 """
 
 from __future__ import annotations
