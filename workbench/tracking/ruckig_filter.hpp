@@ -176,6 +176,7 @@ inline void sample(const Profile& prof, double T, double t, double out[3]) {
 // trajectories meet the limits, and the safety check follows either.
 inline bool planned_to_preview(const Filter& f, const Limits& lim, double p, double v, double a, double pt,
                                double vt, double at, double out[3]) {
+    if (!std::isfinite(pt + vt + at)) return false;   // calculate() rejects it (validate)
     BrakeProfile brake;
     brake.get_position_brake_trajectory(v, a, lim.v_max, -lim.v_max, lim.a_max, -lim.a_max, lim.j_max);
     if (brake.t[0] > 0.0 || brake.t[1] > 0.0) return false;
