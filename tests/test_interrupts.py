@@ -268,3 +268,26 @@ def test_a_ctrl_c_that_casadi_swallows_still_stops_a_run_and_writes_nothing(tmp_
     study = ROOT / "studies" / "pneumatic_3dof_paper.toml"
     assert cli.main(["run", str(study), "--out", str(out), "--no-plots"]) == 130
     assert not out.exists()
+
+
+def test_a_ctrl_c_after_the_last_trial_stops_the_tuning_and_writes_no_outputs(tmp_path, monkeypatch):
+    """A signal while the tuning sums up its finished trials (after the workers' exit: seen in a
+    signal sweep, where `workbench tune` went on, wrote its outputs and ended with 0) ends the
+    command with 130; every trial is kept, and the same command then writes the outputs."""
+    from workbench import cli
+    from workbench.tuning import runner
+
+    choose = runner.robust_best
+
+    def signalled(*args, **kwargs):
+        signal.raise_signal(signal.SIGINT)
+        return choose(*args, **kwargs)
+
+    monkeypatch.setattr(runner, "robust_best", signalled)
+    out = tmp_path / "out"
+    study = ROOT / "studies" / "pneumatic_3dof_tune.toml"
+    assert cli.main(["tune", str(study), "--trials", "3", "--out", str(out)]) == 130
+    assert not (out / "tuned.toml").exists()
+    monkeypatch.setattr(runner, "robust_best", choose)
+    assert cli.main(["tune", str(study), "--trials", "3", "--out", str(out)]) == 0
+    assert (out / "tuned.toml").is_file()

@@ -384,9 +384,15 @@ def run_tuning(spec: TuneSpec, out_dir: Path, trials: int | None = None, jobs: i
             tuning_folder(spec, out_dir, storage, force)
         with held as study:
             try:
-                return _run(spec, study, Path(out_dir), total, jobs, storage, progress, stop)
+                run = _run(spec, study, Path(out_dir), total, jobs, storage, progress, stop)
             except Interrupted as exc:
                 raise Interrupted(exc.signum, len(_finished(study))) from None
+            finished = len(_finished(study))
+    # a signal after the last trial (the workers' exit, the best trial's choice) stops the command
+    # too; after the handlers are restored, one raises KeyboardInterrupt as usual
+    if stop.signum is not None:
+        raise Interrupted(stop.signum, finished)
+    return run
 
 
 def _run(spec: TuneSpec, study: optuna.Study, out_dir: Path, total: int, jobs: int,
