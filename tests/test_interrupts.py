@@ -247,6 +247,18 @@ def test_a_signal_inside_an_interruptible_computation_ends_it_however_the_comput
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 
+def _swallowing(function):
+    """``function`` that first takes a SIGINT and drops its exception, as a weakref callback or a
+    CasADi call does (Python prints such an exception and goes on)."""
+    def swallowed(*args, **kwargs):
+        try:
+            signal.raise_signal(signal.SIGINT)
+        except BaseException:
+            pass
+        return function(*args, **kwargs)
+    return swallowed
+
+
 def test_a_ctrl_c_that_casadi_swallows_still_stops_a_run_and_writes_nothing(tmp_path, monkeypatch):
     """The signal's exception raised inside a CasADi call and swallowed there (as the robot's MPC
     study's start-up did: exit 0 and its output written after a Ctrl-C): `workbench run` still
@@ -254,16 +266,7 @@ def test_a_ctrl_c_that_casadi_swallows_still_stops_a_run_and_writes_nothing(tmp_
     import workbench.chain as chain
     from workbench import cli
 
-    simulate = chain.run_study
-
-    def swallowing(*args, **kwargs):
-        try:
-            signal.raise_signal(signal.SIGINT)
-        except BaseException:
-            pass
-        return simulate(*args, **kwargs)
-
-    monkeypatch.setattr(chain, "run_study", swallowing)
+    monkeypatch.setattr(chain, "run_study", _swallowing(chain.run_study))
     out = tmp_path / "out"
     study = ROOT / "studies" / "pneumatic_3dof_paper.toml"
     assert cli.main(["run", str(study), "--out", str(out), "--no-plots"]) == 130
@@ -289,5 +292,36 @@ def test_a_ctrl_c_after_the_last_trial_stops_the_tuning_and_writes_no_outputs(tm
     assert cli.main(["tune", str(study), "--trials", "3", "--out", str(out)]) == 130
     assert not (out / "tuned.toml").exists()
     monkeypatch.setattr(runner, "robust_best", choose)
+    assert cli.main(["tune", str(study), "--trials", "3", "--out", str(out)]) == 0
+    assert (out / "tuned.toml").is_file()
+
+
+def test_a_ctrl_c_swallowed_while_writing_stops_a_run_before_its_output_appears(tmp_path, monkeypatch):
+    """A SIGINT while `workbench run` writes its files, its exception dropped (seen in a signal
+    sweep of `tune`, in a weakref callback: exit 0 and every output written): exit 130, and neither
+    the output folder nor its temporary folder remains."""
+    from workbench import cli
+    from workbench.reports import run_report
+
+    monkeypatch.setattr(run_report, "write_columns", _swallowing(run_report.write_columns))
+    out = tmp_path / "out"
+    study = ROOT / "studies" / "pneumatic_3dof_paper.toml"
+    assert cli.main(["run", str(study), "--out", str(out), "--no-plots"]) == 130
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_ctrl_c_swallowed_while_writing_stops_a_tuning_before_its_outputs_change(tmp_path, monkeypatch):
+    """The same while `workbench tune` writes its outputs: exit 130, no output file replaced (the
+    trials stay in the journal), and the same command then writes them."""
+    from workbench import cli
+    from workbench.reports import tune_report
+
+    write = tune_report._plots
+    monkeypatch.setattr(tune_report, "_plots", _swallowing(write))
+    out = tmp_path / "out"
+    study = ROOT / "studies" / "pneumatic_3dof_tune.toml"
+    assert cli.main(["tune", str(study), "--trials", "3", "--out", str(out)]) == 130
+    assert not (out / "tuned.toml").exists() and not list(out.glob(".tune.tmp-*"))
+    monkeypatch.setattr(tune_report, "_plots", write)
     assert cli.main(["tune", str(study), "--trials", "3", "--out", str(out)]) == 0
     assert (out / "tuned.toml").is_file()

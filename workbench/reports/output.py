@@ -44,7 +44,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from workbench.errors import InputError
-from workbench.stopping import StopSignals
+from workbench.stopping import StopSignals, interruptible
 
 __all__ = ["KINDS", "MARKER", "atomic_directory", "check_destination", "claim_directory", "private_folder",
            "read_marker"]
@@ -187,8 +187,11 @@ def atomic_directory(final: str | Path, kind: str, study: str | None = None,
             _remove_stale(final)  # what a killed command left here, before this one needs the space
         with _temporary(final) as tmp:
             try:
-                (tmp / MARKER).write_text(_marker_text(kind, study))
-                yield tmp
+                # a signal while writing stops it before the swap, even where its exception is
+                # swallowed (a weakref callback prints and drops it)
+                with interruptible():
+                    (tmp / MARKER).write_text(_marker_text(kind, study))
+                    yield tmp
             except OSError as exc:
                 raise InputError(f"{final}: cannot write the output ({_reason(exc)}); "
                                  f"{'the previous output is kept' if final.exists() else 'nothing written'}"

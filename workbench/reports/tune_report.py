@@ -16,6 +16,7 @@ import tomli_w
 
 from workbench.reports.output import private_folder
 from workbench.reports.plots import figure, save
+from workbench.stopping import interruptible
 from workbench.tuning import ledger
 from workbench.tuning.evaluate import PERTURBATION, TILT_RATE, TrialOutcome, evaluate, headroom, is_axis_limit
 from workbench.tuning.ledger import census
@@ -32,17 +33,20 @@ def write_tuning(run: TuneRun, out_dir: Path, refinement=None) -> dict:
     """Write every output file into ``out_dir`` (each replaced whole); return the summary."""
     tmp = private_folder(out_dir, ".tune.tmp-")
     try:
-        trials = run.study.get_trials(deepcopy=False)
-        _trials_csv(run, trials, tmp / "trials.csv")
-        summary = _summary(run, trials)
-        if refinement is not None:
-            summary["refinement"] = dataclasses.asdict(refinement)
-        if run.best is not None:
-            (tmp / "tuned.toml").write_text(_tuned_toml(run, out_dir))
-        plots = _plots(run, trials, tmp)
-        summary["plots"] = plots
-        (tmp / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
-        (tmp / "report.md").write_text(_markdown(run, summary))
+        # a signal while writing stops it before any file is replaced, even where its exception
+        # is swallowed (a weakref callback prints and drops it)
+        with interruptible():
+            trials = run.study.get_trials(deepcopy=False)
+            _trials_csv(run, trials, tmp / "trials.csv")
+            summary = _summary(run, trials)
+            if refinement is not None:
+                summary["refinement"] = dataclasses.asdict(refinement)
+            if run.best is not None:
+                (tmp / "tuned.toml").write_text(_tuned_toml(run, out_dir))
+            plots = _plots(run, trials, tmp)
+            summary["plots"] = plots
+            (tmp / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
+            (tmp / "report.md").write_text(_markdown(run, summary))
         for f in tmp.iterdir():
             os.replace(f, out_dir / f.name)
         if run.best is None and (out_dir / "tuned.toml").exists():
