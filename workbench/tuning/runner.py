@@ -387,9 +387,10 @@ def run_tuning(spec: TuneSpec, out_dir: Path, trials: int | None = None, jobs: i
                 run = _run(spec, study, Path(out_dir), total, jobs, storage, progress, stop)
             except Interrupted as exc:
                 raise Interrupted(exc.signum, len(_finished(study))) from None
-            finished = len(_finished(study))
+            finished = None if stop.signum is None else len(_finished(study))
     # a signal after the last trial (the workers' exit, the best trial's choice) stops the command
-    # too; after the handlers are restored, one raises KeyboardInterrupt as usual
+    # too (None finished: one after the count); once the handlers are restored, one raises
+    # KeyboardInterrupt as usual
     if stop.signum is not None:
         raise Interrupted(stop.signum, finished)
     return run
