@@ -150,11 +150,12 @@ inline bool valid_target(const Limits& lim, double vt, double at) {
     return !(at > 0 && vt - at * at / (2 * lim.j_max) < -lim.v_max);
 }
 
-// The state at time t on a trajectory of duration T made of profile prof alone, as
-// Trajectory::at_time gives it (its acceleration held after the end).
-inline void sample(const Profile& prof, double T, double t, double out[3]) {
+// The state at time t, before the end of a trajectory made of profile prof alone, as
+// Trajectory::at_time gives it (its acceleration held past the profile's phases, which may sum to
+// a little less than the duration).
+inline void sample(const Profile& prof, double t, double out[3]) {
     const double end = prof.t_sum.back();
-    if (t >= T || t >= end) {
+    if (t >= end) {
         std::tie(out[0], out[1], out[2]) = integrate(t - end, prof.p.back(), prof.v.back(), prof.a.back(), 0.0);
         return;
     }
@@ -188,7 +189,7 @@ inline bool planned_to_preview(const Filter& f, const Limits& lim, double p, dou
         PositionThirdOrderStep2 step2{f.preview, p, v, a, pt, vt, candidates[i], lim.v_max, -lim.v_max,
                                       lim.a_max, -lim.a_max, lim.j_max};
         if (!step2.get_profile(prof)) return false;   // a longer trajectory: Ruckig decides
-        sample(prof, f.preview, f.period, out);
+        sample(prof, f.period, out);   // the period ends before the preview (toward asks so)
         return true;
     }
     return false;
