@@ -208,6 +208,18 @@ def test_a_run_stopped_while_writing_removes_its_temporary_folder(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
 
 
+def _swallowing(function):
+    """``function`` that first takes a SIGINT and drops its exception, as a weakref callback or a
+    CasADi call does (Python prints such an exception and goes on)."""
+    def swallowed(*args, **kwargs):
+        try:
+            signal.raise_signal(signal.SIGINT)
+        except BaseException:
+            pass
+        return function(*args, **kwargs)
+    return swallowed
+
+
 def test_a_signal_inside_an_interruptible_computation_ends_it_however_the_computation_takes_it():
     """CasADi may swallow the exception a signal raises inside one of its calls (SWIG takes it for
     an argument that does not convert) or turn it into another error (a SystemError out of its
@@ -215,11 +227,7 @@ def test_a_signal_inside_an_interruptible_computation_ends_it_however_the_comput
     exception was swallowed, at the end where nothing checks."""
     from workbench.stopping import Interrupted, check_stop, interruptible
 
-    def swallowed():
-        try:
-            signal.raise_signal(signal.SIGINT)
-        except BaseException:
-            pass
+    swallowed = _swallowing(lambda: None)
 
     def turned_into_another_error():
         try:
@@ -245,18 +253,6 @@ def test_a_signal_inside_an_interruptible_computation_ends_it_however_the_comput
         check_stop()
     check_stop()            # nor outside a computation
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
-
-
-def _swallowing(function):
-    """``function`` that first takes a SIGINT and drops its exception, as a weakref callback or a
-    CasADi call does (Python prints such an exception and goes on)."""
-    def swallowed(*args, **kwargs):
-        try:
-            signal.raise_signal(signal.SIGINT)
-        except BaseException:
-            pass
-        return function(*args, **kwargs)
-    return swallowed
 
 
 def test_a_ctrl_c_that_casadi_swallows_still_stops_a_run_and_writes_nothing(tmp_path, monkeypatch):
