@@ -81,8 +81,12 @@ def _build_loop(generated: str, name: str) -> ctypes.CDLL | None:
     folder = native.write_source(generated, "step_generated.c")
     if folder is None:
         return None
-    lib = native.build(_LOOP_SOURCE, (f"-I{folder}", f"-DWB_STEP={name}", f"-DWB_STEP_WORK={name}_work"),
-                       key=generated.encode(), name=f"steps_{name}")
+    # for this CPU: the classical washout's step 12 % and the 3-DOF sample model 10 % faster; no
+    # contraction into fused multiply-adds, so the very numbers of CasADi's virtual machine (the
+    # serial robot's best-feasible IK turns round-off into visible differences)
+    cpu_args, cpu_key = native.for_this_cpu()
+    args = (f"-I{folder}", f"-DWB_STEP={name}", f"-DWB_STEP_WORK={name}_work", *cpu_args, "-ffp-contract=off")
+    lib = native.build(_LOOP_SOURCE, args, key=generated.encode() + cpu_key, name=f"steps_{name}")
     if lib is not None:
         lib.wb_steps.restype = ctypes.c_int64
         lib.wb_steps.argtypes = [ctypes.c_int64] * 4 + [ctypes.c_void_p] * 4
