@@ -69,7 +69,7 @@ class PlatformTrajectory:
         frame B."""
         if self.body_frame is not None:
             acc_b, omega_b, ez_b = self.body_frame
-            cues = np.empty((len(acc_b), 6))
+            cues = np.empty((len(acc_b), 6), order="F")   # each cue one contiguous series
             np.multiply(ez_b, gravity_mps2, out=cues[:, :3])
             cues[:, :3] += acc_b
             cues[:, 3:] = omega_b

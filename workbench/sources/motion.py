@@ -76,7 +76,7 @@ class MotionSignal:
                 f"MotionSignal.t_s: time does not increase at sample {k} "
                 f"({t[k - 1]!r} s -> {t[k]!r} s)"
             )
-        cues = np.empty((t.size, 6))
+        cues = np.empty((t.size, 6), order="F")   # each cue one contiguous series
         cues[:, :3], cues[:, 3:] = f, w
         for name, arr in (("t_s", t), ("_cues", cues), ("specific_force_mps2", cues[:, :3]),
                           ("angular_velocity_radps", cues[:, 3:])):
