@@ -3,8 +3,10 @@
 import numpy as np
 import pytest
 
+from workbench.evaluation import fidelity
 from workbench.evaluation.fidelity import (
     MAX_DELAY_S,
+    ReproducedTransforms,
     cross_correlation,
     cue_fidelity,
     estimate_delay_s,
@@ -77,3 +79,23 @@ def test_the_change_ratio_is_the_felt_cues_chatter_against_the_desireds():
     assert fid[1].change_ratio == pytest.approx(np.sqrt(np.mean(np.diff(chatter) ** 2)) / wanted)
     assert fid[1].change_ratio > 2.0        # 0.02 per sample against 0.01 of the sine's
     assert fid[5].change_ratio is None      # the desired cue changes by round-off only
+
+
+@pytest.mark.parametrize("n", [3001, 70001])   # one transform; blocks
+def test_shared_transforms_of_the_reproduced_cues_give_the_same_delays(n, monkeypatch):
+    """The felt cues' transforms serve their comparison with the desired cues and with the
+    vehicle's (``ReproducedTransforms``): the same delays as each comparison on its own, also
+    where the signal is too long for them to be kept."""
+    rng = np.random.default_rng(n)
+    kernel = np.exp(-0.5 * (np.arange(-60, 61) / 20.0) ** 2)   # band-limited noise: one clear peak
+    desired = np.column_stack([np.convolve(rng.standard_normal(n), kernel, "same") for _ in range(6)])
+    vehicle = desired * 1.3 + 0.05 * rng.standard_normal(desired.shape)
+    felt = np.roll(desired, 40, axis=0) + 0.01 * rng.standard_normal(desired.shape)
+    for keep in (1 << 20, 1000):
+        monkeypatch.setattr(fidelity, "SHARED_SAMPLES", keep)
+        shared = ReproducedTransforms(felt, 0.001)
+        for reference in (desired, vehicle):
+            alone = [f.delay_s for f in cue_fidelity(reference, felt, 0.001)]
+            assert [f.delay_s for f in cue_fidelity(reference, felt, 0.001, shared)] == alone
+            assert all(d == pytest.approx(0.04, abs=0.0015) for d in alone)
+        assert len(shared._kept) == (6 if n <= keep else 0)

@@ -17,7 +17,7 @@ import numpy as np
 from workbench.budget import check_samples
 from workbench.cueing.base import CueingResult
 from workbench.errors import InputError
-from workbench.evaluation.fidelity import AxisFidelity, cue_fidelity
+from workbench.evaluation.fidelity import AxisFidelity, ReproducedTransforms, cue_fidelity
 from workbench.evaluation.limits import LimitCheck, check_axes
 from workbench.evaluation.perception import PerceptionResult, evaluate_perception, perceive
 from workbench.platforms.base import AxisMotion, Deviation, Platform, Realisation
@@ -79,16 +79,22 @@ class RunResult:
 
     @functools.cached_property
     def fidelity(self) -> tuple[AxisFidelity, ...]:
-        return cue_fidelity(self.desired_cues, self.felt_cues, self.signal.period_s)
+        return cue_fidelity(self.desired_cues, self.felt_cues, self.signal.period_s, self._felt_transforms)
 
     @functools.cached_property
     def vehicle_fidelity(self) -> tuple[AxisFidelity, ...]:
-        return cue_fidelity(self.vehicle_cues, self.felt_cues, self.signal.period_s)
+        return cue_fidelity(self.vehicle_cues, self.felt_cues, self.signal.period_s, self._felt_transforms)
 
     @functools.cached_property
     def commanded_fidelity(self) -> tuple[AxisFidelity, ...] | None:
         commanded = self.realisation.commanded_cues
-        return None if commanded is None else cue_fidelity(commanded, self.felt_cues, self.signal.period_s)
+        return None if commanded is None else cue_fidelity(commanded, self.felt_cues, self.signal.period_s,
+                                                           self._felt_transforms)
+
+    @functools.cached_property
+    def _felt_transforms(self) -> ReproducedTransforms:
+        """The felt cues' transforms for the delays, shared by the three fidelities."""
+        return ReproducedTransforms(self.felt_cues, self.signal.period_s)
 
     @functools.cached_property
     def perception(self) -> PerceptionResult:

@@ -8,8 +8,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import fft as sp_fft
 
-__all__ = ["AXES", "ROTATION_DOF", "UNITS", "AxisFidelity", "cross_correlation", "cue_fidelity",
-           "estimate_delay_s", "pearson", "varies"]
+__all__ = ["AXES", "ROTATION_DOF", "UNITS", "AxisFidelity", "ReproducedTransforms", "cross_correlation",
+           "cue_fidelity", "estimate_delay_s", "lag_bound", "pearson", "transform", "varies"]
 
 AXES = ("fx", "fy", "fz", "wx", "wy", "wz")
 """Cue axes: specific force x, y, z [m/s^2] and angular velocity x, y, z [rad/s], rider frame."""
@@ -27,6 +27,30 @@ MIN_DELAY_CORRELATION = 0.2
 """Below this normalised cross-correlation peak a delay means nothing (a choice): undetermined."""
 
 
+class ReproducedTransforms:
+    """The transforms of the columns of one (N, 6) array of reproduced cues (``AXES`` order) that
+    their delays take (``transform``, as the second signal), each computed when first needed and
+    kept while the object lives, for signals up to ``SHARED_SAMPLES`` long: the felt cues are
+    compared with the desired cues and with the vehicle's."""
+
+    def __init__(self, cues: np.ndarray, period_s: float):
+        self._cues, self._bound, self._kept = cues, lag_bound(len(cues), period_s), {}
+
+    def __call__(self, j: int):
+        """Column j's ``transform(cues[:, j], bound, True, centred=True)``."""
+        if j not in self._kept:
+            kept = transform(self._cues[:, j], self._bound, True, centred=True)
+            if len(self._cues) > SHARED_SAMPLES:
+                return kept
+            self._kept[j] = kept
+        return self._kept[j]
+
+
+SHARED_SAMPLES = 1 << 20
+"""``ReproducedTransforms`` keeps the transforms of signals up to this long (17 minutes at 1 kHz;
+about 1.1 times the cue's own size each)."""
+
+
 @dataclass(frozen=True)
 class AxisFidelity:
     """RMS of (reproduced - desired) in the axis' SI unit; Pearson correlation; delay [s] of the
@@ -42,12 +66,19 @@ class AxisFidelity:
     correlation: float | None
     signals: tuple = field(repr=False, compare=False)
     """(desired (N,), reproduced (N,), period [s]): what the delay is estimated from."""
+    reproduced_transforms: ReproducedTransforms | None = field(default=None, repr=False, compare=False,
+                                                               kw_only=True)
+    """The reproduced cues' transforms, shared with other comparisons against them."""
 
     @functools.cached_property
     def delay_s(self) -> float | None:
         """Computed when first read (a tuning trial that does not use it does not pay for it);
         None where the correlation is (a constant signal)."""
-        return None if self.correlation is None else _peak_lag_s(*self.signals, MAX_DELAY_S)
+        if self.correlation is None:
+            return None
+        shared = self.reproduced_transforms
+        known = None if shared is None else shared(AXES.index(self.axis))
+        return _peak_lag_s(*self.signals, MAX_DELAY_S, known)
 
     @functools.cached_property
     def change_ratio(self) -> float | None:
@@ -94,16 +125,14 @@ def estimate_delay_s(desired: np.ndarray, reproduced: np.ndarray, period_s: floa
     return _peak_lag_s(desired, reproduced, period_s, max_delay_s)
 
 
-def _peak_lag_s(desired: np.ndarray, reproduced: np.ndarray, period_s: float,
-                max_delay_s: float) -> float | None:
-    """``estimate_delay_s`` of two signals known not to be constant."""
+def _peak_lag_s(desired: np.ndarray, reproduced: np.ndarray, period_s: float, max_delay_s: float,
+                reproduced_transform: np.ndarray | None = None) -> float | None:
+    """``estimate_delay_s`` of two signals known not to be constant (``reproduced_transform``:
+    ``transform(reproduced, ...)`` where already known)."""
     n = reproduced.size
-    bound = min(n - 1, int(np.floor(max_delay_s / period_s)))
-    while bound + 1 <= n - 1 and (bound + 1) * period_s <= max_delay_s:
-        bound += 1
-    while bound > 0 and bound * period_s > max_delay_s:
-        bound -= 1
-    window, norms = cross_correlation(desired, reproduced, bound, centred=True)
+    bound = lag_bound(n, period_s, max_delay_s)
+    window, norms = cross_correlation(desired, reproduced, bound, centred=True,
+                                      second_transform=reproduced_transform)
     best = int(np.argmax(window))
     lag = best - bound
     if window[best] < MIN_DELAY_CORRELATION * norms[0] * norms[1] or abs(lag) == bound:
@@ -111,51 +140,78 @@ def _peak_lag_s(desired: np.ndarray, reproduced: np.ndarray, period_s: float,
     return round(float(lag * period_s), 9)
 
 
+def lag_bound(n: int, period_s: float, max_delay_s: float = MAX_DELAY_S) -> int:
+    """The largest lag [samples] within +-``max_delay_s`` of a signal of n samples."""
+    bound = min(n - 1, int(np.floor(max_delay_s / period_s)))
+    while bound + 1 <= n - 1 and (bound + 1) * period_s <= max_delay_s:
+        bound += 1
+    while bound > 0 and bound * period_s > max_delay_s:
+        bound -= 1
+    return bound
+
+
 BLOCK_LAGS = 16
 """``cross_correlation`` sums blocks of BLOCK_LAGS x the lag bound samples of the first signal
 (at least 8192): transforms that fit in cache, 1/8 longer than the block with its margins."""
 
 
-def cross_correlation(d: np.ndarray, r: np.ndarray, bound: int, centred: bool = False):
+def _plan(n: int, bound: int) -> tuple[bool, int, int, int]:
+    """(whole, block, transform size, blocks) of ``cross_correlation`` for n samples."""
+    block = max(BLOCK_LAGS * bound, 8192)
+    whole = n <= max(2 * block, 1 << 15)
+    size = sp_fft.next_fast_len(n + bound if whole else block + 2 * bound, real=True)
+    return whole, block, size, 1 if whole else -(-n // block)
+
+
+def transform(x: np.ndarray, bound: int, second: bool, centred: bool = False):
+    """The transforms ``cross_correlation`` takes of one (N,) signal, ``second``: as its second
+    signal r (the parts of it each block of the first meets), else as its first d (its blocks):
+    (spectra (blocks, size // 2 + 1), |x - mean| or None unless ``centred``)."""
+    n = x.size
+    whole, block, size, nb = _plan(n, bound)
+    at = bound if second and not whole else 0           # x's first sample in its buffer
+    buffer = np.zeros(size if whole else nb * block + (2 * bound if second else 0))
+    np.subtract(x, x.mean() if centred else 0.0, out=buffer[at:at + n])
+    norm = float(np.linalg.norm(buffer[at:at + n])) if centred else None
+    if whole:
+        parts = buffer[None, :]
+    elif second:   # block b of d meets r[b block - bound, (b + 1) block + bound)
+        parts = np.lib.stride_tricks.sliding_window_view(buffer, block + 2 * bound)[::block]
+    else:
+        parts = buffer.reshape(nb, block)
+    spectra = np.empty((nb, size // 2 + 1), dtype=complex)
+    for first in range(0, nb, 64):   # 64 blocks' transforms at a time
+        spectra[first:first + 64] = sp_fft.rfft(parts[first:first + 64], size, axis=1)
+    return spectra, norm
+
+
+def cross_correlation(d: np.ndarray, r: np.ndarray, bound: int, centred: bool = False,
+                      second_transform=None):
     """c[k] = sum_t d[t] r[t + k - bound] for k = 0 .. 2 bound, (2 bound + 1,), both (N,) signals
     zero outside their samples. By FFT: of the whole signals (circular, no wrap-around once the
     length is N + bound) when N is at most two blocks or 32768 samples, else block by block of d
     against the part of r it meets, the blocks' cross spectra summed before one inverse
     transform (transforms that fit in cache: 5x faster than one transform at 3.6 M samples, 1.2x
-    at 60 k). ``centred``: of d and r less their means (written straight into the transforms'
-    padded buffers), returned with the two centred signals' norms, (c, (|d|, |r|))."""
-    n = d.size
-    block = max(BLOCK_LAGS * bound, 8192)
-    whole = n <= max(2 * block, 1 << 15)
-    size = sp_fft.next_fast_len(n + bound if whole else block + 2 * bound, real=True)
-    nb = 1 if whole else -(-n // block)
-    d_blocks = np.zeros(size if whole else nb * block)
-    r_padded = np.zeros(size if whole else nb * block + 2 * bound)
-    r_at = 0 if whole else bound                       # r's first sample in its buffer
-    for signal, buffer in ((d, d_blocks[:n]), (r, r_padded[r_at:r_at + n])):
-        np.subtract(signal, signal.mean() if centred else 0.0, out=buffer)
-    norms = (np.linalg.norm(d_blocks[:n]), np.linalg.norm(r_padded[r_at:r_at + n])) if centred else None
-    if whole:
-        xc = sp_fft.irfft(sp_fft.rfft(r_padded) * np.conj(sp_fft.rfft(d_blocks)), size)
-        c = xc[np.arange(-bound, bound + 1) % size]
-    else:
-        d_blocks = d_blocks.reshape(nb, block)
-        # block b of d meets r[b block - bound, (b + 1) block + bound)
-        segments = np.lib.stride_tricks.sliding_window_view(r_padded, block + 2 * bound)[::block]
-        spectrum = np.zeros(size // 2 + 1, dtype=complex)
-        for first in range(0, nb, 64):   # 64 blocks' transforms at a time
-            part = slice(first, first + 64)
-            spectrum += np.einsum("ij,ij->j", sp_fft.rfft(segments[part], size, axis=1),
-                                  np.conj(sp_fft.rfft(d_blocks[part], size, axis=1)))
-        c = sp_fft.irfft(spectrum, size)[:2 * bound + 1]
-    return (c, norms) if centred else c
+    at 60 k). ``centred``: of d and r less their means, returned with the two centred signals'
+    norms, (c, (|d|, |r|)). ``second_transform``: ``transform(r, bound, True, centred)`` where
+    already known (one reproduced cue against several desired ones)."""
+    whole, _, size, _ = _plan(d.size, bound)
+    spectra_d, norm_d = transform(d, bound, False, centred)
+    spectra_r, norm_r = transform(r, bound, True, centred) if second_transform is None else second_transform
+    np.conjugate(spectra_d, out=spectra_d)
+    spectra_d *= spectra_r
+    xc = sp_fft.irfft(spectra_d.sum(axis=0), size)
+    c = xc[np.arange(-bound, bound + 1) % size] if whole else xc[:2 * bound + 1]
+    return (c, (norm_d, norm_r)) if centred else c
 
 
-def cue_fidelity(desired: np.ndarray, reproduced: np.ndarray, period_s: float) -> tuple[AxisFidelity, ...]:
-    """Compare (N, 6) desired and reproduced cues (columns in ``AXES`` order)."""
+def cue_fidelity(desired: np.ndarray, reproduced: np.ndarray, period_s: float,
+                 transforms: ReproducedTransforms | None = None) -> tuple[AxisFidelity, ...]:
+    """Compare (N, 6) desired and reproduced cues (columns in ``AXES`` order); ``transforms``: the
+    reproduced cues', where shared with other comparisons."""
     out = []
     for j, axis in enumerate(AXES):
         d, r = desired[:, j], reproduced[:, j]
         rms = float(np.sqrt(np.mean((r - d) ** 2)))
-        out.append(AxisFidelity(axis, rms, pearson(d, r), (d, r, period_s)))
+        out.append(AxisFidelity(axis, rms, pearson(d, r), (d, r, period_s), reproduced_transforms=transforms))
     return tuple(out)
