@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from conftest import ROOT, run_workbench
 
+import workbench.optimal.objective as objective
 import workbench.optimal.problem as problem
 from workbench.chain import run_study
 from workbench.evaluation.limits import mean_jerk
@@ -213,6 +214,25 @@ def test_the_command_writes_a_runs_files_and_other_runs_report_their_ratio_to_it
     run = json.loads((tmp_path / "run" / "report.json").read_text())["objective"]
     assert run["optimum"] == pytest.approx(solver["objective"])
     assert run["objective_vs_optimum"] >= 1.0
+
+
+def test_an_optimum_is_found_by_problem_then_input_and_a_problem_without_one_hashes_no_input(
+        tmp_path, monkeypatch):
+    """The optima are kept a folder per problem (platform, limits, models, cost), a file per input:
+    a run whose problem has no optimum yet looks no further than the folder (hashing the input
+    costs 2.7 ms of a 1 kHz minute); one with an optimum finds it on its input only."""
+    monkeypatch.setenv("WORKBENCH_CACHE", str(tmp_path))
+    study = load_study(ROOT / "studies" / "pneumatic_3dof_paper.toml")
+    signal = study.load_signal()
+    run, other = run_study(study, signal.head(300)), run_study(study, signal.head(200))
+    with monkeypatch.context() as m:
+        m.setattr(objective, "_input_key", lambda _: pytest.fail("the input was hashed"))
+        assert known_optimum(run) is None
+    record_optimum(study, run.signal, 1.25)
+    assert known_optimum(run) == 1.25 and known_optimum(other) is None
+    assert known_optimum(run_study(replace(study, perception=replace(
+        study.perception, threshold_specific_force_mps2=replace(
+            study.perception.threshold_specific_force_mps2, x=0.2))), run.signal)) is None
 
 
 @pytest.mark.parametrize("table, key", [

@@ -57,17 +57,31 @@ def objective_value(result, spec: OptimizeSpec) -> float:
 def optimum_key(study, signal) -> str:
     """What the optimum on ``signal`` depends on: the input, the platform and its limits, the
     perception models, gravity and the cost ([optimize] less the solver's own settings)."""
+    return f"{_problem_key(study)}-{_input_key(signal)}"
+
+
+def _problem_key(study) -> str:
+    """``optimum_key`` less the input."""
     spec = study.optimize
+    return hashlib.sha256(repr((study.platform, study.perception, study.cueing.gravity_mps2, spec.weights,
+                                spec.jerk_weight, spec.window_s, spec.overlap_s)).encode()).hexdigest()[:16]
+
+
+def _input_key(signal) -> str:
     digest = hashlib.sha256()
     for array in (signal.t_s, signal.specific_force_mps2, signal.angular_velocity_radps):
         digest.update(memoryview(np.ascontiguousarray(array, dtype=float)).cast("B"))
-    digest.update(repr((study.platform, study.perception, study.cueing.gravity_mps2, spec.weights,
-                        spec.jerk_weight, spec.window_s, spec.overlap_s)).encode())
     return digest.hexdigest()[:32]
 
 
+def _optimum_folder(study):
+    """Where the optima of ``study``'s problem on any input are kept, a file per input: a run
+    whose problem has none does not hash its input (2.7 ms of a 1 kHz minute)."""
+    return cache_dir("optimum") / _problem_key(study)
+
+
 def _optimum_file(study, signal):
-    return cache_dir("optimum") / f"{optimum_key(study, signal)}.json"
+    return _optimum_folder(study) / f"{_input_key(signal)}.json"
 
 
 def record_optimum(study, signal, value: float) -> None:
@@ -83,6 +97,8 @@ def record_optimum(study, signal, value: float) -> None:
 def known_optimum(result) -> float | None:
     """The optimum's objective on ``result``'s input and platform if ``workbench optimize`` has
     computed it on this machine (``record_optimum``), else None."""
+    if not _optimum_folder(result.study).is_dir():
+        return None
     try:
         return float(json.loads(_optimum_file(result.study, result.signal).read_text())["objective"])
     except (OSError, ValueError, KeyError, TypeError):
