@@ -126,7 +126,7 @@ def estimate_delay_s(desired: np.ndarray, reproduced: np.ndarray, period_s: floa
 
 
 def _peak_lag_s(desired: np.ndarray, reproduced: np.ndarray, period_s: float, max_delay_s: float,
-                reproduced_transform: np.ndarray | None = None) -> float | None:
+                reproduced_transform: tuple | None = None) -> float | None:
     """``estimate_delay_s`` of two signals known not to be constant (``reproduced_transform``:
     ``transform(reproduced, ...)`` where already known)."""
     n = reproduced.size

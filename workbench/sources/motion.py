@@ -44,9 +44,10 @@ class MotionSignal:
         specific_force_mps2: (N, 3) specific force f = a - g in the vehicle frame [m/s^2].
         angular_velocity_radps: (N, 3) body angular velocity in the vehicle frame [rad/s].
 
-    Construction copies the arrays (both cues into one (N, 6) array, ``cues``, of which the two
-    fields are views), makes them read-only and raises ``InputError`` naming the field and the
-    first offending sample for wrong shapes, non-finite values or time that does not increase.
+    Construction copies the arrays (both cues into one column-major (N, 6) array, ``cues``, of
+    which the two fields are views), makes them read-only and raises ``InputError`` naming the
+    field and the first offending sample for wrong shapes, non-finite values or time that does
+    not increase.
     """
 
     t_s: np.ndarray
