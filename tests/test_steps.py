@@ -41,3 +41,77 @@ def test_overlapping_rows_are_read_where_they_lie(compiled, monkeypatch):
     states, outputs = steps.run_steps(_step(), np.array([0.1, -0.2]), inputs, 1000)
     np.testing.assert_allclose(y_view, outputs.T, rtol=1e-13, atol=1e-13)
     np.testing.assert_allclose(x_view, states[:, -1], rtol=1e-13, atol=1e-13)
+
+
+_SPECIAL = np.array([0.0, -0.0, 0.3, -0.7, 1.0, -1.0, 2.5, -3.25, 1e-300, 1e300, np.inf, -np.inf, np.nan])
+
+
+@needs_gxx
+def test_every_operation_written_out_gives_the_virtual_machines_numbers(monkeypatch):
+    """``step_body`` writes each SX operation as C++; compiled, every one of them gives CasADi's
+    virtual machine's result bit for bit (NaN where it gives NaN) on every pair of special values:
+    zeros of both signs, +-1, tiny, huge, infinities, NaN."""
+    monkeypatch.setenv("WORKBENCH_NATIVE", "require")
+    x, u, c = ca.SX.sym("x", 0), ca.SX.sym("u", 2), ca.SX.sym("c", 0)
+    ops = [*steps._BINARY_OPS, *steps._UNARY_OPS]
+    y = [ca.SX.binary(op, u[0], u[1]) for op in steps._BINARY_OPS] + [ca.SX.unary(op, u[0])
+                                                                      for op in steps._UNARY_OPS]
+    fn = ca.Function("every_operation", [x, u, c], [ca.SX.zeros(0), ca.densify(ca.vertcat(*y))])
+    assert {fn.instruction_id(k) for k in range(fn.n_instructions())} >= set(ops)   # none simplified away
+    loop = steps.StepLoop(fn)
+    assert loop.compiled and loop.emitted and loop.code_path == "compiled (step_loop.cpp)"
+    pairs = np.array([(p, q) for p in _SPECIAL for q in _SPECIAL])
+    with np.errstate(all="ignore"):
+        _, compiled = loop.run(np.zeros(0), pairs, np.zeros(0))
+        _, vm = steps.run_steps(fn, np.zeros(0), (pairs.T.copy(), np.zeros((0, len(pairs)))), len(pairs))
+    for j, op in enumerate(ops):
+        np.testing.assert_array_equal(compiled[:, j], vm[j], err_msg=f"operation {op}")
+
+
+def test_a_step_with_an_operation_not_written_out_is_compiled_from_casadis_code():
+    """A step that ``step_body`` cannot write (here a call of another function, kept as a call)
+    falls back to CasADi's generated code, with the same numbers."""
+    a = ca.SX.sym("a")
+    inner = ca.Function("inner", [a], [ca.sin(a) + 1], {"never_inline": True})
+    x, u, c = ca.SX.sym("x", 1), ca.SX.sym("u", 1), ca.SX.sym("c", 0)
+    fn = ca.Function("with_a_call", [x, u, c], [x + inner(u), ca.vertcat(x * 2)])
+    assert steps.step_body(fn) is None
+    loop = steps.StepLoop(fn)
+    assert not loop.emitted and "CasADi" in loop.code_path
+    u_series = np.linspace(-1.0, 1.0, 50)[:, None]
+    x_end, y = loop.run(np.array([0.5]), u_series, np.zeros(0))
+    states, outputs = steps.run_steps(fn, np.array([0.5]), (u_series.T.copy(), np.zeros((0, 50))), 50)
+    np.testing.assert_allclose(y, outputs.T, rtol=1e-15)
+    np.testing.assert_allclose(x_end, states[:, -1], rtol=1e-15)
+
+
+@needs_gxx
+def test_the_chains_steps_are_written_out_and_give_the_virtual_machines_numbers(monkeypatch):
+    """Every step the chain runs (classical and cylindrical washouts, the 3-DOF's sample model and
+    forward kinematics, the robot's head path, the perception sensors) is compiled from its own
+    instructions and gives, on its inputs in the run, CasADi's virtual machine's numbers bit for
+    bit (so compiled and Python runs agree exactly wherever these steps decide)."""
+    from conftest import ROOT
+
+    from workbench.chain import run_study
+    from workbench.study import load_study
+
+    monkeypatch.setenv("WORKBENCH_NATIVE", "require")
+    seen, run = {}, steps.StepLoop.run
+
+    def spy(loop, x0, u, c):
+        seen.setdefault(loop.step.name(), (loop, np.array(x0, dtype=float), np.array(u[:2000]), np.array(c)))
+        return run(loop, x0, u, c)
+
+    monkeypatch.setattr(steps.StepLoop, "run", spy)
+    for name in ("pneumatic_3dof_paper", "pneumatic_3dof_tracked", "cms_lateral_step"):
+        assert run_study(load_study(ROOT / "studies" / f"{name}.toml")).perception.metrics   # the sensors
+    assert {"washout_exact_10", "pneumatic_3dof_sample", "pneumatic_3dof_follow", "cylindrical_step_10",
+            "head_path"} <= set(seen) and any(k.startswith("sensors_") for k in seen)
+    for name, (loop, x0, u, c) in seen.items():
+        assert loop.emitted, name
+        x_end, y = run(loop, x0, u, c)
+        coefficients = np.broadcast_to(c[:, None], (c.size, len(u)))
+        states, outputs = steps.run_steps(loop.step, x0, (u.T.copy(), coefficients), len(u))
+        np.testing.assert_array_equal(y, outputs.T, err_msg=name)
+        np.testing.assert_array_equal(x_end, states[:, -1], err_msg=name)

@@ -1,13 +1,19 @@
 // A CasADi step function x_{k+1}, y_k = step(x_k, u_k, c) iterated over n samples in C++: the
-// compiled path of ``steps.StepLoop``. The step's generated code is included as
-// step_generated.c and named by the macros WB_STEP and WB_STEP_WORK (set by steps.py).
+// compiled path of ``steps.StepLoop``. The step comes either as its instructions written out by
+// steps.py (step_body.h, defining wb_step; WB_STEP_BODY set), or as CasADi's generated code
+// (step_generated.c, named by the macros WB_STEP and WB_STEP_WORK).
+#include <cmath>
 #include <cstdint>
 #include <cstring>
 #include <vector>
 
+#ifdef WB_STEP_BODY
+#include "step_body.h"
+#else
 extern "C" {
 #include "step_generated.c"
 }
+#endif
 
 extern "C" {
 
@@ -15,6 +21,17 @@ extern "C" {
 // u + k * u_stride: rows may overlap) with coefficients c; writes y (ny, n): output j of sample k
 // at y[j * n + k], so that each output is one contiguous series. Returns n, or the sample whose
 // evaluation failed.
+#ifdef WB_STEP_BODY
+int64_t wb_steps(int64_t n, int64_t nx, int64_t u_stride, int64_t, double* x, const double* u,
+                 const double* c, double* y) {
+    std::vector<double> next(nx > 0 ? nx : 1);
+    for (int64_t k = 0; k < n; ++k) {   // inlined: the step's values stay in registers
+        wb_step(x, u + k * u_stride, c, next.data(), y, n, k);
+        std::memcpy(x, next.data(), sizeof(double) * nx);
+    }
+    return n;
+}
+#else
 int64_t wb_steps(int64_t n, int64_t nx, int64_t u_stride, int64_t ny, double* x, const double* u,
                  const double* c, double* y) {
     casadi_int sz_arg, sz_res, sz_iw, sz_w;
@@ -43,5 +60,6 @@ int64_t wb_steps(int64_t n, int64_t nx, int64_t u_stride, int64_t ny, double* x,
     }
     return n;
 }
+#endif
 
 }  // extern "C"
