@@ -179,6 +179,8 @@ def transform(x: np.ndarray, bound: int, second: bool, centred: bool = False):
         parts = np.lib.stride_tricks.sliding_window_view(buffer, block + 2 * bound)[::block]
     else:
         parts = buffer.reshape(nb, block)
+    if nb <= 64:   # the transforms as they come: a copy took a third of a 1 kHz minute's delay
+        return sp_fft.rfft(parts, size, axis=1), norm
     spectra = np.empty((nb, size // 2 + 1), dtype=complex)
     for first in range(0, nb, 64):   # 64 blocks' transforms at a time
         spectra[first:first + 64] = sp_fft.rfft(parts[first:first + 64], size, axis=1)
