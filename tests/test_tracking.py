@@ -192,6 +192,23 @@ def test_servo_lag_of_a_ramp_settles_on_it_with_the_expected_delay(lag):
                                atol=1e-5)
 
 
+@pytest.mark.parametrize("a, b", [(np.array([[-20.0]]), np.array([20.0])),
+                                  (np.array([[0.0, 1.0], [-900.0, -42.0]]), np.array([0.0, 900.0]))])
+def test_servo_response_is_the_first_order_holds_recursion(a, b):
+    """The servo's compiled step (``foh_advance_sx`` over the run) gives the states of
+    ``FirstOrderHold.run`` (chunked powers of Phi, an independent evaluation) to round-off, on an
+    input with fast and slow parts."""
+    from workbench.cueing.filters import FirstOrderHold
+    from workbench.tracking.servo import _response
+
+    rng = np.random.default_rng(1)
+    u = np.cumsum(np.cumsum(rng.standard_normal(20001))) * 1e-6
+    u -= u[0]
+    reference = FirstOrderHold(a, b, 0.001).run(u)
+    np.testing.assert_allclose(_response(a, b, u, 0.001), reference, rtol=0,
+                               atol=1e-13 * np.abs(reference).max())
+
+
 @pytest.fixture(scope="module")
 def tracked_calm_run():
     """The default study, calm (scale 0.2), with Ruckig tracking and no servo lag."""

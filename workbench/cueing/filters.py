@@ -244,6 +244,14 @@ def first_order_hold_sx(a, b, period_s):
     return e[: n + 1, : n + 1], e[: n + 1, n + 1]
 
 
+def foh_advance_sx(phi, gamma, x, u_now, u_next, inv_dt):
+    """``FirstOrderHold``'s step for one input, CasADi: the state x = (filter states, held input)
+    (n + 1,) at the next sample, for the input linear from u_now to u_next over the period
+    (inv_dt = 1 / period [1/s]), the held input set to u_next exactly (no drift)."""
+    advanced = casadi.mtimes(phi, x) + gamma * ((u_next - u_now) * inv_dt)
+    return casadi.vertcat(advanced[:-1], u_next)
+
+
 def block_diag_companion(denominators: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, list[slice]]:
     """Stack companion forms of several channels: (A, B (n, m), state slice of each channel)."""
     blocks = [companion(d) for d in denominators]

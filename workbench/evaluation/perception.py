@@ -24,7 +24,7 @@ import numpy as np
 
 from workbench.config import check_positive
 from workbench.cueing.classical import Axes
-from workbench.cueing.filters import FirstOrderHold
+from workbench.cueing.filters import FirstOrderHold, foh_advance_sx
 from workbench.errors import InputError
 from workbench.evaluation.fidelity import AXES, AxisFidelity, pearson
 from workbench.steps import StepLoop, row_pairs
@@ -159,8 +159,7 @@ def _sensor_step(orders: tuple[int, ...]) -> ca.Function:
         k += m * m + 2 * n + 3
         xs = x[i:i + m]
         i += m
-        step = ca.mtimes(phi, xs) + gam * ((u[6 + j] - u[j]) * inv_dt)
-        nxt.append(ca.vertcat(step[:-1], u[6 + j]))
+        nxt.append(foh_advance_sx(phi, gam, xs, u[j], u[6 + j], inv_dt))
         out.append(ca.dot(cc, xs[:-1]) + d * u[j])
     return ca.Function(f"sensors_{'_'.join(map(str, orders))}", [x, u, c],
                        [ca.vertcat(*nxt), ca.densify(ca.vertcat(*out))])

@@ -2,19 +2,23 @@
 
 first_order: y = u / (tau s + 1); second_order: y = w^2 / (s^2 + 2 zeta w s + w^2) u, with u the
 tracked position. Both have unit DC gain and start settled (y = u at the first sample). The
-response is advanced exactly for u linear between samples (``cueing.filters.FirstOrderHold``).
+response is advanced exactly for u linear between samples (``cueing.filters.FirstOrderHold``'s
+matrices, ``foh_advance_sx``'s step compiled over the run, ``steps.StepLoop``).
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Literal
 
+import casadi as ca
 import numpy as np
 
 from workbench.config import check_positive
-from workbench.cueing.filters import FirstOrderHold
+from workbench.cueing.filters import FirstOrderHold, foh_advance_sx
 from workbench.evaluation.limits import mean_jerk
+from workbench.steps import StepLoop, row_pairs
 from workbench.tracking.base import TrackedMotion
 
 __all__ = ["ServoLag"]
@@ -49,15 +53,36 @@ def apply_servo(lags: tuple[ServoLag, ...], motion: TrackedMotion, period_s: flo
         du = u - u[0]
         if lag.kind == "first_order":
             tau = lag.time_constant_s
-            y = u[0] + FirstOrderHold(np.array([[-1 / tau]]), np.array([1 / tau]), period_s).run(du)[:, 0]
+            y = u[0] + _response(np.array([[-1 / tau]]), np.array([1 / tau]), du, period_s)[:, 0]
             dy = (u - y) / tau
             ddy = (motion.velocity_mps[:, j] - dy) / tau
         else:
             w, z = lag.omega_n_radps, lag.zeta
-            states = FirstOrderHold(np.array([[0, 1], [-w * w, -2 * z * w]]), np.array([0, w * w]),
-                                    period_s).run(du)
+            states = _response(np.array([[0, 1], [-w * w, -2 * z * w]]), np.array([0, w * w]), du, period_s)
             y = u[0] + states[:, 0]
             dy = states[:, 1]
             ddy = w * w * (du - states[:, 0]) - 2 * z * w * dy
         p[:, j], v[:, j], a[:, j] = y, dy, ddy
     return TrackedMotion(motion.t_s, p, v, a, mean_jerk(a, period_s), motion.braking)
+
+
+def _response(a: np.ndarray, b: np.ndarray, u: np.ndarray, period_s: float) -> np.ndarray:
+    """States (N, n) of x' = A x + B u from rest for the input u (N,) with u[0] = 0, at every
+    sample (``_servo_loop`` over the run: the first-order hold's exact step)."""
+    foh = FirstOrderHold(a, b, period_s)
+    n = foh.n_states
+    held = np.empty((len(u) + 1, 1))        # the input and its last sample repeated
+    held[:-1, 0], held[-1, 0] = u, u[-1]
+    coefficients = np.concatenate([foh.phi.ravel(order="F"), foh.gamma[:, 0], [1.0 / period_s]])
+    return _servo_loop(n).run(np.zeros(n + 1), row_pairs(held), coefficients)[1]
+
+
+@functools.lru_cache(maxsize=4)
+def _servo_loop(n: int) -> StepLoop:
+    """The servo's step: state (x (n,), held input), input (u_k, u_k+1), coefficients (Phi
+    (n + 1, n + 1) column-major, Gamma (n + 1,), 1 / period) -> (next state, x_k (n,))."""
+    m = n + 1
+    x, u, c = ca.SX.sym("x", m), ca.SX.sym("u", 2), ca.SX.sym("c", m * m + m + 1)
+    phi, gamma = ca.reshape(c[:m * m], m, m), c[m * m:m * m + m]
+    advanced = foh_advance_sx(phi, gamma, x, u[0], u[1], c[-1])
+    return StepLoop(ca.Function(f"servo_{n}", [x, u, c], [advanced, ca.densify(x[:n])]))
