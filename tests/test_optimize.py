@@ -458,7 +458,7 @@ def test_a_signal_while_fatrop_builds_its_solver_ends_the_solve_before_its_first
                         lambda *args, **kw: solves.append(real_solve(*args, **kw)) or solves[-1])
     with pytest.raises(Interrupted):
         optimize_study(study, replace(study.optimize, solver="fatrop"), study.load_signal().head(151))
-    assert [(status, iterations) for _, _, status, iterations, _, _ in solves] == [("Exception", 0)]
+    assert [(status, iterations) for _, _, status, iterations, *_ in solves] == [("Exception", 0)]
 
 
 @pytest.mark.parametrize("name,ratio", [("pneumatic_3dof_paper", 3.27), ("pneumatic_3dof_monza", 1.51),
@@ -539,6 +539,12 @@ def test_fatrop_finds_the_same_optimum_as_ipopt(optimum, monkeypatch):
         assert window.status == "Success"
         assert window.primal_infeasibility <= tolerance and window.dual_infeasibility <= tolerance
         assert window.cost == pytest.approx(fatrop.objective + fatrop.regularisation, rel=1e-6)
+    # where the time went: fatrop's own clocks, within the solve's wall time; IPOPT's functions' only
+    for window in fatrop.windows:
+        assert 0 < window.evaluation_s and 0 < window.search_direction_s
+        assert window.evaluation_s + window.search_direction_s <= window.seconds
+    for window in ipopt.windows + plugin.windows:
+        assert 0 < window.evaluation_s < window.seconds and window.search_direction_s is None
 
 
 def test_the_robot_planned_at_50_hz_holds_every_limit_at_its_4_ms_period(monkeypatch):

@@ -119,7 +119,7 @@ def _optimize(args: argparse.Namespace) -> int:
              f"(the study's own cueing: {result.warm_start_objective:.6g}), regularisation "
              f"{result.regularisation:.3g}; {len(result.windows)} window(s), solver "
              f"{'converged' if result.converged else 'DID NOT CONVERGE'} "
-             f"in {result.seconds:.1f} s (`solver.json`).")
+             f"in {result.seconds:.1f} s{_time_split(result.windows)} (`solver.json`).")
     write_run(run, out, force=args.force, plots=not args.no_plots, kind="optimize",
               extra={"solver.json": stats}, markdown_extra=lines)
     if result.checkpoint is not None:
@@ -134,6 +134,16 @@ def _optimize(args: argparse.Namespace) -> int:
     plots = "" if args.no_plots else ", plots"
     print(f"wrote {out}/ (report.md, report.json, solver.json, timeseries.csv{plots})")
     return 0 if run.passed and result.converged else 1
+
+
+def _time_split(windows) -> str:
+    """Where the solves' time went, as a clause: in the stage's functions and derivatives, and
+    in fatrop's search directions where the solver says (empty if neither is known)."""
+    parts = [f"{sum(values):.1f} s {what}" for what, values in (
+        ("evaluating the stage", [w.evaluation_s for w in windows]),
+        ("in the solver's search directions", [w.search_direction_s for w in windows]))
+        if values and all(v is not None for v in values)]
+    return f" ({', '.join(parts)})" if parts else ""
 
 
 def _progress(done: int, total: int, what: str) -> None:

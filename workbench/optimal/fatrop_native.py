@@ -41,7 +41,8 @@ class _Window(ctypes.Structure):
 
 class _Stats(ctypes.Structure):
     _fields_ = [("iterations", ctypes.c_int), ("primal_infeasibility", ctypes.c_double),
-                ("dual_infeasibility", ctypes.c_double)]
+                ("dual_infeasibility", ctypes.c_double), ("search_direction_s", ctypes.c_double),
+                ("evaluation_s", ctypes.c_double)]
 
 
 def _casadi_folder() -> Path:
@@ -114,8 +115,9 @@ class FatropWindow:
     def solve(self, start: np.ndarray, ref: np.ndarray, weight: np.ndarray, factors: np.ndarray,
               jerk_weight: float, x_guess: np.ndarray, u_guess: np.ndarray, tolerance: float,
               max_iterations: int, options: dict[str, float] | None = None
-              ) -> tuple[np.ndarray, np.ndarray, str, int, float, float]:
-        """(x (K, nx), u (K - 1, nu), fatrop's flag, iterations, primal and dual infeasibility) from
+              ) -> tuple[np.ndarray, np.ndarray, str, int, float, float, tuple[float, float]]:
+        """(x (K, nx), u (K - 1, nu), fatrop's flag, iterations, primal and dual infeasibility, its
+        time [s] in search directions and in the stage's functions and derivatives) from
         ``start`` for references ``ref`` (K, 6) of weight ``weight`` (K,); ``factors`` and
         ``jerk_weight`` as each stage's cost takes them; ``options``: further fatrop options (numbers
         by name), then those of $WORKBENCH_FATROP_OPTIONS (a JSON object, for diagnosis)."""
@@ -141,4 +143,5 @@ class FatropWindow:
         finally:
             self.lib.wb_unwatch_stop_signals()
         name = FLAGS[flag] if 0 <= flag < len(FLAGS) else "Exception" if flag == -1 else f"flag {flag}"
-        return x, u, name, stats.iterations, stats.primal_infeasibility, stats.dual_infeasibility
+        return (x, u, name, stats.iterations, stats.primal_infeasibility, stats.dual_infeasibility,
+                (stats.search_direction_s, stats.evaluation_s))

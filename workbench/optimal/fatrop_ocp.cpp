@@ -326,6 +326,8 @@ struct WbFatropStats {
   int iterations;
   double primal_infeasibility;   // max violation of the dynamics, the start and the legs' bounds
   double dual_infeasibility;     // max |d Lagrangian / d(u, x)| at the solution, unscaled
+  double search_direction_s;     // fatrop's time in its search directions (Riccati recursions) [s]
+  double evaluation_s;           // its time in the stage's functions and derivatives [s]
 };
 
 // Solve one window from the guess; writes x (K, nx), u (K - 1, nu). Returns fatrop's return flag
@@ -406,6 +408,9 @@ int wb_fatrop_solve(const Window* w, double tol, double constr_viol_tol, int max
   blasfeo_unpack_dvec(dual->m, const_cast<blasfeo_dvec*>(dual), 0, lam.data(), 1);
   const FatropOcpCStats* s = fatrop_ocp_c_get_stats(solver);
   stats->iterations = s->iterations_count;
+  stats->search_direction_s = s->compute_sd_time;
+  stats->evaluation_s = s->eval_hess_time + s->eval_jac_time + s->eval_cv_time + s->eval_grad_time +
+                        s->eval_obj_time;
   int flag = s->return_flag;
   // the solution, its constraint violation and the stationarity of its Lagrangian
   double inf_pr = 0.0, inf_du = 0.0;

@@ -70,7 +70,9 @@ class InfeasibleProblem(InputError):
 class WindowStats:
     """One window's solve: the input span it saw and kept [s], the solver's verdict, iterations,
     final primal and dual infeasibility (the solver's KKT residual, scaled as it tests them),
-    its cost (objective and regularisation terms of the window) and the wall time [s]."""
+    its cost (objective and regularisation terms of the window) and the wall time [s], of which
+    ``evaluation_s`` in the stage's functions and derivatives and, for fatrop,
+    ``search_direction_s`` in its Riccati recursions (None: not known)."""
 
     start_s: float
     kept_until_s: float
@@ -82,6 +84,8 @@ class WindowStats:
     dual_infeasibility: float | None
     cost: float
     seconds: float
+    evaluation_s: float | None = None
+    search_direction_s: float | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -188,8 +192,8 @@ class _Window:
 
     def solve(self, start: np.ndarray, ref: np.ndarray, weight: np.ndarray, factors: np.ndarray,
               guess: np.ndarray):
-        """(variables, cost, status, converged, iterations, primal and dual infeasibility, seconds)
-        from ``start`` (nx,) for references ``ref`` (n_samples, 6) of weight ``weight`` (n_samples,)."""
+        """(variables, cost, the solve's ``WindowStats`` fields from its status on) from ``start``
+        (nx,) for references ``ref`` (n_samples, 6) of weight ``weight`` (n_samples,)."""
         if self.native is not None:
             return self._solve_native(start, ref, weight, factors, guess)
         p = np.concatenate([start, ref.ravel(), weight, factors, [self.spec.jerk_weight]])
@@ -202,9 +206,12 @@ class _Window:
         # earlier iterate's: 1.4e-8 where IPOPT ends at 9e-11)
         g = np.asarray(out["g"]).ravel()
         inf_pr = float(max(np.max(self.lbg - g, initial=0.0), np.max(g - self.ubg, initial=0.0)))
-        return (np.asarray(out["x"]).ravel(), float(out["f"]), stats.get("return_status", "?"),
-                bool(stats.get("success", False)), int(stats.get("iter_count", -1)), inf_pr,
-                last("inf_du"), time.perf_counter() - t0)
+        evaluation = sum(stats.get(f"t_wall_nlp_{f}", 0.0) for f in ("f", "g", "grad_f", "jac_g", "hess_l"))
+        return np.asarray(out["x"]).ravel(), float(out["f"]), {
+            "status": stats.get("return_status", "?"), "converged": bool(stats.get("success", False)),
+            "iterations": int(stats.get("iter_count", -1)), "primal_infeasibility": inf_pr,
+            "dual_infeasibility": last("inf_du"), "seconds": time.perf_counter() - t0,
+            "evaluation_s": float(evaluation)}
 
     def _solve_native(self, start, ref, weight, factors, guess):
         """``solve`` by fatrop over the stage's compiled blocks (``fatrop_native``); the cost as the
@@ -213,15 +220,17 @@ class _Window:
         factors, jerk_weight = factors / self.n_samples, spec.jerk_weight / n
         x0, u0 = self.unpack(guess)
         t0 = time.perf_counter()
-        x, u, status, iterations, inf_pr, inf_du = self.native.solve(
+        x, u, status, iterations, inf_pr, inf_du, times = self.native.solve(
             start, ref, weight, factors, jerk_weight, x0, u0, spec.solver_tolerance, spec.max_iterations,
             self.barrier)
         constants = np.tile(stage.constants[:, None], (1, n))
         costs = stage.cost.map(n)(x[:-1].T, u.T, constants, ref[:-1].T, weight[None, :-1],
                                   np.tile(factors[:, None], (1, n)), jerk_weight)
         cost = float(ca.sum2(costs) + stage.terminal(x[-1], stage.constants, ref[-1], weight[-1], factors))
-        return (self.pack(x, u), cost, status, status == "Success", iterations, inf_pr, inf_du,
-                time.perf_counter() - t0)
+        return self.pack(x, u), cost, {
+            "status": status, "converged": status == "Success", "iterations": iterations,
+            "primal_infeasibility": inf_pr, "dual_infeasibility": inf_du, "seconds": time.perf_counter() - t0,
+            "evaluation_s": times[1], "search_direction_s": times[0]}
 
 
 def _derivatives(stage: Stage, w: ca.MX, pm: ca.MX, g: ca.MX, stages: tuple, cost_inputs: tuple,
@@ -389,10 +398,12 @@ def _optimized(study: Study, spec: OptimizeSpec, signal: MotionSignal | None, pr
         samples = np.minimum(span, total - 1)            # padding repeats the last sample, weight 0
         gu = guess_u[np.minimum(span[:-1], total - 2)] * real[1:, None]
         check_stop()                                     # a signal CasADi swallowed starts no solve
-        solution, cost, status, ok, iterations, inf_pr, inf_du, seconds = window.solve(
+        solution, cost, verdict = window.solve(
             x[s0], ref[samples], real.astype(float), factors, window.pack(guess_x[samples], gu))
         check_stop()                                     # a solve ended by a signal is not kept
-        if not ok and status in ("Infeasible_Problem_Detected", "Restoration_Failed", "LocalInfeasibility"):
+        status = verdict["status"]
+        if not verdict["converged"] and status in ("Infeasible_Problem_Detected", "Restoration_Failed",
+                                                   "LocalInfeasibility"):
             # a later window starts where the previous one's kept part ends: with too short a
             # preview that state may leave no room to brake, though the input has a solution
             cause = ("the limits cannot hold on this input" if s0 == 0 else
@@ -408,7 +419,7 @@ def _optimized(study: Study, spec: OptimizeSpec, signal: MotionSignal | None, pr
         seen = min(s0 + size, total)                     # the solution beyond is the next guess
         guess_x[s0:seen], guess_u[s0:seen - 1] = xs[:seen - s0], us[:seen - 1 - s0]
         windows.append(WindowStats(float(signal.t_s[s0]), float(signal.t_s[end]), float(signal.t_s[seen - 1]),
-                                   status, ok, iterations, inf_pr, inf_du, cost, seconds))
+                                   cost=cost, **verdict))
         if checkpoint is not None and end < total - 1:
             _keep(checkpoint, end, x, u, guess_x, guess_u, windows)
         if progress is not None:
