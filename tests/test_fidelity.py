@@ -41,7 +41,8 @@ def test_unrelated_or_constant_signals_have_no_delay():
     assert still[0].rms_error == pytest.approx(np.sqrt(np.mean(_chirp(T) ** 2)))
 
 
-@pytest.mark.parametrize("n,bound", [(500, 20), (16384, 100), (50001, 1000), (123457, 250)])
+@pytest.mark.parametrize("n,bound", [(500, 20), (16384, 100), (50001, 1000), (123457, 250),
+                                     (600001, 20)])   # more than 64 blocks: transformed 64 at a time
 def test_cross_correlation_is_the_direct_sum_on_whole_and_blocked_signals(n, bound):
     """Short signals take one transform, long ones (over 2 blocks and 32768 samples) the blocked
     sum; both equal sum_t d[t] r[t + lag] for |lag| <= bound (summed directly) to round-off."""

@@ -46,6 +46,14 @@ def test_overlapping_rows_are_read_where_they_lie(compiled, monkeypatch):
 _SPECIAL = np.array([0.0, -0.0, 0.3, -0.7, 1.0, -1.0, 2.5, -3.25, 1e-300, 1e300, np.inf, -np.inf, np.nan])
 
 
+def _assert_same_bits(a: np.ndarray, b: np.ndarray, what: str) -> None:
+    """a and b bit for bit (the sign of a zero too), NaN wherever either is NaN (its sign and
+    payload aside)."""
+    nan = np.isnan(a)
+    np.testing.assert_array_equal(nan, np.isnan(b), err_msg=what)
+    np.testing.assert_array_equal(a.view(np.uint64)[~nan], b.view(np.uint64)[~nan], err_msg=what)
+
+
 @needs_gxx
 def test_every_operation_written_out_gives_the_virtual_machines_numbers(monkeypatch):
     """``step_body`` writes each SX operation as C++; compiled, every one of them gives CasADi's
@@ -65,19 +73,40 @@ def test_every_operation_written_out_gives_the_virtual_machines_numbers(monkeypa
         _, compiled = loop.run(np.zeros(0), pairs, np.zeros(0))
         _, vm = steps.run_steps(fn, np.zeros(0), (pairs.T.copy(), np.zeros((0, len(pairs)))), len(pairs))
     for j, op in enumerate(ops):
-        np.testing.assert_array_equal(compiled[:, j], vm[j], err_msg=f"operation {op}")
+        _assert_same_bits(compiled[:, j], vm[j], f"operation {op}")
 
 
-def test_a_step_with_an_operation_not_written_out_is_compiled_from_casadis_code():
+@needs_gxx
+def test_constants_that_are_not_finite_are_written_out_too(monkeypatch):
+    """Infinite and NaN constants of a step (``ca.if_else(..., -ca.inf, ...)``) are C++ literals
+    of the same values."""
+    monkeypatch.setenv("WORKBENCH_NATIVE", "require")
+    x, u, c = ca.SX.sym("x", 0), ca.SX.sym("u", 1), ca.SX.sym("c", 0)
+    y = ca.vertcat(u * ca.inf, u * -ca.inf, u + np.nan, ca.if_else(u > 0, u, -ca.inf))
+    fn = ca.Function("not_finite", [x, u, c], [ca.SX.zeros(0), y])
+    loop = steps.StepLoop(fn)
+    assert loop.compiled and loop.emitted
+    with np.errstate(all="ignore"):
+        _, compiled = loop.run(np.zeros(0), _SPECIAL[:, None], np.zeros(0))
+        _, vm = steps.run_steps(fn, np.zeros(0), (_SPECIAL[None, :], np.zeros((0, _SPECIAL.size))),
+                                _SPECIAL.size)
+    for j in range(4):
+        _assert_same_bits(compiled[:, j], vm[j], f"output {j}")
+
+
+@needs_gxx
+def test_a_step_with_an_operation_not_written_out_is_compiled_from_casadis_code(monkeypatch):
     """A step that ``step_body`` cannot write (here a call of another function, kept as a call)
-    falls back to CasADi's generated code, with the same numbers."""
+    is compiled from CasADi's generated code instead, with the same numbers."""
+    monkeypatch.setenv("WORKBENCH_NATIVE", "require")
     a = ca.SX.sym("a")
     inner = ca.Function("inner", [a], [ca.sin(a) + 1], {"never_inline": True})
     x, u, c = ca.SX.sym("x", 1), ca.SX.sym("u", 1), ca.SX.sym("c", 0)
     fn = ca.Function("with_a_call", [x, u, c], [x + inner(u), ca.vertcat(x * 2)])
     assert steps.step_body(fn) is None
     loop = steps.StepLoop(fn)
-    assert not loop.emitted and "CasADi" in loop.code_path
+    assert loop.compiled and not loop.emitted
+    assert loop.code_path == "compiled (step_loop.cpp), CasADi's generated code"
     u_series = np.linspace(-1.0, 1.0, 50)[:, None]
     x_end, y = loop.run(np.array([0.5]), u_series, np.zeros(0))
     states, outputs = steps.run_steps(fn, np.array([0.5]), (u_series.T.copy(), np.zeros((0, 50))), 50)
@@ -113,5 +142,5 @@ def test_the_chains_steps_are_written_out_and_give_the_virtual_machines_numbers(
         x_end, y = run(loop, x0, u, c)
         coefficients = np.broadcast_to(c[:, None], (c.size, len(u)))
         states, outputs = steps.run_steps(loop.step, x0, (u.T.copy(), coefficients), len(u))
-        np.testing.assert_array_equal(y, outputs.T, err_msg=name)
-        np.testing.assert_array_equal(x_end, states[:, -1], err_msg=name)
+        _assert_same_bits(y, outputs.T, name)
+        _assert_same_bits(x_end, states[:, -1], name)

@@ -18,7 +18,7 @@ import numpy as np
 
 from workbench import native
 
-__all__ = ["InPlaceCall", "StepLoop", "row_pairs", "run_steps", "step_body"]
+__all__ = ["InPlaceCall", "StepLoop", "held_pairs", "run_steps", "step_body"]
 
 CHUNK = 4096
 
@@ -42,11 +42,13 @@ def run_steps(step: ca.Function, x0, inputs: tuple[np.ndarray, ...], n: int,
     return [np.hstack(column) for column in zip(*parts)]
 
 
-def row_pairs(table: np.ndarray) -> np.ndarray:
-    """(N, 2 w) rows (table[k], table[k + 1]) of a C-contiguous (N + 1, w) table, as overlapping
-    views of it (``StepLoop.run`` reads them where they lie): a step's inputs at a sample and the
-    next."""
-    width = table.shape[1]
+def held_pairs(values: np.ndarray) -> np.ndarray:
+    """(N, 2 w) rows (values[k], values[k + 1]) of (N, w) values, the last sample's next being
+    itself: a run's inputs at each sample and the next, as overlapping views of one (N + 1, w) copy
+    (``StepLoop.run`` reads them where they lie)."""
+    width = values.shape[1]
+    table = np.empty((len(values) + 1, width))
+    table[:-1], table[-1] = values, values[-1]
     return np.lib.stride_tricks.sliding_window_view(table.ravel(), 2 * width)[::width]
 
 
@@ -81,7 +83,8 @@ _LOOP_SOURCE = Path(__file__).with_name("step_loop.cpp")
 # compiled from CasADi's own generated code instead).
 _BINARY_OPS = {ca.OP_ADD: "{0}+{1}", ca.OP_SUB: "{0}-{1}", ca.OP_MUL: "{0}*{1}", ca.OP_DIV: "{0}/{1}",
                ca.OP_POW: "std::pow({0},{1})", ca.OP_ATAN2: "std::atan2({0},{1})",
-               ca.OP_FMIN: "std::fmin({0},{1})", ca.OP_FMAX: "std::fmax({0},{1})",
+               # the VM's fmin and fmax keep the first of two zeros (std::fmin(0., -0.) is -0.)
+               ca.OP_FMIN: "{1}<{0}||{0}!={0}?{1}:{0}", ca.OP_FMAX: "{1}>{0}||{0}!={0}?{1}:{0}",
                ca.OP_COPYSIGN: "std::copysign({0},{1})", ca.OP_FMOD: "std::fmod({0},{1})",
                ca.OP_HYPOT: "std::hypot({0},{1})", ca.OP_LT: "{0}<{1}", ca.OP_LE: "{0}<={1}",
                ca.OP_EQ: "{0}=={1}", ca.OP_NE: "{0}!={1}", ca.OP_AND: "{0}&&{1}", ca.OP_OR: "{0}||{1}",
@@ -95,6 +98,13 @@ _UNARY_OPS = {ca.OP_NEG: "-{0}", ca.OP_SQ: "{0}*{0}", ca.OP_TWICE: "2.*{0}", ca.
                   (ca.OP_ASINH, "asinh"), (ca.OP_ACOSH, "acosh"), (ca.OP_ATANH, "atanh"),
                   (ca.OP_FLOOR, "floor"), (ca.OP_CEIL, "ceil"), (ca.OP_ERF, "erf"),
                   (ca.OP_EXPM1, "expm1"), (ca.OP_LOG1P, "log1p"))}}
+
+
+def _literal(value: float) -> str:
+    """``value`` as a C++ double literal (``repr`` round-trips; inf and NaN by <cmath>'s macros)."""
+    if np.isnan(value):
+        return "NAN"
+    return ("-HUGE_VAL" if value < 0 else "HUGE_VAL") if np.isinf(value) else repr(value)
 
 
 def step_body(step: ca.Function) -> str | None:
@@ -117,7 +127,7 @@ def step_body(step: ca.Function) -> str | None:
             lines.append(f"xn[{o[1]}]=w{i[0]};" if o[0] == 0 else f"y[{o[1]}*n+k]=w{i[0]};")
             written += 1
         elif op == ca.OP_CONST:
-            lines.append(f"w{o[0]}={float(step.instruction_constant(k))!r};")
+            lines.append(f"w{o[0]}={_literal(float(step.instruction_constant(k)))};")
         elif op in _BINARY_OPS:
             lines.append(f"w{o[0]}=" + _BINARY_OPS[op].format(f"w{i[0]}", f"w{i[1]}") + ";")
         elif op in _UNARY_OPS:

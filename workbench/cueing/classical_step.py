@@ -40,7 +40,7 @@ import numpy as np
 from workbench.cueing.filters import companion_sx, first_order_hold_sx
 from workbench.ops import CasadiOps
 from workbench.rotations import euler_rates_sx, rotation_zyx_sx
-from workbench.steps import StepLoop, row_pairs
+from workbench.steps import StepLoop, held_pairs
 
 __all__ = ["N_INPUTS", "OUTPUTS", "PARAMETERS", "WashoutModel", "parameter_vector", "step_inputs",
            "tilt_jets", "washout_functions", "washout_model"]
@@ -80,13 +80,12 @@ def parameter_vector(params, period_s: float) -> np.ndarray:
 def step_inputs(f: np.ndarray, w: np.ndarray) -> np.ndarray:
     """(N, 16) step inputs for specific force f and angular velocity w (N, 3) each: row k holds
     sample k's (f, w, first-sample flag, last-sample flag) and then sample k + 1's (the last
-    sample's repeated), as overlapping views of one (N + 1, 8) table."""
+    sample's repeated), as overlapping views of one (N + 1, 8) table (``held_pairs``)."""
     n = len(f)
-    table = np.empty((n + 1, N_INPUTS // 2))
-    table[:n, 0:3], table[:n, 3:6], table[:n, 6:] = f, w, 0.0
+    table = np.zeros((n, N_INPUTS // 2))
+    table[:, 0:3], table[:, 3:6] = f, w
     table[0, 6] = table[n - 1, 7] = 1.0
-    table[n] = table[n - 1]
-    return row_pairs(table)
+    return held_pairs(table)
 
 
 # -- the tilt coordination's jets: (value, first derivative, second derivative) of expressions --

@@ -34,13 +34,13 @@ class ReproducedTransforms:
     compared with the desired cues and with the vehicle's."""
 
     def __init__(self, cues: np.ndarray, period_s: float):
-        self._cues, self._bound, self._kept = cues, lag_bound(len(cues), period_s), {}
+        self.cues, self._bound, self._kept = cues, lag_bound(len(cues), period_s), {}
 
     def __call__(self, j: int):
         """Column j's ``transform(cues[:, j], bound, True, centred=True)``."""
         if j not in self._kept:
-            kept = transform(self._cues[:, j], self._bound, True, centred=True)
-            if len(self._cues) > SHARED_SAMPLES:
+            kept = transform(self.cues[:, j], self._bound, True, centred=True)
+            if len(self.cues) > SHARED_SAMPLES:
                 return kept
             self._kept[j] = kept
         return self._kept[j]
@@ -211,6 +211,8 @@ def cue_fidelity(desired: np.ndarray, reproduced: np.ndarray, period_s: float,
                  transforms: ReproducedTransforms | None = None) -> tuple[AxisFidelity, ...]:
     """Compare (N, 6) desired and reproduced cues (columns in ``AXES`` order); ``transforms``: the
     reproduced cues', where shared with other comparisons."""
+    if transforms is not None and transforms.cues is not reproduced:
+        raise ValueError("cue_fidelity: the transforms are not those of the reproduced cues")
     out = []
     for j, axis in enumerate(AXES):
         d, r = desired[:, j], reproduced[:, j]

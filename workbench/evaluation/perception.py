@@ -27,7 +27,7 @@ from workbench.cueing.classical import Axes
 from workbench.cueing.filters import FirstOrderHold, foh_advance_sx
 from workbench.errors import InputError
 from workbench.evaluation.fidelity import AXES, AxisFidelity, pearson
-from workbench.steps import StepLoop, row_pairs
+from workbench.steps import StepLoop, held_pairs
 
 __all__ = ["CanalModel", "OtolithModel", "PerceptionMetrics", "PerceptionModel", "PerceptionResult",
            "SensorModel", "evaluate_perception", "perceive", "perception_code_path", "perception_metrics",
@@ -197,11 +197,8 @@ def perceive(model: PerceptionModel, cues: np.ndarray, period_s: float) -> np.nd
     settled on the first sample (compiled, ``SensorModel``)."""
     sensors = sensor_model(model, period_s)
     cues = np.asarray(cues, dtype=float)
-    first, n = cues[0].copy(), len(cues)
-    deviations = np.empty((n + 1, 6))   # from the first sample; the last one repeated
-    np.subtract(cues, first, out=deviations[:n])
-    deviations[n] = deviations[n - 1]
-    u = row_pairs(deviations)           # row k: (v_k, v_k+1)
+    first = cues[0].copy()
+    u = held_pairs(cues - first)        # row k: (v_k, v_k+1) of the deviations from the first sample
     _, y = _sensor_loop(sensors.step).run(np.zeros(sensors.n_states), u, sensors.coefficients)
     y += sensors.dc * first
     return y

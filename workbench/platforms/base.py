@@ -97,9 +97,13 @@ class Realisation:
 def felt_cues(rotation: np.ndarray, acceleration_mps2: np.ndarray, angular_velocity_radps: np.ndarray,
               gravity_mps2: float) -> np.ndarray:
     """(N, 6) cues in the rider frame from its rotation (N, 3, 3) (rider -> base) and its linear
-    acceleration and angular velocity (N, 3) in the base frame: f = R^T (a - (0, 0, -g)), R^T omega."""
-    f = np.einsum("nji,nj->ni", rotation, acceleration_mps2 + np.array([0.0, 0.0, gravity_mps2]))
-    return np.hstack([f, np.einsum("nji,nj->ni", rotation, angular_velocity_radps)])
+    acceleration and angular velocity (N, 3) in the base frame: f = R^T (a - (0, 0, -g)), R^T omega;
+    column-major (each cue one contiguous series)."""
+    cues = np.empty((len(rotation), 6), order="F")
+    gravity = np.array([0.0, 0.0, gravity_mps2])
+    np.einsum("nji,nj->ni", rotation, acceleration_mps2 + gravity, out=cues[:, :3])
+    np.einsum("nji,nj->ni", rotation, angular_velocity_radps, out=cues[:, 3:])
+    return cues
 
 
 def commanded_pose(neutral_position_m: np.ndarray, motion: PlatformMotion) -> Pose:

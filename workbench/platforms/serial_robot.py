@@ -45,6 +45,7 @@ from workbench.errors import InputError
 from workbench.evaluation.limits import Axis, AxisLimits
 from workbench.platforms import ik_native
 from workbench.platforms.base import AxisMotion, Deviation, Platform, Pose, Realisation, commanded_pose
+from workbench.platforms.base import felt_cues as rider_frame_cues
 from workbench.platforms.box_qp import BoxSolver
 from workbench.rotations import (
     euler_rates_from_body_rates,
@@ -232,8 +233,7 @@ class SerialRobot:
         """For (N, 6) joint trajectories: head positions (N, 3) and rotations (N, 3, 3) in F_0, and
         the felt specific force and angular velocity (N, 6) in the head frame."""
         pos, rot, _, acc, w = self.head_path(q, dq, ddq)
-        f = np.einsum("nji,nj->ni", rot, acc + [0.0, 0.0, gravity_mps2])
-        return pos, rot, np.hstack([f, np.einsum("nji,nj->ni", rot, w)])
+        return pos, rot, rider_frame_cues(rot, acc, w, gravity_mps2)
 
     def reach_excess_m(self, head_position_m: np.ndarray, head_rotation: np.ndarray) -> np.ndarray:
         """How far (N,) head poses (positions (N, 3), rotations (N, 3, 3), F_0) put the wrist

@@ -18,7 +18,7 @@ import numpy as np
 from workbench.config import check_positive
 from workbench.cueing.filters import FirstOrderHold, foh_advance_sx
 from workbench.evaluation.limits import mean_jerk
-from workbench.steps import StepLoop, row_pairs
+from workbench.steps import StepLoop, held_pairs
 from workbench.tracking.base import TrackedMotion
 
 __all__ = ["ServoLag"]
@@ -67,14 +67,13 @@ def apply_servo(lags: tuple[ServoLag, ...], motion: TrackedMotion, period_s: flo
 
 
 def _response(a: np.ndarray, b: np.ndarray, u: np.ndarray, period_s: float) -> np.ndarray:
-    """States (N, n) of x' = A x + B u from rest for the input u (N,) with u[0] = 0, at every
-    sample (``_servo_loop`` over the run: the first-order hold's exact step)."""
+    """States (N, n) of x' = A x + B u from x = 0 for the input u (N,), at every sample
+    (``_servo_loop`` over the run: the first-order hold's exact step)."""
     foh = FirstOrderHold(a, b, period_s)
     n = foh.n_states
-    held = np.empty((len(u) + 1, 1))        # the input and its last sample repeated
-    held[:-1, 0], held[-1, 0] = u, u[-1]
     coefficients = np.concatenate([foh.phi.ravel(order="F"), foh.gamma[:, 0], [1.0 / period_s]])
-    return _servo_loop(n).run(np.zeros(n + 1), row_pairs(held), coefficients)[1]
+    start = np.concatenate([np.zeros(n), u[:1]])   # the hold's own state: the input at the start
+    return _servo_loop(n).run(start, held_pairs(u[:, None]), coefficients)[1]
 
 
 @functools.lru_cache(maxsize=4)
