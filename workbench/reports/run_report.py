@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -47,9 +48,13 @@ def write_run(result: RunResult, out_dir: str | Path, force: bool = False, plots
         (tmp / "report.md").write_text(_markdown(result, report, markdown_extra))
         for name, content in (extra or {}).items():
             (tmp / name).write_text(json.dumps(content, indent=2, allow_nan=False) + "\n")
-        write_columns(tmp / "timeseries.csv", timeseries_columns(result))
-        if plots:
-            write_plots(result, tmp)
+        # the plots drawn while the series are written (matplotlib in this one other thread only):
+        # a long run's CSV waits on the disk, 2.6 GB for an hour at 1 kHz
+        with ThreadPoolExecutor(1) as pool:
+            drawn = pool.submit(write_plots, result, tmp) if plots else None
+            write_columns(tmp / "timeseries.csv", timeseries_columns(result))
+            if drawn is not None:
+                drawn.result()
     return out_dir
 
 
