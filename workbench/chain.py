@@ -149,6 +149,9 @@ def run_study(study: Study, signal: MotionSignal | None = None, platform: Platfo
         platform = study.platform.build() if platform is None else platform
         period = platform.control_period_s
         if period is not None and abs(signal.period_s - period) > 1e-9 * period:
+            if period > signal.duration_s:
+                raise InputError(f"platform: its control period ({period:g} s) is longer than the input "
+                                 f"({signal.duration_s:g} s)")
             check_samples(signal.duration_s, period, "platform: at its control period",
                           "lengthen the platform's control period or shorten the input")
             signal = signal.resampled(period)

@@ -57,7 +57,7 @@ def _run(args: argparse.Namespace) -> int:
 
     study = load_study(args.study)
     out = Path(args.out) if args.out else Path("results") / study.name
-    check_destination(out, "run", study.name, args.force)  # before the simulation, not after
+    check_destination(out, "run", study.name, args.force, study.files())  # before the simulation
     with interruptible():   # a Ctrl-C inside CasADi stops it too (SWIG may swallow the exception)
         result = run_study(study)
     write_run(result, out, force=args.force, plots=not args.no_plots)
@@ -97,7 +97,7 @@ def _optimize(args: argparse.Namespace) -> int:
 
     study = load_study(args.study)
     out = Path(args.out) if args.out else Path("results") / f"{study.name}-optimum"
-    check_destination(out, "optimize", study.name, args.force)
+    check_destination(out, "optimize", study.name, args.force, study.files())
     spec = study.optimize
     covered_platform(study)
     held_to = ("the vehicle's perceived cues" if spec.reference == "vehicle"
@@ -168,7 +168,7 @@ def _omct(args: argparse.Namespace) -> int:
             raise InputError(f"--tests: OMCT tests are numbered 1-10, got {args.tests!r}")
         tests = tuple(t for t in OMCT_TESTS if t.number in wanted)
     out = Path(args.out) if args.out else Path("results") / f"{study.name}-omct"
-    check_destination(out, "omct", study.name, args.force)
+    check_destination(out, "omct", study.name, args.force, study.files())
     with interruptible():
         points = run_omct(study, tests=tests, progress=_progress, jobs=args.jobs)
     write_omct(study, points, analytic_omct(study), out, force=args.force)
@@ -184,6 +184,7 @@ def _ipopt_progress(iteration: int, objective: float, excess: float) -> None:
 
 
 def _tune(args: argparse.Namespace) -> int:
+    from workbench.tuning.evaluate import check_inputs
     from workbench.tuning.runner import check_counts, check_output, load_spec
 
     if args.out and len(args.studies) > 1:
@@ -191,8 +192,9 @@ def _tune(args: argparse.Namespace) -> int:
     check_counts(args.trials, args.jobs)
     specs = [load_spec(p) for p in args.studies]  # validate every file before the first trial
     outs = [Path(args.out) if args.out else Path("results") / spec.name for spec in specs]
-    for spec, out in zip(specs, outs):  # and every output folder, and what --refine needs
+    for spec, out in zip(specs, outs):  # every output folder and input, and what --refine needs
         check_output(spec, out, args.storage, args.force)
+        check_inputs(spec)
         if args.refine:
             from workbench.tuning.refine import check_refinable
 
@@ -305,7 +307,7 @@ def _compare(args: argparse.Namespace) -> int:
     if len(set(names)) != len(names):
         raise InputError(f"compare: study names must differ, got {', '.join(names)}")
     out = Path(args.out) if args.out else Path("results") / ("compare-" + "-vs-".join(names))
-    check_destination(out, "compare", None, args.force)
+    check_destination(out, "compare", None, args.force, tuple(f for s in studies for f in s.files()))
     with interruptible():
         results = [run_study(s) for s in studies]
     write_comparison(results, out, force=args.force)
@@ -330,7 +332,8 @@ def _lap(args: argparse.Namespace) -> int:
         print(f"{track.name}: {track.length_m:.0f} m, simulating with {args.car} ...",
               file=sys.stderr, flush=True)
     out = Path(args.out) if args.out else Path("results") / f"lap-{track.name}-{args.car}"
-    check_destination(out, "lap", None, args.force)
+    track_file = (Path(args.track),) if args.track.endswith(".csv") else ()
+    check_destination(out, "lap", None, args.force, track_file)
     lap = cached_lap(track, CARS[args.car])
     s = write_lap(lap, out, args.rate_hz, force=args.force)
     g = 9.81

@@ -75,6 +75,11 @@ class Study:
     def base_dir(self) -> Path:
         return self.path.parent
 
+    def files(self) -> tuple[Path, ...]:
+        """What the study is made of: its file and its input's files (an output never replaces
+        a folder that holds them)."""
+        return (self.path, *self.input.files(self.path))
+
     def load_signal(self):
         """The study's vehicle motion (``MotionSignal``), uniformly sampled (InputError naming the file)."""
         return self.input.load(self.path)
@@ -159,9 +164,9 @@ def parse_study(doc: dict, path: Path) -> Study:
             raise InputError(f"{where}: missing section [{key}]")
     platform_table = dict(_table(doc, "platform", where))
     kind = platform_table.pop("type", None)
-    if kind not in registry.PLATFORMS:
+    if not isinstance(kind, str) or kind not in registry.PLATFORMS:
         known = ", ".join(map(repr, registry.PLATFORMS))
-        raise InputError(f"{where}: platform.type: expected one of {known}, got {kind!r}")
+        raise InputError(f"{where}: platform.type: expected one of {known}, got {_shown(kind)}")
     spec_class = registry.platform_class(kind)
     allowed = _COMMON_KEYS + spec_class.sections
     for key in doc:
@@ -187,12 +192,13 @@ def parse_study(doc: dict, path: Path) -> Study:
     telemetry = input_spec.telemetry.file if input_spec.telemetry is not None else None
     for key, file in (("csv", input_spec.csv), ("telemetry.file", telemetry)):
         if file is not None and not (path.parent / file).is_file():
-            raise InputError(f"{where}: input.{key}: file not found: {path.parent / file}")
+            what = "not a file" if (path.parent / file).exists() else "file not found"
+            raise InputError(f"{where}: input.{key}: {what}: {path.parent / file}")
 
     cueing_table = dict(_table(doc, "cueing", where))
     algorithm = cueing_table.pop("algorithm", spec_class.default_cueing)
-    if algorithm not in registry.CUEING:
-        raise InputError(f"{where}: cueing.algorithm: unknown algorithm {algorithm!r} "
+    if not isinstance(algorithm, str) or algorithm not in registry.CUEING:
+        raise InputError(f"{where}: cueing.algorithm: unknown algorithm {_shown(algorithm)} "
                          f"(available: {', '.join(map(repr, registry.CUEING))})")
     cueing = build(registry.cueing_class(algorithm), cueing_table, f"{where}: cueing")
     platform = spec_class.parse(platform_table, {k: doc[k] for k in spec_class.sections if k in doc}, where)

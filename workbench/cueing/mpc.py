@@ -98,6 +98,11 @@ MAX_ITERATIONS = 3
 (the QP saw it linearised) is planned again about the new plan (Gauss-Newton iterations)."""
 
 
+MAX_STAGES = 500
+"""The most stages a horizon may have: its prediction matrices hold (stages x 6)^2 numbers
+(72 MB at 500), and each sample's QP is dense in the stages' jerks."""
+
+
 @dataclass(frozen=True)
 class MpcParams:
     """Model predictive cueing's parameters; its cost is the study's objective ([optimize])."""
@@ -130,6 +135,11 @@ class MpcParams:
                 raise InputError(f"{name}: expected a finite number > 0, got {value!r}")
         if self.step_s > self.horizon_s:
             raise InputError(f"step_s: {self.step_s!r} s is longer than horizon_s ({self.horizon_s!r} s)")
+        if self.horizon_s / self.step_s > MAX_STAGES:
+            raise InputError(f"horizon_s: {self.horizon_s:g} s in steps of {self.step_s:g} s is "
+                             f"{self.horizon_s / self.step_s:.3g} stages, more than {MAX_STAGES} (the "
+                             "horizon's matrices grow with their square): lengthen step_s or shorten "
+                             "horizon_s")
         if not (math.isfinite(self.limit_margin) and 0 <= self.limit_margin < 0.5):
             raise InputError(f"limit_margin: expected a number in [0, 0.5), got {self.limit_margin!r}")
         if self.step_damping is not None and not (math.isfinite(self.step_damping) and self.step_damping > 0):

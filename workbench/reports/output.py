@@ -97,8 +97,11 @@ class _Moved(Exception):
     """The destination changed while it was being checked (another command swapped it)."""
 
 
-def check_destination(final: str | Path, kind: str, study: str | None = None, force: bool = False) -> None:
-    """Raise one ``InputError`` unless a ``kind`` output of ``study`` may replace ``final``.
+def check_destination(final: str | Path, kind: str, study: str | None = None, force: bool = False,
+                      inputs: tuple[Path, ...] = ()) -> None:
+    """Raise one ``InputError`` unless a ``kind`` output of ``study`` may replace ``final``; never
+    a folder that holds one of the command's ``inputs`` (its study files and their data), even
+    with ``force``.
 
     The folder is read as one snapshot: if another command swaps it meanwhile (the folder at
     ``final`` is no longer the one read), the check is made again."""
@@ -106,6 +109,9 @@ def check_destination(final: str | Path, kind: str, study: str | None = None, fo
     resolved, cwd = final.resolve(), Path.cwd().resolve()
     if resolved == cwd or resolved in cwd.parents:
         raise InputError(f"{final}: is the current folder or contains it; give another --out")
+    held = next((p for p in inputs if resolved in Path(p).resolve().parents), None)
+    if held is not None:
+        raise InputError(f"{final}: holds {held}, which this command reads; give another --out")
     for _ in range(200):
         try:
             return _check_once(final, kind, study, force)

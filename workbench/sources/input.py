@@ -100,6 +100,11 @@ class InputSpec:
         if (self.drive is not None or self.step is not None) and self.sample_rate_hz is None:
             raise InputError("a drive or step input needs 'sample_rate_hz'")
 
+    def files(self, study_path: Path) -> tuple[Path, ...]:
+        """The files this input reads (a motion or logger CSV), for a study at ``study_path``."""
+        names = (self.csv, None if self.telemetry is None else self.telemetry.file)
+        return tuple(study_path.parent / name for name in names if name is not None)
+
     def load(self, study_path: Path) -> MotionSignal:
         """The uniformly sampled signal (InputError naming the study or CSV file; also if it is
         too long to run in this machine's memory, ``budget``)."""

@@ -219,6 +219,10 @@ def _read_precise(path: Path, wanted: list[str], what: str) -> tuple[np.ndarray,
             shown = ", ".join(h if h.isprintable() else repr(h) for h in header)   # one line, always
             raise InputError(f"{path} line {header_line}: missing column(s) {', '.join(missing)} "
                              f"(the file has: {shown})")
+        repeated = [c for c in wanted if header.count(c) > 1]
+        if repeated:
+            raise InputError(f"{path} line {header_line}: column(s) {', '.join(repeated)} more than once; "
+                             "which one is meant?")
         index = [header.index(c) for c in wanted]
         values, numbers = array("d"), array("q")
         for lineno, row in lines:
@@ -231,9 +235,11 @@ def _read_precise(path: Path, wanted: list[str], what: str) -> tuple[np.ndarray,
                         raise ValueError(cell)
                     v = float(cell)
                 except ValueError:
-                    raise InputError(f"{path} line {lineno}: column {col}: not a number ({cell!r})") from None
+                    raise InputError(f"{path} line {lineno}: column {col}: not a number "
+                                     f"({_cell_shown(cell)})") from None
                 if not math.isfinite(v):
-                    raise InputError(f"{path} line {lineno}: column {col}: not a finite number ({cell!r})")
+                    raise InputError(f"{path} line {lineno}: column {col}: not a finite number "
+                                     f"({_cell_shown(cell)})")
                 values.append(v)
             numbers.append(lineno)
             if len(numbers) > MAX_ROWS:
@@ -264,7 +270,7 @@ def _read_fast(path: Path, wanted: list[str]) -> tuple[np.ndarray, np.ndarray] |
                 header_line = first + block.count(b"\n", 0, found[0])
                 header = [h.strip() for h in found[1].decode("utf-8").split(",")]
                 start = found[0] + len(found[1]) + 1
-                if any(c not in header for c in wanted):
+                if any(header.count(c) != 1 for c in wanted):   # the precise reader says why
                     return None
                 index = [header.index(c) for c in wanted]
                 check_fields = max(index) < len(header) - 1   # numpy checks the fields up to the last read
@@ -345,6 +351,11 @@ def _scan_body(body: bytes, first: int, fields: int, check_fields: bool) -> tupl
         else:
             rows += 1
     return rows, skipped, len(lines)
+
+
+def _cell_shown(cell: str, limit: int = 40) -> str:
+    """A CSV cell for a message: its repr, shortened to about ``limit`` characters."""
+    return repr(cell) if len(cell) <= limit else f"{cell[:limit]!r}... ({len(cell)} characters)"
 
 
 def read_motion_csv(path: str | Path) -> MotionSignal:

@@ -30,7 +30,7 @@ from typing import Literal
 import numpy as np
 from scipy import signal as sps
 
-from workbench.config import check_positive
+from workbench.config import GRAVITY_RANGE_MPS2, check_positive, check_range
 from workbench.errors import InputError
 from workbench.sources.motion import MAX_TIME_S, MotionSignal, read_numeric_columns
 
@@ -48,6 +48,12 @@ class TelemetryColumns:
     wx: str | None = None   # column of the x (roll) rate, in angular_unit (none: 0)
     wy: str | None = None   # column of the y (pitch) rate (none: 0)
     wz: str | None = None   # column of the z (yaw) rate (none: 0)
+
+    def __post_init__(self) -> None:
+        for name in ("fx", "fy", "fz", "wx", "wy", "wz"):
+            value = getattr(self, name)
+            if value is not None and not value.strip():
+                raise InputError(f"{name}: expected a column name, got an empty one")
 
 
 @dataclass(frozen=True)
@@ -69,6 +75,7 @@ class TelemetrySpec:
             raise InputError("give exactly one of 'time_column' or 'file_sample_rate_hz'")
         given = [n for n in ("file_sample_rate_hz", "lowpass_hz") if getattr(self, n) is not None]
         check_positive(self, *given)
+        check_range(self, "gravity_mps2", *GRAVITY_RANGE_MPS2)
 
 
 def import_telemetry(spec: TelemetrySpec, base_dir: Path) -> MotionSignal:

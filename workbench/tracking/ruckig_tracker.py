@@ -42,6 +42,10 @@ from workbench.tracking.base import TrackedMotion, Tracker
 __all__ = ["RuckigTracker"]
 
 _OK = (ruckig.Result.Working, ruckig.Result.Finished)
+
+
+def _shown(values) -> str:
+    return "[" + ", ".join(f"{v:.4g}" for v in values) + "]"
 _RANGE_TOL_M = 1e-12
 _SEGMENT_TOL = 1e-12
 """How closely (share of the velocity limit, of the position range) a target must be where one
@@ -317,8 +321,15 @@ class RuckigTracker(Tracker):
         inp.max_velocity = [lim.max_velocity for lim in self.limits]
         inp.max_acceleration = [lim.max_acceleration for lim in self.limits]
         inp.max_jerk = [lim.max_jerk for lim in self.limits]
-        if otg.calculate(inp, traj) not in _OK:
-            raise RuntimeError("ruckig could not plan a rest-to-rest move")
+        try:
+            planned = otg.calculate(inp, traj) in _OK
+        except ValueError:   # a result the binding does not know, e.g. -101: too long to plan
+            planned = False
+        if not planned:
+            raise InputError(
+                f"tracking: Ruckig cannot plan the rest-to-rest move from {_shown(from_m)} to "
+                f"{_shown(to_m)} within the limits (velocity {_shown(inp.max_velocity)}, acceleration "
+                f"{_shown(inp.max_acceleration)}, jerk {_shown(inp.max_jerk)}): too small for the distance?")
         steps = int(math.ceil(traj.duration / self.period_s - 1e-9))
         times = np.arange(steps + 1) * self.period_s
         states = [traj.at_time(min(tk, traj.duration)) for tk in times]

@@ -17,6 +17,7 @@ import numpy as np
 
 from workbench.config import check_positive
 from workbench.cueing.filters import FirstOrderHold, foh_advance_sx
+from workbench.errors import InputError
 from workbench.evaluation.limits import mean_jerk
 from workbench.steps import StepLoop, held_pairs
 from workbench.tracking.base import TrackedMotion
@@ -62,8 +63,18 @@ def apply_servo(lags: tuple[ServoLag, ...], motion: TrackedMotion, period_s: flo
             y = u[0] + states[:, 0]
             dy = states[:, 1]
             ddy = w * w * (du - states[:, 0]) - 2 * z * w * dy
+        if not (np.isfinite(y).all() and np.isfinite(dy).all() and np.isfinite(ddy).all()):
+            raise InputError(f"tracking.servo: the {lag.kind} lag ({_parameters(lag)}) gives no finite "
+                             f"response at the {period_s:g} s period: a lag that fast or slow is beyond "
+                             "what the sampled model represents")
         p[:, j], v[:, j], a[:, j] = y, dy, ddy
     return TrackedMotion(motion.t_s, p, v, a, mean_jerk(a, period_s), motion.braking)
+
+
+def _parameters(lag: ServoLag) -> str:
+    if lag.kind == "first_order":
+        return f"time_constant_s = {lag.time_constant_s:g}"
+    return f"omega_n_radps = {lag.omega_n_radps:g}, zeta = {lag.zeta:g}"
 
 
 def _response(a: np.ndarray, b: np.ndarray, u: np.ndarray, period_s: float) -> np.ndarray:

@@ -30,13 +30,14 @@ from typing import Any
 import numpy as np
 
 from workbench.chain import RunResult, run_study
+from workbench.errors import InputError
 from workbench.evaluation.fidelity import MAX_DELAY_S
 from workbench.evaluation.limits import KINDS
 from workbench.sources.motion import MotionSignal
 from workbench.tuning.space import Objective, TuneSpec
 
-__all__ = ["PERTURBATION", "TILT_RATE", "TrialOutcome", "constraint_values", "evaluate", "headroom",
-           "is_axis_limit", "metric_values", "objective_value", "peak_tilt_rate", "perturbed"]
+__all__ = ["PERTURBATION", "TILT_RATE", "TrialOutcome", "check_inputs", "constraint_values", "evaluate",
+           "headroom", "is_axis_limit", "metric_values", "objective_value", "peak_tilt_rate", "perturbed"]
 
 TILT_RATE = "tilt_rate"
 """Name of the tilt-rate constraint."""
@@ -120,6 +121,18 @@ def _signal(study) -> MotionSignal:
         return _cached_signal(str(study.path), study.input)
     except TypeError:   # an input spec that cannot be a key: load it each time
         return study.load_signal()
+
+
+def check_inputs(spec: TuneSpec) -> None:
+    """Load every training and validation input of ``spec`` (kept for the trials of this
+    process): a bad input file or an input over the memory budget is refused before the first
+    trial, naming where the tune study gives that input."""
+    values = spec.reference_values()
+    for table in spec.training_inputs + spec.validation_inputs:
+        try:
+            _signal(spec.study_with(values, table))
+        except InputError as exc:
+            raise spec.input_error(table, exc) from None
 
 
 @dataclass(frozen=True)

@@ -104,7 +104,7 @@ def check_output(spec: TuneSpec, out_dir: Path, storage: str | None = None, forc
     before any trial: the folder, no other tuning running on it, the journal a resume appends to)."""
     from workbench.reports.output import check_destination
 
-    check_destination(out_dir, "tune", spec.name, force)
+    check_destination(out_dir, "tune", spec.name, force, spec.files())
     check_unlocked(Path(out_dir))
     journal = Path(out_dir) / JOURNAL_FILE
     if storage is None and os.path.lexists(journal) and not force:

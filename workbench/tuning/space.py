@@ -140,6 +140,40 @@ class TuneSpec:
         """The values the study file itself gives each parameter (None where it gives none)."""
         return {p.name: _get(self.document, p.paths[0]) for p in self.parameters}
 
+    def reference_values(self) -> dict[str, Any]:
+        """The study file's value of every parameter, its range's low end (or first choice) where
+        the file gives none: a valid point of the space."""
+        base = self.baseline_values()
+        return {p.name: base[p.name] if base[p.name] is not None else _first(p) for p in self.parameters}
+
+    def files(self) -> tuple[Path, ...]:
+        """The study file and every input's files."""
+        values = self.reference_values()
+        return (self.path, *(f for table in self.training_inputs + self.validation_inputs
+                             for f in self.study_with(values, table).files()[1:]))
+
+    def input_label(self, table: dict) -> str:
+        """Where an input table of ``training_inputs`` or ``validation_inputs`` is given: "input"
+        (the study's own) or "tune.input[i]"."""
+        if table is self.training_inputs[0]:
+            return "input"
+        tables = _get(self.document, "tune.input") or []
+        same = lambda t: isinstance(t, dict) and {k: v for k, v in t.items() if k != "validation"} == table
+        return next((f"tune.input[{i}]" for i, t in enumerate(tables) if same(t)), "tune.input")
+
+    def input_error(self, table: dict, exc: InputError) -> InputError:
+        """``exc``, raised by an input table, named by where the file gives it (the study's own
+        input's errors name it already)."""
+        label = self.input_label(table)
+        if label == "input":
+            return exc
+        text = str(exc).removeprefix(f"{self.path}: ")   # the table parsed as the study's [input]
+        if text.startswith("input: "):
+            return InputError(f"{self.path}: {label}: {text.removeprefix('input: ')}")
+        if text.startswith("input."):
+            return InputError(f"{self.path}: {label}.{text.removeprefix('input.')}")
+        return InputError(f"{self.path}: {label}: {text}")
+
     def document_with(self, values: dict[str, Any], input_table: dict | None = None) -> dict:
         """A copy of the study document with the parameters set (and the input replaced)."""
         doc = copy.deepcopy(self.document)
@@ -202,13 +236,15 @@ def parse_tune(document: dict, path: Path) -> TuneSpec:
         if key not in allowed:
             raise InputError(f"{where}: unknown key '{key}' (allowed: {', '.join(allowed)})")
     sampler = table.get("sampler", TUNE_DEFAULTS["sampler"])
-    if sampler not in SAMPLERS:
+    if not isinstance(sampler, str) or sampler not in SAMPLERS:
         raise InputError(f"{where}.sampler: expected one of {', '.join(SAMPLERS)}, got {sampler!r}")
     aggregate = table.get("aggregate", TUNE_DEFAULTS["aggregate"])
-    if aggregate not in AGGREGATES:
+    if not isinstance(aggregate, str) or aggregate not in AGGREGATES:
         raise InputError(f"{where}.aggregate: expected 'mean' or 'worst', got {aggregate!r}")
     trials = _number(table, "trials", where, TUNE_DEFAULTS["trials"], positive=True, integer=True)
     seed = _number(table, "seed", where, TUNE_DEFAULTS["seed"], integer=True)
+    if not 0 <= seed < 2**32:   # the samplers' (numpy's) seed range
+        raise InputError(f"{where}.seed: expected an integer from 0 to 2**32 - 1, got {seed!r}")
     timeout = _number(table, "timeout_s", where, None, positive=True)
     margin = _number(table, "margin", where, TUNE_DEFAULTS["margin"])
     if not 0 <= margin < 0.5:
@@ -240,9 +276,7 @@ def parse_tune(document: dict, path: Path) -> TuneSpec:
                     tuple(training), tuple(validation), {}, float(margin),
                     None if max_tilt_rate is None else float(max_tilt_rate))
     _check_space(spec, where)   # validates the study, its [tolerances] included
-    base = spec.baseline_values()
-    start = {p.name: _first(p) if base[p.name] is None else base[p.name] for p in spec.parameters}
-    return dataclasses.replace(spec, tolerances=spec.study_with(start).tolerances)
+    return dataclasses.replace(spec, tolerances=spec.study_with(spec.reference_values()).tolerances)
 
 
 def _array(table: dict, key: str, where: str) -> list:
@@ -319,23 +353,19 @@ def _objective(t: dict, where: str) -> Objective:
 
 def _check_space(spec: TuneSpec, where: str) -> None:
     """Every corner of the space must give a valid study (names the parameter otherwise)."""
-    base = spec.baseline_values()
     for i, p in enumerate(spec.parameters):
         values = [p.low, p.high] if p.choices is None else list(p.choices)
         for v in values:
-            trial = {q.name: (base[q.name] if base[q.name] is not None else _first(q))
-                     for q in spec.parameters}
-            trial[p.name] = v
+            trial = {**spec.reference_values(), p.name: v}
             try:
                 spec.study_with(trial)
             except InputError as exc:
                 raise InputError(f"{where}.parameter[{i}] ({p.name} = {v!r}): {exc}") from None
-    for i, table in enumerate(spec.training_inputs[1:] + spec.validation_inputs):
+    for table in spec.training_inputs[1:] + spec.validation_inputs:
         try:
-            spec.study_with({q.name: base[q.name] if base[q.name] is not None else _first(q)
-                             for q in spec.parameters}, table)
+            spec.study_with(spec.reference_values(), table)
         except InputError as exc:
-            raise InputError(f"{where}.input[{i}]: {exc}") from None
+            raise spec.input_error(table, exc) from None
 
 
 def _first(p: Parameter):

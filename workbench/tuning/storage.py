@@ -190,4 +190,8 @@ def serve_storage_proxy(url: str, host: str, port: int) -> None:
     if not isinstance(storage, optuna.storages.RDBStorage):
         raise InputError("storage-proxy: --storage must be an RDB URL such as postgresql://...")
     print(f"workbench: storage proxy for {redact(url)} on grpc://{host}:{port}", file=sys.stderr, flush=True)
-    optuna.storages.run_grpc_proxy_server(storage, host=host, port=port)
+    try:
+        optuna.storages.run_grpc_proxy_server(storage, host=host, port=port)
+    except RuntimeError as exc:   # gRPC's "Failed to bind to address": a port in use, a bad host
+        raise InputError(f"storage-proxy: --host {host} --port {port}: {exc} (a port in use, or an "
+                         "address this machine does not have?)") from None

@@ -1,0 +1,132 @@
+"""Bad values that a fuzzing of the commands found crashing (a traceback) or passing unsaid: each
+is now one message naming the file and the key, exit 2, and nothing written or deleted."""
+
+import socket
+import tomllib
+
+import pytest
+import tomli_w
+from conftest import ROOT
+
+from workbench import cli
+
+STEP = {"sample_rate_hz": 100.0, "step": {"duration_s": 2.0, "specific_force_mps2": [1.0, 2.0, 9.81]}}
+
+
+def _study(tmp_path, shipped: str, change, name: str = "study.toml"):
+    """``studies/<shipped>.toml`` on a 2 s step input, ``change(document)`` applied, in tmp_path."""
+    doc = tomllib.loads((ROOT / "studies" / f"{shipped}.toml").read_text())
+    doc["input"] = dict(STEP)
+    change(doc)
+    path = tmp_path / name
+    path.write_text(tomli_w.dumps(doc))
+    return path
+
+
+def _refused(argv, capsys, *fragments) -> str:
+    assert cli.main([str(a) for a in argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "Traceback" not in err and len(err.splitlines()) == 1, err
+    for fragment in fragments:
+        assert fragment in err, err
+    return err
+
+
+def _set(**values):
+    """A change of the document: each key path ("a__b" for a.b) set to its value."""
+    def change(doc):
+        for path, value in values.items():
+            *tables, key = path.split("__")
+            node = doc
+            for table in tables:
+                node = node.setdefault(table, {})
+            node[key] = value
+    return change
+
+
+@pytest.mark.parametrize("shipped,change,fragment", [
+    ("pneumatic_3dof_paper", _set(cueing__algorithm=["classical"]),
+     "cueing.algorithm: unknown algorithm ['classical']"),
+    ("pneumatic_3dof_paper", _set(platform__type={"a": 1}), "platform.type: expected one of"),
+    ("pneumatic_3dof_tracked", _set(limits__velocity_mps=1e-12, tracking__park_m=0.7),
+     "tracking: Ruckig cannot plan the rest-to-rest move"),
+    ("pneumatic_3dof_tracked", _set(tracking__servo__time_constant_s=1e-12),
+     "tracking.servo: the first_order lag (time_constant_s = 1e-12) gives no finite response"),
+    ("pneumatic_3dof_mpc", _set(cueing__horizon_s=1e6),
+     "cueing: horizon_s: 1e+06 s in steps of 0.2 s is 5e+06 stages"),
+    ("cms_f1_lap", _set(platform__ik__period_s=10.0),
+     "platform: its control period (10 s) is longer than the input"),
+])
+def test_a_bad_value_is_one_message_naming_the_key(tmp_path, capsys, shipped, change, fragment):
+    study = _study(tmp_path, shipped, change)
+    _refused(["run", study, "--out", tmp_path / "out", "--no-plots"], capsys, str(study), fragment)
+    assert not (tmp_path / "out").exists()
+
+
+def _csv(path, header="t_s,fx_mps2,fy_mps2,fz_mps2,wx_radps,wy_radps,wz_radps", cell="0"):
+    rows = [header] + [f"{0.01 * k:g},{cell if k == 2 else 0},0,9.81,0,0,0" for k in range(5)]
+    path.write_text("\n".join(rows) + "\n")
+    return path
+
+
+def test_bad_input_files_are_named_as_what_they_are(tmp_path, capsys):
+    (tmp_path / "folder.csv").mkdir()
+    study = _study(tmp_path, "pneumatic_3dof_paper", lambda d: d.update(input={"csv": "folder.csv"}))
+    _refused(["run", study, "--out", tmp_path / "out"], capsys, "input.csv: not a file")
+    _csv(tmp_path / "twice.csv", header="t_s,fx_mps2,fy_mps2,fz_mps2,wx_radps,wy_radps,wz_radps,fx_mps2")
+    study = _study(tmp_path, "pneumatic_3dof_paper", lambda d: d.update(input={"csv": "twice.csv"}))
+    _refused(["run", study, "--out", tmp_path / "out"], capsys,
+             "twice.csv line 1: column(s) fx_mps2 more than once")
+    _csv(tmp_path / "long.csv", cell="9" * 100_000 + "e999")
+    study = _study(tmp_path, "pneumatic_3dof_paper", lambda d: d.update(input={"csv": "long.csv"}))
+    err = _refused(["run", study, "--out", tmp_path / "out"], capsys, "(100004 characters)")
+    assert len(err) < 300
+    telemetry = {"file": "t.csv", "time_column": "t", "columns": {"fx": "ax", "fy": ""}}
+    (tmp_path / "t.csv").write_text("t,ax,ay\n0,0,0\n0.01,0,0\n0.02,0,0\n")
+    study = _study(tmp_path, "pneumatic_3dof_paper", lambda d: d.update(input={"telemetry": telemetry}))
+    _refused(["run", study, "--out", tmp_path / "out"], capsys, "columns: fy: expected a column name")
+    telemetry = {**telemetry, "columns": {"fx": "ax", "fy": "ay"}, "gravity_mps2": 0.0}
+    study = _study(tmp_path, "pneumatic_3dof_paper", lambda d: d.update(input={"telemetry": telemetry}))
+    _refused(["run", study, "--out", tmp_path / "out"], capsys,
+             "input.telemetry: gravity_mps2: 0 m/s^2 is outside")
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_tuning_refuses_its_seed_and_inputs_before_its_first_trial(tmp_path, capsys):
+    seed = _study(tmp_path, "pneumatic_3dof_tune", _set(tune__seed=-1), "seed.toml")
+    _refused(["tune", seed, "--trials", 1, "--out", tmp_path / "out"], capsys,
+             "tune.seed: expected an integer from 0 to 2**32 - 1, got -1")
+    _csv(tmp_path / "text.csv", cell="fast")
+
+    def bad_second_input(doc):
+        doc["tune"]["input"] = [dict(STEP), {"csv": "text.csv", "validation": True}]
+    inputs = _study(tmp_path, "pneumatic_3dof_tune", bad_second_input, "inputs.toml")
+    _refused(["tune", inputs, "--trials", 1, "--out", tmp_path / "out"], capsys,
+             f"{inputs}: tune.input[1]: {tmp_path / 'text.csv'} line 4: column fx_mps2: not a number "
+             "('fast')")
+    assert not (tmp_path / "out").exists()
+
+
+def test_force_never_replaces_the_folder_that_holds_the_study(tmp_path, capsys):
+    folder = tmp_path / "mine"
+    folder.mkdir()
+    study = _study(folder, "pneumatic_3dof_paper", lambda d: None)
+    for out in (folder, tmp_path):
+        _refused(["run", study, "--out", out, "--force", "--no-plots"], capsys,
+                 f"{out}: holds {study}, which this command reads")
+    assert study.is_file()
+
+
+@pytest.mark.filterwarnings("ignore::optuna.exceptions.ExperimentalWarning")
+def test_a_storage_proxy_on_a_port_in_use_is_one_message(tmp_path, capsys):
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        argv = ["storage-proxy", "--storage", f"sqlite:///{tmp_path / 'x.db'}", "--host", "127.0.0.1",
+                "--port", str(port)]
+        assert cli.main(argv) == 2
+    # the proxy's announcement, then the error (gRPC's own log line goes to the process's stderr)
+    announced, error = capsys.readouterr().err.strip().splitlines()
+    assert announced.startswith("workbench: storage proxy for sqlite:")
+    assert f"workbench: error: storage-proxy: --host 127.0.0.1 --port {port}: Failed to bind" in error
