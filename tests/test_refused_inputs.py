@@ -130,3 +130,12 @@ def test_a_storage_proxy_on_a_port_in_use_is_one_message(tmp_path, capsys):
     announced, error = capsys.readouterr().err.strip().splitlines()
     assert announced.startswith("workbench: storage proxy for sqlite:")
     assert f"workbench: error: storage-proxy: --host 127.0.0.1 --port {port}: Failed to bind" in error
+
+
+@pytest.mark.parametrize("argv", [["run", "STUDY", "--out", ""], ["omct", "STUDY", "--tests", ""]])
+def test_an_empty_flag_value_is_refused_not_taken_as_the_default(tmp_path, capsys, monkeypatch, argv):
+    monkeypatch.chdir(tmp_path)
+    study = _study(tmp_path, "pneumatic_3dof_paper", lambda d: None)
+    flag = argv[2]
+    _refused([study if a == "STUDY" else a for a in argv], capsys, f"{flag}: empty; give a value")
+    assert not (tmp_path / "results").exists()

@@ -447,6 +447,9 @@ def main(argv: list[str] | None = None) -> int:
     # SIGTERM (a kill, a job scheduler) unwinds like Ctrl-C, so that temporary folders are removed
     previous = signal.signal(signal.SIGTERM, _terminated) if main_thread else None
     try:
+        for flag in ("out", "tests"):   # an empty value is a mistake, not "the default"
+            if getattr(args, flag, None) == "":
+                raise InputError(f"--{flag}: empty; give a value or leave --{flag} out")
         return args.func(args)
     except (InputError, NativeUnavailable) as exc:
         print(f"workbench: error: {exc}", file=sys.stderr)
