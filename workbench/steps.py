@@ -42,13 +42,13 @@ def run_steps(step: ca.Function, x0, inputs: tuple[np.ndarray, ...], n: int,
     return [np.hstack(column) for column in zip(*parts)]
 
 
-def held_pairs(values: np.ndarray) -> np.ndarray:
-    """(N, 2 w) rows (values[k], values[k + 1]) of (N, w) values, the last sample's next being
-    itself: a run's inputs at each sample and the next, as overlapping views of one (N + 1, w) copy
-    (``StepLoop.run`` reads them where they lie)."""
-    width = values.shape[1]
-    table = np.empty((len(values) + 1, width))
-    table[:-1], table[-1] = values, values[-1]
+def held_pairs(table: np.ndarray) -> np.ndarray:
+    """(N, 2 w) rows (table[k], table[k + 1]) of a C-contiguous (N + 1, w) table whose first N rows
+    hold a run's inputs, its last row set here to the one before (the last sample's next is
+    itself): each sample's inputs and the next's, as overlapping views of the table
+    (``StepLoop.run`` reads them where they lie; the caller fills the table in place, no copy)."""
+    table[-1] = table[-2]
+    width = table.shape[1]
     return np.lib.stride_tricks.sliding_window_view(table.ravel(), 2 * width)[::width]
 
 

@@ -82,8 +82,8 @@ def step_inputs(f: np.ndarray, w: np.ndarray) -> np.ndarray:
     sample k's (f, w, first-sample flag, last-sample flag) and then sample k + 1's (the last
     sample's repeated), as overlapping views of one (N + 1, 8) table (``held_pairs``)."""
     n = len(f)
-    table = np.zeros((n, N_INPUTS // 2))
-    table[:, 0:3], table[:, 3:6] = f, w
+    table = np.empty((n + 1, N_INPUTS // 2))
+    table[:n, 0:3], table[:n, 3:6], table[:n, 6:] = f, w, 0.0
     table[0, 6] = table[n - 1, 7] = 1.0
     return held_pairs(table)
 

@@ -197,8 +197,10 @@ def perceive(model: PerceptionModel, cues: np.ndarray, period_s: float) -> np.nd
     settled on the first sample (compiled, ``SensorModel``)."""
     sensors = sensor_model(model, period_s)
     cues = np.asarray(cues, dtype=float)
-    first = cues[0].copy()
-    u = held_pairs(cues - first)        # row k: (v_k, v_k+1) of the deviations from the first sample
+    first, n = cues[0].copy(), len(cues)
+    deviations = np.empty((n + 1, 6))   # from the first sample
+    np.subtract(cues, first, out=deviations[:n])
+    u = held_pairs(deviations)          # row k: (v_k, v_k+1)
     _, y = _sensor_loop(sensors.step).run(np.zeros(sensors.n_states), u, sensors.coefficients)
     y += sensors.dc * first
     return y

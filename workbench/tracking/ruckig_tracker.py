@@ -42,14 +42,14 @@ from workbench.tracking.base import TrackedMotion, Tracker
 __all__ = ["RuckigTracker"]
 
 _OK = (ruckig.Result.Working, ruckig.Result.Finished)
-
-
-def _shown(values) -> str:
-    return "[" + ", ".join(f"{v:.4g}" for v in values) + "]"
 _RANGE_TOL_M = 1e-12
 _SEGMENT_TOL = 1e-12
 """How closely (share of the velocity limit, of the position range) a target must be where one
 constant-jerk period leads (``one_jerk_segment``)."""
+
+
+def _shown(values) -> str:
+    return "[" + ", ".join(f"{v:.4g}" for v in values) + "]"
 
 
 def _position_range(traj, p0: float) -> tuple[float, float]:

@@ -84,7 +84,9 @@ def _response(a: np.ndarray, b: np.ndarray, u: np.ndarray, period_s: float) -> n
     n = foh.n_states
     coefficients = np.concatenate([foh.phi.ravel(order="F"), foh.gamma[:, 0], [1.0 / period_s]])
     start = np.concatenate([np.zeros(n), u[:1]])   # the hold's own state: the input at the start
-    return _servo_loop(n).run(start, held_pairs(u[:, None]), coefficients)[1]
+    held = np.empty((len(u) + 1, 1))
+    held[:-1, 0] = u
+    return _servo_loop(n).run(start, held_pairs(held), coefficients)[1]
 
 
 @functools.lru_cache(maxsize=4)

@@ -353,17 +353,18 @@ def _objective(t: dict, where: str) -> Objective:
 
 def _check_space(spec: TuneSpec, where: str) -> None:
     """Every corner of the space must give a valid study (names the parameter otherwise)."""
+    reference = spec.reference_values()
     for i, p in enumerate(spec.parameters):
         values = [p.low, p.high] if p.choices is None else list(p.choices)
         for v in values:
-            trial = {**spec.reference_values(), p.name: v}
+            trial = {**reference, p.name: v}
             try:
                 spec.study_with(trial)
             except InputError as exc:
                 raise InputError(f"{where}.parameter[{i}] ({p.name} = {v!r}): {exc}") from None
     for table in spec.training_inputs[1:] + spec.validation_inputs:
         try:
-            spec.study_with(spec.reference_values(), table)
+            spec.study_with(reference, table)
         except InputError as exc:
             raise spec.input_error(table, exc) from None
 
