@@ -531,7 +531,7 @@ def test_fatrop_finds_the_same_optimum_as_ipopt(optimum, monkeypatch):
         assert result.converged and result.run.limits_passed
         assert result.objective == pytest.approx(ipopt.objective, rel=1e-5)
     assert fatrop.code_path == ("optimal control (fatrop), stage compiled into fatrop's optimal-control "
-                                "interface")
+                                "interface, BLASFEO's dgemm/dgemv kernels built for this CPU")
     assert plugin.code_path.startswith("optimal control (fatrop), stage in CasADi's virtual machine")
     tolerance = replace(study.optimize, solver="fatrop").solver_tolerance
     assert tolerance == 1e-6 and study.optimize.solver_tolerance == 1e-8   # each solver's default

@@ -6,6 +6,11 @@ respect to every input, then the Hessian of that): 70 s to build a window of 1,5
 3-DOF lap and 0.18 ms per sample and iteration to evaluate. Here each period's blocks come from
 the stage's functions in the layout fatrop asks for, as IPOPT's come from ``stage.jacobian`` and
 ``stage.hessian`` (16 us per sample and iteration); fatrop's Riccati recursion does the rest.
+
+That recursion spends most of its time in BLASFEO's small dense kernels, which the casadi wheel
+ships in their generic (scalar C) build; ``blasfeo_kernels.cpp`` builds the three that dominate
+for this CPU and is loaded before the wheel's BLASFEO (``kernel_library``), so BLASFEO's own calls
+run them: the 3-DOF Monza lap's optimum 25-29 s instead of 44-46 s, in the same iterations.
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ import numpy as np
 
 from workbench import native
 
-__all__ = ["FLAGS", "FatropWindow", "library"]
+__all__ = ["FLAGS", "FatropWindow", "kernel_calls", "kernel_library", "library"]
 
 FLAGS = ("Success", "MaxIterExceeded", "StopAtTinyStep", "StopAtAcceptablePoint", "LocalInfeasibility",
          "FeasiblePointFound", "DivergingIterates", "ErrorInStepComputation", "InvalidOption",
@@ -68,6 +73,7 @@ def _built(code: str) -> ctypes.CDLL | None:
     folder = native.write_source(code, "optimal_ocp_stage.c")
     if folder is None:
         return None
+    kernel_library()   # first: BLASFEO's calls to those kernels then reach it
     # fatrop's library finds blasfeo beside it (its rpath); loaded first, so this one does too
     for dependency in ("libblasfeo.so", "libfatrop.so"):
         if (casadi / dependency).is_file():
@@ -87,6 +93,33 @@ def _built(code: str) -> ctypes.CDLL | None:
     lib.wb_fatrop_solve.restype = ctypes.c_int
     lib.wb_watch_stop_signals.restype = lib.wb_unwatch_stop_signals.restype = None
     return lib
+
+
+_KERNELS: list[ctypes.CDLL] = []
+"""``blasfeo_kernels.cpp``'s library, once loaded (``kernel_library``)."""
+
+
+def kernel_library() -> ctypes.CDLL | None:
+    """``blasfeo_kernels.cpp`` built for this CPU and loaded into the process' global scope: the
+    wheel's BLASFEO, loaded after it, then runs its kernels (None where it cannot be built). Only
+    after it: ctypes loads a library with RTLD_NOW, binding its calls as it loads, so a BLASFEO
+    loaded before keeps its own kernels for the process' life."""
+    if not _KERNELS:
+        cpu_args, cpu_key = native.for_this_cpu()
+        path = native.shared_library(Path(__file__).with_name("blasfeo_kernels.cpp"), cpu_args, cpu_key)
+        if path is None:
+            return None
+        lib = ctypes.CDLL(str(path), mode=ctypes.RTLD_GLOBAL)
+        lib.wb_blasfeo_kernel_calls.restype = ctypes.c_long
+        _KERNELS.append(lib)
+    return _KERNELS[0]
+
+
+def kernel_calls() -> int:
+    """How often ``blasfeo_kernels.cpp``'s kernel_dgemm_nt_4x4_lib4 has run in this process (0 where
+    it is not loaded). Once it is loaded every BLASFEO user in the process runs it, the CasADi
+    plugins too; none does where BLASFEO was loaded before it (its calls then stay its own)."""
+    return _KERNELS[0].wb_blasfeo_kernel_calls() if _KERNELS else 0
 
 
 def _fatrop_version(casadi: Path) -> bytes:
@@ -129,7 +162,8 @@ class FatropWindow:
                          _pointer(ref), _pointer(weight), _pointer(start), _pointer(lower), _pointer(upper),
                          _pointer(x_guess), _pointer(u_guess))
         x, u, stats = np.empty((k, nx)), np.empty((k - 1, nu)), _Stats()
-        shown = int(os.environ.get("WORKBENCH_FATROP_PRINT", "0"))   # fatrop's log, for diagnosis
+        # fatrop's log on stderr, for diagnosis: 5 every iteration and where the time went, 1 errors
+        shown = int(os.environ.get("WORKBENCH_FATROP_PRINT", "0"))
         extra = {**(options or {}), **json.loads(os.environ.get("WORKBENCH_FATROP_OPTIONS", "{}"))}
         names = (ctypes.c_char_p * max(1, len(extra)))(*[k.encode() for k in extra])
         values = np.array(list(extra.values()) or [0.0], dtype=float)

@@ -8,6 +8,7 @@
 #include <blasfeo.h>
 #include <csignal>
 #include <cmath>
+#include <cstdio>
 #include <cstring>
 #include <stdexcept>
 #include <vector>
@@ -291,6 +292,8 @@ fatrop_int no_contr_viol(const double*, const double*, const double*, double*, c
 
 void quiet(const char*, int) {}
 void no_flush() {}
+void to_stderr(const char* text, int n) { std::fwrite(text, 1, static_cast<size_t>(n), stderr); }
+void flush_stderr() { std::fflush(stderr); }
 
 void size(Work* m, int (*work_of)(casadi_int*, casadi_int*, casadi_int*, casadi_int*)) {
   casadi_int n_arg, n_res, n_iw, n_w;
@@ -377,8 +380,8 @@ int wb_fatrop_solve(const Window* w, double tol, double constr_viol_tol, int max
   ocp.full_eval_obj_grad = full_obj_grad;
   ocp.full_eval_obj = full_obj;
   ocp.user_data = &m;
-  FatropOcpCSolver* solver = fatrop_ocp_c_create(&ocp, print_level > 0 ? nullptr : quiet,
-                                                 print_level > 0 ? nullptr : no_flush);
+  FatropOcpCSolver* solver = fatrop_ocp_c_create(&ocp, print_level > 0 ? to_stderr : quiet,
+                                                 print_level > 0 ? flush_stderr : no_flush);
   if (solver == nullptr) return -1;
   fatrop_ocp_c_set_option_double(solver, "tol", tol);
   fatrop_ocp_c_set_option_double(solver, "constr_viol_tol", constr_viol_tol);

@@ -381,7 +381,7 @@ def _optimized(study: Study, spec: OptimizeSpec, signal: MotionSignal | None, pr
     if start is not None:
         x[0, :3 * n] = np.asarray(start, dtype=float).ravel()
     windows: list[WindowStats] = []
-    s0 = 0
+    s0, calls = 0, fatrop_native.kernel_calls()
     checkpoint = None
     if checkpoints is not None:
         problem = (optimum_key(study, signal), spec, None if start is None else x[0, :3 * n].tolist(),
@@ -434,6 +434,9 @@ def _optimized(study: Study, spec: OptimizeSpec, signal: MotionSignal | None, pr
     solver_name = {"ipopt": "IPOPT (MUMPS)", "fatrop": "fatrop"}[spec.solver]
     where = ("compiled into fatrop's optimal-control interface" if window.native is not None else
              "compiled (external)" if stage.compiled else "in CasADi's virtual machine (no C++ compiler)")
+    if spec.solver == "fatrop":
+        where += (", BLASFEO's dgemm/dgemv kernels built for this CPU" if fatrop_native.kernel_calls() > calls
+                  else ", the casadi wheel's generic BLASFEO")
     code_path = f"optimal control ({solver_name}), stage {where}"
     cueing = CueingResult(motion, target, channels={"tilt_euler_rate_radps": tilt_rate},
                           code_path={"cueing": code_path}, axes=axes)

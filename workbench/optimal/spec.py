@@ -62,8 +62,8 @@ class OptimizeSpec:
     """How far each window looks beyond what it keeps (its preview of the next window's input)."""
     solver: str = "ipopt"
     """NLP solver: "ipopt" (MUMPS) or "fatrop" (structure-exploiting: a Riccati recursion over the
-    samples, fed the stage's compiled derivatives: 1.4x faster than IPOPT on the 3-DOF Monza lap and
-    5.5x on the robot's, to the same optimum)."""
+    samples, fed the stage's compiled derivatives: on the 3-DOF Monza lap 21-28 s against IPOPT's
+    4.3 minutes, to the same optimum)."""
     tolerance: float | None = None
     """The solver's convergence tolerance on its scaled KKT residual (default: 1e-8 for ipopt, 1e-6
     for fatrop, whose steps stall short of 1e-8 on the Monza lap: the objective then differs by
