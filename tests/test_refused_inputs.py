@@ -92,6 +92,17 @@ def test_bad_input_files_are_named_as_what_they_are(tmp_path, capsys):
     assert not (tmp_path / "out").exists()
 
 
+def test_a_file_sample_rate_that_leaves_too_short_an_input_is_named(tmp_path, capsys):
+    """A logger file without a time column lasts what input.telemetry.file_sample_rate_hz makes of
+    its rows: at 1 GHz, 300 rows are too short for the study's 100 Hz, and that rate is named."""
+    (tmp_path / "t.csv").write_text("ax,ay\n" + "0,0\n" * 300)
+    telemetry = {"file": "t.csv", "file_sample_rate_hz": 1e9, "columns": {"fx": "ax", "fy": "ay"}}
+    study = _study(tmp_path, "pneumatic_3dof_paper",
+                   lambda d: d.update(input={"telemetry": telemetry, "sample_rate_hz": 100.0}))
+    _refused(["run", study, "--out", tmp_path / "out"], capsys, "input.sample_rate_hz: 100 Hz gives fewer",
+             "(300 rows of", "t.csv at input.telemetry.file_sample_rate_hz = 1e+09 Hz)")
+
+
 def test_a_tuning_refuses_its_seed_and_inputs_before_its_first_trial(tmp_path, capsys):
     seed = _study(tmp_path, "pneumatic_3dof_tune", _set(tune__seed=-1), "seed.toml")
     _refused(["tune", seed, "--trials", 1, "--out", tmp_path / "out"], capsys,

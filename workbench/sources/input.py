@@ -114,7 +114,7 @@ class InputSpec:
 
     def _load(self, study_path: Path) -> MotionSignal:
         rate = self.sample_rate_hz
-        resample = lambda s: s if rate is None else self._resampled(s, study_path)
+        resample = lambda s, origin="": s if rate is None else self._resampled(s, study_path, origin)
         if self.lap is not None:
             from workbench.sources.lap import (
                 LapSpec,  # CasADi and toppra only when a lap is used
@@ -136,6 +136,10 @@ class InputSpec:
         if self.telemetry is not None:
             source = study_path.parent / self.telemetry.file
             signal = import_telemetry(self.telemetry, study_path.parent)
+            file_rate = self.telemetry.file_sample_rate_hz
+            if file_rate is not None:   # its duration is that rate's: the likelier mistake of the two
+                return resample(signal, f" ({signal.n_samples} rows of {source} at "
+                                        f"input.telemetry.file_sample_rate_hz = {file_rate:g} Hz)")
         else:
             source = study_path.parent / self.csv
             signal = read_motion_csv(source)
@@ -147,14 +151,15 @@ class InputSpec:
         check_samples(signal.duration_s, signal.period_s, str(source), "run a shorter part of it")
         return signal
 
-    def _check_rate(self, duration_s: float, study_path: Path) -> None:
+    def _check_rate(self, duration_s: float, study_path: Path, origin: str = "") -> None:
+        """``origin``: where the input's duration comes from, for the message."""
         if not 1.0 / self.sample_rate_hz <= duration_s / 2:
             raise InputError(f"{study_path}: input.sample_rate_hz: {self.sample_rate_hz:g} Hz gives fewer "
-                             f"than 3 samples over the input's {duration_s:g} s")
+                             f"than 3 samples over the input's {duration_s:g} s{origin}")
 
-    def _resampled(self, signal: MotionSignal, study_path: Path) -> MotionSignal:
+    def _resampled(self, signal: MotionSignal, study_path: Path, origin: str = "") -> MotionSignal:
         period = 1.0 / self.sample_rate_hz
-        self._check_rate(signal.duration_s, study_path)
+        self._check_rate(signal.duration_s, study_path, origin)
         check_samples(signal.duration_s, period, f"{study_path}: input.sample_rate_hz",
                       "lower input.sample_rate_hz or shorten the input")
         return signal.resampled(period)
