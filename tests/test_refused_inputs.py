@@ -6,7 +6,7 @@ import tomllib
 
 import pytest
 import tomli_w
-from conftest import ROOT
+from conftest import ROOT, run_workbench
 
 from workbench import cli
 
@@ -128,19 +128,19 @@ def test_force_never_replaces_the_folder_that_holds_the_study(tmp_path, capsys):
     assert study.is_file()
 
 
-@pytest.mark.filterwarnings("ignore::optuna.exceptions.ExperimentalWarning")
-def test_a_storage_proxy_on_a_port_in_use_is_one_message(tmp_path, capsys):
+def test_a_storage_proxy_on_a_port_in_use_is_one_message(tmp_path):
+    """The command's whole stderr (a subprocess: gRPC would log to the process' own) is the one
+    error: no announcement of a proxy that never listened, no gRPC log line."""
     with socket.socket() as busy:
         busy.bind(("127.0.0.1", 0))
         busy.listen()
         port = busy.getsockname()[1]
-        argv = ["storage-proxy", "--storage", f"sqlite:///{tmp_path / 'x.db'}", "--host", "127.0.0.1",
-                "--port", str(port)]
-        assert cli.main(argv) == 2
-    # the proxy's announcement, then the error (gRPC's own log line goes to the process's stderr)
-    announced, error = capsys.readouterr().err.strip().splitlines()
-    assert announced.startswith("workbench: storage proxy for sqlite:")
-    assert f"workbench: error: storage-proxy: --host 127.0.0.1 --port {port}: Failed to bind" in error
+        out = run_workbench("storage-proxy", "--storage", f"sqlite:///{tmp_path / 'x.db'}", "--host",
+                            "127.0.0.1", "--port", port, cwd=tmp_path)
+    assert out.returncode == 2 and out.stdout == ""
+    assert out.stderr.splitlines() == [
+        f"workbench: error: storage-proxy: --host 127.0.0.1 --port {port}: cannot listen there (Address "
+        "already in use: a port in use, or an address this machine does not have?)"]
 
 
 @pytest.mark.parametrize("argv", [["run", "STUDY", "--out", ""], ["omct", "STUDY", "--tests", ""]])

@@ -184,11 +184,27 @@ def _grpc_storage(url: str) -> optuna.storages.BaseStorage:
                          f"({type(exc).__name__}); start one with `workbench storage-proxy`") from None
 
 
+def _cannot_listen(host: str, port: int) -> str | None:
+    """Why no TCP socket can listen on host:port (None if one can)."""
+    try:
+        family, kind, proto, _, address = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)[0]
+        with socket.socket(family, kind, proto) as probe:
+            probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            probe.bind(address)
+    except OSError as exc:
+        return exc.strerror or str(exc)
+    return None
+
+
 def serve_storage_proxy(url: str, host: str, port: int) -> None:
     """Run Optuna's gRPC storage proxy for the RDB storage ``url`` on ``host:port`` until stopped."""
     storage = open_storage(Path("."), url)
     if not isinstance(storage, optuna.storages.RDBStorage):
         raise InputError("storage-proxy: --storage must be an RDB URL such as postgresql://...")
+    why = _cannot_listen(host, port)   # before gRPC tries: it would log a line of its own to stderr
+    if why is not None:
+        raise InputError(f"storage-proxy: --host {host} --port {port}: cannot listen there ({why}: a port "
+                         "in use, or an address this machine does not have?)")
     print(f"workbench: storage proxy for {redact(url)} on grpc://{host}:{port}", file=sys.stderr, flush=True)
     try:
         optuna.storages.run_grpc_proxy_server(storage, host=host, port=port)
