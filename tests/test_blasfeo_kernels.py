@@ -129,7 +129,7 @@ def test_a_fatrop_solve_runs_them_and_says_so():
         print(result.code_path)
     """)
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
-                         cwd=Path(__file__).parent, check=True)
+                         cwd=Path(__file__).parent, check=True, timeout=600)
     ran, path = out.stdout.splitlines()
     assert ran == "True True"
     assert path.endswith("BLASFEO's dgemm/dgemv kernels built for this CPU")

@@ -83,7 +83,7 @@ void kernel_dgemv_t_4_lib4(int k, const double* alpha, int offsetA, const double
   if (offsetA != 0) {   // the rest of the first panel
     for (; i < k && offsetA + i < 4; ++i)
       for (int j = 0; j < 4; ++j) head[j] += panel[offsetA + i + 4 * j] * x[i];
-    panel += 4 * sda;
+    if (i < k) panel += 4 * sda;
   }
   v4 s0 = splat(0.0), s1 = s0, s2 = s0, s3 = s0;   // column j's products, four rows at a time
   for (; i + 4 <= k; i += 4, panel += 4 * sda) {
