@@ -10,7 +10,8 @@ the stage's functions in the layout fatrop asks for, as IPOPT's come from ``stag
 That recursion spends most of its time in BLASFEO's small dense kernels, which the casadi wheel
 ships in their generic (scalar C) build; ``blasfeo_kernels.cpp`` builds the three that dominate
 for this CPU and is loaded before the wheel's BLASFEO (``kernel_library``), so BLASFEO's own calls
-run them: the 3-DOF Monza lap's optimum 25-29 s instead of 44-46 s, in the same iterations.
+run them: the 3-DOF Monza lap's optimum 25-37 s instead of 44-54 s (in the same minutes), in the
+same iterations.
 """
 
 from __future__ import annotations

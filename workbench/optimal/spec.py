@@ -62,7 +62,7 @@ class OptimizeSpec:
     """How far each window looks beyond what it keeps (its preview of the next window's input)."""
     solver: str = "ipopt"
     """NLP solver: "ipopt" (MUMPS) or "fatrop" (structure-exploiting: a Riccati recursion over the
-    samples, fed the stage's compiled derivatives: on the 3-DOF Monza lap 21-28 s against IPOPT's
+    samples, fed the stage's compiled derivatives: on the 3-DOF Monza lap 21-37 s against IPOPT's
     4.3 minutes, to the same optimum)."""
     tolerance: float | None = None
     """The solver's convergence tolerance on its scaled KKT residual (default: 1e-8 for ipopt, 1e-6
