@@ -103,6 +103,19 @@ def test_a_file_sample_rate_that_leaves_too_short_an_input_is_named(tmp_path, ca
              "(300 rows of", "t.csv at input.telemetry.file_sample_rate_hz = 1e+09 Hz)")
 
 
+def test_a_logger_file_at_its_own_rate_is_still_held_to_the_memory_budget(tmp_path, capsys, monkeypatch):
+    """Without input.sample_rate_hz the file runs at file_sample_rate_hz, and its samples must
+    still fit this machine's memory (the file is named)."""
+    from workbench import budget
+
+    monkeypatch.setattr(budget, "available_memory_bytes", lambda: 1e5)
+    (tmp_path / "t.csv").write_text("ax,ay\n" + "0,0\n" * 300)
+    telemetry = {"file": "t.csv", "file_sample_rate_hz": 100.0, "columns": {"fx": "ax", "fy": "ay"}}
+    study = _study(tmp_path, "pneumatic_3dof_paper", lambda d: d.update(input={"telemetry": telemetry}))
+    _refused(["run", study, "--out", tmp_path / "out"], capsys, "t.csv: 2.99 s every 0.01 s is 300 samples",
+             "run a shorter part of it")
+
+
 def test_a_tuning_refuses_its_seed_and_inputs_before_its_first_trial(tmp_path, capsys):
     seed = _study(tmp_path, "pneumatic_3dof_tune", _set(tune__seed=-1), "seed.toml")
     _refused(["tune", seed, "--trials", 1, "--out", tmp_path / "out"], capsys,

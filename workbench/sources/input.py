@@ -114,7 +114,7 @@ class InputSpec:
 
     def _load(self, study_path: Path) -> MotionSignal:
         rate = self.sample_rate_hz
-        resample = lambda s, origin="": s if rate is None else self._resampled(s, study_path, origin)
+        resample = lambda s: s if rate is None else self._resampled(s, study_path)
         if self.lap is not None:
             from workbench.sources.lap import (
                 LapSpec,  # CasADi and toppra only when a lap is used
@@ -133,18 +133,19 @@ class InputSpec:
                 return synthesize_drive(self.drive, 1.0 / rate)
             except InputError as exc:
                 raise InputError(f"{study_path}: input.drive: {exc}") from None
+        origin = ""   # where a file's duration comes from, where that may be the mistake
         if self.telemetry is not None:
             source = study_path.parent / self.telemetry.file
             signal = import_telemetry(self.telemetry, study_path.parent)
             file_rate = self.telemetry.file_sample_rate_hz
-            if file_rate is not None:   # its duration is that rate's: the likelier mistake of the two
-                return resample(signal, f" ({signal.n_samples} rows of {source} at "
-                                        f"input.telemetry.file_sample_rate_hz = {file_rate:g} Hz)")
+            if file_rate is not None:
+                origin = (f" ({signal.n_samples} rows of {source} at "
+                          f"input.telemetry.file_sample_rate_hz = {file_rate:g} Hz)")
         else:
             source = study_path.parent / self.csv
             signal = read_motion_csv(source)
         if rate is not None:
-            return resample(signal)
+            return self._resampled(signal, study_path, origin)
         if not signal.is_uniform:
             raise InputError(f"{source}: sample times are not uniform; set input.sample_rate_hz in "
                              f"{study_path}")
