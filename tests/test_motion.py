@@ -72,6 +72,21 @@ def test_the_cues_are_one_array_the_two_fields_view():
     assert np.shares_memory(again.specific_force_mps2, again.cues)
 
 
+def test_the_digest_is_of_every_sample_and_of_nothing_else():
+    """The key of the cached optima: equal samples, equal digests (a pickled copy's too); one
+    value changed anywhere, in time or in either cue, another."""
+    s = _signal()
+    assert s.digest == MotionSignal(s.t_s, s.specific_force_mps2, s.angular_velocity_radps).digest
+    assert s.digest == pickle.loads(pickle.dumps(s)).digest
+    for field, k, j in (("t", 5, None), ("f", 7, 1), ("w", s.n_samples - 1, 2)):
+        t, f, w = s.t_s.copy(), s.specific_force_mps2.copy(), s.angular_velocity_radps.copy()
+        if field == "t":
+            t[k:] += 1e-9
+        else:
+            (f if field == "f" else w)[k, j] += 1e-12
+        assert MotionSignal(t, f, w).digest != s.digest, field
+
+
 def test_csv_round_trip_is_exact(tmp_path):
     s = _signal()
     path = tmp_path / "m.csv"

@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 from conftest import ROOT, run_workbench
 
-import workbench.optimal.objective as objective
 import workbench.optimal.problem as problem
 from workbench.chain import run_study
 from workbench.evaluation.limits import mean_jerk
 from workbench.optimal.objective import known_optimum, objective_value, record_optimum
 from workbench.optimal.problem import InfeasibleProblem, optimize_study
+from workbench.sources.motion import MotionSignal
 from workbench.study import load_study, parse_study, read_study_document
 
 DRIVE = """
@@ -226,7 +226,7 @@ def test_an_optimum_is_found_by_problem_then_input_and_a_problem_without_one_has
     signal = study.load_signal()
     run, other = run_study(study, signal.head(300)), run_study(study, signal.head(200))
     with monkeypatch.context() as m:
-        m.setattr(objective, "_input_key", lambda _: pytest.fail("the input was hashed"))
+        m.setattr(MotionSignal, "digest", property(lambda _: pytest.fail("the input was hashed")))
         assert known_optimum(run) is None
     record_optimum(study, run.signal, 1.25)
     assert known_optimum(run) == 1.25 and known_optimum(other) is None

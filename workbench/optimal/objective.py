@@ -57,7 +57,7 @@ def objective_value(result, spec: OptimizeSpec) -> float:
 def optimum_key(study, signal) -> str:
     """What the optimum on ``signal`` depends on: the input, the platform and its limits, the
     perception models, gravity and the cost ([optimize] less the solver's own settings)."""
-    return f"{_problem_key(study)}-{_input_key(signal)}"
+    return f"{_problem_key(study)}-{signal.digest}"
 
 
 def _problem_key(study) -> str:
@@ -67,13 +67,6 @@ def _problem_key(study) -> str:
                                 spec.jerk_weight, spec.window_s, spec.overlap_s)).encode()).hexdigest()[:16]
 
 
-def _input_key(signal) -> str:
-    digest = hashlib.sha256()
-    for array in (signal.t_s, signal.specific_force_mps2, signal.angular_velocity_radps):
-        digest.update(memoryview(np.ascontiguousarray(array, dtype=float)).cast("B"))
-    return digest.hexdigest()[:32]
-
-
 def _optimum_folder(study):
     """Where the optima of ``study``'s problem on any input are kept, a file per input: a run
     whose problem has none does not hash its input (2.7 ms of a 1 kHz minute)."""
@@ -81,7 +74,7 @@ def _optimum_folder(study):
 
 
 def _optimum_file(study, signal):
-    return _optimum_folder(study) / f"{_input_key(signal)}.json"
+    return _optimum_folder(study) / f"{signal.digest}.json"
 
 
 def record_optimum(study, signal, value: float) -> None:

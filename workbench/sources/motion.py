@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import csv
 import functools
+import hashlib
 import io
 import math
 import os
@@ -104,6 +105,15 @@ class MotionSignal:
     def head(self, n: int) -> MotionSignal:
         """The first ``n`` samples (n >= 2)."""
         return MotionSignal(self.t_s[:n], self.specific_force_mps2[:n], self.angular_velocity_radps[:n])
+
+    @functools.cached_property
+    def digest(self) -> str:
+        """SHA-256 of the samples (times, then the cues), 32 hex digits: what a cache of results
+        on this input is keyed by. Computed once (the arrays are read-only): a tuning's trials
+        share one signal, and hashing a 1 kHz minute takes 2-3 ms."""
+        hashed = hashlib.sha256(memoryview(self.t_s).cast("B"))
+        hashed.update(memoryview(self._cues.T).cast("B"))   # (6, N) C-ordered: the cues' own buffer
+        return hashed.hexdigest()[:32]
 
     @functools.cached_property
     def is_uniform(self) -> bool:
