@@ -43,7 +43,7 @@ from pathlib import Path
 
 from workbench import registry, text
 from workbench.config import build, positive
-from workbench.errors import InputError
+from workbench.errors import InputError, shown
 from workbench.evaluation.perception import PerceptionModel
 from workbench.optimal.spec import OptimizeSpec
 from workbench.sources.input import InputSpec
@@ -142,12 +142,6 @@ def _name_problem(name: str) -> str | None:
     return None
 
 
-def _shown(value, limit: int = 60) -> str:
-    """``repr(value)``, shortened to about ``limit`` characters (one line, whatever the value)."""
-    text_ = repr(value)
-    return text_ if len(text_) <= limit else f"{text_[:limit]}... ({len(text_)} characters)"
-
-
 def load_study(path: str | Path) -> Study:
     """Read and validate a study file; every problem raises one ``InputError`` naming file and key."""
     return parse_study(read_study_document(path), Path(path))
@@ -166,7 +160,7 @@ def parse_study(doc: dict, path: Path) -> Study:
     kind = platform_table.pop("type", None)
     if not isinstance(kind, str) or kind not in registry.PLATFORMS:
         known = ", ".join(map(repr, registry.PLATFORMS))
-        raise InputError(f"{where}: platform.type: expected one of {known}, got {_shown(kind)}")
+        raise InputError(f"{where}: platform.type: expected one of {known}, got {shown(kind)}")
     spec_class = registry.platform_class(kind)
     allowed = _COMMON_KEYS + spec_class.sections
     for key in doc:
@@ -178,11 +172,11 @@ def parse_study(doc: dict, path: Path) -> Study:
     description = doc.get("description", "")
     for key, value in (("name", name), ("description", description)):
         if not isinstance(value, str):
-            raise InputError(f"{where}: {key}: expected a string, got {_shown(value)}")
+            raise InputError(f"{where}: {key}: expected a string, got {shown(value)}")
     problem = _name_problem(name)
     if problem:
         given = "name" if "name" in doc else "name (the file's name, as the study sets none)"
-        raise InputError(f"{where}: {given}: {_shown(name)} is not usable as a folder name: {problem}")
+        raise InputError(f"{where}: {given}: {shown(name)} is not usable as a folder name: {problem}")
     bad = next((c for c in description if _is_control(c) and c not in "\t\n\r"), None)
     if bad is not None:
         raise InputError(f"{where}: description: control character {bad!r} at character "
@@ -198,7 +192,7 @@ def parse_study(doc: dict, path: Path) -> Study:
     cueing_table = dict(_table(doc, "cueing", where))
     algorithm = cueing_table.pop("algorithm", spec_class.default_cueing)
     if not isinstance(algorithm, str) or algorithm not in registry.CUEING:
-        raise InputError(f"{where}: cueing.algorithm: unknown algorithm {_shown(algorithm)} "
+        raise InputError(f"{where}: cueing.algorithm: unknown algorithm {shown(algorithm)} "
                          f"(available: {', '.join(map(repr, registry.CUEING))})")
     cueing = build(registry.cueing_class(algorithm), cueing_table, f"{where}: cueing")
     platform = spec_class.parse(platform_table, {k: doc[k] for k in spec_class.sections if k in doc}, where)

@@ -22,7 +22,7 @@ import numpy as np
 
 from workbench import text
 from workbench.config import positive
-from workbench.errors import InputError
+from workbench.errors import InputError, shown
 
 __all__ = ["CSV_COLUMNS", "GRAVITY_MPS2", "MAX_ROWS", "MAX_TIME_S", "MotionSignal", "read_motion_csv",
            "read_numeric_columns", "write_motion_csv"]
@@ -226,9 +226,9 @@ def _read_precise(path: Path, wanted: list[str], what: str) -> tuple[np.ndarray,
         header_line, header = first[0], [h.strip() for h in first[1]]
         missing = [c for c in wanted if c not in header]
         if missing:
-            shown = ", ".join(h if h.isprintable() else repr(h) for h in header)   # one line, always
+            found = ", ".join(h if h.isprintable() else repr(h) for h in header)   # one line, always
             raise InputError(f"{path} line {header_line}: missing column(s) {', '.join(missing)} "
-                             f"(the file has: {shown})")
+                             f"(the file has: {found})")
         repeated = [c for c in wanted if header.count(c) > 1]
         if repeated:
             raise InputError(f"{path} line {header_line}: column(s) {', '.join(repeated)} more than once; "
@@ -246,10 +246,10 @@ def _read_precise(path: Path, wanted: list[str], what: str) -> tuple[np.ndarray,
                     v = float(cell)
                 except ValueError:
                     raise InputError(f"{path} line {lineno}: column {col}: not a number "
-                                     f"({_cell_shown(cell)})") from None
+                                     f"({shown(cell)})") from None
                 if not math.isfinite(v):
                     raise InputError(f"{path} line {lineno}: column {col}: not a finite number "
-                                     f"({_cell_shown(cell)})")
+                                     f"({shown(cell)})")
                 values.append(v)
             numbers.append(lineno)
             if len(numbers) > MAX_ROWS:
@@ -361,11 +361,6 @@ def _scan_body(body: bytes, first: int, fields: int, check_fields: bool) -> tupl
         else:
             rows += 1
     return rows, skipped, len(lines)
-
-
-def _cell_shown(cell: str, limit: int = 40) -> str:
-    """A CSV cell for a message: its repr, shortened to about ``limit`` characters."""
-    return repr(cell) if len(cell) <= limit else f"{cell[:limit]!r}... ({len(cell)} characters)"
 
 
 def read_motion_csv(path: str | Path) -> MotionSignal:
