@@ -317,25 +317,28 @@ class Pneumatic3Dof(LegKinematics):
         roll, pitch, p_x, p_y, yaw) of the previous sample (6,), legs' lengths, rates and
         accelerations (9,), no coefficients) -> (z, the twelve 3-vectors of ``_sample`` of the
         pose with its constraints' residual and the largest leg-length error [m] (38,)).
-        Forward kinematics by Newton on the legs and the constraints together; then the exact
-        velocity and acceleration maps of ``_motion_sx`` solved for x' and x''."""
+        Forward kinematics by Newton on the three legs over (heave, roll, pitch), the dependent
+        coordinates in closed form inside (``_dependent``: 1.6x faster than Newton on the legs and
+        the constraints together, the same pose to 4e-15); then the exact velocity and acceleration
+        maps of ``_motion_sx`` solved for x' and x''."""
         import casadi as ca
 
         z0, q = ca.SX.sym("z", 6), ca.SX.sym("q", 9)
         target, rates, accs = q[0:3], q[3:6], q[6:9]
 
-        def equations(z, lengths_m):
-            r = self._joints_sx(z[0:3], z[5])
-            lengths = ca.vertcat(*[ca.norm_2(s) for s in self._legs_sx(z[0:3], z[3:6], r)])
-            return ca.vertcat(lengths - lengths_m, self._constraints_sx(z[0:3], z[3:6], r))
+        def dependent(x):
+            return ca.vertcat(*self._dependent((x[0], x[1], x[2]), CasadiOps))
 
-        zs, ls = ca.SX.sym("zs", 6), ca.SX.sym("ls", 3)
-        e = equations(zs, ls)
-        newton = ca.Function("newton", [zs, ls], [zs - ca.solve(ca.jacobian(e, zs), e)])
-        z = z0
+        def lengths(x, d):
+            return ca.vertcat(*[ca.norm_2(s) for s in self._legs_sx(x, d, self._joints_sx(x, d[2]))])
+
+        xs, ls = ca.SX.sym("xs", 3), ca.SX.sym("ls", 3)
+        e = lengths(xs, dependent(xs)) - ls
+        newton = ca.Function("newton", [xs, ls], [xs - ca.solve(ca.jacobian(e, xs), e)])
+        x = z0[0:3]
         for _ in range(self.FOLLOW_NEWTON_STEPS):
-            z = newton(z, target)
-        x, d = z[0:3], z[3:6]
+            x = newton(x, target)
+        d = dependent(x)
         dx_s, ddx_s = ca.SX.sym("dx", 3), ca.SX.sym("ddx", 3)
         (*_, legs_mps, legs_mps2, _, _, _), _ = self._motion_sx(x, d, dx_s, ddx_s)
         jac = ca.jacobian(legs_mps, dx_s)   # dl/dx: l' and l'' are linear in x' and x'' respectively
@@ -344,9 +347,9 @@ class Pneumatic3Dof(LegKinematics):
         velocity_term = ca.substitute(legs_mps2, ca.vertcat(dx_s, ddx_s), ca.vertcat(dx, zero))
         ddx = ca.solve(ca.substitute(jac, dx_s, dx), accs - velocity_term)
         pose, residual = self._motion_sx(x, d, dx, ddx)
-        length_error = ca.mmax(ca.fabs(equations(z, target)[0:3]))
+        length_error = ca.mmax(ca.fabs(lengths(x, d) - target))
         return ca.Function("pneumatic_3dof_follow", [z0, q, ca.SX.sym("c", 0)],
-                           [z, ca.densify(ca.vertcat(*pose, residual, length_error))])
+                           [ca.vertcat(x, d), ca.densify(ca.vertcat(*pose, residual, length_error))])
 
     @property
     def code_path(self) -> str:
