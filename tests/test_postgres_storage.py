@@ -190,7 +190,9 @@ def test_the_readme_recipe_for_several_machines_works_as_written(tmp_path, postg
                           timeout=600)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert len(_complete(postgres_url, "pneumatic_3dof_tune")) == 4
-    assert (tmp_path / "results" / "pneumatic_3dof_tune" / "tuned.toml").is_file()
+    out = re.search(r"--out (\S+)", command)   # not the committed reference tuning's folder
+    assert out and out[1] != "results/pneumatic_3dof_tune", command
+    assert (tmp_path / out[1] / "tuned.toml").is_file()
 
 
 def test_no_message_shows_the_password(tmp_path, postgres_url):

@@ -1,6 +1,7 @@
 """Bad values that a fuzzing of the commands found crashing (a traceback) or passing unsaid: each
 is now one message naming the file and the key, exit 2, and nothing written or deleted."""
 
+import importlib.util
 import socket
 import tomllib
 
@@ -177,6 +178,34 @@ def test_a_storage_proxy_on_a_port_in_use_is_one_message(tmp_path):
     assert out.stderr.splitlines() == [
         f"workbench: error: storage-proxy: --host 127.0.0.1 --port {port}: cannot listen there (Address "
         "already in use: a port in use, or an address this machine does not have?)"]
+
+
+def test_a_storage_proxy_without_grpc_and_a_storage_without_its_driver_are_one_message(tmp_path, capsys,
+                                                                                      monkeypatch):
+    """Without grpcio the proxy used to announce itself and then print a traceback; without the
+    URL's driver Optuna's message named no module."""
+    from workbench.tuning import storage
+
+    with monkeypatch.context() as m:
+        m.setattr(storage, "_installed", lambda module: module != "grpc")
+        _refused(["storage-proxy", "--storage", f"sqlite:///{tmp_path / 'x.db'}"], capsys,
+                 "storage-proxy: Optuna's gRPC server needs grpcio and protobuf (python3 -m pip install "
+                 "grpcio protobuf)")
+    if importlib.util.find_spec("pg8000") is None:
+        study = _study(tmp_path, "pneumatic_3dof_tune", lambda d: None)
+        err = _refused(["tune", study, "--storage", "postgresql+pg8000://me:hidden@127.0.0.1:1/db", "--out",
+                        tmp_path / "out"], capsys, "its database driver 'pg8000' is not installed",
+                       "python3 -m pip install 'psycopg[binary]'")
+        assert "hidden" not in err and not (tmp_path / "out").exists()
+
+
+def test_a_short_password_is_hidden_without_mangling_the_message():
+    from workbench.tuning.storage import _storage_error
+
+    said = str(_storage_error("postgresql://me:p@db.example/tuning", RuntimeError(
+        "connection to db.example, port 5432 failed: password p rejected")))
+    assert said == ("--storage postgresql://me:***@db.example/tuning: connection to db.example, port 5432 "
+                    "failed: password *** rejected")
 
 
 @pytest.mark.parametrize("argv", [["run", "STUDY", "--out", ""], ["omct", "STUDY", "--tests", ""]])

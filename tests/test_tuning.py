@@ -269,6 +269,23 @@ def test_run_refuses_to_overwrite_a_tuning_folder(tmp_path):
     assert (tmp_path / "results" / "guarded" / "tune.log").exists()
 
 
+def test_a_finished_tuning_without_its_journal_is_not_replaced_unless_forced(tmp_path):
+    """A committed reference tuning keeps its results, not its tune.log: tuning its study again
+    into that folder cannot resume and would replace 150 trials with a fresh few. Refused, the
+    folder untouched; --force starts over."""
+    study = _tune_study(tmp_path, name="finished", trials=2)
+    out = tmp_path / "results" / "finished"
+    assert _cli("tune", study, cwd=tmp_path).returncode == 0
+    (out / "tune.log").unlink()
+    before = {f.name: f.read_bytes() for f in out.iterdir() if f.is_file()}
+    proc = _cli("tune", study, "--trials", "3", cwd=tmp_path)
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert "holds a finished tuning (2 trials) without its journal tune.log" in proc.stderr
+    assert {f.name: f.read_bytes() for f in out.iterdir() if f.is_file()} == before
+    assert _cli("tune", study, "--trials", "3", "--force", cwd=tmp_path).returncode == 0
+    assert json.loads((out / "summary.json").read_text())["trials_finished"] == 3
+
+
 def test_two_objectives_with_nsga2_give_a_pareto_plot(tmp_path):
     extra = '[[tune.objective]]\nmetric = "perception.false_cue_share"\nweights = { wx = 1.0, wy = 1.0 }\n'
     study = _tune_study(tmp_path, name="pareto", trials=6, sampler="nsga2", extra=extra)

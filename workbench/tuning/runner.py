@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime
+import json
 import math
 import multiprocessing
 import multiprocessing.connection
@@ -111,6 +112,20 @@ def check_output(spec: TuneSpec, out_dir: Path, storage: str | None = None, forc
         check_file(journal)
         if not os.access(journal, os.R_OK | os.W_OK):
             raise InputError(f"{journal}: the tuning journal is not writable; give another --out")
+    elif storage is None and not force:
+        _check_not_orphaned(Path(out_dir))
+
+
+def _check_not_orphaned(out_dir: Path) -> None:
+    """A finished tuning whose journal is gone (a committed reference tuning keeps its results, not
+    its storage) cannot be resumed: a new one there would replace its results, so it is refused."""
+    try:
+        finished = json.loads((out_dir / "summary.json").read_text()).get("trials_finished")
+    except (OSError, ValueError, AttributeError):
+        return
+    raise InputError(f"{out_dir} holds a finished tuning ({finished} trials) without its journal "
+                     f"{JOURNAL_FILE} to resume (nor --storage); a new tuning would replace it: give "
+                     "another --out, the --storage it ran on, or --force to start over")
 
 
 # --- samplers and the objective -------------------------------------------------------------------

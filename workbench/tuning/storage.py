@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import importlib.util
 import os
 import re
 import socket
@@ -108,10 +109,17 @@ def redact(url: str) -> str:
 
 
 def _storage_error(url: str, exc: BaseException) -> InputError:
+    """One message for a storage that cannot be opened or used, its password (if any) nowhere."""
+    missing = getattr(exc.__cause__, "name", None) if isinstance(exc, ImportError) else None
+    if missing:   # Optuna's "Failed to import DB access module": say which
+        return InputError(f"--storage {redact(url)}: its database driver {missing!r} is not installed "
+                          "(PostgreSQL: python3 -m pip install 'psycopg[binary]', URL postgresql://...)")
     text = " ".join(str(exc).split("\n")[0].split()) or type(exc).__name__
     password = re.search(r"://[^/@:]*:([^/@]*)@", url)
     if password and password[1]:
-        text = text.replace(password[1], "***")
+        # a short password also stands inside words of the message: only where it is one word
+        pw = re.escape(password[1])
+        text = re.sub(pw if len(password[1]) >= 4 else rf"(?<![A-Za-z0-9]){pw}(?![A-Za-z0-9])", "***", text)
     return InputError(f"--storage {redact(url)}: {text[:300]}")
 
 
@@ -196,11 +204,21 @@ def _cannot_listen(host: str, port: int) -> str | None:
     return None
 
 
+def _installed(module: str) -> bool:
+    try:
+        return importlib.util.find_spec(module) is not None
+    except ModuleNotFoundError:   # its parent package is missing
+        return False
+
+
 def serve_storage_proxy(url: str, host: str, port: int) -> None:
     """Run Optuna's gRPC storage proxy for the RDB storage ``url`` on ``host:port`` until stopped."""
     storage = open_storage(Path("."), url)
     if not isinstance(storage, optuna.storages.RDBStorage):
         raise InputError("storage-proxy: --storage must be an RDB URL such as postgresql://...")
+    if not (_installed("grpc") and _installed("google.protobuf")):
+        raise InputError("storage-proxy: Optuna's gRPC server needs grpcio and protobuf "
+                         "(python3 -m pip install grpcio protobuf)")
     why = _cannot_listen(host, port)   # before gRPC tries: it would log a line of its own to stderr
     if why is not None:
         raise InputError(f"storage-proxy: --host {host} --port {port}: cannot listen there ({why}: a port "
