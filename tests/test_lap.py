@@ -117,6 +117,8 @@ def test_lap_command_writes_telemetry_and_plots(monza, tmp_path):
     assert signal.n_samples == data.shape[0]
     summary = json.loads((out / "lap.json").read_text())
     assert summary["lap_time_s"] == pytest.approx(monza.lap_time_s)
+    assert (summary["samples"], summary["period_s"]) == (data.shape[0], pytest.approx(0.02))   # lap.csv's
+    assert summary["simulation_period_s"] == pytest.approx(1e-3)
 
 
 @pytest.mark.parametrize("args, expect", [

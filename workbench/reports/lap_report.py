@@ -28,7 +28,8 @@ def lap_columns(lap: Lap, sample_rate_hz: float | None = None) -> dict[str, np.n
 
 
 def lap_summary(lap: Lap) -> dict:
-    """Lap time, speeds [km/h] and peak specific forces at the head [m/s^2 and g]."""
+    """Lap time, speeds [km/h] and peak specific forces at the head [m/s^2 and g], and the period
+    the lap was simulated at."""
     f = lap.motion.specific_force_mps2
     return {
         "track": lap.track,
@@ -41,17 +42,19 @@ def lap_summary(lap: Lap) -> dict:
         "peak_braking_mps2": float(f[:, 0].min()),
         "peak_lateral_mps2": float(np.abs(f[:, 1]).max()),
         "peak_lateral_offset_m": float(np.abs(lap.lateral_offset_m).max()),
-        "samples": int(lap.motion.n_samples),
-        "period_s": float(lap.motion.period_s),
+        "simulation_period_s": float(lap.motion.period_s),
     }
 
 
 def write_lap(lap: Lap, out: Path, sample_rate_hz: float | None = None, force: bool = False) -> dict:
     """Write lap.csv, lap.json, track.png and accelerations.png into ``out`` (atomically, only over
-    a lap output or with ``force``: ``reports.output``)."""
-    summary = lap_summary(lap)
+    a lap output or with ``force``: ``reports.output``); lap.json is ``lap_summary`` with the
+    samples and period of lap.csv."""
+    columns = lap_columns(lap, sample_rate_hz)
+    t = columns["t_s"]
+    summary = {**lap_summary(lap), "samples": int(t.size), "period_s": float((t[-1] - t[0]) / (t.size - 1))}
     with atomic_directory(out, "lap", None, force) as tmp:
-        write_columns(tmp / "lap.csv", lap_columns(lap, sample_rate_hz))
+        write_columns(tmp / "lap.csv", columns)
         (tmp / "lap.json").write_text(json.dumps(summary, indent=2) + "\n")
         _track_plot(lap, tmp / "track.png")
         _acceleration_plot(lap, tmp / "accelerations.png")
