@@ -216,28 +216,41 @@ def test_force_replaces_a_foreign_folder_and_a_rerun_replaces_its_own_output(kin
     assert proc.returncode in (0, 1), proc.stderr
     assert not (mine / "thesis.tex").exists() and not (mine / "sub").exists()   # replaced, as asked
     marker = read_marker(mine)
+    files = marker.pop("files", [])   # a whole output lists what it wrote (a tuning grows as it runs)
     assert marker == {"kind": kind, "study": marker["study"], "workbench_version": __version__}
-    assert (mine / written).exists()
+    assert (mine / written).exists() and (kind == "tune" or written in files)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["mine"]    # no temp folder, no lock file
-    # Rerun into its own output: replaced whole (tune: resumed in place), the marker kept.
+    # Rerun into its own output: replaced whole (tune: resumed in place), the marker kept; a file
+    # an earlier run wrote (listed in its marker) goes, one the user put in stops the rerun.
     (mine / "stale.txt").write_text("from an earlier run\n")
+    if kind != "tune":
+        (mine / MARKER).write_text(json.dumps({**marker, "files": [*files, "stale.txt"]}))
     again = _cli(*COMMANDS[kind][0](studies), "--out", mine,
                  *(["--trials", "3"] if kind == "tune" else []))
     assert again.returncode in (0, 1), again.stderr
-    assert read_marker(mine) == marker and (mine / written).exists()
+    assert {k: v for k, v in read_marker(mine).items() if k != "files"} == marker
+    assert (mine / written).exists()
     if kind == "tune":
         assert json.loads((mine / "summary.json").read_text())["trials_finished"] == 3
         assert (mine / "tune.log").exists()
     else:
         assert not (mine / "stale.txt").exists()
+        (mine / "notes.txt").write_text("a user's own note\n")
+        (mine / "sub").mkdir()
+        before = _listing(mine)
+        _refused(_command(kind, studies, mine), f"{mine} holds files workbench did not write there "
+                 "(notes.txt, sub)", "--force")
+        assert _listing(mine) == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["mine"]
 
 
 def test_marker_of_each_output_names_its_command_and_study(studies, tmp_path):
     proc = _cli("run", studies["a"], "--out", tmp_path / "r")
     assert proc.returncode in (0, 1), proc.stderr
-    assert json.loads((tmp_path / "r" / MARKER).read_text()) == {
-        "kind": "run", "study": "safety_a", "workbench_version": __version__}
+    marker = json.loads((tmp_path / "r" / MARKER).read_text())
+    assert marker == {"kind": "run", "study": "safety_a", "workbench_version": __version__,
+                      "files": sorted(p.relative_to(tmp_path / "r").as_posix()
+                                      for p in (tmp_path / "r").rglob("*") if p.name != MARKER)}
     # another command's output is refused, and the message says whose it is
     _refused(_cli("omct", studies["a"], "--tests", "6", "--out", tmp_path / "r"),
              "holds a run output of safety_a", "give another --out or --force")

@@ -2,9 +2,10 @@
 
 The rule: never lose or delete what a user owns. Every output folder carries a marker file,
 ``.workbench-output`` (JSON: ``kind`` — the command that wrote it —, ``study``,
-``workbench_version``), written first. An existing destination is replaced only if it is an empty
-folder, or its marker says workbench wrote it with the same command, or the user passes
-``--force``; otherwise one ``InputError`` names the folder and why, before anything is written.
+``workbench_version``, and for a whole output ``files``, what it wrote), written first. An existing
+destination is replaced only if it is an empty folder, or its marker says workbench wrote it with
+the same command and it holds nothing else, or the user passes ``--force``; otherwise one
+``InputError`` names the folder and why, before anything is written.
 The current folder (or one that contains it) is never a destination.
 
 Whole outputs (``run``, ``compare``, ``omct``, ``lap``: :func:`atomic_directory`) are written to a
@@ -54,10 +55,35 @@ KINDS = ("run", "optimize", "tune", "compare", "omct", "lap")
 _ADVICE = "give another --out or --force"
 
 
-def _marker_text(kind: str, study: str | None) -> str:
+def _marker_text(kind: str, study: str | None, files: list[str] | None = None) -> str:
     from workbench import __version__
 
-    return json.dumps({"kind": kind, "study": study, "workbench_version": __version__}, indent=2) + "\n"
+    marker = {"kind": kind, "study": study, "workbench_version": __version__}
+    if files is not None:
+        marker["files"] = files
+    return json.dumps(marker, indent=2) + "\n"
+
+
+def _listing(folder: Path) -> set[str]:
+    """Every file and folder under ``folder`` but the marker, as paths relative to it ("a/b")."""
+    found = set()
+    for root, dirs, files in os.walk(folder):
+        rel = Path(root).relative_to(folder)
+        found.update((rel / name).as_posix() for name in (*dirs, *files))
+    found.discard(MARKER)
+    return found
+
+
+def _foreign(folder: Path, marker: dict) -> list[str]:
+    """What ``folder`` holds beyond the files its marker lists (a whole output's marker lists what
+    workbench wrote; one of an older version, or of a tuning written as it goes, lists nothing)."""
+    written = marker.get("files")
+    if not isinstance(written, list):
+        return []
+    try:
+        return sorted(_listing(folder) - set(written))
+    except OSError:
+        return []
 
 
 def read_marker(folder: Path) -> dict | None:
@@ -150,6 +176,8 @@ def _check_once(final: Path, kind: str, study: str | None, force: bool, settled:
         raise InputError(f"{final}: cannot read the output folder ({exc.strerror})") from None
     writable = os.access(final, os.W_OK | os.X_OK)
     marker = None if empty or force else read_marker(final)
+    # a tuning's folder grows as it runs: its marker lists nothing
+    foreign = _foreign(final, marker) if marker and marker["kind"] not in (None, "tune") else []
     same_folder()  # what was read is the folder at ``final``, not one a swap moved away meanwhile
     if not writable and not settled and (os.access(final, os.W_OK | os.X_OK) or _identity(final) != before):
         # a swap between the reads: a folder renamed away and back by then (its inode reused) passes
@@ -167,6 +195,10 @@ def _check_once(final: Path, kind: str, study: str | None, force: bool, settled:
         of = f" of {marker['study']}" if marker.get("study") else ""
         trials = " (its trials are in tune.log)" if (final / "tune.log").exists() else ""
         raise InputError(f"{final} holds a {marker['kind']} output{of}{trials}; {_ADVICE}")
+    if foreign:
+        more = f" and {len(foreign) - 3} more" if len(foreign) > 3 else ""
+        raise InputError(f"{final} holds files workbench did not write there ({', '.join(foreign[:3])}"
+                         f"{more}); {_ADVICE}")
     if kind == "tune" and marker.get("study") != study:
         raise InputError(f"{final} holds the tuning of {marker.get('study')}; tuning {study} there would "
                          f"mix two studies; {_ADVICE}")
@@ -198,6 +230,8 @@ def atomic_directory(final: str | Path, kind: str, study: str | None = None,
                 with interruptible():
                     (tmp / MARKER).write_text(_marker_text(kind, study))
                     yield tmp
+                    # what this command wrote, so that a file put in later is not replaced unsaid
+                    (tmp / MARKER).write_text(_marker_text(kind, study, sorted(_listing(tmp))))
             except OSError as exc:
                 raise InputError(f"{final}: cannot write the output ({_reason(exc)}); "
                                  f"{'the previous output is kept' if final.exists() else 'nothing written'}"
