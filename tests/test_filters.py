@@ -4,7 +4,15 @@ import numpy as np
 import pytest
 from scipy import signal as sps
 
-from workbench.cueing.filters import FirstOrderHold, HighPass2, HighPass3, LowPass2, companion
+from workbench.cueing.filters import (
+    MAX_NORM,
+    FirstOrderHold,
+    HighPass2,
+    HighPass3,
+    LowPass2,
+    companion,
+    squarings_for,
+)
 from workbench.errors import InputError
 
 
@@ -52,3 +60,21 @@ def test_held_input_state_does_not_drift_over_long_runs():
 def test_filter_parameters_must_be_positive(cls, kwargs):
     with pytest.raises(InputError, match="must be a positive finite number"):
         cls(**kwargs)
+
+
+@pytest.mark.parametrize("pole", [-2.0, -1e3, -1e6, -1e9])
+def test_first_order_hold_is_exact_for_stiff_filters_too(pole):
+    """A time constant far below the period (a perception model's 1e-9 s at 10 ms) made the Taylor
+    series with 8 squarings overflow into NaN; the squarings now grow with the matrix' norm, and
+    Phi, Gamma equal scipy's expm of the augmented system. A filter at a sensible rate keeps 8
+    (the same numbers as before)."""
+    from scipy.linalg import expm
+
+    dt = 0.01
+    foh = FirstOrderHold([[pole]], [[-pole]], dt)
+    big = np.zeros((3, 3))
+    big[0, 0], big[0, 1], big[1, 2] = pole, -pole, 1.0
+    e = expm(big * dt)
+    np.testing.assert_allclose(foh.phi, e[:2, :2], rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(foh.gamma, e[:2, 2:], rtol=1e-9, atol=1e-15)
+    assert (squarings_for(big * dt) == 8) == (2 * abs(pole) * dt <= MAX_NORM)   # ||M|| = 2 |pole| dt

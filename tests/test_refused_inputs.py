@@ -2,6 +2,7 @@
 is now one message naming the file and the key, exit 2, and nothing written or deleted."""
 
 import importlib.util
+import json
 import socket
 import tomllib
 
@@ -138,6 +139,24 @@ def test_inputs_faster_than_any_platform_or_logger_are_refused(tmp_path, capsys)
     short = {"sample_rate_hz": 1e5, "step": {**STEP["step"], "duration_s": 0.01}}
     ok = _study(tmp_path, "pneumatic_3dof_paper", lambda d: d.update(input=short))
     assert cli.main(["run", str(ok), "--out", str(tmp_path / "out"), "--no-plots"]) == 0   # the bound runs
+
+
+def test_filters_too_fast_for_the_period_are_named_and_stiff_sensors_run(tmp_path, capsys):
+    """A washout filter with zeta 1e5 (or omega 1e8) gave 'the cueing algorithm's command is not
+    finite', naming no parameter: its step's matrix exponential does not hold beyond |A| dt = 32.
+    A perception time constant of 1e-9 s (a numeric discretisation, which now takes more
+    squarings) gave a NaN report and a traceback; it runs, perceiving as with 1e-6 s."""
+    study = _study(tmp_path, "pneumatic_3dof_paper", _set(cueing__translational__x__zeta=1e5))
+    _refused(["run", study, "--out", tmp_path / "out"], capsys,
+             "cueing.translational.x (zeta 100000, omega_n_radps 2.5, omega_b_radps 1): too fast for the "
+             "0.01 s period (|A| period = 1e+04, above 32")
+    perceived = []
+    for t_s in (1e-9, 1e-6):
+        stiff = _study(tmp_path, "pneumatic_3dof_paper", _set(perception__canal__x__t_s_s=t_s), "stiff.toml")
+        assert cli.main(["run", str(stiff), "--out", str(tmp_path / "out"), "--no-plots", "--force"]) == 0
+        report = json.loads((tmp_path / "out" / "report.json").read_text())
+        perceived.append(report["perception"]["axes"]["wx"]["rms_error"])
+    assert perceived[0] == pytest.approx(perceived[1], rel=1e-4)
 
 
 def test_a_tuning_refuses_its_seed_and_inputs_before_its_first_trial(tmp_path, capsys):

@@ -45,7 +45,7 @@ import numpy as np
 
 from workbench.config import GRAVITY_RANGE_MPS2, check_positive, check_range
 from workbench.cueing.base import CueingAlgorithm, CueingResult, PlatformMotion
-from workbench.cueing.filters import HighPass2, HighPass3, LowPass2
+from workbench.cueing.filters import MAX_NORM, HighPass2, HighPass3, LowPass2
 from workbench.errors import InputError
 from workbench.sources.motion import GRAVITY_MPS2, MotionSignal
 
@@ -172,6 +172,23 @@ class ClassicalWashoutParams:
         """The washout for any platform (its command is relative to the neutral pose)."""
         return ClassicalWashout(self)
 
+    def check_period(self, period_s: float) -> None:
+        """InputError naming the first filter too fast for ``period_s``: one whose augmented matrix
+        (``filters.first_order_hold_sx``: A, the input and its slope) times the period has an
+        infinity norm, 1 + the sum of its monic denominator's other coefficients, beyond
+        ``filters.MAX_NORM``, where the step's matrix exponential (a fixed number of squarings:
+        the parameters are its inputs) no longer holds."""
+        channels = [(f"translational.{a}", getattr(self.translational, a)) for a in "xyz"]
+        channels += [(f"tilt.{a}", getattr(self.tilt, a)) for a in "xy"]
+        channels += [(f"rotational.{a}", getattr(self.rotational, a)) for a in "xyz"]
+        for name, f in channels:
+            norm = period_s * (1.0 + float(np.sum(np.abs(f.denominator[1:]))))
+            if not norm <= MAX_NORM:
+                shown = ", ".join(f"{k} {v:g}" for k, v in vars(f).items())
+                raise InputError(f"cueing.{name} ({shown}): too fast for the {period_s:g} s period (|A| "
+                                 f"period = {norm:.3g}, above {MAX_NORM:g}, where the filter's exact "
+                                 "discretisation no longer holds); lower them or sample faster")
+
     def slowest_decay_radps(self) -> float:
         """The slowest decay rate of the washout's filters [1/s] (how long transients last)."""
         dens = [f.denominator for f in (self.translational.x, self.translational.y, self.translational.z,
@@ -245,6 +262,7 @@ class ClassicalWashout(CueingAlgorithm):
         from workbench.cueing import classical_step as cs
 
         p, tc = self.params, self.params.tilt
+        p.check_period(signal.period_s)
         model = cs.washout_model(tc.mode, math.isfinite(tc.max_angle_rad), math.isfinite(tc.max_rate_radps))
         y = model.run(signal.specific_force_mps2, signal.angular_velocity_radps,
                       cs.parameter_vector(p, signal.period_s))

@@ -14,6 +14,7 @@ finite angular accelerations after the rotational high-pass.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import casadi
@@ -32,6 +33,9 @@ __all__ = [
     "companion_sx",
     "expm_taylor",
     "first_order_hold_sx",
+    "MAX_NORM",
+    "SQUARINGS",
+    "squarings_for",
 ]
 
 
@@ -124,8 +128,10 @@ class FirstOrderHold:
         big[:n, :n] = a
         big[:n, n : n + m] = b
         big[n : n + m, n + m :] = np.eye(m)
-        # CasADi's own arithmetic, not BLAS: the same matrices on every CPU.
-        e = np.asarray(expm_taylor(casadi.DM(big * period_s)))
+        # CasADi's own arithmetic, not BLAS: the same matrices on every CPU; more squarings only
+        # for a stiff filter (a time constant far below the period), which 8 would not resolve
+        scaled = big * period_s
+        e = np.asarray(expm_taylor(casadi.DM(scaled), squarings_for(scaled)))
         self.n_states, self.n_inputs, self.period_s = n, m, float(period_s)
         self.phi = e[: n + m, : n + m]
         self.gamma = e[: n + m, n + m :]
@@ -200,12 +206,25 @@ def simulate_transfer_function(numerator, denominator, u: np.ndarray, period_s: 
     return x @ c[0] + d[0, 0] * (u - u0) + dc * u0
 
 
-def expm_taylor(m, squarings: int = 8, order: int = 12):
+SQUARINGS = 8
+"""``expm_taylor``'s default squarings: round-off accuracy for ||M|| up to ``MAX_NORM``."""
+MAX_NORM = 2.0**SQUARINGS / 8
+
+
+def squarings_for(m: np.ndarray) -> int:
+    """The squarings ``expm_taylor`` needs for the numeric matrix ``m``: ``SQUARINGS`` while its
+    infinity norm is at most ``MAX_NORM`` (every filter at a sensible rate), more beyond."""
+    norm = float(np.max(np.abs(m).sum(axis=1))) if m.size else 0.0
+    return SQUARINGS if not norm > MAX_NORM else SQUARINGS + math.ceil(math.log2(norm / MAX_NORM))
+
+
+def expm_taylor(m, squarings: int = SQUARINGS, order: int = 12):
     """exp(M) by scaling and squaring with a Taylor series; numpy arrays or CasADi matrices
     (CasADi has no symbolic expm).
 
     Accurate to round-off for ||M|| up to ~2^squarings / 4 (the washout filters' M = A dt have
-    norms well below 1 at any sensible sample rate)."""
+    norms well below 1 at any sensible sample rate; ``squarings_for`` picks more for a numeric M
+    beyond ``MAX_NORM``; a symbolic one is held to it by its callers, ``classical_step``)."""
     symbolic = isinstance(m, (casadi.SX, casadi.MX, casadi.DM))
     mm = casadi.mtimes if symbolic else np.matmul
     eye = casadi.DM.eye(m.shape[0]) if symbolic else np.eye(m.shape[0])
