@@ -79,6 +79,9 @@ def test_lowpass_removes_vibration_but_keeps_the_maneuver(tmp_path):
     ("t,ax,ay\n0,1,1\n2,1,1\n1,1,1\n", {}, "line 4: column t: time does not increase"),
     ("t,ax,ay\n0,1,1\n", {}, "needs at least 2 data rows, found 1"),
     ("t,ax,ay\n0,1,1\n0.1,1,1\n0.2,1,1\n", {"lowpass_hz": 50.0}, "is not below half the sample rate"),
+    # a cut-off of 1e-9 Hz made sosfiltfilt raise LinAlgError (1e-7 Hz: garbage, no error)
+    ("t,ax,ay\n" + "".join(f"{k / 10},1,1\n" for k in range(101)), {"lowpass_hz": 1e-9},
+     "lowpass_hz = 1e-09 is below 0.1 Hz, the slowest cut-off of a 10 s record at 10 Hz"),
 ])
 def test_each_mismatch_has_a_clear_error(tmp_path, text, kwargs, expect):
     path = _write(tmp_path, text)

@@ -125,6 +125,11 @@ def import_telemetry(spec: TelemetrySpec, base_dir: Path) -> MotionSignal:
         if spec.lowpass_hz >= fs / 2:
             raise InputError(f"{path}: lowpass_hz = {spec.lowpass_hz} is not below half the sample rate "
                              f"({fs / 2:.3g} Hz)")
+        slowest = max(1.0 / (t[-1] - t[0]), 1e-5 * fs)   # below 1e-6 of Nyquist filtfilt's numerics fail
+        if spec.lowpass_hz < slowest:
+            raise InputError(f"{path}: lowpass_hz = {spec.lowpass_hz:g} is below {slowest:.3g} Hz, the "
+                             f"slowest cut-off of a {t[-1] - t[0]:g} s record at {fs:.3g} Hz (1 / its "
+                             "duration, and 1e-5 of its rate for the filter's numerics)")
         sos = sps.butter(2, spec.lowpass_hz, fs=fs, output="sos")
         if n <= 3 * (2 * sos.shape[0] + 1):
             raise InputError(f"{path}: too few samples ({n}) to low-pass")
