@@ -1,7 +1,10 @@
 """`workbench run` end to end: outputs, PASS/FAIL, and every bad-input case (exit 2, one message)."""
 
 import json
+import os
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -53,10 +56,31 @@ def test_bad_csv_input(csv, tmp_path):
 def test_missing_study_file_and_bad_arguments(tmp_path):
     proc = _cli("run", tmp_path / "nope.toml")
     assert proc.returncode == 2 and "cannot read study file" in proc.stderr and "Traceback" not in proc.stderr
-    proc = _cli("run")
-    assert proc.returncode == 2 and "Traceback" not in proc.stderr
-    proc = _cli("fly", "x")
-    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    # argparse's own errors too are one line naming the command (they were usage + error, 2-4 lines)
+    for argv, said in ((("run",), "workbench run: the following arguments are required: study"),
+                       (("fly", "x"), "workbench: argument command: invalid choice: 'fly'"),
+                       (("run", PAPER_STUDY, "--bogus"), "workbench: unrecognized arguments: --bogus"),
+                       (("tune", PAPER_STUDY, "--trials", "x"),
+                        "workbench tune: argument --trials: invalid int")):
+        proc = _cli(*argv)
+        assert proc.returncode == 2 and proc.stdout == "", proc
+        assert proc.stderr.splitlines() == [proc.stderr.strip()] and said in proc.stderr, proc.stderr
+
+
+def test_an_output_that_cannot_be_written_is_one_line_and_a_closed_pipe_none():
+    """`workbench keys > /dev/full` and `... | head -c 10` ended in tracebacks (OSError,
+    BrokenPipeError)."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    with open("/dev/full", "w") as full:
+        proc = subprocess.run([sys.executable, "-m", "workbench", "keys"], stdout=full,
+                              stderr=subprocess.PIPE, text=True, env=env, timeout=120)
+    assert proc.returncode == 1
+    assert proc.stderr == "workbench: error: cannot write to standard output (No space left on device)\n"
+    reader = subprocess.Popen([sys.executable, "-m", "workbench", "keys", "--format", "json-schema"],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+    reader.stdout.read(10)
+    reader.stdout.close()
+    assert reader.wait(timeout=120) == 1 and reader.stderr.read() == b""
 
 
 def _variant(tmp_path: Path, name: str, replacements: dict[str, str]) -> Path:
@@ -166,9 +190,9 @@ def test_rerun_replaces_the_output_folder_whole(tmp_path):
         'kind = "cruise"\nduration_s = 6.0': 'kind = "cruise"\nduration_s = 1.0',
     })
     assert _cli("run", study, "--out", out).returncode == 0
-    (out / "stale.txt").write_text("old")  # in a folder workbench wrote (tests/test_output_safety.py: others)
-    assert _cli("run", study, "--out", out).returncode == 0
-    assert not (out / "stale.txt").exists() and (out / "report.json").exists()
+    assert (out / "cues.png").exists()   # an earlier run's plots go with a rerun that draws none
+    assert _cli("run", study, "--out", out, "--no-plots").returncode == 0
+    assert not list(out.glob("*.png")) and (out / "report.json").exists()
     assert json.loads((out / ".workbench-output").read_text())["kind"] == "run"
 
 

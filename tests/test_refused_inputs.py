@@ -53,7 +53,7 @@ def _set(**values):
     ("pneumatic_3dof_tracked", _set(limits__velocity_mps=1e-12, tracking__park_m=0.7),
      "tracking: Ruckig cannot plan the rest-to-rest move"),
     ("pneumatic_3dof_tracked", _set(tracking__servo__time_constant_s=1e-12),
-     "tracking.servo: the first_order lag (time_constant_s = 1e-12) gives no finite response"),
+     "time_constant_s = 1e-12 makes a lag faster than 1e-06 s, which is no lag"),
     ("pneumatic_3dof_mpc", _set(cueing__horizon_s=1e6),
      "cueing: horizon_s: 1e+06 s in steps of 0.2 s is 5e+06 stages"),
     ("cms_f1_lap", _set(platform__ik__period_s=10.0),

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import signal
 import sys
 import threading
@@ -364,10 +365,56 @@ def _keys(args: argparse.Namespace) -> int:
 FORCE_HELP = "replace DIR even if workbench did not write it"
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse's parser whose usage errors are one line, as every other error (its subcommands'
+    parsers are of the same class)."""
+
+    def error(self, message: str):
+        self.exit(2, f"workbench: error: {self.prog}: {message} (see {self.prog} --help)\n")
+
+
+class _StdoutFailed(Exception):
+    """Standard output could not be written (a closed pipe, a full device)."""
+
+
+class _GuardedStdout:
+    """Standard output whose write failures are told apart from every other ``OSError``."""
+
+    def __init__(self, stream):
+        self._stream = stream
+
+    def write(self, text: str) -> int:
+        try:
+            return self._stream.write(text)
+        except OSError as exc:
+            raise _StdoutFailed(exc) from None
+
+    def flush(self) -> None:
+        try:
+            self._stream.flush()
+        except OSError as exc:
+            raise _StdoutFailed(exc) from None
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
+
+
+def _silence_stdout(stream) -> None:
+    """Point ``stream``'s descriptor at /dev/null: what is still buffered for a closed pipe or a
+    full device goes nowhere instead of failing again at exit."""
+    try:
+        fd = stream.fileno()
+    except (AttributeError, OSError, ValueError):   # not a file (a test's capture)
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, fd)
+    os.close(devnull)
+
+
 def _parser() -> argparse.ArgumentParser:
     from workbench import __version__
 
-    parser = argparse.ArgumentParser(prog="workbench", description="Motion-simulator cueing workbench")
+    parser = _Parser(prog="workbench", description="Motion-simulator cueing workbench")
     parser.add_argument("--version", action="version", version=f"workbench {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="simulate a study and write its limit and fidelity report")
@@ -446,17 +493,28 @@ def main(argv: list[str] | None = None) -> int:
     main_thread = threading.current_thread() is threading.main_thread()
     # SIGTERM (a kill, a job scheduler) unwinds like Ctrl-C, so that temporary folders are removed
     previous = signal.signal(signal.SIGTERM, _terminated) if main_thread else None
+    stdout = sys.stdout
     try:
         for flag in ("out", "tests"):   # an empty value is a mistake, not "the default"
             if getattr(args, flag, None) == "":
                 raise InputError(f"--{flag}: empty; give a value or leave --{flag} out")
-        return args.func(args)
+        sys.stdout = _GuardedStdout(stdout)
+        code = args.func(args)
+        sys.stdout.flush()   # here, not at exit, where a failure is a traceback
+        return code
     except (InputError, NativeUnavailable) as exc:
         print(f"workbench: error: {exc}", file=sys.stderr)
         return 2
+    except _StdoutFailed as failed:
+        _silence_stdout(stdout)
+        exc = failed.args[0]
+        if not isinstance(exc, BrokenPipeError):   # `| head`: the reader has all it wanted
+            print(f"workbench: error: cannot write to standard output ({exc.strerror})", file=sys.stderr)
+        return 1
     except KeyboardInterrupt as exc:
         print("workbench: interrupted; no output written", file=sys.stderr)
         return 128 + int(getattr(exc, "signum", signal.SIGINT))
     finally:
+        sys.stdout = stdout
         if main_thread:
             signal.signal(signal.SIGTERM, previous)

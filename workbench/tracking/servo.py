@@ -22,7 +22,10 @@ from workbench.evaluation.limits import mean_jerk
 from workbench.steps import StepLoop, held_pairs
 from workbench.tracking.base import TrackedMotion
 
-__all__ = ["ServoLag"]
+__all__ = ["FASTEST_S", "ServoLag"]
+
+FASTEST_S = 1e-6
+"""The fastest servo lag [s] (a first-order time constant, or 1 / a second-order's natural frequency)."""
 
 
 @dataclass(frozen=True)
@@ -42,6 +45,13 @@ class ServoLag:
 
     def __post_init__(self) -> None:
         check_positive(self, "time_constant_s", "omega_n_radps", "zeta")
+        # the response's derivatives come from the lag error over tau (and tau^2): faster lags are
+        # no lag at all, and their derivatives round-off (0.7 m eps / tau^2 = 1.5 m/s^2 at 1e-8 s)
+        key = {"first_order": "time_constant_s", "second_order": "omega_n_radps"}.get(self.kind)
+        value = None if key is None else getattr(self, key)
+        if value is not None and (value if key == "time_constant_s" else 1.0 / value) < FASTEST_S:
+            raise InputError(f"{key} = {value:g} makes a lag faster than {FASTEST_S:g} s, which is no lag "
+                             '(its derivatives would be round-off): leave the servo out (kind = "none")')
 
 
 def apply_servo(lags: tuple[ServoLag, ...], motion: TrackedMotion, period_s: float) -> TrackedMotion:
