@@ -4,7 +4,7 @@
 import numpy as np
 import pytest
 import ruckig
-from conftest import PAPER_STUDY
+from conftest import PAPER_STUDY, ROOT
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -260,6 +260,21 @@ def test_start_phase_moves_from_a_distinct_park_position(tmp_path):
     np.testing.assert_allclose(park.position[-1], [0.70, 0.75, 0.75], atol=1e-12)
     assert np.all(start.velocity[[0, -1]] == 0)
     assert res.phase_limits["start"].passed and res.phase_limits["park"].passed
+
+
+def test_a_servo_that_leaves_the_legs_behind_fails_motion_as_commanded(tmp_path):
+    """The gap is each leg as it moves (after its servo lag) behind its reference: with a 1000 s
+    time constant the legs barely move, and the run used to PASS 'motion as commanded' because
+    the gap was the tracker's output, before the servo. The shipped 30 ms lag passes."""
+    shipped = (ROOT / "studies" / "pneumatic_3dof_tracked.toml").read_text()
+    for tau, passed in ((1e3, False), (0.03, True)):
+        path = tmp_path / "lagging.toml"
+        path.write_text(shipped.replace("time_constant_s = 0.03", f"time_constant_s = {tau}"))
+        res = run_study(load_study(path))
+        gap = max(c.peak for c in res.tolerances if c.name.endswith(".gap"))
+        actuated, reference = res.realisation.motion.position, res.realisation.reference.position
+        assert gap == pytest.approx(np.abs(actuated - reference).max(), rel=1e-12)
+        assert res.limits_passed and res.tolerances_passed is passed, (tau, gap)
 
 
 def test_a_target_one_constant_jerk_period_reaches_is_where_ruckig_ends():

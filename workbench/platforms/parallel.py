@@ -169,7 +169,8 @@ class ParallelPlatform(Platform):
         tracked, actuated, phases = self._track(tracker, reference, period)
         trajectory = kin.follow(reference.t_s, actuated.position_m, actuated.velocity_mps,
                                 actuated.acceleration_mps2)
-        gaps = {f"{a.name}.gap": Deviation(tracked.position_m[:, j] - reference.actuator_m[:, j], "m",
+        # each leg as it moves (after the servo) behind its reference: a servo lag is a gap too
+        gaps = {f"{a.name}.gap": Deviation(actuated.position_m[:, j] - reference.actuator_m[:, j], "m",
                                            "max_gap_m") for j, a in enumerate(self.axes)}
         # How well forward kinematics found the pose of the legs' lengths: the pose's own legs
         # against them.
@@ -229,7 +230,8 @@ class ParallelPlatformSpec:
     default_cueing: ClassVar[str] = "classical"
     tolerances: ClassVar[dict[str, float]] = {"max_gap_m": 0.01, "max_fk_residual_m": 1e-9}
     """Tolerances of the deviations ([tolerances] keys, with defaults): max_gap_m, how far a
-    tracked leg may fall behind its reference [m] (10 % of a 0.1 m stroke, an assumption);
+    tracked leg, as it moves (after its servo lag), may fall behind its reference [m] (10 % of a
+    0.1 m stroke, an assumption);
     max_fk_residual_m, the largest leg-length error of the pose forward kinematics finds for the
     tracked legs [m]."""
 
