@@ -122,6 +122,26 @@ def test_resampling_is_linear_interpolation_on_a_uniform_grid():
         _ = s.period_s
 
 
+@pytest.mark.parametrize("row, said", [
+    ("0.02,0,0.5,9.81,0,0,0,7", "line 4: 8 fields, header has 7 (values are separated by ','"),
+    ("0,03,0,0,5,9,81,0,0,0", "line 4: 10 fields, header has 7 (values are separated by ',' and decimals "
+                              "written with '.')"),   # a decimal comma
+])
+def test_a_row_longer_than_the_header_is_refused_trailing_commas_are_not(tmp_path, row, said):
+    """Both readers used to take what they used of a longer row and drop the rest: a stray value
+    or a decimal comma ran (the latter as 'time does not increase'). Empty fields after the last
+    column (a spreadsheet's trailing commas) are still read."""
+    good = "".join(f"{k / 100},0,0.5,9.81,0,0,0\n" for k in range(2))
+    path = tmp_path / "m.csv"
+    path.write_text(",".join(CSV_COLUMNS) + "\n" + good + row + "\n" + "0.05,0,0.5,9.81,0,0,0\n")
+    with pytest.raises(InputError) as exc:
+        read_motion_csv(path)
+    assert str(exc.value).startswith(str(path)) and said in str(exc.value), exc.value
+    rows = "".join(f"{k / 100},0,0.5,9.81,0,0,0,,\n" for k in range(3))
+    path.write_text(",".join(CSV_COLUMNS) + ",\n" + rows)
+    assert read_motion_csv(path).n_samples == 3
+
+
 def test_the_fast_reader_gives_the_precise_readers_numbers_and_lines(tmp_path, monkeypatch):
     """Well-formed files take numpy's one-pass reader; anything else the precise one. Both give
     the same values and file line numbers (comments, blank lines, spaces, extra columns)."""

@@ -238,6 +238,9 @@ def _read_precise(path: Path, wanted: list[str], what: str) -> tuple[np.ndarray,
         for lineno, row in lines:
             if len(row) < len(header):
                 raise InputError(f"{path} line {lineno}: {len(row)} fields, header has {len(header)}")
+            if any(cell.strip() for cell in row[len(header):]):   # empty ones: trailing commas
+                raise InputError(f"{path} line {lineno}: {len(row)} fields, header has {len(header)} "
+                                 "(values are separated by ',' and decimals written with '.')")
             for col, i in zip(wanted, index):
                 cell = row[i].strip()
                 try:
@@ -283,11 +286,10 @@ def _read_fast(path: Path, wanted: list[str]) -> tuple[np.ndarray, np.ndarray] |
                 if any(header.count(c) != 1 for c in wanted):   # the precise reader says why
                     return None
                 index = [header.index(c) for c in wanted]
-                check_fields = max(index) < len(header) - 1   # numpy checks the fields up to the last read
             body = block[start:]
             if not body:
                 continue
-            counted = _scan_body(body, first + block.count(b"\n", 0, start), len(header), check_fields)
+            counted = _scan_body(body, first + block.count(b"\n", 0, start), len(header))
             if counted is None:
                 return None
             rows += counted[0]
@@ -328,11 +330,11 @@ def _header_line(block: bytes) -> tuple[int, bytes] | None:
     return None
 
 
-def _scan_body(body: bytes, first: int, fields: int, check_fields: bool) -> tuple[int, list[int], int] | None:
+def _scan_body(body: bytes, first: int, fields: int) -> tuple[int, list[int], int] | None:
     """(data rows, numbers of the blank and comment lines, lines) of a block of lines after the header, or
     None if numpy's reader would read it otherwise than the precise reader: a bare carriage return,
-    a comment after data or indented, a line of blanks, fewer fields than the header (checked if
-    ``check_fields``; numpy checks those up to the last column it reads)."""
+    a comment after data or indented, a line of blanks, a row of other than the header's ``fields``
+    (numpy reads what it uses of a longer row, and checks a shorter one only up to that)."""
     buf = np.frombuffer(body, np.uint8)
     ends = np.flatnonzero(buf == 10)
     if ends.size == 0 or ends[-1] != buf.size - 1:
@@ -343,10 +345,9 @@ def _scan_body(body: bytes, first: int, fields: int, check_fields: bool) -> tupl
             return None   # a bare carriage return: numpy would end a line there
     heads = buf[np.concatenate(([0], ends[:-1] + 1))]
     if b"#" not in body and (heads > 35).all():   # no line starts with a blank, "#" or a control
-        if check_fields:
-            commas = np.searchsorted(np.flatnonzero(buf == 44), ends)
-            if np.diff(commas, prepend=0).min() < fields - 1:
-                return None
+        commas = np.searchsorted(np.flatnonzero(buf == 44), ends)
+        if (np.diff(commas, prepend=0) != fields - 1).any():
+            return None
         return ends.size, [], ends.size
     rows, skipped = 0, []
     lines = body.split(b"\n")
@@ -356,7 +357,7 @@ def _scan_body(body: bytes, first: int, fields: int, check_fields: bool) -> tupl
         line = line.removesuffix(b"\r")
         if not line or line.startswith(b"#"):
             skipped.append(first + k)
-        elif not line.strip() or b"#" in line or (check_fields and line.count(b",") < fields - 1):
+        elif not line.strip() or b"#" in line or line.count(b",") != fields - 1:
             return None
         else:
             rows += 1
