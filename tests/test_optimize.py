@@ -255,6 +255,16 @@ def test_bad_optimize_values_are_refused_naming_the_key(tmp_path, table, key):
     assert not (tmp_path / "out").exists()
 
 
+def test_windows_shorter_than_the_period_are_refused(tmp_path):
+    """A window of 1 ms at 20 ms periods kept one period each: 'optimum PASS: objective 31.4 vs 12.0
+    for its classical cueing' (found by fuzzing)."""
+    proc = _cli("optimize", _study(tmp_path, window=0.001, overlap=0.0), "--out", tmp_path / "out")
+    *announced, said = proc.stderr.strip().splitlines()   # the command's own line "... -> out/" first
+    assert proc.returncode == 2 and len(announced) <= 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert "optimize.window_s: 0.001 s is shorter than the 0.02 s period the motion is planned" in said
+    assert not (tmp_path / "out").exists()
+
+
 def test_behind_a_jerk_limited_tracker_the_optimum_is_followed_without_a_gap(tmp_path, monkeypatch):
     """With [tracking] tracker = "ruckig" the optimum also holds the tracker's jerk limit (each
     period's mean jerk) and braking rate (v + a |a| / 2j), every limit TRACKED_MARGIN inside, and

@@ -54,6 +54,8 @@ def _set(**values):
      "tracking: Ruckig cannot plan the rest-to-rest move"),
     ("pneumatic_3dof_tracked", _set(tracking__servo__time_constant_s=1e-12),
      "time_constant_s = 1e-12 makes a lag faster than 1e-06 s, which is no lag"),
+    ("pneumatic_3dof_tracked", _set(tracking__preview_s=1e6),   # ran, legs still: a FAIL, exit 1
+     "tracking.preview_s: 1e+06 s is longer than the input (2 s): the legs would aim past its end"),
     ("pneumatic_3dof_mpc", _set(cueing__horizon_s=1e6),
      "cueing: horizon_s: 1e+06 s in steps of 0.2 s is 5e+06 stages"),
     ("cms_f1_lap", _set(platform__ik__period_s=10.0),

@@ -353,6 +353,9 @@ def _optimized(study: Study, spec: OptimizeSpec, signal: MotionSignal | None, pr
     finer = platform.control_period_s is not None and platform.control_period_s < dt * (1 - 1e-9)
     lower, upper = (tuple(b) for b in limit_bounds(platform, jerk=jerk is not None,
                                                    between_s=dt if finer else 0.0))
+    if spec.window_s < dt * (1 - 1e-9):   # windows of no period each: a plan that sees nothing ahead
+        raise InputError(f"{study.path}: optimize.window_s: {spec.window_s:g} s is shorter than the {dt:g} s "
+                         "period the motion is planned at")
     keep = max(1, int(round(spec.window_s / dt)))        # periods each window keeps
     size = min(total, keep + int(round(spec.overlap_s / dt)) + 1)   # samples each window solves
     if size == total:

@@ -34,7 +34,7 @@ class CueWeights:
     def __post_init__(self) -> None:
         for name, value in zip(("fx", "fy", "fz", "wx", "wy", "wz"), self.as_array()):
             if not (np.isfinite(value) and value >= 0):
-                raise InputError(f"weights.{name}: expected a finite number >= 0, got {value!r}")
+                raise InputError(f"weights.{name}: expected a finite number >= 0, got {float(value)!r}")
         if not self.as_array().any():
             raise InputError("weights: at least one weight must be positive")
 

@@ -154,8 +154,12 @@ class ParallelPlatform(Platform):
 
     def realise(self, motion: PlatformMotion, gravity_mps2: float) -> Realisation:
         kin = self.kinematics
-        period = float((motion.t_s[-1] - motion.t_s[0]) / (len(motion.t_s) - 1))
+        duration = float(motion.t_s[-1] - motion.t_s[0])
+        period = duration / (len(motion.t_s) - 1)
         tracker = self.tracker(period)
+        if tracker is not None and tracker.preview_s > duration:
+            raise InputError(f"tracking.preview_s: {tracker.preview_s:g} s is longer than the input "
+                             f"({duration:g} s): the legs would aim past its end")
         reference = kin.inverse_kinematics(motion, diagnose=tracker is None)
         wish = AxisMotion(reference.t_s, reference.actuator_m, reference.actuator_mps,
                           reference.actuator_mps2)
