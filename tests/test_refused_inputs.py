@@ -161,6 +161,21 @@ def test_filters_too_fast_for_the_period_are_named_and_stiff_sensors_run(tmp_pat
     assert perceived[0] == pytest.approx(perceived[1], rel=1e-4)
 
 
+def test_a_tuning_that_cannot_search_or_repair_is_refused(tmp_path, capsys):
+    """Every objective weight 0 ran a tuning whose every trial scored 0 ('best feasible trial 0:
+    objective 0'); --repair with a --storage database was ignored without a word."""
+    def all_zero(doc):
+        doc["tune"]["objective"] = [{"metric": "fidelity.rms_error", "weights": {"fx": 0.0, "wy": 0.0}}]
+    study = _study(tmp_path, "pneumatic_3dof_tune", all_zero)
+    _refused(["tune", study, "--trials", 1, "--out", tmp_path / "out"], capsys,
+             "tune.objective[0].weights: at least one weight must be positive")
+    study = _study(tmp_path, "pneumatic_3dof_tune", lambda d: None, "fine.toml")
+    storage = f"sqlite:///{tmp_path / 'x.db'}"
+    _refused(["tune", study, "--repair", "--storage", storage, "--out", tmp_path / "out"], capsys,
+             "--repair mends the journal file tune.log; a --storage database has none to mend")
+    assert not (tmp_path / "out").exists() and not (tmp_path / "x.db").exists()
+
+
 def test_a_tuning_refuses_its_seed_and_inputs_before_its_first_trial(tmp_path, capsys):
     seed = _study(tmp_path, "pneumatic_3dof_tune", _set(tune__seed=-1), "seed.toml")
     _refused(["tune", seed, "--trials", 1, "--out", tmp_path / "out"], capsys,

@@ -190,6 +190,8 @@ def _tune(args: argparse.Namespace) -> int:
 
     if args.out and len(args.studies) > 1:
         raise InputError("--out works with one study file; several studies write to results/<name>/ each")
+    if args.repair and args.storage:
+        raise InputError("--repair mends the journal file tune.log; a --storage database has none to mend")
     check_counts(args.trials, args.jobs)
     specs = [load_spec(p) for p in args.studies]  # validate every file before the first trial
     outs = [Path(args.out) if args.out else Path("results") / spec.name for spec in specs]

@@ -194,7 +194,8 @@ def _check_once(final: Path, kind: str, study: str | None, force: bool, settled:
     if marker["kind"] != kind:
         of = f" of {marker['study']}" if marker.get("study") else ""
         trials = " (its trials are in tune.log)" if (final / "tune.log").exists() else ""
-        raise InputError(f"{final} holds a {marker['kind']} output{of}{trials}; {_ADVICE}")
+        article = "an" if marker["kind"][0] in "aeiou" else "a"
+        raise InputError(f"{final} holds {article} {marker['kind']} output{of}{trials}; {_ADVICE}")
     if foreign:
         more = f" and {len(foreign) - 3} more" if len(foreign) > 3 else ""
         raise InputError(f"{final} holds files workbench did not write there ({', '.join(foreign[:3])}"

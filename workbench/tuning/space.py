@@ -348,6 +348,8 @@ def _objective(t: dict, where: str) -> Objective:
             raise InputError(f"{where}.weights: unknown axis '{axis}' (axes: {', '.join(AXES)})")
         if isinstance(w, bool) or not isinstance(w, (int, float)) or not (math.isfinite(w) and w >= 0):
             raise InputError(f"{where}.weights.{axis}: expected a number >= 0, got {w!r}")
+    if not any(float(w) > 0 for w in weights.values()):   # every trial would score 0: no search at all
+        raise InputError(f"{where}.weights: at least one weight must be positive")
     return Objective(metric, {a: float(w) for a, w in weights.items()})
 
 
