@@ -54,6 +54,10 @@ def _set(**values):
      "tracking: Ruckig cannot plan the rest-to-rest move"),
     ("pneumatic_3dof_tracked", _set(tracking__servo__time_constant_s=1e-12),
      "time_constant_s = 1e-12 makes a lag faster than 1e-06 s, which is no lag"),
+    ("pneumatic_3dof_paper",   # was PASS, legs of 1e8 m
+     _set(platform__platform_joints_m=[[1e8, 0, 0], [-0.5, 0.15, 0], [-0.5, -0.15, 0]]),
+     "platform: platform_joints_m: joint 1 is 1e+08 m out, beyond 20 m"),
+    ("hexapod_hobby", _set(platform__neutral_height_m=900.0), "neutral_height_m: 900 m is beyond 20 m"),
     ("pneumatic_3dof_tracked", _set(tracking__preview_s=1e6),   # ran, legs still: a FAIL, exit 1
      "tracking.preview_s: 1e+06 s is longer than the input (2 s): the legs would aim past its end"),
     ("pneumatic_3dof_mpc", _set(cueing__horizon_s=1e6),

@@ -15,7 +15,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from workbench.config import build, to_table
+from workbench.config import build, check_positive, to_table
 from workbench.cueing.base import PlatformMotion
 from workbench.errors import InputError
 from workbench.evaluation.limits import Axis, AxisLimits
@@ -34,7 +34,38 @@ from workbench.tracking.ruckig_tracker import RuckigTracker
 from workbench.tracking.servo import apply_servo
 from workbench.tracking.spec import TrackingSpec, parse_actuator_limits, parse_tracking
 
-__all__ = ["LegKinematics", "ParallelPlatform", "ParallelPlatformSpec", "PlatformTrajectory"]
+__all__ = ["MAX_SIZE_M", "LegKinematics", "ParallelPlatform", "ParallelPlatformSpec", "PlatformTrajectory",
+           "check_joints", "check_sizes"]
+
+MAX_SIZE_M = 20.0
+"""The largest joint coordinate or dimension a parallel platform's geometry may give [m] (the
+serial robot's links are held to the same 20 m): beyond it a typo in a unit, not a simulator."""
+
+
+def check_joints(name: str, points, count: int) -> np.ndarray:
+    """``points`` as a (count, 3) array [m], or one ``InputError`` naming ``name``: not ``count``
+    finite [x, y, z] points, one beyond ``MAX_SIZE_M``, or two joints within 1 mm."""
+    arr = np.asarray(points, dtype=float)
+    if arr.shape != (count, 3) or not np.isfinite(arr).all():
+        raise InputError(f"{name}: expected {count} finite [x, y, z] points")
+    far = np.abs(arr).max(axis=1)
+    if far.max() > MAX_SIZE_M:
+        raise InputError(f"{name}: joint {int(np.argmax(far)) + 1} is {far.max():g} m out, beyond "
+                         f"{MAX_SIZE_M:g} m (a unit other than metres?)")
+    gaps = np.linalg.norm(arr[:, None] - arr[None], axis=2) + np.eye(count)
+    if gaps.min() < 1e-3:
+        i, j = np.unravel_index(np.argmin(gaps), gaps.shape)
+        raise InputError(f"{name}: joints {i + 1} and {j + 1} coincide (less than 1 mm apart)")
+    return arr
+
+
+def check_sizes(geometry, *names: str) -> None:
+    """Each of ``geometry``'s fields ``names`` a length in (0, ``MAX_SIZE_M``] [m]."""
+    check_positive(geometry, *names)
+    for name in names:
+        if getattr(geometry, name) > MAX_SIZE_M:
+            raise InputError(f"{name}: {getattr(geometry, name):g} m is beyond {MAX_SIZE_M:g} m (a unit "
+                             "other than metres?)")
 
 
 @dataclass(frozen=True, eq=False)

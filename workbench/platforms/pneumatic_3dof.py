@@ -31,11 +31,16 @@ from typing import ClassVar
 
 import numpy as np
 
-from workbench.config import check_positive
 from workbench.cueing.base import PlatformMotion
 from workbench.errors import InputError
 from workbench.ops import CasadiOps, NumpyOps
-from workbench.platforms.parallel import LegKinematics, ParallelPlatformSpec, PlatformTrajectory
+from workbench.platforms.parallel import (
+    LegKinematics,
+    ParallelPlatformSpec,
+    PlatformTrajectory,
+    check_joints,
+    check_sizes,
+)
 from workbench.rotations import rotation_zyx, rotation_zyx_sx
 
 __all__ = ["Pneumatic3Dof", "Pneumatic3DofGeometry", "Pneumatic3DofSpec"]
@@ -57,19 +62,12 @@ class Pneumatic3DofGeometry:
     """Height p_z of the platform centroid P above the base centroid O at rest (heave 0)."""
 
     def __post_init__(self) -> None:
-        a = np.asarray(self.base_joints_m, dtype=float)
-        b = np.asarray(self.platform_joints_m, dtype=float)
-        if a.shape != (3, 3) or b.shape != (3, 3) or not (np.isfinite(a).all() and np.isfinite(b).all()):
-            raise InputError("platform joints must be three finite [x, y, z] points each")
+        a = check_joints("base_joints_m", self.base_joints_m, 3)
+        check_joints("platform_joints_m", self.platform_joints_m, 3)
         if np.any(np.hypot(a[:, 0], a[:, 1]) < 1e-6):
             raise InputError("base_joints_m: a base joint on the z axis leaves its leg plane "
                              "undefined")
-        for name, joints in (("base_joints_m", a), ("platform_joints_m", b)):
-            gaps = np.linalg.norm(joints[:, None] - joints[None], axis=2) + np.eye(3)
-            if gaps.min() < 1e-3:
-                i, j = np.unravel_index(np.argmin(gaps), gaps.shape)
-                raise InputError(f"{name}: joints {i + 1} and {j + 1} coincide (less than 1 mm apart)")
-        check_positive(self, "rest_heave_m")
+        check_sizes(self, "rest_heave_m")
 
 
 class Pneumatic3Dof(LegKinematics):

@@ -35,11 +35,16 @@ from typing import ClassVar
 
 import numpy as np
 
-from workbench.config import check_positive
 from workbench.cueing.base import PlatformMotion
 from workbench.errors import InputError
 from workbench.ops import CasadiOps, NumpyOps
-from workbench.platforms.parallel import LegKinematics, ParallelPlatformSpec, PlatformTrajectory
+from workbench.platforms.parallel import (
+    LegKinematics,
+    ParallelPlatformSpec,
+    PlatformTrajectory,
+    check_joints,
+    check_sizes,
+)
 from workbench.rotations import rotation_zyx, rotation_zyx_sx
 
 __all__ = ["ForwardKinematics", "Stewart6Dof", "Stewart6DofGeometry", "Stewart6DofSpec", "leg_jets"]
@@ -77,7 +82,7 @@ class Stewart6DofGeometry:
     replaces the top radius and spacing."""
 
     def __post_init__(self) -> None:
-        check_positive(self, "neutral_height_m", *_PARAMETRIC)
+        check_sizes(self, "neutral_height_m", *_PARAMETRIC)
         for side in ("base", "top"):
             radius, spacing = getattr(self, f"{side}_radius_m"), getattr(self, f"{side}_pair_spacing_m")
             if getattr(self, f"{side}_joints_m") is None and spacing >= math.sqrt(3.0) * radius:
@@ -86,13 +91,7 @@ class Stewart6DofGeometry:
         for name in _EXPLICIT:
             value = getattr(self, name)
             if value is not None:
-                arr = np.asarray(value, dtype=float)
-                if arr.shape != (6, 3) or not np.isfinite(arr).all():
-                    raise InputError(f"{name}: expected six finite [x, y, z] points")
-                gaps = np.linalg.norm(arr[:, None] - arr[None], axis=2) + np.eye(6)
-                if gaps.min() < 1e-3:
-                    i, j = np.unravel_index(np.argmin(gaps), gaps.shape)
-                    raise InputError(f"{name}: joints {i + 1} and {j + 1} coincide (less than 1 mm apart)")
+                check_joints(name, value, 6)
 
     def joints(self) -> tuple[np.ndarray, np.ndarray]:
         """(base (6, 3) in frame A, top (6, 3) in frame B) [m], in leg order."""
