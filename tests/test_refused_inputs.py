@@ -126,21 +126,25 @@ def test_a_logger_file_at_its_own_rate_is_still_held_to_the_memory_budget(tmp_pa
 
 def test_inputs_faster_than_any_platform_or_logger_are_refused(tmp_path, capsys):
     """Times in another unit than seconds (here 1e-15 s apart) used to run at 1e15 Hz and PASS
-    over 3e-13 s. Above 100 kHz a file at its own rate, a logger file's rate and the study's
-    rate are refused, each named."""
+    over 3e-13 s (and 1e7 s apart into 'the command is not finite'). Outside 1 Hz .. 100 kHz a
+    file at its own rate, a logger file's rate and the study's rate are refused, each named."""
     rows = "".join(f"{k * 1e-15!r},0.1,0,9.81,0,0,0\n" for k in range(300))
     (tmp_path / "m.csv").write_text("t_s,fx_mps2,fy_mps2,fz_mps2,wx_radps,wy_radps,wz_radps\n" + rows)
     study = _study(tmp_path, "pneumatic_3dof_paper", lambda d: d.update(input={"csv": "m.csv"}))
     _refused(["run", study, "--out", tmp_path / "out"], capsys, "m.csv: samples 1e-15 s apart, 1e+15 Hz: "
-             "faster than 100 kHz; are its times in seconds?")
+             "outside 1 Hz .. 100 kHz; are its times in seconds?")
     (tmp_path / "t.csv").write_text("ax,ay\n" + "0,0\n" * 300)
     telemetry = {"file": "t.csv", "file_sample_rate_hz": 1e6, "columns": {"fx": "ax", "fy": "ay"}}
     study = _study(tmp_path, "pneumatic_3dof_paper", lambda d: d.update(input={"telemetry": telemetry}))
     _refused(["run", study, "--out", tmp_path / "out"], capsys, "1e+06 Hz (300 rows of",
-             "t.csv at input.telemetry.file_sample_rate_hz = 1e+06 Hz): faster than 100 kHz")
+             "t.csv at input.telemetry.file_sample_rate_hz = 1e+06 Hz): outside 1 Hz .. 100 kHz")
     study = _study(tmp_path, "pneumatic_3dof_paper", _set(input__sample_rate_hz=2e5))
     _refused(["run", study, "--out", tmp_path / "out"], capsys,
-             "input: sample_rate_hz: 200000 Hz is above 100 kHz")
+             "input: sample_rate_hz: 200000 Hz is outside 1 Hz .. 100 kHz")
+    rows = "".join(f"{k * 1e7!r},0.1,0,9.81,0,0,0\n" for k in range(3))   # ran into 'not finite'
+    (tmp_path / "m.csv").write_text("t_s,fx_mps2,fy_mps2,fz_mps2,wx_radps,wy_radps,wz_radps\n" + rows)
+    study = _study(tmp_path, "pneumatic_3dof_paper", lambda d: d.update(input={"csv": "m.csv"}))
+    _refused(["run", study, "--out", tmp_path / "out"], capsys, "m.csv: samples 1e+07 s apart, 1e-07 Hz")
     assert not (tmp_path / "out").exists()
     short = {"sample_rate_hz": 1e5, "step": {**STEP["step"], "duration_s": 0.01}}
     ok = _study(tmp_path, "pneumatic_3dof_paper", lambda d: d.update(input=short))

@@ -22,8 +22,8 @@ from workbench.sources.motion import GRAVITY_MPS2, MotionSignal, read_motion_csv
 from workbench.sources.telemetry import TelemetrySpec, import_telemetry
 from workbench.sources.tracks import available_tracks
 
-__all__ = ["MAX_ANGULAR_VELOCITY_RADPS", "MAX_SAMPLE_RATE_HZ", "MAX_SPECIFIC_FORCE_MPS2", "InputSpec",
-           "StepInput", "check_cues"]
+__all__ = ["MAX_ANGULAR_VELOCITY_RADPS", "MAX_SAMPLE_RATE_HZ", "MAX_SPECIFIC_FORCE_MPS2",
+           "MIN_SAMPLE_RATE_HZ", "InputSpec", "StepInput", "check_cues"]
 
 MAX_SPECIFIC_FORCE_MPS2 = 1000.0
 """The largest specific force a vehicle input may carry (about 100 g; a crash pulse reaches it)."""
@@ -32,6 +32,9 @@ MAX_ANGULAR_VELOCITY_RADPS = 100.0
 MAX_SAMPLE_RATE_HZ = 100e3
 """The fastest an input may be sampled: 100x the fastest motion platform's control loop and
 vehicle logger (1 kHz). Faster times are taken for a time column in another unit than seconds."""
+MIN_SAMPLE_RATE_HZ = 1.0
+"""The slowest: the washout's filters act at 0.1-1 Hz and a rider feels changes within 0.1 s."""
+_RATES = f"{MIN_SAMPLE_RATE_HZ:g} Hz .. {MAX_SAMPLE_RATE_HZ / 1e3:g} kHz"
 
 
 def check_cues(signal: MotionSignal, where: str) -> None:
@@ -89,8 +92,8 @@ class InputSpec:
     lap: str | None = None                # database track of a simulated flying lap, e.g. "Monza"
     car: str | None = None                # car of the lap (workbench.sources.car.CARS; default "f1_2019")
     sample_rate_hz: float | None = None
-    """Resample to this rate, at most 100 kHz (required by drive, step, non-uniform files); a file's own
-    rate is held to the same bound."""
+    """Resample to this rate, 1 Hz .. 100 kHz (required by drive, step, non-uniform files); a file's own
+    rate is held to the same range."""
 
     def __post_init__(self) -> None:
         if sum(x is not None for x in (self.csv, self.drive, self.step, self.telemetry, self.lap)) != 1:
@@ -103,10 +106,10 @@ class InputSpec:
             raise InputError(f"car: unknown car {self.car!r}; available: {', '.join(CARS)}")
         if self.sample_rate_hz is not None:
             check_positive(self, "sample_rate_hz")
-            if self.sample_rate_hz > MAX_SAMPLE_RATE_HZ:
-                raise InputError(f"sample_rate_hz: {self.sample_rate_hz:g} Hz is above "
-                                 f"{MAX_SAMPLE_RATE_HZ / 1e3:g} kHz, 100x what motion platforms and vehicle "
-                                 "loggers run at")
+            if not MIN_SAMPLE_RATE_HZ <= self.sample_rate_hz <= MAX_SAMPLE_RATE_HZ:
+                raise InputError(f"sample_rate_hz: {self.sample_rate_hz:g} Hz is outside {_RATES}: motion "
+                                 "platforms and loggers run at up to 1 kHz, and below 1 Hz the washout's "
+                                 "filters are not resolved")
         if (self.drive is not None or self.step is not None) and self.sample_rate_hz is None:
             raise InputError("a drive or step input needs 'sample_rate_hz'")
 
@@ -159,10 +162,10 @@ class InputSpec:
         if not signal.is_uniform:
             raise InputError(f"{source}: sample times are not uniform; set input.sample_rate_hz in "
                              f"{study_path}")
-        if signal.period_s < 1.0 / MAX_SAMPLE_RATE_HZ:
-            raise InputError(f"{source}: samples {signal.period_s:g} s apart, {1.0 / signal.period_s:g} Hz"
-                             f"{origin}: faster than {MAX_SAMPLE_RATE_HZ / 1e3:g} kHz; are its times in "
-                             "seconds? (input.sample_rate_hz resamples a fast file)")
+        rate = 1.0 / signal.period_s
+        if not MIN_SAMPLE_RATE_HZ <= rate <= MAX_SAMPLE_RATE_HZ:
+            raise InputError(f"{source}: samples {signal.period_s:g} s apart, {rate:g} Hz{origin}: outside "
+                             f"{_RATES}; are its times in seconds? (input.sample_rate_hz resamples a file)")
         check_samples(signal.duration_s, signal.period_s, str(source), "run a shorter part of it")
         return signal
 
