@@ -116,10 +116,12 @@ def test_vehicle_cues_no_vehicle_gives_are_refused_naming_the_axis(cue, value):
 
 
 def test_a_run_that_cannot_fit_in_memory_is_refused_before_any_work(tmp_path):
-    """sample_rate_hz = 1e9 over the default drive would be 6e10 samples (hundreds of TB): one
-    message that says how many and what to change, at once, nothing written."""
-    text = (ROOT / "studies" / "pneumatic_3dof_paper.toml").read_text().replace("sample_rate_hz = 100.0",
-                                                                                  "sample_rate_hz = 1e9")
+    """A step of 1e6 s at 100 kHz (the fastest input rate) would be 1e11 samples (hundreds of TB):
+    one message that says how many and what to change, at once, nothing written."""
+    text = (ROOT / "studies" / "pneumatic_3dof_paper.toml").read_text()
+    start, end = text.index("[input]"), text.index("[cueing]")
+    text = (text[:start] + "[input]\nsample_rate_hz = 1e5\n[input.step]\nduration_s = 1e6\n"
+            "specific_force_mps2 = [1.0, 0.0, 9.81]\n\n" + text[end:])
     study = tmp_path / "huge.toml"
     study.write_text(text)
     out = tmp_path / "out"
@@ -127,7 +129,7 @@ def test_a_run_that_cannot_fit_in_memory_is_refused_before_any_work(tmp_path):
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
     (line,) = proc.stderr.strip().splitlines()
-    assert "input.sample_rate_hz" in line and "6.06e+10 samples" in line
+    assert "input.sample_rate_hz" in line and "1e+11 samples" in line
     assert "lower input.sample_rate_hz" in line
     assert not out.exists()
 
