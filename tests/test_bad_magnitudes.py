@@ -182,10 +182,11 @@ def test_the_reference_studies_are_inside_every_range():
     assert 1700 <= budget.BYTES_PER_SAMPLE <= 4096   # measured 1.7-2.6 kB per sample
 
 
-@pytest.mark.parametrize("rate,words", [(1e-9, "1e-09 Hz gives fewer than 3 samples over the input's 1 s"),
-                                        (1.0, "1 Hz gives fewer than 3 samples")])
+@pytest.mark.parametrize("rate,words", [
+    (1e-9, "input: sample_rate_hz: 1e-09 Hz is outside 1 Hz .. 100 kHz"),   # below any input rate
+    (1.0, "input.sample_rate_hz: 1 Hz gives fewer than 3 samples over the input's 1 s")])
 def test_a_sample_rate_too_low_for_the_input_names_the_key(rate, words):
     doc = _study("stewart_6dof")
     doc["input"]["sample_rate_hz"] = rate
-    with pytest.raises(InputError, match=r"probe.toml: input.sample_rate_hz: " + re.escape(words)):
+    with pytest.raises(InputError, match=r"probe.toml: " + re.escape(words)):
         run_study(parse_study(doc, PROBE))

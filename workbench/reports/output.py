@@ -74,16 +74,21 @@ def _listing(folder: Path) -> set[str]:
     return found
 
 
-def _foreign(folder: Path, marker: dict) -> list[str]:
+def _foreign(folder: Path, marker: dict, before: set[str] | None) -> list[str]:
     """What ``folder`` holds beyond the files its marker lists (a whole output's marker lists what
-    workbench wrote; one of an older version, or of a tuning written as it goes, lists nothing)."""
+    workbench wrote; one of an older version, or of a tuning written as it goes, lists nothing).
+    ``before``: its listing read before the marker; a different one now means another command
+    swapped the folder meanwhile (``_Moved``: the check is made again)."""
     written = marker.get("files")
     if not isinstance(written, list):
         return []
     try:
-        return sorted(_listing(folder) - set(written))
+        now = _listing(folder)
     except OSError:
         return []
+    if before is not None and now != before:
+        raise _Moved
+    return sorted(now - set(written))
 
 
 def read_marker(folder: Path) -> dict | None:
@@ -175,9 +180,13 @@ def _check_once(final: Path, kind: str, study: str | None, force: bool, settled:
     except OSError as exc:
         raise InputError(f"{final}: cannot read the output folder ({exc.strerror})") from None
     writable = os.access(final, os.W_OK | os.X_OK)
+    try:   # read on both sides of the marker: a folder swapped in meanwhile is not taken for one
+        listed = None if empty or force or settled else _listing(final)
+    except OSError:
+        listed = None
     marker = None if empty or force else read_marker(final)
     # a tuning's folder grows as it runs: its marker lists nothing
-    foreign = _foreign(final, marker) if marker and marker["kind"] not in (None, "tune") else []
+    foreign = _foreign(final, marker, listed) if marker and marker["kind"] not in (None, "tune") else []
     same_folder()  # what was read is the folder at ``final``, not one a swap moved away meanwhile
     if not writable and not settled and (os.access(final, os.W_OK | os.X_OK) or _identity(final) != before):
         # a swap between the reads: a folder renamed away and back by then (its inode reused) passes
