@@ -145,6 +145,10 @@ def test_inputs_faster_than_any_platform_or_logger_are_refused(tmp_path, capsys)
     (tmp_path / "m.csv").write_text("t_s,fx_mps2,fy_mps2,fz_mps2,wx_radps,wy_radps,wz_radps\n" + rows)
     study = _study(tmp_path, "pneumatic_3dof_paper", lambda d: d.update(input={"csv": "m.csv"}))
     _refused(["run", study, "--out", tmp_path / "out"], capsys, "m.csv: samples 1e+07 s apart, 1e-07 Hz")
+    (tmp_path / "m.csv").write_text("t_s,fx_mps2,fy_mps2,fz_mps2,wx_radps,wy_radps,wz_radps\n"
+                                    "0,0.1,0,9.81,0,0,0\n0.01,0.1,0,9.81,0,0,0\n")   # ran: PASS over 0.01 s
+    study = _study(tmp_path, "pneumatic_3dof_paper", lambda d: d.update(input={"csv": "m.csv"}))
+    _refused(["run", study, "--out", tmp_path / "out"], capsys, "m.csv: 2 samples; a run needs at least 3")
     assert not (tmp_path / "out").exists()
     short = {"sample_rate_hz": 1e5, "step": {**STEP["step"], "duration_s": 0.01}}
     ok = _study(tmp_path, "pneumatic_3dof_paper", lambda d: d.update(input=short))

@@ -162,6 +162,8 @@ class InputSpec:
         if not signal.is_uniform:
             raise InputError(f"{source}: sample times are not uniform; set input.sample_rate_hz in "
                              f"{study_path}")
+        if signal.n_samples < 3:   # as a step or a drive at its rate (_check_rate)
+            raise InputError(f"{source}: {signal.n_samples} samples{origin}; a run needs at least 3")
         rate = 1.0 / signal.period_s
         if not MIN_SAMPLE_RATE_HZ <= rate <= MAX_SAMPLE_RATE_HZ:
             raise InputError(f"{source}: samples {signal.period_s:g} s apart, {rate:g} Hz{origin}: outside "
