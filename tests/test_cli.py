@@ -196,6 +196,18 @@ def test_rerun_replaces_the_output_folder_whole(tmp_path):
     assert json.loads((out / ".workbench-output").read_text())["kind"] == "run"
 
 
+def test_compare_takes_studies_sampled_differently(tmp_path):
+    """Two studies on one drive at 100 and 50 Hz: the cue overlay drew every study against the
+    first's times and crashed ('x and y must have same first dimension', a traceback)."""
+    short = {'kind = "cruise"\nduration_s = 6.0': 'kind = "cruise"\nduration_s = 1.0'}
+    fast = _variant(tmp_path, "fast", short)
+    slow = _variant(tmp_path, "slow", {**short, 'name = "pneumatic_3dof_paper"': 'name = "slow"',
+                                       "sample_rate_hz = 100.0": "sample_rate_hz = 50.0"})
+    proc = _cli("compare", fast, slow, "--out", tmp_path / "cmp")
+    assert proc.returncode == 0, proc.stderr
+    assert (tmp_path / "cmp" / "cues.png").exists()
+
+
 def test_default_output_folder_is_results_study_name(tmp_path):
     study = _variant(tmp_path, "short", {'name = "pneumatic_3dof_paper"': 'name = "short_one"'})
     proc = _cli("run", study, cwd=tmp_path)

@@ -115,7 +115,8 @@ def _overlay(results: list[RunResult], folder: Path) -> None:
     ref = results[0]
     vehicle = ref.signal.cues
     cue_grid(ref.t_s, [(vehicle, "vehicle", {"lw": 1.0, "color": "0.6"})]
-             + [(r.felt_cues, r.study.name, {"lw": 1.0}) for r in results], "felt cues", folder / "cues.png")
+             + [(r.felt_cues, r.study.name, {"lw": 1.0}, r.t_s) for r in results], "felt cues",
+             folder / "cues.png")   # each at its own times: the studies may sample differently
     axes = ref.platform.axes
     fig, panels = figure(len(axes), 3, sharex=True, figsize=(14, 2.0 * len(axes)), squeeze=False)
     for j, axis in enumerate(axes):

@@ -170,8 +170,9 @@ def _axes(result: RunResult, path: Path) -> None:
 
 
 def cue_grid(t: np.ndarray, series, title: str, path: Path, ylabel_suffix=("", ""), band=None) -> None:
-    """Six panels (fx, fy, fz | wx, wy, wz), one line per (values (N, 6), label, style) of series;
-    ``band`` = (centre (N, 6), half width (6,), label) shades centre +- half width."""
+    """Six panels (fx, fy, fz | wx, wy, wz), one line per (values (N, 6), label, style) of series
+    (a fourth element: the series' own times, where they are not ``t``); ``band`` = (centre (N,
+    6), half width (6,), label) shades centre +- half width."""
     fig, axes = figure(3, 2, sharex=True, figsize=(11, 7))
     for j, axis in enumerate(AXES):
         ax = axes[j % 3, j // 3]
@@ -180,8 +181,8 @@ def cue_grid(t: np.ndarray, series, title: str, path: Path, ylabel_suffix=("", "
             step = max(1, len(t) // MAX_POINTS)
             ax.fill_between(t[::step], centre[::step, j] - half[j], centre[::step, j] + half[j], color="0.85",
                             lw=0, label=name)
-        for values, label, style in series:
-            _line(ax, t, values[:, j], label=label, **style)
+        for values, label, style, *own_t in series:
+            _line(ax, own_t[0] if own_t else t, values[:, j], label=label, **style)
         ax.set_ylabel(f"{axis} [{UNITS[axis].replace('^2', '²')}]" + ylabel_suffix[j // 3])
         ax.grid(alpha=0.3)
     axes[0, 0].legend(loc="upper right", fontsize=8)
