@@ -91,6 +91,12 @@ def test_each_mismatch_has_a_clear_error(tmp_path, text, kwargs, expect):
     assert expect in str(exc.value) and str(path) in str(exc.value)
 
 
+def test_one_column_for_two_cues_is_refused():
+    """wx and wz both mapped to the roll rate ran and passed (found by fuzzing)."""
+    with pytest.raises(InputError, match="wx and wz: both the column 'roll_rate_dps'; each cue needs"):
+        TelemetryColumns("ax", "ay", wx="roll_rate_dps", wz="roll_rate_dps")
+
+
 def test_time_source_must_be_given_once():
     with pytest.raises(InputError, match="exactly one of 'time_column' or 'file_sample_rate_hz'"):
         TelemetrySpec("x.csv", COLS)

@@ -54,6 +54,12 @@ class TelemetryColumns:
             value = getattr(self, name)
             if value is not None and not value.strip():
                 raise InputError(f"{name}: expected a column name, got an empty one")
+        given = [(name, getattr(self, name)) for name in ("fx", "fy", "fz", "wx", "wy", "wz")
+                 if getattr(self, name) is not None]
+        for k, (name, column) in enumerate(given):   # one logged signal is no two cues
+            twin = next((other for other, c in given[:k] if c.strip() == column.strip()), None)
+            if twin is not None:
+                raise InputError(f"{twin} and {name}: both the column {column!r}; each cue needs its own")
 
 
 @dataclass(frozen=True)
