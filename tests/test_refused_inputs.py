@@ -46,6 +46,14 @@ def _set(**values):
     return change
 
 
+def _drive(*maneuvers):
+    """A change of the document: its input a drive of ``maneuvers`` at 100 Hz."""
+    def change(doc):
+        drive = {"initial_speed_mps": 20.0, "maneuvers": list(maneuvers)}
+        doc["input"] = {"sample_rate_hz": 100.0, "drive": drive}
+    return change
+
+
 @pytest.mark.parametrize("shipped,change,fragment", [
     ("pneumatic_3dof_paper", _set(cueing__algorithm=["classical"]),
      "cueing.algorithm: unknown algorithm ['classical']"),
@@ -58,6 +66,10 @@ def _set(**values):
      _set(platform__platform_joints_m=[[1e8, 0, 0], [-0.5, 0.15, 0], [-0.5, -0.15, 0]]),
      "platform: platform_joints_m: joint 1 is 1e+08 m out, beyond 20 m"),
     ("hexapod_hobby", _set(platform__neutral_height_m=900.0), "neutral_height_m: 900 m is beyond 20 m"),
+    ("pneumatic_3dof_paper",   # a bump of two samples, zero at both: it vanished and the run passed
+     _drive({"kind": "cruise", "duration_s": 1.0}, {"kind": "bump", "duration_s": 0.02, "peak_mps2": 5.0},
+            {"kind": "cruise", "duration_s": 1.0}),
+     "input.drive: maneuvers[1] (bump): 0.02 s is fewer than 4 samples 0.01 s apart, too short to show"),
     ("pneumatic_3dof_tracked", _set(tracking__preview_s=1e6),   # ran, legs still: a FAIL, exit 1
      "tracking.preview_s: 1e+06 s is longer than the input (2 s): the legs would aim past its end"),
     ("pneumatic_3dof_mpc", _set(cueing__horizon_s=1e6),

@@ -24,7 +24,7 @@ from workbench.config import GRAVITY_RANGE_MPS2, check_positive, check_range
 from workbench.errors import InputError
 from workbench.sources.motion import GRAVITY_MPS2, MotionSignal
 
-__all__ = ["DriveSpec", "Maneuver", "synthesize_drive"]
+__all__ = ["MIN_SAMPLES", "DriveSpec", "Maneuver", "synthesize_drive"]
 
 ManeuverKind = Literal["cruise", "accelerate", "brake", "turn_left", "turn_right", "bump"]
 _MIN_SPEED_MPS = 1.0
@@ -112,6 +112,10 @@ def _smooth_pulse(tau: np.ndarray, duration: float, ramp: float):
     return p, dp, ip
 
 
+MIN_SAMPLES = 4
+"""The fewest samples a maneuver other than a cruise may span (a bump of two samples is zero at both)."""
+
+
 def synthesize_drive(spec: DriveSpec, period_s: float) -> MotionSignal:
     """Sample the drive every ``period_s`` seconds from t = 0 to its end (inclusive)."""
     if not (math.isfinite(period_s) and 0 < period_s <= spec.duration_s / 2):
@@ -121,7 +125,11 @@ def synthesize_drive(spec: DriveSpec, period_s: float) -> MotionSignal:
     ax, dax, ay, day, az = (np.zeros(n) for _ in range(5))
     speed = np.full(n, spec.initial_speed_mps)
     start = 0.0
-    for m in spec.maneuvers:
+    for i, m in enumerate(spec.maneuvers):
+        if m.kind != "cruise" and m.duration_s < MIN_SAMPLES * period_s:   # a 0.02 s bump at 100 Hz: zero
+            raise InputError(f"maneuvers[{i}] ({m.kind}): {m.duration_s:g} s is fewer than {MIN_SAMPLES} "
+                             f"samples {period_s:g} s apart, too short to show; lengthen it or raise "
+                             "sample_rate_hz")
         tau = t - start
         if m.kind == "bump":
             inside = (tau > 0) & (tau < m.duration_s)
