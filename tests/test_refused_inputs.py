@@ -72,6 +72,8 @@ def _drive(*maneuvers):
      "input.drive: maneuvers[1] (bump): 0.02 s is fewer than 4 samples 0.01 s apart, too short to show"),
     ("pneumatic_3dof_tracked", _set(tracking__preview_s=1e6),   # ran, legs still: a FAIL, exit 1
      "tracking.preview_s: 1e+06 s is longer than the input (2 s): the legs would aim past its end"),
+    ("pneumatic_3dof_mpc", _set(cueing__horizon_s=0.005, cueing__step_s=0.005),   # ran and passed
+     "cueing: step_s: 0.005 s is shorter than the 0.01 s sample period (its stages are whole samples)"),
     ("pneumatic_3dof_mpc", _set(cueing__horizon_s=1e6),
      "cueing: horizon_s: 1e+06 s in steps of 0.2 s is 5e+06 stages"),
     ("cms_f1_lap", _set(platform__ik__period_s=10.0),

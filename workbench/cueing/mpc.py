@@ -280,6 +280,10 @@ class MpcCueing(CueingAlgorithm):
 
     def run(self, signal: MotionSignal) -> CueingResult:
         dt, total = signal.period_s, signal.n_samples
+        for key in ("step_s", "horizon_s"):   # stages are whole samples: shorter is a horizon of nothing
+            if getattr(self.params, key) < dt * (1 - 1e-9):
+                raise InputError(f"cueing: {key}: {getattr(self.params, key):g} s is shorter than the "
+                                 f"{dt:g} s sample period (its stages are whole samples)")
         stage = self._chain_stage(dt)
         horizons = _horizons(stage, dt, self.params, tuple(self._factors), self._jerk_weight)
         m = len(horizons)                                   # the grid's step in samples
