@@ -125,6 +125,7 @@ def test_lap_command_writes_telemetry_and_plots(monza, tmp_path):
     (("lap", "Atlantis"), "unknown track 'Atlantis'"),
     (("lap", "Monza", "--car", "kart"), "--car: unknown car 'kart'"),
     (("lap", "Monza", "--rate-hz", "0"), "--rate-hz"),
+    (("lap", "Monza", "--rate-hz", "0.5"), "--rate-hz: must be in [1, 1000]"),   # a study reads >= 1 Hz
     (("lap", "missing_track.csv"), "missing_track.csv: cannot read track file"),
 ])
 def test_lap_command_rejects_bad_arguments(args, expect, tmp_path):

@@ -77,7 +77,9 @@ def _drive(*maneuvers):
     ("pneumatic_3dof_mpc", _set(cueing__horizon_s=1e6),
      "cueing: horizon_s: 1e+06 s in steps of 0.2 s is 5e+06 stages"),
     ("cms_f1_lap", _set(platform__ik__period_s=10.0),
-     "platform: its control period (10 s) is longer than the input"),
+     "period_s: 10 s is longer than 0.1 s: an IK loop that slow controls nothing"),
+    ("cms_lateral_step", _set(platform__ik__period_s=1.0),   # ran on 4 samples of a 3 s input, unsaid
+     "period_s: 1 s is longer than 0.1 s: an IK loop that slow controls nothing"),
 ])
 def test_a_bad_value_is_one_message_naming_the_key(tmp_path, capsys, shipped, change, fragment):
     study = _study(tmp_path, shipped, change)

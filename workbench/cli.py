@@ -327,8 +327,8 @@ def _lap(args: argparse.Namespace) -> int:
 
     if args.car not in CARS:
         raise InputError(f"--car: unknown car {args.car!r}; available: {', '.join(CARS)}")
-    if args.rate_hz is not None and not (args.rate_hz > 0 and args.rate_hz <= 1000):
-        raise InputError(f"--rate-hz: must be in (0, 1000] (the lap is simulated at 1 kHz), "
+    if args.rate_hz is not None and not (1 <= args.rate_hz <= 1000):   # a study reads 1 Hz and up
+        raise InputError(f"--rate-hz: must be in [1, 1000] (the lap is simulated at 1 kHz), "
                          f"got {args.rate_hz!r}")
     track = load_track_csv(args.track) if args.track.endswith(".csv") else load_track(args.track)
     if sys.stderr.isatty():

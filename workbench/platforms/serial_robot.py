@@ -65,6 +65,8 @@ Vec6 = tuple[float, float, float, float, float, float]
 
 MAX_LINK_M = 20.0
 """The longest link or offset a robot geometry may give [m] (a KR 500 reaches 2.8 m)."""
+MAX_IK_PERIOD_S = 0.1
+"""The longest control period of the robot's IK loop [s] (KUKA's RSI: 4 or 12 ms)."""
 MIN_ARM_M = 0.05
 """The shortest upper arm (a2) and forearm (d4) [m]: shorter, the arm has no workspace for a cabin."""
 
@@ -294,6 +296,9 @@ class IkParams:
     def __post_init__(self) -> None:
         check_positive(self, "period_s", "kp_1ps2", "kd_1ps", "position_weight",
                        "orientation_weight_m", "damping")
+        if self.period_s > MAX_IK_PERIOD_S:   # 1 s resampled a 3 s input to 4 samples, unsaid
+            raise InputError(f"period_s: {self.period_s:g} s is longer than {MAX_IK_PERIOD_S:g} s: an IK "
+                             "loop that slow controls nothing (a robot's runs at 1-12 ms)")
 
 
 @dataclass(frozen=True, eq=False)
