@@ -286,7 +286,7 @@ class IkParams:
     (the number of periods where jerk had to yield is reported).
     """
 
-    period_s: float = 0.004   # control period: one bounded least-squares problem per period
+    period_s: float = 0.004   # control period (at most 0.1 s): one bounded least-squares problem per period
     kp_1ps2: float = 9.0    # with kd: critically damped task error at 3 rad/s (at 10 rad/s, kp 100 and
     kd_1ps: float = 6.0     # kd 20, the saturated loop is chaotic: module docstring, "Continuity")
     position_weight: float = 1.0        # weight in W of the head's position error
