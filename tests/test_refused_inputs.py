@@ -173,13 +173,13 @@ def test_inputs_faster_than_any_platform_or_logger_are_refused(tmp_path, capsys)
 
 def test_filters_too_fast_for_the_period_are_named_and_stiff_sensors_run(tmp_path, capsys):
     """A washout filter with zeta 1e5 (or omega 1e8) gave 'the cueing algorithm's command is not
-    finite', naming no parameter: its step's matrix exponential does not hold beyond |A| dt = 32.
+    finite', naming no parameter: its step's matrix exponential does not hold beyond |A| dt = 64.
     A perception time constant of 1e-9 s (a numeric discretisation, which now takes more
     squarings) gave a NaN report and a traceback; it runs, perceiving as with 1e-6 s."""
     study = _study(tmp_path, "pneumatic_3dof_paper", _set(cueing__translational__x__zeta=1e5))
     _refused(["run", study, "--out", tmp_path / "out"], capsys,
              "cueing.translational.x (zeta 100000, omega_n_radps 2.5, omega_b_radps 1): too fast for the "
-             "0.01 s period (|A| period = 1e+04, above 32")
+             "0.01 s period (|A| period = 1e+04, above 64")
     perceived = []
     for t_s in (1e-9, 1e-6):
         stiff = _study(tmp_path, "pneumatic_3dof_paper", _set(perception__canal__x__t_s_s=t_s), "stiff.toml")

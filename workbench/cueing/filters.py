@@ -208,7 +208,7 @@ def simulate_transfer_function(numerator, denominator, u: np.ndarray, period_s: 
 
 SQUARINGS = 8
 """``expm_taylor``'s default squarings: round-off accuracy for ||M|| up to ``MAX_NORM``."""
-MAX_NORM = 2.0**SQUARINGS / 8
+MAX_NORM = 2.0**SQUARINGS / 4
 
 
 def squarings_for(m: np.ndarray) -> int:
