@@ -343,6 +343,9 @@ def _optimized(study: Study, spec: OptimizeSpec, signal: MotionSignal | None, pr
                start: np.ndarray | None, checkpoints: Path | None) -> OptimizeResult:
     t_start = time.perf_counter()
     signal = study.load_signal() if signal is None else signal   # planned at its period
+    if spec.window_s < signal.period_s * (1 - 1e-9):   # windows of no period each: a plan that sees nothing
+        raise InputError(f"{study.path}: optimize.window_s: {spec.window_s:g} s is shorter than the "
+                         f"{signal.period_s:g} s period the motion is planned at")
     platform = covered_platform(study)
     washout = run_study(study, signal, platform)        # the warm start (at the platform's period)
     dt, total = signal.period_s, signal.n_samples
@@ -353,9 +356,6 @@ def _optimized(study: Study, spec: OptimizeSpec, signal: MotionSignal | None, pr
     finer = platform.control_period_s is not None and platform.control_period_s < dt * (1 - 1e-9)
     lower, upper = (tuple(b) for b in limit_bounds(platform, jerk=jerk is not None,
                                                    between_s=dt if finer else 0.0))
-    if spec.window_s < dt * (1 - 1e-9):   # windows of no period each: a plan that sees nothing ahead
-        raise InputError(f"{study.path}: optimize.window_s: {spec.window_s:g} s is shorter than the {dt:g} s "
-                         "period the motion is planned at")
     keep = max(1, int(round(spec.window_s / dt)))        # periods each window keeps
     size = min(total, keep + int(round(spec.overlap_s / dt)) + 1)   # samples each window solves
     if size == total:

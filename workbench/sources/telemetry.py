@@ -50,16 +50,17 @@ class TelemetryColumns:
     wz: str | None = None   # column of the z (yaw) rate (none: 0)
 
     def __post_init__(self) -> None:
+        cue_of: dict[str, str] = {}   # column -> the cue mapped to it: one logged signal is no two cues
         for name in ("fx", "fy", "fz", "wx", "wy", "wz"):
             value = getattr(self, name)
-            if value is not None and not value.strip():
+            if value is None:
+                continue
+            if not value.strip():
                 raise InputError(f"{name}: expected a column name, got an empty one")
-        given = [(name, getattr(self, name)) for name in ("fx", "fy", "fz", "wx", "wy", "wz")
-                 if getattr(self, name) is not None]
-        for k, (name, column) in enumerate(given):   # one logged signal is no two cues
-            twin = next((other for other, c in given[:k] if c.strip() == column.strip()), None)
-            if twin is not None:
-                raise InputError(f"{twin} and {name}: both the column {column!r}; each cue needs its own")
+            if value.strip() in cue_of:
+                raise InputError(f"{cue_of[value.strip()]} and {name}: both the column {value!r}; each cue "
+                                 "needs its own")
+            cue_of[value.strip()] = name
 
 
 @dataclass(frozen=True)

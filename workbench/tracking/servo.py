@@ -47,11 +47,12 @@ class ServoLag:
         check_positive(self, "time_constant_s", "omega_n_radps", "zeta")
         # the response's derivatives come from the lag error over tau (and tau^2): faster lags are
         # no lag at all, and their derivatives round-off (0.7 m eps / tau^2 = 1.5 m/s^2 at 1e-8 s)
-        key = {"first_order": "time_constant_s", "second_order": "omega_n_radps"}.get(self.kind)
-        value = None if key is None else getattr(self, key)
-        if value is not None and (value if key == "time_constant_s" else 1.0 / value) < FASTEST_S:
-            raise InputError(f"{key} = {value:g} makes a lag faster than {FASTEST_S:g} s, which is no lag "
-                             '(its derivatives would be round-off): leave the servo out (kind = "none")')
+        key, lag_s = {"first_order": ("time_constant_s", self.time_constant_s),
+                      "second_order": ("omega_n_radps", 1.0 / self.omega_n_radps)}.get(self.kind, ("", 1.0))
+        if lag_s < FASTEST_S:
+            raise InputError(f"{key} = {getattr(self, key):g} makes a lag faster than {FASTEST_S:g} s, which "
+                             "is no lag (its derivatives would be round-off): leave the servo out "
+                             '(kind = "none")')
 
 
 def apply_servo(lags: tuple[ServoLag, ...], motion: TrackedMotion, period_s: float) -> TrackedMotion:
