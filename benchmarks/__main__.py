@@ -8,7 +8,9 @@ one and two worker processes).
 Every row times what the commands run. The ``run_*`` rows: ``workbench.chain.run_study`` and the
 report's figures (``reports.run_report.report_dict``: fidelity, perception, limit checks) as
 `workbench run` computes them before writing files, the platform built from the study each time;
-``run_3dof_60min_1khz`` does so in a fresh process for its peak resident memory. The ``tune_*``
+``run_3dof_60min_1khz`` in a fresh process for its peak resident memory, in blocks
+(``workbench.blocks``) as the command runs a run longer than a block, and then the whole command
+with its files. The ``tune_*``
 rows run ``run_tuning`` or the `workbench tune` command itself (subprocesses, timed by the wall
 clock from their start until the last one exits), on the default journal file and on a fresh
 PostgreSQL database ($WORKBENCH_TEST_POSTGRES_URL's server, else a private one started with
@@ -114,39 +116,42 @@ _LONG_RUN = """
 import json, resource, shutil, sys, tempfile, time
 from pathlib import Path
 from benchmarks.__main__ import _paper_study, _repeated
+from workbench.blocks import run_in_blocks
 from workbench.chain import run_study
-from workbench.reports.run_report import report_dict, write_run
+from workbench.reports.run_report import report_dict, run_and_write
 study = _paper_study(1000.0)
 signal = _repeated(study.load_signal(), float(sys.argv[1]))
 rss = lambda: resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / 1e6
 before = rss()
 t0 = time.perf_counter()
-result = run_study(study, signal)
+result = run_in_blocks(study, signal)   # what `workbench run` runs for a run longer than a block
 report_dict(result, plots=False)
 t1 = time.perf_counter()
 peak = rss()
 folder = Path(tempfile.mkdtemp())
 try:
-    write_run(result, folder / "out")
+    run_and_write(study, folder / "out", signal=signal)   # the command: the run and its files
     t2 = time.perf_counter()
     csv_mb = (folder / "out" / "timeseries.csv").stat().st_size / 1e6
 finally:
     shutil.rmtree(folder)
 print(json.dumps({"n": signal.n_samples, "seconds": t1 - t0, "memory_mb": peak,
                   "input_mb": 7 * 8 * signal.n_samples / 1e6, "before_mb": before,
-                  "files_seconds": t2 - t1, "files_memory_mb": rss(), "csv_mb": csv_mb}))
+                  "files_seconds": t2 - t1, "files_memory_mb": rss(), "csv_mb": csv_mb,
+                  "path": result.code_path["run"]}))
 """
 
 
 def bench_long_run(minutes: float) -> dict:
     """`workbench run` of the default drive repeated to ``minutes`` at 1 kHz, in a fresh process:
-    the time and peak resident memory (the whole process, input included) of ``run_study`` and
-    the report's figures (``_as_run``), then apart those of writing its files (``write_run``:
-    report, timeseries.csv, plots). Two such processes, one after the other; the row is the
-    faster, and ``first_seconds`` the first's time. On this virtual machine memory the guest has
-    not touched for a while costs about 1.2 s/GB to touch again (the host backs it anew: a fresh
+    the time and peak resident memory (the whole process, input included) of the run in blocks
+    and the report's figures (``blocks.run_in_blocks``, the command's path for a run longer
+    than a block), then of the whole command again with its files (``run_and_write``: report,
+    timeseries.csv, plots). Two such processes, one after the other; the row is the faster,
+    and ``first_seconds`` the first's time. On this virtual machine memory the guest has not
+    touched for a while costs about 1.2 s/GB to touch again (the host backs it anew: a fresh
     process's first GB took 1.37 s, its second 0.15 s; 8 GB 9.9 s, then 1.2 s), so the first
-    process, with about 3 GB of fresh memory, can take seconds longer for the same work."""
+    process can take longer for the same work."""
     def once() -> dict:
         child = subprocess.run([sys.executable, "-c", _LONG_RUN, str(minutes)], cwd=ROOT, check=True,
                                capture_output=True, text=True, env=dict(os.environ, PYTHONPATH=str(ROOT)))
@@ -156,11 +161,11 @@ def bench_long_run(minutes: float) -> dict:
     run = min(runs, key=lambda r: r["seconds"])
     n, seconds = run["n"], run["seconds"]
     return _row(f"run_3dof_{minutes:g}min_1khz", n, seconds, n, None, run["memory_mb"],
-                f"{n} samples ({n / 3.6e6:.2f} h at 1 kHz) through run_study + the report's figures in "
+                f"{n} samples ({n / 3.6e6:.2f} h at 1 kHz) run {run['path']} with the report's figures in "
                 f"{seconds:.1f} s (the first of two processes: {runs[0]['seconds']:.1f} s), "
                 f"{run['memory_mb']:.0f} MB peak resident memory (the input alone {run['input_mb']:.0f} MB; "
-                f"{run['before_mb']:.0f} MB before the run); then writing its files (report, "
-                f"{run['csv_mb']:.0f} MB timeseries.csv, plots) {run['files_seconds']:.1f} s more, "
+                f"{run['before_mb']:.0f} MB before the run, the input made); the whole command with its "
+                f"files (report, {run['csv_mb']:.0f} MB timeseries.csv, plots) {run['files_seconds']:.1f} s, "
                 f"{run['files_memory_mb']:.0f} MB peak; no baseline",
                 files_seconds=run["files_seconds"], files_peak_memory_mb=run["files_memory_mb"],
                 first_seconds=runs[0]["seconds"])

@@ -69,6 +69,23 @@ class TestCueingContract:
         assert all(col.shape == (sig.n_samples,) for col in res.columns.values())
         np.testing.assert_array_equal(m.t_s, sig.t_s)
 
+    def test_blocks_carry_on_into_the_whole_run_s_command(self, make):
+        """An algorithm that cues in blocks gives the whole run's command, sample for sample."""
+        sig = _busy_signal(n=1001)
+        algorithm = make()
+        blocks = algorithm.blocks(sig, 300)
+        if blocks is None:
+            return
+        blocks, whole = list(blocks), algorithm.run(sig)
+        assert [len(b.motion.t_s) for b in blocks] == [300, 300, 300, 101]
+        for name in ("t_s", "position_m", "velocity_mps", "acceleration_mps2", "euler_rad",
+                     "euler_rate_radps", "euler_acc_radps2"):
+            np.testing.assert_array_equal(np.concatenate([getattr(b.motion, name) for b in blocks]),
+                                          getattr(whole.motion, name), err_msg=name)
+        np.testing.assert_array_equal(np.vstack([b.desired_cues for b in blocks]), whole.desired_cues)
+        for name, channel in whole.channels.items():
+            np.testing.assert_array_equal(np.concatenate([b.channels[name] for b in blocks]), channel)
+
     def test_neutral_at_rest_and_the_rest_cue_desired(self, make):
         res = make().run(MotionSignal.at_rest(5.0, 0.01))
         m = res.motion
@@ -135,6 +152,23 @@ class TestPlatformContract:
         np.testing.assert_allclose(real.felt_cues, [[0, 0, G, 0, 0, 0]] * 25, atol=1e-9)
         np.testing.assert_allclose(real.pose.position_m, np.tile(platform.neutral_position_m, (25, 1)),
                                    atol=1e-9)
+
+    def test_a_blockwise_platform_realises_each_block_alone(self, platform):
+        """``Platform.blockwise``: the blocks of a command, realised one by one, make the whole
+        command's motion and nothing over the run besides."""
+        if not platform.blockwise:
+            return
+        command = _command(platform, 4.0, 0.2)
+        whole = platform.realise(command, G)
+        parts = []
+        for i0 in range(0, len(command.t_s), 150):
+            fields = dataclasses.fields(command)
+            part = PlatformMotion(*(getattr(command, f.name)[i0:i0 + 150] for f in fields))
+            parts.append(platform.realise(part, G))
+        assert not any(p.phases or p.deviations or p.diagnostics or p.reference is not None for p in parts)
+        for get in (lambda r: r.motion.position, lambda r: r.motion.velocity, lambda r: r.motion.acceleration,
+                    lambda r: r.felt_cues, lambda r: r.pose.position_m, lambda r: r.pose.euler_rad):
+            np.testing.assert_array_equal(np.vstack([get(p) for p in parts]), get(whole))
 
     def test_a_small_command_is_realised_inside_every_limit(self, platform):
         command = _command(platform, 4.0, 0.2)

@@ -259,10 +259,10 @@ def test_a_ctrl_c_that_casadi_swallows_still_stops_a_run_and_writes_nothing(tmp_
     """The signal's exception raised inside a CasADi call and swallowed there (as the robot's MPC
     study's start-up did: exit 0 and its output written after a Ctrl-C): `workbench run` still
     ends with 130 and writes nothing."""
-    import workbench.chain as chain
+    import workbench.reports.run_report as run_report
     from workbench import cli
 
-    monkeypatch.setattr(chain, "run_study", _swallowing(chain.run_study))
+    monkeypatch.setattr(run_report, "run_study", _swallowing(run_report.run_study))
     out = tmp_path / "out"
     study = ROOT / "studies" / "pneumatic_3dof_paper.toml"
     assert cli.main(["run", str(study), "--out", str(out), "--no-plots"]) == 130

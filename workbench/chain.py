@@ -19,12 +19,18 @@ from workbench.cueing.base import CueingResult
 from workbench.errors import InputError
 from workbench.evaluation.fidelity import AxisFidelity, ReproducedTransforms, cue_fidelity
 from workbench.evaluation.limits import LimitCheck, check_axes
-from workbench.evaluation.perception import PerceptionResult, evaluate_perception, perceive
-from workbench.platforms.base import AxisMotion, Deviation, Platform, Realisation
+from workbench.evaluation.perception import (
+    PerceptionResult,
+    evaluate_perception,
+    perceive,
+    perception_code_path,
+)
+from workbench.platforms.base import DOFS, AxisMotion, Deviation, Platform, Realisation
 from workbench.sources.motion import MotionSignal
 from workbench.study import Study
 
-__all__ = ["DeviationCheck", "RunResult", "run_study"]
+__all__ = ["DeviationCheck", "RunFigures", "RunResult", "Verdict", "at_control_period", "check_command",
+           "check_realisation", "pose_ranges", "run_study"]
 
 
 @dataclass(frozen=True)
@@ -43,8 +49,46 @@ class DeviationCheck:
         return self.first_exceeded_s is None
 
 
+@dataclass(frozen=True)
+class RunFigures:
+    """The figures of a run's arrays that its report gives: ``pose_ranges`` {"commanded" and
+    "made": {DOF: [lowest, highest]}} [m, rad]; ``deviations`` {name: {"unit", "peak", "rms",
+    "tolerance"}}; ``braking_share`` {axis: share of samples the safety filter braked} or None;
+    ``phase_durations_s`` {phase: duration [s]}."""
+
+    pose_ranges: dict
+    deviations: dict
+    braking_share: dict | None
+    phase_durations_s: dict
+
+
+def pose_ranges(pose) -> dict[str, list[float]]:
+    """{DOF: [lowest, highest]} of a ``Pose`` (its position [m] and Euler angles [rad])."""
+    columns = [*pose.position_m.T, *pose.euler_rad.T]
+    return {d: [float(c.min()), float(c.max())] for d, c in zip(DOFS, columns, strict=True)}
+
+
+class Verdict:
+    """PASS and its parts, from ``limits``, ``phase_limits`` and ``tolerances``."""
+
+    @property
+    def limits_passed(self) -> bool:
+        """True only if no axis exceeds a limit on any sample of the run and of its phases."""
+        return self.limits.passed and all(c.passed for c in self.phase_limits.values())
+
+    @property
+    def tolerances_passed(self) -> bool:
+        """True only if the motion made stays within every tolerance of the motion commanded."""
+        return all(c.passed for c in self.tolerances)
+
+    @property
+    def passed(self) -> bool:
+        """The verdict: every limit held and the motion is the one asked for within tolerance."""
+        return self.limits_passed and self.tolerances_passed
+
+
 @dataclass(frozen=True, eq=False)
-class RunResult:
+class RunResult(Verdict):
     """Everything one run computed.
 
     signal: the vehicle motion (resampled to the platform's control period if it has one).
@@ -118,19 +162,31 @@ class RunResult:
         return self.realisation.felt_cues
 
     @property
-    def limits_passed(self) -> bool:
-        """True only if no axis exceeds a limit on any sample of the run and of its phases."""
-        return self.limits.passed and all(c.passed for c in self.phase_limits.values())
+    def code_path(self) -> dict[str, str]:
+        """Which implementation ran each part of the chain, for the report."""
+        return {**self.cueing.code_path, **self.realisation.code_path,
+                "perception": perception_code_path(self.study.perception, self.signal.period_s)}
 
     @property
-    def tolerances_passed(self) -> bool:
-        """True only if the motion made stays within every tolerance of the motion commanded."""
-        return all(c.passed for c in self.tolerances)
+    def notes(self) -> tuple[str, ...]:
+        return self.realisation.notes
 
     @property
-    def passed(self) -> bool:
-        """The verdict: every limit held and the motion is the one asked for within tolerance."""
-        return self.limits_passed and self.tolerances_passed
+    def diagnostics(self) -> dict:
+        return self.realisation.diagnostics
+
+    @functools.cached_property
+    def figures(self) -> RunFigures:
+        real = self.realisation
+        names = [a.name for a in self.platform.axes]
+        return RunFigures(
+            {"commanded": pose_ranges(real.commanded_pose), "made": pose_ranges(real.pose)},
+            {name: {"unit": d.unit, "peak": float(np.max(np.abs(d.series))),
+                    "rms": float(np.sqrt(np.mean(d.series ** 2))), "tolerance": d.tolerance}
+             for name, d in real.deviations.items()},
+            None if real.braking is None else {name: float(real.braking[:, j].mean())
+                                               for j, name in enumerate(names)},
+            {name: float(m.t_s[-1] - m.t_s[0]) for name, m in real.phases.items()})
 
 
 def _check(platform: Platform, motion: AxisMotion) -> LimitCheck:
@@ -147,25 +203,15 @@ def run_study(study: Study, signal: MotionSignal | None = None, platform: Platfo
     signal = study.load_signal() if signal is None else signal
     try:
         platform = study.platform.build() if platform is None else platform
-        period = platform.control_period_s
-        if period is not None and abs(signal.period_s - period) > 1e-9 * period:
-            if period > signal.duration_s:
-                raise InputError(f"platform: its control period ({period:g} s) is longer than the input "
-                                 f"({signal.duration_s:g} s)")
-            check_samples(signal.duration_s, period, "platform: at its control period",
-                          "lengthen the platform's control period or shorten the input")
-            signal = signal.resampled(period)
+        signal = at_control_period(signal, platform)
         if cueing is None:
             algorithm = study.cueing.build(platform, study)
             cueing, cueing_params = algorithm.run(signal), algorithm.params
-        m = cueing.motion
-        _finite(m.t_s, (m.position_m, m.euler_rad, m.acceleration_mps2, m.euler_acc_radps2),
-                "the cueing algorithm's command")
+        check_command(cueing)
         gravity = study.cueing.gravity_mps2
         real = (platform.realise(cueing.motion, gravity) if cueing.axes is None
                 else platform.realise_axes(cueing.axes, gravity))
-        _finite(real.motion.t_s, (real.motion.position, real.motion.acceleration, real.felt_cues),
-                f"the platform's motion ({platform.axis_kind}s and felt cues)")
+        check_realisation(real, platform)
     except InputError as exc:
         raise InputError(f"{study.path}: {exc}") from None
     tolerances = {**study.platform.tolerances, **study.tolerances}
@@ -175,6 +221,43 @@ def run_study(study: Study, signal: MotionSignal | None = None, platform: Platfo
         study, signal, platform, cueing, cueing_params, real, _check(platform, real.motion),
         {name: _check(platform, m) for name, m in real.phases.items()},
         None if real.reference is None else _check(platform, real.reference), checks)
+
+
+def at_control_period(signal: MotionSignal, platform: Platform) -> MotionSignal:
+    """``signal`` resampled to the platform's control period, where it has one."""
+    period = platform.control_period_s
+    if period is None or abs(signal.period_s - period) <= 1e-9 * period:
+        return signal
+    if period > signal.duration_s:
+        raise InputError(f"platform: its control period ({period:g} s) is longer than the input "
+                         f"({signal.duration_s:g} s)")
+    check_samples(signal.duration_s, period, "platform: at its control period",
+                  "lengthen the platform's control period or shorten the input")
+    return signal.resampled(period)
+
+
+def check_command(cueing: CueingResult) -> None:
+    """InputError where the cueing algorithm's command is not finite (``_check_finite``)."""
+    m = cueing.motion
+    _check_finite(m.t_s, (m.position_m, m.euler_rad, m.acceleration_mps2, m.euler_acc_radps2),
+                  "the cueing algorithm's command")
+
+
+def check_realisation(real: Realisation, platform: Platform) -> None:
+    """InputError where the platform's motion or its felt cues are not finite."""
+    _check_finite(real.motion.t_s, (real.motion.position, real.motion.acceleration, real.felt_cues),
+                  f"the platform's motion ({platform.axis_kind}s and felt cues)")
+
+
+def _check_finite(t_s: np.ndarray, arrays, what: str) -> None:
+    """InputError if any of ``arrays`` (each (N, k)) is not finite: parameters beyond what the
+    numerics can represent, said where it first happens instead of a garbage report (checked in
+    place: no copy of the run's arrays)."""
+    firsts = [int(np.argmax(~np.isfinite(a).all(axis=1))) for a in arrays if not np.isfinite(a).all()]
+    if firsts:
+        raise InputError(f"{what} is not finite from t = {t_s[min(firsts)]:g} s: a parameter is out of "
+                         "the range the chain can compute (check the magnitudes of the cueing and platform "
+                         "parameters)")
 
 
 _VEHICLE_PERCEIVED: dict[int, tuple] = {}
@@ -194,17 +277,6 @@ def _vehicle_perceived(signal: MotionSignal, model, cues) -> np.ndarray:
         _VEHICLE_PERCEIVED.clear()
     _VEHICLE_PERCEIVED[key] = (weakref.ref(signal), model, perceived)
     return perceived
-
-
-def _finite(t_s: np.ndarray, arrays, what: str) -> None:
-    """InputError if any of ``arrays`` (each (N, k)) is not finite: parameters beyond what the
-    numerics can represent, said where it first happens instead of a garbage report (checked in
-    place: no copy of the run's arrays)."""
-    firsts = [int(np.argmax(~np.isfinite(a).all(axis=1))) for a in arrays if not np.isfinite(a).all()]
-    if firsts:
-        raise InputError(f"{what} is not finite from t = {t_s[min(firsts)]:g} s: a parameter is out of "
-                         "the range the chain can compute (check the magnitudes of the cueing and platform "
-                         "parameters)")
 
 
 def _tolerance_check(name: str, deviation: Deviation, tolerance: float, t_s: np.ndarray) -> DeviationCheck:

@@ -51,17 +51,15 @@ def _number(x: float | None, fmt: str, scale: float = 1.0) -> str:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from workbench.chain import run_study
-    from workbench.reports import write_run
     from workbench.reports.output import check_destination
+    from workbench.reports.run_report import run_and_write
     from workbench.study import load_study
 
     study = load_study(args.study)
     out = Path(args.out) if args.out else Path("results") / study.name
     check_destination(out, "run", study.name, args.force, study.files())  # before the simulation
     with interruptible():   # a Ctrl-C inside CasADi stops it too (SWIG may swallow the exception)
-        result = run_study(study)
-    write_run(result, out, force=args.force, plots=not args.no_plots)
+        result = run_and_write(study, out, force=args.force, plots=not args.no_plots, progress=_progress)
     verdict = "PASS" if result.passed else "FAIL"
     kind = result.platform.axis_kind
     print(f"{study.name}: {verdict} ({result.t_s.size} samples, {result.signal.duration_s:.1f} s, "

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -80,3 +81,9 @@ class CueingAlgorithm(ABC):
     @abstractmethod
     def run(self, signal: MotionSignal) -> CueingResult:
         """Cue a uniformly sampled signal (raises InputError if it is not uniform)."""
+
+    def blocks(self, signal: MotionSignal, size: int) -> Iterator[CueingResult] | None:
+        """``run``'s command block by block, of samples [0, size), [size, 2 size), ... (the last
+        shorter), each carrying on from the one before: a long run in bounded memory
+        (``workbench.blocks``). None where the algorithm cues only whole signals."""
+        return None

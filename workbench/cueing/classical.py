@@ -38,6 +38,7 @@ sample period shrinks (tests/test_classical.py).
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -242,12 +243,15 @@ def _freqresp(num, den, omega: float) -> complex:
     return complex(np.polyval(num, s) / np.polyval(den, s))
 
 
-def _check_asin(u: np.ndarray, where: str) -> None:
-    if np.any(np.abs(u) >= 1.0):
-        k = int(np.argmax(np.abs(u) >= 1.0))
+def _check_asin(u: np.ndarray, i0: int) -> None:
+    """InputError at the first sample where the tilt's asin arguments u (n, 2: pitch, roll; the
+    run's samples i0 ..) reach 1 in size."""
+    beyond = np.abs(u) >= 1.0
+    if beyond.any():
+        k, j = divmod(int(np.argmax(beyond.ravel())), 2)   # the first sample, pitch before roll
         raise InputError(
-            f"tilt coordination: {where} needs asin({u[k]:.3f}) at sample {k}, i.e. a sustained cue "
-            "beyond 1 g; lower the specific-force scale or set cueing.tilt.max_angle_rad"
+            f"tilt coordination: {('pitch', 'roll')[j]} needs asin({u[k, j]:.3f}) at sample {i0 + k}, i.e. a "
+            "sustained cue beyond 1 g; lower the specific-force scale or set cueing.tilt.max_angle_rad"
         )
 
 
@@ -259,23 +263,33 @@ class ClassicalWashout(CueingAlgorithm):
 
     def run(self, signal: MotionSignal) -> CueingResult:
         """The desired motion, through the washout's one definition (``classical_step``)."""
+        return next(self.blocks(signal, signal.n_samples))
+
+    def blocks(self, signal: MotionSignal, size: int) -> Iterator[CueingResult]:
+        """``run``'s command in blocks of ``size`` samples, the step's state carried over."""
         from workbench.cueing import classical_step as cs
 
         p, tc = self.params, self.params.tilt
         p.check_period(signal.period_s)
         model = cs.washout_model(tc.mode, math.isfinite(tc.max_angle_rad), math.isfinite(tc.max_rate_radps))
-        y = model.run(signal.specific_force_mps2, signal.angular_velocity_radps,
-                      cs.parameter_vector(p, signal.period_s))
+        outputs = model.blocks(signal.specific_force_mps2, signal.angular_velocity_radps,
+                               cs.parameter_vector(p, signal.period_s), size)
+        code_path = {"cueing": f"classical washout step (classical_step.py), {model.loop.code_path}"}
+        return (self._result(signal.t_s[i0:i0 + len(y)], y, i0, code_path)
+                for i0, y in zip(range(0, signal.n_samples, size), outputs))
+
+    def _result(self, t_s: np.ndarray, y: np.ndarray, i0: int, code_path: dict) -> CueingResult:
+        """The command of samples i0 .. from the step's outputs y (n, 38) at times t_s (n,)."""
+        from workbench.cueing import classical_step as cs
+
         out = {name: y[:, part] for name, part in cs.OUTPUTS.items()}
-        if tc.mode == "exact":
-            for j, which in enumerate(("pitch", "roll")):
-                _check_asin(out["tilt_asin_arguments"][:, j], which)
-        motion = PlatformMotion(signal.t_s, *(out[k] for k in (
+        if self.params.tilt.mode == "exact":
+            _check_asin(out["tilt_asin_arguments"], i0)
+        motion = PlatformMotion(t_s, *(out[k] for k in (
             "position_m", "velocity_mps", "acceleration_mps2", "euler_rad", "euler_rate_radps",
             "euler_acc_radps2")))
         channels = {k: out[k] for k in ("tilt_euler_rad", "tilt_euler_rate_radps", "high_pass_euler_rad",
                                         "base_frame_acceleration_mps2")}
         tilt = out["tilt_euler_rad"]
         columns = {"tilt_roll_rad": tilt[:, 0], "tilt_pitch_rad": tilt[:, 1]}
-        return CueingResult(motion, out["shaped_cues"], channels, columns,
-                            {"cueing": f"classical washout step (classical_step.py), {model.loop.code_path}"})
+        return CueingResult(motion, out["shaped_cues"], channels, columns, code_path)

@@ -77,15 +77,22 @@ def parameter_vector(params, period_s: float) -> np.ndarray:
     return np.array([value(path) for path in PARAMETERS[:-1]] + [float(period_s)])
 
 
-def step_inputs(f: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """(N, 16) step inputs for specific force f and angular velocity w (N, 3) each: row k holds
-    sample k's (f, w, first-sample flag, last-sample flag) and then sample k + 1's (the last
-    sample's repeated), as overlapping views of one (N + 1, 8) table (``held_pairs``)."""
+def step_inputs(f: np.ndarray, w: np.ndarray, i0: int = 0, i1: int | None = None) -> np.ndarray:
+    """(i1 - i0, 16) step inputs of samples i0 .. i1 - 1 (default all) of a run of specific force
+    f and angular velocity w (N, 3) each: row k holds sample k's (f, w, first-sample flag,
+    last-sample flag) and then sample k + 1's (the run's last sample's repeated), as overlapping
+    views of one table (``held_pairs``): a run in blocks steps through the same rows."""
     n = len(f)
-    table = np.empty((n + 1, N_INPUTS // 2))
-    table[:n, 0:3], table[:n, 3:6], table[:n, 6:] = f, w, 0.0
-    table[0, 6] = table[n - 1, 7] = 1.0
-    return held_pairs(table)
+    i1 = n if i1 is None else i1
+    end = min(i1 + 1, n)   # the samples, and the next where the run goes on
+    m = end - i0
+    table = np.empty((m + 1, N_INPUTS // 2))
+    table[:m, 0:3], table[:m, 3:6], table[:m, 6:] = f[i0:end], w[i0:end], 0.0
+    if i0 == 0:
+        table[0, 6] = 1.0
+    if end == n:
+        table[m - 1, 7] = 1.0
+    return held_pairs(table)[:i1 - i0]
 
 
 # -- the tilt coordination's jets: (value, first derivative, second derivative) of expressions --
@@ -218,9 +225,16 @@ class WashoutModel:
 
     def run(self, f: np.ndarray, w: np.ndarray, parameters: np.ndarray) -> np.ndarray:
         """(N, 38) outputs for vehicle cues f, w (N, 3) and a ``parameter_vector``."""
+        return next(self.blocks(f, w, parameters, len(f)))
+
+    def blocks(self, f: np.ndarray, w: np.ndarray, parameters: np.ndarray, size: int):
+        """The outputs of ``run`` block by block, (size, 38) each (the last block shorter): the
+        state carried from block to block, the same arithmetic, the same numbers."""
         c = np.asarray(self.coefficients(parameters)).ravel()
-        x0 = np.asarray(self.initial(f[0], w[0], c)).ravel()
-        return self.loop.run(x0, step_inputs(f, w), c)[1]
+        x = np.asarray(self.initial(f[0], w[0], c)).ravel()
+        for i0 in range(0, len(f), size):
+            x, y = self.loop.run(x, step_inputs(f, w, i0, min(i0 + size, len(f))), c)
+            yield y
 
 
 @functools.lru_cache(maxsize=16)

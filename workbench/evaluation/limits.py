@@ -22,7 +22,8 @@ import numpy as np
 from workbench.config import check_positive
 from workbench.errors import InputError
 
-__all__ = ["KINDS", "ROUND_OFF", "Axis", "AxisCheck", "AxisLimits", "LimitCheck", "check_axes", "mean_jerk"]
+__all__ = ["KINDS", "ROUND_OFF", "Axis", "AxisCheck", "AxisLimits", "LimitCheck", "RunningLimits",
+           "check_axes", "mean_jerk"]
 
 ROUND_OFF = 1e-9
 KINDS = ("position", "velocity", "acceleration", "jerk")
@@ -189,26 +190,71 @@ def check_axes(t_s: np.ndarray, axes: tuple[Axis, ...], position: np.ndarray, ve
     ``mean_jerk``) against every axis' limits, on every sample at times ``t_s`` (N,)."""
     t = np.asarray(t_s, dtype=float)
     period = float((t[-1] - t[0]) / (t.size - 1)) if t.size > 1 else 0.0
-    acceleration = np.asarray(acceleration, dtype=float)
-    jerk = mean_jerk(acceleration, period) if period > 0 else np.zeros_like(acceleration)
-    checks = []
-    for j, axis in enumerate(axes):
-        lim = axis.limits
-        p = position[:, j]
-        finite_p = np.isfinite(p).all()
-        tol = ROUND_OFF * lim.half_range
-        beyond = {"position": ~((p >= lim.min_position - tol) & (p <= lim.max_position + tol))}
-        peaks = {}
-        rates = (("velocity", velocity[:, j]), ("acceleration", acceleration[:, j]), ("jerk", jerk[:, j]))
-        for kind, values in rates:
-            size = np.abs(values)
-            peaks[kind] = float(np.max(size)) if np.isfinite(size).all() else math.inf
-            limit = lim.limit(kind)
-            if limit is not None:
-                beyond[kind] = ~(size <= limit * (1 + ROUND_OFF))   # NaN counts as beyond
-        seconds = {k: float(np.count_nonzero(beyond[k]) * period) if k in beyond else None for k in KINDS}
-        first = {k: float(t[np.argmax(beyond[k])]) if k in beyond and beyond[k].any() else None
-                 for k in KINDS}
-        checks.append(AxisCheck(axis, float(np.min(p)) if finite_p else -math.inf,
-                                float(np.max(p)) if finite_p else math.inf, peaks, seconds, first))
-    return LimitCheck(period, tuple(checks))
+    running = RunningLimits(axes, period)
+    running.add(t, position, velocity, acceleration)
+    return running.result()
+
+
+class RunningLimits:
+    """``check_axes`` over a run given block by block (``add``, in time order): each block's
+    samples but its last are checked as they come, the last with the next block's first
+    acceleration (its jerk), or with jerk 0 at the run's end (``result``). ``period_s``: the
+    run's sample period (0: a single sample, no jerk)."""
+
+    def __init__(self, axes: tuple[Axis, ...], period_s: float):
+        self.axes, self.period_s = axes, period_s
+        self._parts: list[list[tuple]] = [[] for _ in axes]
+        self._held = None   # the last sample (t, p, v, a), its jerk not yet known
+
+    def add(self, t_s: np.ndarray, position: np.ndarray, velocity: np.ndarray,
+            acceleration: np.ndarray) -> None:
+        """(n,) times and (n, n_axes) positions, velocities, accelerations of the next samples."""
+        t, acceleration = np.asarray(t_s, dtype=float), np.asarray(acceleration, dtype=float)
+        if self._held is not None:
+            self._check(*self._held, acceleration[:1])
+        self._check(t[:-1], position[:-1], velocity[:-1], acceleration[:-1], acceleration[1:])
+        self._held = (t[-1:], position[-1:], velocity[-1:], acceleration[-1:])
+
+    def result(self) -> LimitCheck:
+        if self._held is not None:
+            self._check(*self._held, None)
+            self._held = None
+        return LimitCheck(self.period_s, tuple(_merged(axis, parts, self.period_s)
+                                             for axis, parts in zip(self.axes, self._parts, strict=True)))
+
+    def _check(self, t, position, velocity, acceleration, acceleration_next) -> None:
+        """Samples (k,) whose next accelerations are ``acceleration_next`` (None: jerk 0)."""
+        if not len(t):
+            return
+        jerk = (np.zeros_like(acceleration) if acceleration_next is None or self.period_s <= 0
+                else (acceleration_next - acceleration) / self.period_s)
+        for j, axis in enumerate(self.axes):
+            lim = axis.limits
+            p = position[:, j]
+            finite_p = np.isfinite(p).all()
+            tol = ROUND_OFF * lim.half_range
+            beyond = {"position": ~((p >= lim.min_position - tol) & (p <= lim.max_position + tol))}
+            peaks = {}
+            for kind, values in (("velocity", velocity[:, j]), ("acceleration", acceleration[:, j]),
+                                 ("jerk", jerk[:, j])):
+                size = np.abs(values)
+                peaks[kind] = float(np.max(size)) if np.isfinite(size).all() else math.inf
+                limit = lim.limit(kind)
+                if limit is not None:
+                    beyond[kind] = ~(size <= limit * (1 + ROUND_OFF))   # NaN counts as beyond
+            counts = {k: int(np.count_nonzero(b)) for k, b in beyond.items()}
+            first = {k: float(t[np.argmax(b)]) for k, b in beyond.items() if counts[k]}
+            self._parts[j].append((float(np.min(p)) if finite_p else -math.inf,
+                                   float(np.max(p)) if finite_p else math.inf, peaks, counts, first))
+
+
+
+def _merged(axis: Axis, parts: list[tuple], period_s: float) -> AxisCheck:
+    """One ``AxisCheck`` of the checks of consecutive parts of a run: (lowest, highest, peaks,
+    samples beyond, first time beyond) each."""
+    kinds = [k for k in KINDS if k == "position" or axis.limits.limit(k) is not None]
+    peaks = {k: max(part[2][k] for part in parts) for k in KINDS[1:]}
+    seconds = {k: float(sum(part[3][k] for part in parts) * period_s) if k in kinds else None for k in KINDS}
+    first = {k: next((part[4][k] for part in parts if k in part[4]), None) for k in KINDS}
+    return AxisCheck(axis, min(part[0] for part in parts), max(part[1] for part in parts), peaks, seconds,
+                     first)

@@ -30,8 +30,8 @@ from workbench.evaluation.fidelity import AXES, AxisFidelity, pearson
 from workbench.steps import StepLoop, held_pairs
 
 __all__ = ["CanalModel", "OtolithModel", "PerceptionMetrics", "PerceptionModel", "PerceptionResult",
-           "SensorModel", "evaluate_perception", "perceive", "perception_code_path", "perception_metrics",
-           "sensor_model"]
+           "Perceiver", "SensorModel", "evaluate_perception", "perceive", "perception_code_path",
+           "perception_metrics", "sensor_model"]
 
 
 @dataclass(frozen=True)
@@ -195,15 +195,41 @@ def perception_code_path(model: PerceptionModel, period_s: float) -> str:
 def perceive(model: PerceptionModel, cues: np.ndarray, period_s: float) -> np.ndarray:
     """(N, 6) cues (fx, fy, fz [m/s^2], wx, wy, wz [rad/s]) -> (N, 6) perceived cues, each sensor
     settled on the first sample (compiled, ``SensorModel``)."""
-    sensors = sensor_model(model, period_s)
     cues = np.asarray(cues, dtype=float)
-    first, n = cues[0].copy(), len(cues)
-    deviations = np.empty((n + 1, 6))   # from the first sample
-    np.subtract(cues, first, out=deviations[:n])
-    u = held_pairs(deviations)          # row k: (v_k, v_k+1)
-    _, y = _sensor_loop(sensors.step).run(np.zeros(sensors.n_states), u, sensors.coefficients)
-    y += sensors.dc * first
-    return y
+    return Perceiver(model, period_s, cues[0])(cues, last=True)
+
+
+class Perceiver:
+    """The six sensors of ``model`` at ``period_s`` over a run given block by block, settled on
+    the run's ``first`` sample (6,): ``perceiver(block (n, 6), last) -> (n, 6)`` perceived cues.
+    The sensors advance from a sample to the next with both (inputs linear between samples), so
+    a block's last sample is perceived now and advanced past with the next block."""
+
+    def __init__(self, model: PerceptionModel, period_s: float, first: np.ndarray):
+        self.sensors = sensor_model(model, period_s)
+        self.loop = _sensor_loop(self.sensors.step)
+        self.first = np.array(first, dtype=float)
+        self._x, self._held = np.zeros(self.sensors.n_states), None
+
+    def __call__(self, cues: np.ndarray, last: bool) -> np.ndarray:
+        """(n, 6) perceived cues of the run's next n samples ``cues``; ``last``: the run ends here."""
+        held = self._held is not None
+        n = len(cues) + held
+        deviations = np.empty((n + 1, 6))   # from the first sample; row k with row k + 1: held_pairs
+        if held:
+            deviations[0] = self._held
+        np.subtract(cues, self.first, out=deviations[held:n])
+        u = held_pairs(deviations)          # row k: (v_k, v_k+1), the last (v_n-1, v_n-1)
+        c = self.sensors.coefficients
+        if last:
+            _, y = self.loop.run(self._x, u, c)
+        else:   # the block's last sample's output now, its advance with the next block's first
+            self._x, y_ahead = self.loop.run(self._x, u[:-1], c)
+            y = np.vstack([y_ahead, self.loop.run(self._x, u[-1:], c)[1]])
+            self._held = deviations[n - 1].copy()
+        y = y[held:]
+        y += self.sensors.dc * self.first
+        return y
 
 
 @dataclass(frozen=True)

@@ -124,6 +124,10 @@ class Platform(ABC):
     control_period_s: float | None = None
     realised_dofs: tuple[str, ...] = DOFS
     """The commanded degrees of freedom the platform realises (the others it drops)."""
+    blockwise: bool = False
+    """Whether ``realise`` of a command's blocks one after the other makes the whole command's
+    motion, block by block (no state carried, no phases, references, deviations nor figures over
+    the run): a long run then goes in blocks (``workbench.blocks``)."""
 
     @property
     @abstractmethod

@@ -121,6 +121,9 @@ class LegKinematics(ABC):
     realised_dofs: tuple[str, ...] = ("x", "y", "z", "roll", "pitch", "yaw")
     notes: tuple[str, ...] = ()
     """Sentences for the report, e.g. which commanded degrees of freedom the mechanism drops."""
+    diagnoses: bool = True
+    """Whether ``inverse_kinematics`` gives figures over the whole run (``diagnostics``): a run
+    of such kinematics does not go in blocks (``Platform.blockwise``)."""
 
     @property
     @abstractmethod
@@ -177,6 +180,11 @@ class ParallelPlatform(Platform):
     @property
     def neutral_position_m(self) -> np.ndarray:
         return self.kinematics.neutral_position_m
+
+    @property
+    def blockwise(self) -> bool:
+        """Ideal legs of kinematics without figures over the run: no state from sample to sample."""
+        return self.tracking.tracker == "ideal" and not self.kinematics.diagnoses
 
     def tracker(self, period_s: float) -> RuckigTracker | None:
         """The legs' tracker at ``period_s`` (None: ideal, the legs follow their references)."""

@@ -16,7 +16,7 @@ import numpy as np
 
 from workbench import native
 
-__all__ = ["DIGITS", "write_columns"]
+__all__ = ["DIGITS", "append_columns", "write_columns", "write_header"]
 
 DIGITS = 10
 """Significant digits of every value ("%.10g")."""
@@ -37,38 +37,47 @@ def _library() -> ctypes.CDLL | None:
 def write_columns(path: Path, columns: dict[str, np.ndarray]) -> None:
     """Write named (N,) columns to ``path`` as CSV: a header line of the names, then one row per
     sample, each value with ``DIGITS`` significant digits."""
-    names = list(columns)
-    values = [np.asarray(columns[name], dtype=np.float64) for name in names]
+    with open(path, "wb") as fh:
+        write_header(fh, columns)
+        append_columns(fh, columns)
+
+
+def write_header(fh, columns: dict[str, np.ndarray]) -> None:
+    """The header line of ``columns``' names into the binary file ``fh``."""
+    fh.write((",".join(columns) + "\n").encode())
+
+
+def append_columns(fh, columns: dict[str, np.ndarray]) -> None:
+    """The rows of named (N,) columns (``write_columns``, no header) into the binary file ``fh``."""
+    values = [np.asarray(v, dtype=np.float64) for v in columns.values()]
     n = len(values[0]) if values else 0
     if any(v.shape != (n,) for v in values):
-        raise ValueError(f"{path.name}: columns of different lengths or not 1-D")
+        raise ValueError(f"{getattr(fh, 'name', 'CSV')}: columns of different lengths or not 1-D")
     lib = _library()
-    with open(path, "wb") as fh:
-        fh.write((",".join(names) + "\n").encode())
-        if lib is None or not values:
-            for k0 in range(0, n, BLOCK_ROWS):
-                np.savetxt(fh, np.column_stack([v[k0:k0 + BLOCK_ROWS] for v in values]), delimiter=",",
-                           fmt=f"%.{DIGITS}g")
-            return
-        values = [v if v.strides[0] % 8 == 0 else np.ascontiguousarray(v) for v in values]
-        pointers = (ctypes.c_void_p * len(values))(*(v.ctypes.data for v in values))
-        strides = np.array([v.strides[0] // 8 for v in values], dtype=np.int64)
-        capacity = BLOCK_ROWS * len(values) * 32   # a value takes at most 24 bytes and its separator
+    if lib is None or not values:
+        for k0 in range(0, n, BLOCK_ROWS):
+            np.savetxt(fh, np.column_stack([v[k0:k0 + BLOCK_ROWS] for v in values]), delimiter=",",
+                       fmt=f"%.{DIGITS}g")
+        return
+    values = [v if v.strides[0] % 8 == 0 else np.ascontiguousarray(v) for v in values]
+    pointers = (ctypes.c_void_p * len(values))(*(v.ctypes.data for v in values))
+    strides = np.array([v.strides[0] // 8 for v in values], dtype=np.int64)
+    capacity = BLOCK_ROWS * len(values) * 32   # a value takes at most 24 bytes and its separator
 
-        def block(k0: int) -> bytes:   # ctypes lets go of the GIL: blocks format on every core
-            buffer = ctypes.create_string_buffer(capacity)
-            size = lib.wb_csv_rows(len(values), pointers, strides.ctypes.data, k0, min(BLOCK_ROWS, n - k0),
-                                   DIGITS, buffer, capacity)
-            if size < 0:
-                raise RuntimeError(f"{path.name}: a block of rows did not fit its buffer")
-            return ctypes.string_at(buffer, size)
+    def block(k0: int) -> bytes:   # ctypes lets go of the GIL: blocks format on every core
+        buffer = ctypes.create_string_buffer(capacity)
+        size = lib.wb_csv_rows(len(values), pointers, strides.ctypes.data, k0, min(BLOCK_ROWS, n - k0),
+                               DIGITS, buffer, capacity)
+        if size < 0:
+            raise RuntimeError(f"{getattr(fh, 'name', 'CSV')}: a block of rows did not fit its buffer")
+        return ctypes.string_at(buffer, size)
 
-        workers = min(os.cpu_count() or 1, 8)
-        with ThreadPoolExecutor(workers) as pool:
-            pending: deque = deque()
-            for k0 in range(0, n, BLOCK_ROWS):
-                pending.append(pool.submit(block, k0))
-                if len(pending) > 2 * workers:   # a few blocks in flight: memory stays bounded
-                    fh.write(pending.popleft().result())
-            while pending:
+    workers = min(os.cpu_count() or 1, 8)
+    with ThreadPoolExecutor(workers) as pool:
+        pending: deque = deque()
+        for k0 in range(0, n, BLOCK_ROWS):
+            pending.append(pool.submit(block, k0))
+            if len(pending) > 2 * workers:   # a few blocks in flight: memory stays bounded
                 fh.write(pending.popleft().result())
+        while pending:
+            fh.write(pending.popleft().result())

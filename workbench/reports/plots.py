@@ -1,4 +1,5 @@
-"""Plots of one run (PNG), the same for every platform. They only draw a ``RunResult``.
+"""Plots of one run (PNG), the same for every platform. They only draw a run's named series
+(``Series``: timeseries.csv's columns) and its figures.
 
 Figures are matplotlib ``Figure`` objects written straight to files (``figure()``): no pyplot,
 so no back end is chosen and a program that imports workbench keeps its own.
@@ -7,16 +8,13 @@ so no back end is chosen and a program that imports workbench keeps its own.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from workbench.evaluation.fidelity import AXES, UNITS
 
-if TYPE_CHECKING:
-    from workbench.chain import RunResult
-
-__all__ = ["cue_grid", "figure", "plot_names", "save", "thinned", "write_plots"]
+__all__ = ["Series", "ThinnedSeries", "cue_grid", "cue_names", "figure", "plot_names", "save", "thinned",
+           "write_plots"]
 
 _SOLID = {"lw": 1.2}
 MAX_POINTS = 4000
@@ -42,8 +40,59 @@ def thinned(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS) -> tuple
     return t[keep], y[keep]
 
 
-def _line(ax, t, y, *args, **style):
-    return ax.plot(*thinned(t, y), *args, **style)
+class Series:
+    """The named series a run's plots draw (timeseries.csv's columns, and any others by name)
+    over times ``t`` (N,): ``line(name)`` thinned for drawing, ``strided(name)`` every step-th
+    sample (a path, a band: ``MAX_POINTS`` of them at most; "t_s": the times)."""
+
+    def __init__(self, t: np.ndarray, columns: dict[str, np.ndarray]):
+        self.t, self.columns = t, columns
+        self.step = max(1, len(t) // MAX_POINTS)
+
+    def line(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        return thinned(self.t, self.columns[name])
+
+    def strided(self, name: str) -> np.ndarray:
+        return (self.t if name == "t_s" else self.columns[name])[::self.step]
+
+
+class ThinnedSeries:
+    """``Series`` of a run of n samples given block by block (``add``: the next samples' columns),
+    keeping per column the first and last sample and each bucket's minimum and maximum (buckets
+    of ``thinned``'s size, cut at the blocks' ends) and every step-th sample: no peak is lost,
+    and memory does not grow with the run."""
+
+    def __init__(self, n: int):
+        self.n, self.size = n, -(-n // (MAX_POINTS // 2)) if n > MAX_POINTS else 1
+        self.step = max(1, n // MAX_POINTS)
+        self._kept: dict[str, list] = {}
+        self._strided: dict[str, list] = {}
+
+    def add(self, i0: int, columns: dict[str, np.ndarray]) -> None:
+        m = len(columns["t_s"])
+        edges = np.unique(np.concatenate([[0], np.arange(-i0 % self.size, m, self.size), [m]]))
+        keep = None
+        every = np.arange(-i0 % self.step, m, self.step)
+        for name, values in columns.items():
+            values = np.asarray(values, dtype=float)
+            lows, highs = (np.minimum.reduceat(values, edges[:-1]), np.maximum.reduceat(values, edges[:-1]))
+            rows = []
+            for a, b, lo, hi in zip(edges[:-1], edges[1:], lows, highs, strict=True):
+                piece = values[a:b]
+                rows += [a + int(np.argmax(piece == lo)), a + int(np.argmax(piece == hi))]
+            ends = ([0] if i0 == 0 else []) + ([m - 1] if i0 + m == self.n else [])
+            keep = np.unique(np.array(rows + ends))
+            self._kept.setdefault(name, []).append((columns["t_s"][keep], values[keep]))
+            self._strided.setdefault(name, []).append(values[every])
+
+    def line(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        parts = self._kept[name]
+        return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+
+    def strided(self, name: str) -> np.ndarray:
+        return np.concatenate(self._strided[name])
+
+
 _DASHED = {"lw": 1.0, "ls": "--"}
 
 
@@ -66,50 +115,59 @@ def save(fig, path: Path, dpi: int = 110) -> None:
     fig.savefig(path, dpi=dpi)
 
 
-def _drawers(result: RunResult) -> dict:
-    """Every plot of ``result``: file name -> function drawing it into a path."""
-    real, name = result.realisation, result.study.name
+def cue_names(tag: str) -> list[str]:
+    """The timeseries.csv columns of cues ``tag`` (``reports.run_report.cue_columns``), ``AXES`` order."""
+    return [f"{a[0]}{a[1]}_{tag}_{'mps2' if a[0] == 'f' else 'radps'}" for a in AXES]
+
+
+def _cues(series, tag: str) -> list[tuple[np.ndarray, np.ndarray]]:
+    return [series.line(name) for name in cue_names(tag)]
+
+
+def _drawers(result, series) -> dict:
+    """Every plot of ``result`` (a ``chain.RunResult`` or a ``blocks.RunSummary``) from its
+    ``series`` (``Series``): file name -> function drawing it into a path."""
+    name = result.study.name
     drawers = {
-        "pose.png": lambda path: _pose(result, path),
-        "path.png": lambda path: _path(result, path),
-        f"{result.platform.axis_kind}s.png": lambda path: _axes(result, path),
-        "cues.png": lambda path: cue_grid(result.t_s, [(result.desired_cues, "desired", _SOLID),
-                                                       (real.felt_cues, "felt", _DASHED)],
+        "pose.png": lambda path: _pose(result, series, path),
+        "path.png": lambda path: _path(result, series, path),
+        f"{result.platform.axis_kind}s.png": lambda path: _axes(result, series, path),
+        "cues.png": lambda path: cue_grid(None, [(_cues(series, "des"), "desired", _SOLID),
+                                                 (_cues(series, "sim"), "felt", _DASHED)],
                                           f"{name}: specific force and angular velocity", path),
-        "perception.png": lambda path: _perception(result, path),
+        "perception.png": lambda path: _perception(result, series, path),
     }
-    if real.reference is not None:
-        drawers["tracking.png"] = lambda path: _tracking(result, path)
-    if real.commanded_cues is not None:
+    if result.reference_limits is not None:
+        drawers["tracking.png"] = lambda path: _tracking(result, series, path)
+    if result.commanded_fidelity is not None:
         drawers["commanded_cues.png"] = lambda path: cue_grid(
-            result.t_s, [(real.felt_cues, "felt (motion made)", _SOLID),
-                         (real.commanded_cues, "commanded (ideal axes)", _DASHED)],
+            None, [(_cues(series, "sim"), "felt (motion made)", _SOLID),
+                   (_cues(series, "cmd"), "commanded (ideal axes)", _DASHED)],
             f"{name}: cues felt on the motion made", path)
     return drawers
 
 
-def plot_names(result: RunResult) -> tuple[str, ...]:
+def plot_names(result) -> tuple[str, ...]:
     """Names of the PNG files ``write_plots`` writes for ``result``."""
-    return tuple(_drawers(result))
+    return tuple(_drawers(result, None))
 
 
-def write_plots(result: RunResult, folder: Path) -> None:
-    """Write every file of ``plot_names(result)`` into ``folder``."""
-    for file, draw in _drawers(result).items():
+def write_plots(result, series, folder: Path) -> None:
+    """Write every file of ``plot_names(result)`` into ``folder``, drawn from ``series``."""
+    for file, draw in _drawers(result, series).items():
         draw(folder / file)
 
 
-def _pose(result: RunResult, path: Path) -> None:
+def _pose(result, series, path: Path) -> None:
     """Position and orientation of the rider's reference point, commanded and made."""
-    real = result.realisation
-    t = result.t_s
     fig, axes = figure(3, 2, sharex=True, figsize=(11, 7))
     labels = ("x [m]", "y [m]", "z [m]", "roll [deg]", "pitch [deg]", "yaw [deg]")
-    for j, label in enumerate(labels):
+    for j, (dof, label) in enumerate(zip(("x", "y", "z", "roll", "pitch", "yaw"), labels, strict=True)):
         ax = axes[j % 3, j // 3]
-        for pose, name, style in ((real.commanded_pose, "commanded", _DASHED), (real.pose, "made", _SOLID)):
-            values = pose.position_m[:, j] if j < 3 else np.degrees(pose.euler_rad[:, j - 3])
-            _line(ax, t, values, label=name, **style)
+        unit = "m" if j < 3 else "rad"
+        for tag, name, style in (("_cmd", "commanded", _DASHED), ("", "made", _SOLID)):
+            t, values = series.line(f"{dof}{tag}_{unit}")
+            ax.plot(t, values if j < 3 else np.degrees(values), label=name, **style)
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
     axes[0, 0].legend(loc="upper right", fontsize=8)
@@ -119,13 +177,11 @@ def _pose(result: RunResult, path: Path) -> None:
     save(fig, path)
 
 
-def _path(result: RunResult, path: Path) -> None:
+def _path(result, series, path: Path) -> None:
     """The reference point's path in the horizontal plane (as seed 000 Fig. 3(a))."""
-    real = result.realisation
     fig, ax = figure(figsize=(6, 6))
-    for pose, style, label in ((real.commanded_pose, "--", "commanded"), (real.pose, "-", "made")):
-        step = max(1, len(pose.position_m) // MAX_POINTS)   # a path: every step-th point
-        ax.plot(pose.position_m[::step, 0], pose.position_m[::step, 1], style, label=label)
+    for tag, style, label in (("_cmd", "--", "commanded"), ("", "-", "made")):
+        ax.plot(series.strided(f"x{tag}_m"), series.strided(f"y{tag}_m"), style, label=label)
     ax.plot([0], [0], "k+", ms=12)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x [m] (base frame)")
@@ -140,21 +196,20 @@ def _shown(values, unit: str):
     return np.degrees(values) if unit == "rad" else values
 
 
-def _axes(result: RunResult, path: Path) -> None:
+def _axes(result, series, path: Path) -> None:
     """Every axis' excursion from neutral, velocity and acceleration with its limits (as seed
     001 Figs. 12-14)."""
-    real, platform = result.realisation, result.platform
-    t = result.t_s
+    platform = result.platform
     unit = platform.axes[0].unit
     shown = "deg" if unit == "rad" else unit
-    rest = np.array([a.rest for a in platform.axes])
     fig, axes = figure(3, 1, sharex=True, figsize=(9, 8))
-    rows = ((real.motion.position - rest, "position", f"from neutral [{shown}]"),
-            (real.motion.velocity, "velocity", f"velocity [{shown}/s]"),
-            (real.motion.acceleration, "acceleration", f"acceleration [{shown}/s²]"))
-    for ax, (values, kind, label) in zip(axes, rows):
-        for j, axis in enumerate(platform.axes):
-            (line,) = _line(ax, t, _shown(values[:, j], unit), lw=1.0, label=axis.name)
+    rows = (("", "position", f"from neutral [{shown}]"), ("ps", "velocity", f"velocity [{shown}/s]"),
+            ("ps2", "acceleration", f"acceleration [{shown}/s²]"))
+    for ax, (rate, kind, label) in zip(axes, rows, strict=True):
+        for axis in platform.axes:
+            t, values = series.line(f"{axis.symbol}_{axis.unit}{rate}")
+            offset = axis.rest if kind == "position" else 0.0
+            (line,) = ax.plot(t, _shown(values - offset, unit), lw=1.0, label=axis.name)
             lim = axis.limits
             bounds = ((lim.min_position - axis.rest, lim.max_position - axis.rest) if kind == "position"
                       else (-lim.limit(kind), lim.limit(kind)))
@@ -169,20 +224,22 @@ def _axes(result: RunResult, path: Path) -> None:
     save(fig, path)
 
 
-def cue_grid(t: np.ndarray, series, title: str, path: Path, ylabel_suffix=("", ""), band=None) -> None:
-    """Six panels (fx, fy, fz | wx, wy, wz), one line per (values (N, 6), label, style) of series
-    (a fourth element: the series' own times, where they are not ``t``); ``band`` = (centre (N,
-    6), half width (6,), label) shades centre +- half width."""
+def cue_grid(t: np.ndarray | None, series, title: str, path: Path, ylabel_suffix=("", ""), band=None) -> None:
+    """Six panels (fx, fy, fz | wx, wy, wz), one line per (values, label, style) of series:
+    values (N, 6) at times ``t`` (a fourth element: the series' own times, where they are not
+    ``t``), or six (times, values) pairs already thinned (``Series.line``); ``band`` = (times,
+    centre (k, 6), half width (6,), label) shades centre +- half width."""
     fig, axes = figure(3, 2, sharex=True, figsize=(11, 7))
     for j, axis in enumerate(AXES):
         ax = axes[j % 3, j // 3]
         if band is not None:
-            centre, half, name = band
-            step = max(1, len(t) // MAX_POINTS)
-            ax.fill_between(t[::step], centre[::step, j] - half[j], centre[::step, j] + half[j], color="0.85",
-                            lw=0, label=name)
+            times, centre, half, name = band
+            ax.fill_between(times, centre[:, j] - half[j], centre[:, j] + half[j], color="0.85", lw=0,
+                            label=name)
         for values, label, style, *own_t in series:
-            _line(ax, own_t[0] if own_t else t, values[:, j], label=label, **style)
+            points = (thinned(own_t[0] if own_t else t, values[:, j]) if isinstance(values, np.ndarray)
+                      else values[j])
+            ax.plot(*points, label=label, **style)
         ax.set_ylabel(f"{axis} [{UNITS[axis].replace('^2', '²')}]" + ylabel_suffix[j // 3])
         ax.grid(alpha=0.3)
     axes[0, 0].legend(loc="upper right", fontsize=8)
@@ -192,24 +249,26 @@ def cue_grid(t: np.ndarray, series, title: str, path: Path, ylabel_suffix=("", "
     save(fig, path)
 
 
-def _tracking(result: RunResult, path: Path) -> None:
+def _tracking(result, series, path: Path) -> None:
     """Reference versus actual position per axis, and the tracker's gap behind the reference."""
-    real, platform = result.realisation, result.platform
-    t = result.t_s
+    platform = result.platform
     n = len(platform.axes)
     fig, axes = figure(n + 1, 1, sharex=True, figsize=(9, 2.2 * (n + 1)))
     for j, axis in enumerate(platform.axes):
         ax = axes[j]
-        _line(ax, t, real.reference.position[:, j] - axis.rest, lw=1.0, ls="--", label="reference")
-        _line(ax, t, real.motion.position[:, j] - axis.rest, lw=1.2, label=platform.axis_kind)
+        for tag, style, label in (("_ref", {"lw": 1.0, "ls": "--"}, "reference"),
+                                  ("", {"lw": 1.2}, platform.axis_kind)):
+            t, values = series.line(f"{axis.symbol}{tag}_{axis.unit}")
+            ax.plot(t, values - axis.rest, label=label, **style)
         for bound in (axis.limits.min_position, axis.limits.max_position):
             ax.axhline(bound - axis.rest, color="k", ls=":", lw=0.8)
         ax.set_ylabel(f"{axis.name} [{axis.unit}]")
         ax.grid(alpha=0.3)
     axes[0].legend(loc="upper right", fontsize=8)
-    for name, d in real.deviations.items():
-        _line(axes[-1], t, d.series, lw=1.0, label=name)
-    units = sorted({d.unit for d in real.deviations.values()})
+    deviations = result.figures.deviations
+    for name in deviations:
+        axes[-1].plot(*series.line(f"deviation {name}"), lw=1.0, label=name)
+    units = sorted({d["unit"] for d in deviations.values()})
     axes[-1].set_ylabel(f"behind reference [{', '.join(units)}]")
     axes[-1].legend(loc="upper right", fontsize=8, ncol=n)
     axes[-1].grid(alpha=0.3)
@@ -218,12 +277,17 @@ def _tracking(result: RunResult, path: Path) -> None:
     save(fig, path)
 
 
-def _perception(result: RunResult, path: Path) -> None:
+def _perception(result, series, path: Path) -> None:
     """Perceived cues of the vehicle's occupant and of the rider (specific force less the rest cue)."""
-    pv, ps = result.perception.vehicle, result.perception.simulator
-    rest = lambda p: p - np.concatenate([p[0, :3], np.zeros(3)])
+    def less_rest(tag):
+        lines = _cues(series, tag)
+        return [(t, y - y[0] if j < 3 else y) for j, (t, y) in enumerate(lines)]
+
+    vehicle = cue_names("veh_perceived")
+    centre = np.column_stack([series.strided(name) for name in vehicle])
+    centre[:, :3] -= centre[0, :3]
     thresholds = result.study.perception.thresholds
-    cue_grid(result.t_s, [(rest(pv), "vehicle (perceived)", _SOLID),
-                          (rest(ps), "simulator (perceived)", _DASHED)],
+    cue_grid(None, [(less_rest("veh_perceived"), "vehicle (perceived)", _SOLID),
+                    (less_rest("sim_perceived"), "simulator (perceived)", _DASHED)],
              f"{result.study.name}: perceived cues (canal and otolith models)", path, (" − rest", ""),
-             band=(rest(pv), thresholds, "vehicle ± perception threshold"))
+             band=(series.strided("t_s"), centre, thresholds, "vehicle ± perception threshold"))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 from concurrent.futures import ThreadPoolExecutor
@@ -10,18 +11,21 @@ from pathlib import Path
 import numpy as np
 
 from workbench import __version__
-from workbench.chain import RunResult
+from workbench.chain import RunResult, run_study
 from workbench.config import to_table
 from workbench.evaluation.fidelity import ROTATION_DOF, UNITS
-from workbench.evaluation.perception import PerceptionModel, PerceptionResult, perception_code_path
+from workbench.evaluation.perception import PerceptionModel, PerceptionResult
 from workbench.optimal.objective import OBJECTIVE_DEFINITION, against_optimum, objective_terms
 from workbench.platforms.base import DOFS
-from workbench.reports.columns import write_columns
+from workbench.reports.columns import append_columns, write_columns, write_header
 from workbench.reports.output import atomic_directory
-from workbench.reports.plots import plot_names, write_plots
+from workbench.reports.plots import Series, ThinnedSeries, plot_names, write_plots
+from workbench.sources.motion import MotionSignal
+from workbench.stopping import check_stop
+from workbench.study import Study
 
-__all__ = ["DOFS", "axes_table", "cue_columns", "perception_markdown", "perception_report",
-           "report_dict", "timeseries_columns", "write_run"]
+__all__ = ["DOFS", "axes_table", "block_columns", "cue_columns", "perception_markdown", "perception_report",
+           "report_dict", "run_and_write", "timeseries_columns", "write_run"]
 
 FIDELITY_DEFINITION = (
     "RMS of (felt - desired), Pearson correlation and delay by cross-correlation (positive: felt lags), "
@@ -43,19 +47,86 @@ def write_run(result: RunResult, out_dir: str | Path, force: bool = False, plots
     (``optimize``'s solver.json); ``markdown_extra``: lines for report.md after the verdict."""
     out_dir = Path(out_dir)
     with atomic_directory(out_dir, kind, result.study.name, force) as tmp:
-        report = report_dict(result, plots)
-        (tmp / "report.json").write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")
-        (tmp / "report.md").write_text(_markdown(result, report, markdown_extra))
-        for name, content in (extra or {}).items():
-            (tmp / name).write_text(json.dumps(content, indent=2, allow_nan=False) + "\n")
-        # the plots drawn while the series are written (matplotlib in this one other thread only):
-        # a long run's CSV waits on the disk, 2.6 GB for an hour at 1 kHz
-        with ThreadPoolExecutor(1) as pool:
-            drawn = pool.submit(write_plots, result, tmp) if plots else None
-            write_columns(tmp / "timeseries.csv", timeseries_columns(result))
-            if drawn is not None:
-                drawn.result()
+        _write_files(tmp, result, plots, extra, markdown_extra)
     return out_dir
+
+
+def _write_files(folder: Path, result: RunResult, plots: bool, extra: dict | None = None,
+                 markdown_extra: tuple[str, ...] = ()) -> None:
+    columns = timeseries_columns(result)
+    series = Series(result.t_s, {**columns, **{f"deviation {name}": d.series
+                                               for name, d in result.realisation.deviations.items()}})
+    # the report and plots made while the series are written (matplotlib in this one other thread
+    # only): a long run's CSV waits on the disk, 2.6 GB for an hour at 1 kHz
+    with ThreadPoolExecutor(1) as pool:
+        drawn = pool.submit(_write_report, folder, result, series if plots else None, extra, markdown_extra)
+        write_columns(folder / "timeseries.csv", columns)
+        drawn.result()
+
+
+def run_and_write(study: Study, out_dir: str | Path, force: bool = False, plots: bool = True,
+                  signal: MotionSignal | None = None, progress=None):
+    """`workbench run`: ``study`` on ``signal`` (default: its input), its files written into
+    ``out_dir`` (as ``write_run``); a run longer than a block goes in blocks where its chain
+    does (``blocks.run_in_blocks``), its timeseries.csv written as the blocks come, and
+    ``progress(samples done, samples, what)`` told after each. Returns the ``chain.RunResult``
+    or ``blocks.RunSummary``."""
+    from workbench import budget
+    from workbench.blocks import goes_in_blocks, run_in_blocks
+
+    out_dir = Path(out_dir)
+    with atomic_directory(out_dir, "run", study.name, force) as tmp:
+        if signal is None:
+            with budget.in_blocks() if goes_in_blocks(study) else contextlib.nullcontext():
+                signal = study.load_signal()
+        writer = _BlockFiles(tmp / "timeseries.csv", plots, progress)
+        with writer:
+            result = run_in_blocks(study, signal, writer.add)
+        if result is None:
+            result = run_study(study, signal)
+            _write_files(tmp, result, plots)
+        else:
+            _write_report(tmp, result, writer.series, None, ())
+        check_stop()   # a stop signal swallowed on the way (inside CasADi): no output swapped in
+    return result
+
+
+class _BlockFiles:
+    """A run's timeseries.csv written and its plots' series kept as its blocks come."""
+
+    def __init__(self, path: Path, plots: bool, progress=None):
+        self.path, self.plots, self.progress, self.series, self._file = path, plots, progress, None, None
+
+    def add(self, block) -> None:
+        columns = block_columns(block)
+        if self._file is None:
+            self._file = open(self.path, "wb")
+            write_header(self._file, columns)
+            if self.plots:
+                self.series = ThinnedSeries(block.n_run)
+        append_columns(self._file, columns)
+        if self.series is not None:
+            self.series.add(block.i0, columns)
+        if self.progress is not None:
+            self.progress(block.i0 + len(block.signal.t_s), block.n_run, "samples run and written")
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._file is not None:
+            self._file.close()
+
+
+def _write_report(folder: Path, result, series, extra: dict | None, markdown_extra: tuple[str, ...]) -> None:
+    """report.json, report.md, ``extra``'s files and, with ``series``, the plots, into ``folder``."""
+    report = report_dict(result, series is not None)
+    (folder / "report.json").write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")
+    (folder / "report.md").write_text(_markdown(result, report, markdown_extra))
+    for name, content in (extra or {}).items():
+        (folder / name).write_text(json.dumps(content, indent=2, allow_nan=False) + "\n")
+    if series is not None:
+        write_plots(result, series, folder)
 
 
 def cue_columns(tag: str, cues: np.ndarray) -> dict[str, np.ndarray]:
@@ -72,10 +143,10 @@ def _pose_columns(tag: str, pose) -> dict[str, np.ndarray]:
     return cols
 
 
-def _axis_columns(result: RunResult, tag: str, motion) -> dict[str, np.ndarray]:
+def _axis_columns(platform, tag: str, motion) -> dict[str, np.ndarray]:
     cols = {}
     suffix = f"_{tag}" if tag else ""
-    for j, axis in enumerate(result.platform.axes):
+    for j, axis in enumerate(platform.axes):
         u = axis.unit
         for values, unit in ((motion.position, u), (motion.velocity, f"{u}ps"),
                              (motion.acceleration, f"{u}ps2")):
@@ -85,22 +156,32 @@ def _axis_columns(result: RunResult, tag: str, motion) -> dict[str, np.ndarray]:
 
 def timeseries_columns(result: RunResult) -> dict[str, np.ndarray]:
     """Every column of timeseries.csv, in order, units in the names."""
-    real = result.realisation
-    cols = dict(result.signal.as_columns())
-    cols.update(cue_columns("des", result.desired_cues))
-    cols.update(result.cueing.columns)
+    return _columns(result.signal, result.platform, result.cueing, result.realisation,
+                    result.perception.vehicle, result.perception.simulator)
+
+
+def block_columns(block) -> dict[str, np.ndarray]:
+    """``timeseries_columns`` of a ``blocks.Block``'s samples."""
+    return _columns(block.signal, block.platform, block.cueing, block.realisation, block.perceived_vehicle,
+                    block.perceived_simulator)
+
+
+def _columns(signal, platform, cueing, real, perceived_vehicle, perceived_simulator) -> dict[str, np.ndarray]:
+    cols = dict(signal.as_columns())
+    cols.update(cue_columns("des", cueing.desired_cues))
+    cols.update(cueing.columns)
     cols.update(_pose_columns("cmd", real.commanded_pose))
     cols.update(_pose_columns("", real.pose))
-    displacement = real.pose.position_m - result.platform.neutral_position_m
+    displacement = real.pose.position_m - platform.neutral_position_m
     cols.update({f"{d}_m": displacement[:, j] for j, d in enumerate(("surge", "sway", "heave"))})
-    cols.update(_axis_columns(result, "", real.motion))
+    cols.update(_axis_columns(platform, "", real.motion))
     if real.reference is not None:
-        cols.update(_axis_columns(result, "ref", real.reference))
+        cols.update(_axis_columns(platform, "ref", real.reference))
     if real.commanded_cues is not None:
         cols.update(cue_columns("cmd", real.commanded_cues))
     cols.update(cue_columns("sim", real.felt_cues))
-    cols.update(cue_columns("veh_perceived", result.perception.vehicle))
-    cols.update(cue_columns("sim_perceived", result.perception.simulator))
+    cols.update(cue_columns("veh_perceived", perceived_vehicle))
+    cols.update(cue_columns("sim_perceived", perceived_simulator))
     return cols
 
 
@@ -108,16 +189,11 @@ def _checks(check) -> list[dict]:
     return [a.as_dict() for a in check.axes]
 
 
-def _ranges(pose) -> dict[str, list[float]]:
-    columns = [*pose.position_m.T, *pose.euler_rad.T]
-    return {d: [float(c.min()), float(c.max())] for d, c in zip(DOFS, columns, strict=True)}
-
-
-def report_dict(result: RunResult, plots: bool = True) -> dict:
-    """The content of report.json (``plots``: whether the PNG files are written beside it)."""
-    study, real, platform = result.study, result.realisation, result.platform
-    t = result.t_s
-    names = [a.name for a in platform.axes]
+def report_dict(result, plots: bool = True) -> dict:
+    """The content of report.json of ``result`` (a ``chain.RunResult`` or a ``blocks.RunSummary``;
+    ``plots``: whether the PNG files are written beside it)."""
+    study, platform, figures = result.study, result.platform, result.figures
+    t = result.signal.t_s
     return {
         "workbench_version": __version__,
         "study": study.name,
@@ -125,8 +201,7 @@ def report_dict(result: RunResult, plots: bool = True) -> dict:
         "description": study.description,
         "platform": study.platform.as_table(),
         "cueing": study.cueing.algorithm,
-        "code_path": {**result.cueing.code_path, **real.code_path,
-                      "perception": perception_code_path(study.perception, result.signal.period_s)},
+        "code_path": result.code_path,
         "pass": result.passed,
         "limits_pass": result.limits_passed,
         "tolerances_pass": result.tolerances_passed,
@@ -139,20 +214,16 @@ def report_dict(result: RunResult, plots: bool = True) -> dict:
         "axis_kind": platform.axis_kind,
         "realised_dofs": list(platform.realised_dofs),
         "axes": _checks(result.limits),
-        "phases": {name: {"duration_s": float(real.phases[name].t_s[-1] - real.phases[name].t_s[0]),
-                          "pass": check.passed, "axes": _checks(check)}
+        "phases": {name: {"duration_s": figures.phase_durations_s[name], "pass": check.passed,
+                          "axes": _checks(check)}
                    for name, check in result.phase_limits.items()},
         "reference": None if result.reference_limits is None else {
             "pass": result.reference_limits.passed, "axes": _checks(result.reference_limits)},
-        "braking_share": None if real.braking is None else {
-            name: float(real.braking[:, j].mean()) for j, name in enumerate(names)},
-        "deviations": {name: {"unit": d.unit, "peak": float(np.max(np.abs(d.series))),
-                              "rms": float(np.sqrt(np.mean(d.series ** 2))), "tolerance": d.tolerance}
-                       for name, d in real.deviations.items()},
-        "pose": {"neutral_position_m": platform.neutral_position_m.tolist(),
-                 "commanded": _ranges(real.commanded_pose), "made": _ranges(real.pose)},
-        "notes": list(real.notes),
-        "diagnostics": real.diagnostics,
+        "braking_share": figures.braking_share,
+        "deviations": figures.deviations,
+        "pose": {"neutral_position_m": platform.neutral_position_m.tolist(), **figures.pose_ranges},
+        "notes": list(result.notes),
+        "diagnostics": result.diagnostics,
         "fidelity": {f.axis: {**f.as_dict(), "change_ratio": f.change_ratio} for f in result.fidelity},
         "vehicle_fidelity": {f.axis: f.as_dict() for f in result.vehicle_fidelity},
         "commanded_fidelity": None if result.commanded_fidelity is None else {
