@@ -3,6 +3,7 @@
 import dataclasses
 import json
 import math
+import re
 import tomllib
 
 import numpy as np
@@ -109,8 +110,8 @@ def test_a_refusal_in_a_later_block_names_the_run_s_sample(tmp_path):
         run_study(study)
     with pytest.raises(InputError) as parts:
         run_in_blocks(study, block_samples=700)
-    assert str(parts.value) == str(whole.value) and "at sample" in str(whole.value)
-    assert int(str(whole.value).split("at sample ")[1].split(",")[0]) > 700
+    assert str(parts.value) == str(whole.value)
+    assert int(re.search(r"at sample (\d+):", str(whole.value)).group(1)) > 700
 
 
 def test_the_files_of_a_run_in_blocks_are_the_whole_run_s(tmp_path, monkeypatch):

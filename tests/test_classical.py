@@ -137,3 +137,13 @@ def test_results_converge_with_the_sample_period(paper_study):
     ratios = np.array(gaps[100]) / np.array(gaps[200])
     # Second order: gap(dt) ~ dt^2 - dt_ref^2, so (0.01^2 - 0.001^2) / (0.005^2 - 0.001^2) = 4.1.
     assert np.all((ratios > 3.0) & (ratios < 6.0)), ratios
+
+
+def test_a_sustained_forward_cue_beyond_1_g_is_refused_naming_the_horizontal_cue():
+    """Forward 0.995 g and lateral 0.2 g, 1.015 g together: pitch's argument stays below 1, roll's,
+    the lateral cue over g cos(pitch), reaches 2; the message says the horizontal cue as a whole
+    is too large (the lateral one alone is not)."""
+    signal = _step_signal(f_dev=(0.995 * G, 0.2 * G, 0.0), duration_s=10.0)
+    with pytest.raises(InputError, match=r"roll needs asin\(.*\) at sample \d+: the sustained horizontal "
+                       r"cue \(forward and lateral together\) is beyond 1 g"):
+        ClassicalWashout(_params()).run(signal)

@@ -245,14 +245,16 @@ def _freqresp(num, den, omega: float) -> complex:
 
 def _check_asin(u: np.ndarray, i0: int) -> None:
     """InputError at the first sample where the tilt's asin arguments u (n, 2: pitch, roll; the
-    run's samples i0 ..) reach 1 in size."""
+    run's samples i0 ..) reach 1 in size. Roll's is the lateral cue over g cos(pitch), so it
+    reaches 1 where the forward and lateral cues together reach g: the message says so, as a
+    forward cue alone may be the cause."""
     beyond = np.abs(u) >= 1.0
     if beyond.any():
         k, j = divmod(int(np.argmax(beyond.ravel())), 2)   # the first sample, pitch before roll
         raise InputError(
-            f"tilt coordination: {('pitch', 'roll')[j]} needs asin({u[k, j]:.3f}) at sample {i0 + k}, i.e. a "
-            "sustained cue beyond 1 g; lower the specific-force scale or set cueing.tilt.max_angle_rad"
-        )
+            f"tilt coordination: {('pitch', 'roll')[j]} needs asin({u[k, j]:.3f}) at sample {i0 + k}: the "
+            "sustained horizontal cue (forward and lateral together) is beyond 1 g; lower the "
+            "specific-force scale or set cueing.tilt.max_angle_rad")
 
 
 class ClassicalWashout(CueingAlgorithm):
