@@ -90,9 +90,18 @@ def test_a_run_at_1_khz_in_blocks_whose_delays_are_summed_by_parts():
     _same(whole, parts)
 
 
+def test_the_hexapod_on_ideal_legs_goes_in_blocks_its_worst_conditioning_merged():
+    """The hexapod's figure over the run (the legs' worst Jacobian conditioning and when) from its
+    blocks', and every other figure, as the whole run's."""
+    doc = tomllib.loads((STUDIES / "hexapod_hobby.toml").read_text())
+    doc["tracking"]["tracker"] = "ideal"
+    whole, parts, ran = _reports(parse_study(doc, STUDIES / "hexapod_hobby.toml"), 1500)
+    assert ran.startswith("in ") and whole["diagnostics"]["leg_jacobian_condition"]["max"] > 1
+    _same(whole, parts)
+
+
 def test_chains_that_do_not_go_in_blocks_run_whole():
-    """Tracked legs carry their state, the hexapod gives figures over the run; a run of one block
-    is the whole run."""
+    """Tracked legs carry their state; a run of one block is the whole run."""
     for name in ("pneumatic_3dof_tracked", "hexapod_hobby"):
         assert run_in_blocks(load_study(STUDIES / f"{name}.toml"), block_samples=1000) is None
     assert run_in_blocks(load_study(PAPER_STUDY), block_samples=6061) is None

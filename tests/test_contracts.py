@@ -155,7 +155,7 @@ class TestPlatformContract:
 
     def test_a_blockwise_platform_realises_each_block_alone(self, platform):
         """``Platform.blockwise``: the blocks of a command, realised one by one, make the whole
-        command's motion and nothing over the run besides."""
+        command's motion, its figures over the run merged from theirs, and nothing else over it."""
         if not platform.blockwise:
             return
         command = _command(platform, 4.0, 0.2)
@@ -165,7 +165,8 @@ class TestPlatformContract:
             fields = dataclasses.fields(command)
             part = PlatformMotion(*(getattr(command, f.name)[i0:i0 + 150] for f in fields))
             parts.append(platform.realise(part, G))
-        assert not any(p.phases or p.deviations or p.diagnostics or p.reference is not None for p in parts)
+        assert not any(p.phases or p.deviations or p.reference is not None for p in parts)
+        assert platform.merged_diagnostics([p.diagnostics for p in parts]) == whole.diagnostics
         for get in (lambda r: r.motion.position, lambda r: r.motion.velocity, lambda r: r.motion.acceleration,
                     lambda r: r.felt_cues, lambda r: r.pose.position_m, lambda r: r.pose.euler_rad):
             np.testing.assert_array_equal(np.vstack([get(p) for p in parts]), get(whole))

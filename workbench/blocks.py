@@ -147,7 +147,7 @@ class _Evaluation:
         self.ranges = {key: np.array([[np.inf, -np.inf]] * 6) for key in ("commanded", "made")}
         self.tilt_above = np.zeros(2)
         self.perceivers = self.rests = None
-        self.count, self.code_path, self.notes = 0, {}, ()
+        self.count, self.code_path, self.notes, self.diagnostics = 0, {}, (), []
 
     def add(self, i0: int, cue: CueingResult) -> Block:
         """Realise and evaluate the command of samples i0 .. (``cue``)."""
@@ -157,9 +157,10 @@ class _Evaluation:
         real = platform.realise(cue.motion, self.study.cueing.gravity_mps2)
         check_realisation(real, platform)
         made = real.motion
-        if real.phases or real.reference is not None or real.deviations or real.diagnostics:
+        if real.phases or real.reference is not None or real.deviations:
             raise RuntimeError(f"{type(platform).__name__} is not blockwise: its realisation carries "
-                               "phases, references, deviations or figures over the run")
+                               "phases, references or deviations")
+        self.diagnostics.append(real.diagnostics)
         vehicle = self.signal.cues[i0:i0 + k]
         if self.perceivers is None:
             self.perceivers = (Perceiver(model, dt, vehicle[0]), Perceiver(model, dt, real.felt_cues[0]))
@@ -196,7 +197,8 @@ class _Evaluation:
         perception = PerceptionSummary(self.comparisons["perception"].figures(),
                                        {"roll": float(self.tilt_above[0] / n),
                                         "pitch": float(self.tilt_above[1] / n)})
-        return RunSummary(self.study, self.signal, self.platform, cueing_params, code_path, self.notes, {},
+        return RunSummary(self.study, self.signal, self.platform, cueing_params, code_path, self.notes,
+                          self.platform.merged_diagnostics(self.diagnostics),
                           self.limits.result(), self.comparisons["fidelity"].figures(),
                           self.comparisons["vehicle_fidelity"].figures(), perception,
                           RunFigures(ranges, {}, None, {}))

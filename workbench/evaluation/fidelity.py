@@ -89,7 +89,7 @@ class AxisFidelity:
         dd, dr = np.diff(desired), np.diff(reproduced)
         return float(np.sqrt(np.dot(dr, dr) / np.dot(dd, dd)))
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict:   # of any object with these figures (evaluation.running's too)
         return {
             "unit": UNITS[self.axis],
             "rms_error": self.rms_error,

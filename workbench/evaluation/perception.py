@@ -245,8 +245,8 @@ class PerceptionMetrics(AxisFidelity):
     error_above_threshold_share: float
     false_cue_share: float
 
-    def as_dict(self) -> dict:
-        return {**super().as_dict(), "error_above_threshold_share": self.error_above_threshold_share,
+    def as_dict(self) -> dict:   # of any object with these figures (evaluation.running's too)
+        return {**AxisFidelity.as_dict(self), "error_above_threshold_share": self.error_above_threshold_share,
                 "false_cue_share": self.false_cue_share}
 
 

@@ -19,10 +19,11 @@ from workbench.evaluation.fidelity import (
     AXES,
     CHANGE_FLOOR,
     MIN_DELAY_CORRELATION,
-    UNITS,
+    AxisFidelity,
     cross_correlation,
     transform,
 )
+from workbench.evaluation.perception import PerceptionMetrics
 
 __all__ = ["Comparison", "FidelityFigures", "PerceptionFigures", "Stream"]
 
@@ -37,9 +38,7 @@ class FidelityFigures:
     delay_s: float | None
     change_ratio: float | None = None
 
-    def as_dict(self) -> dict:
-        return {"unit": UNITS[self.axis], "rms_error": self.rms_error, "correlation": self.correlation,
-                "delay_s": self.delay_s}
+    as_dict = AxisFidelity.as_dict
 
 
 @dataclass(frozen=True)
@@ -49,9 +48,7 @@ class PerceptionFigures(FidelityFigures):
     error_above_threshold_share: float = 0.0
     false_cue_share: float = 0.0
 
-    def as_dict(self) -> dict:
-        return {**super().as_dict(), "error_above_threshold_share": self.error_above_threshold_share,
-                "false_cue_share": self.false_cue_share}
+    as_dict = PerceptionMetrics.as_dict
 
 
 class Stream:

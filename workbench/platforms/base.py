@@ -126,8 +126,9 @@ class Platform(ABC):
     """The commanded degrees of freedom the platform realises (the others it drops)."""
     blockwise: bool = False
     """Whether ``realise`` of a command's blocks one after the other makes the whole command's
-    motion, block by block (no state carried, no phases, references, deviations nor figures over
-    the run): a long run then goes in blocks (``workbench.blocks``)."""
+    motion, block by block (no state carried, no phases, references nor deviations; its figures
+    over the run from the blocks' by ``merged_diagnostics``): a long run then goes in blocks
+    (``workbench.blocks``)."""
 
     @property
     @abstractmethod
@@ -137,6 +138,13 @@ class Platform(ABC):
     @abstractmethod
     def realise(self, motion: PlatformMotion, gravity_mps2: float) -> Realisation:
         """Realise the command ``motion`` (relative to the neutral pose; sampled uniformly)."""
+
+    def merged_diagnostics(self, parts: list[dict]) -> dict:
+        """The ``Realisation.diagnostics`` of a run from those of its blocks, in time order
+        (a blockwise platform's run in blocks)."""
+        if any(parts):
+            raise NotImplementedError(f"{type(self).__name__} does not merge its figures over blocks")
+        return {}
 
     def realise_axes(self, motion: AxisMotion, gravity_mps2: float) -> Realisation:
         """Realise a motion planned in the axes themselves (a serial robot's joint-space optimum):

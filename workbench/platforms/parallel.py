@@ -121,9 +121,6 @@ class LegKinematics(ABC):
     realised_dofs: tuple[str, ...] = ("x", "y", "z", "roll", "pitch", "yaw")
     notes: tuple[str, ...] = ()
     """Sentences for the report, e.g. which commanded degrees of freedom the mechanism drops."""
-    diagnoses: bool = True
-    """Whether ``inverse_kinematics`` gives figures over the whole run (``diagnostics``): a run
-    of such kinematics does not go in blocks (``Platform.blockwise``)."""
 
     @property
     @abstractmethod
@@ -141,6 +138,13 @@ class LegKinematics(ABC):
         motion included) and the legs' lengths, rates and accelerations, exactly; ``diagnose``:
         with the kinematics' figures of that pose in ``diagnostics`` (False where the report
         gives another pose's: behind a tracker, the pose the legs make)."""
+
+    def merged_diagnostics(self, parts: list[dict]) -> dict:
+        """``inverse_kinematics``' figures (``diagnostics``) of a run from those of its blocks,
+        in time order (a run in blocks); kinematics that give none give none."""
+        if any(parts):
+            raise NotImplementedError(f"{type(self).__name__} does not merge its figures over blocks")
+        return {}
 
     @abstractmethod
     def forward_kinematics(self, actuator_m: np.ndarray) -> np.ndarray:
@@ -183,8 +187,11 @@ class ParallelPlatform(Platform):
 
     @property
     def blockwise(self) -> bool:
-        """Ideal legs of kinematics without figures over the run: no state from sample to sample."""
-        return self.tracking.tracker == "ideal" and not self.kinematics.diagnoses
+        """Ideal legs: no state from sample to sample."""
+        return self.tracking.tracker == "ideal"
+
+    def merged_diagnostics(self, parts: list[dict]) -> dict:
+        return self.kinematics.merged_diagnostics(parts)
 
     def tracker(self, period_s: float) -> RuckigTracker | None:
         """The legs' tracker at ``period_s`` (None: ideal, the legs follow their references)."""

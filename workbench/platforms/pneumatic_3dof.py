@@ -74,7 +74,6 @@ class Pneumatic3Dof(LegKinematics):
     """Heave/roll/pitch parallel platform; actuators are the three leg lengths."""
 
     actuator_names = ("A1", "A2", "A3")
-    diagnoses = False
     realised_dofs = ("z", "roll", "pitch")
     notes = ("The 3-DOF platform drops the washout's surge, sway and yaw commands; the mechanism's dependent "
              "surge, sway and yaw are in the pose.",)

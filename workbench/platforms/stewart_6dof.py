@@ -339,6 +339,13 @@ class Stewart6Dof(LegKinematics):
         diagnostics.update(self._conditioning(t_s, q))
         return self.trajectory(t_s, q, dq, ddq, diagnostics)
 
+    def merged_diagnostics(self, parts: list[dict]) -> dict:
+        """The worst conditioning over the blocks, at the first time it is reached."""
+        if not any(parts):
+            return {}
+        worst = max(range(len(parts)), key=lambda i: (parts[i]["leg_jacobian_condition"]["max"], -i))
+        return parts[worst]
+
     def _conditioning(self, t_s, q) -> dict:
         cond = self.condition_number(q)
         worst = int(np.argmax(cond))
