@@ -270,3 +270,20 @@ def test_a_ctrl_c_ends_a_run_in_blocks_between_blocks_and_writes_nothing(tmp_pat
     out = tmp_path / "out"
     assert cli.main(["run", str(PAPER_STUDY), "--out", str(out), "--no-plots"]) == 130
     assert added == [0, 2000] and not out.exists()
+
+
+def test_sums_over_blocks_keep_their_digits_after_an_outlying_first_sample():
+    """A logger's zero row before a specific force of 9.81 +- 1e-3 m/s^2: sums less the first
+    sample lost more than 1e-9 of the correlation here (the loss grows with the run); less the
+    first block's mean they keep the whole run's figures."""
+    rng = np.random.default_rng(11)
+    n = 400_000
+    noise = np.convolve(rng.normal(size=n + 40), np.hanning(41), "valid")
+    desired = 9.81 + 1e-3 * noise[:, None] * np.ones(6)
+    desired[0] = 0.0
+    reproduced = 0.5 * desired + 1e-4 * rng.normal(size=desired.shape)
+    whole = cue_fidelity(desired, reproduced, 0.01)
+    parts = _comparison(desired, reproduced, 0.01, [100_000, 200_000, 300_000])
+    for w, p in zip(whole, parts, strict=True):
+        assert p.correlation == pytest.approx(w.correlation, rel=1e-9)
+        assert p.rms_error == pytest.approx(w.rms_error, rel=1e-12)

@@ -16,12 +16,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from workbench import budget
 from workbench.chain import RunFigures, Verdict, at_control_period, check_command, check_realisation
 from workbench.cueing.base import CueingAlgorithm, CueingResult
 from workbench.errors import InputError
 from workbench.evaluation.fidelity import lag_bound
 from workbench.evaluation.limits import LimitCheck, RunningLimits
-from workbench.evaluation.perception import Perceiver, perception_code_path
+from workbench.evaluation.perception import Perceiver, perception_code_path, tilt_rate_above
 from workbench.evaluation.running import Comparison, FidelityFigures, PerceptionFigures, Stream
 from workbench.platforms.base import DOFS, Platform, Realisation
 from workbench.sources.motion import MotionSignal
@@ -90,39 +91,51 @@ class RunSummary(Verdict):
 
 def goes_in_blocks(study: Study) -> bool:
     """Whether a run of ``study`` longer than a block goes in blocks: its platform realises
-    blocks alone and its cueing algorithm cues by blocks."""
+    blocks alone and its cueing algorithm cues by blocks (the one rule ``run_in_blocks`` and
+    the budget of `workbench run` follow)."""
+    return _chain(study) is not None
+
+
+def _chain(study: Study):
+    """(platform, cueing algorithm) of ``study`` where its runs go in blocks, else None."""
     try:
         platform = study.platform.build()
         algorithm = study.cueing.build(platform, study)
     except InputError as exc:
         raise InputError(f"{study.path}: {exc}") from None
-    return platform.blockwise and type(algorithm).blocks is not CueingAlgorithm.blocks
+    cues_by_blocks = type(algorithm).blocks is not CueingAlgorithm.blocks
+    return (platform, algorithm) if platform.blockwise and cues_by_blocks else None
 
 
 def run_in_blocks(study: Study, signal: MotionSignal | None = None,
                   on_block: Callable[[Block], None] | None = None,
                   block_samples: int | None = None) -> RunSummary | None:
-    """``study`` on ``signal`` (default: the study's input) in blocks of ``block_samples``
-    (default ``BLOCK_SAMPLES``; at least two delay bounds), each handed to ``on_block`` when
-    made; None where the run is not longer than a block or its chain does not go in blocks (then
-    ``chain.run_study``). InputError as ``run_study`` raises it."""
-    signal = study.load_signal() if signal is None else signal
+    """``study`` on ``signal`` (default: the study's input, budgeted as a run in blocks) in
+    blocks of ``block_samples`` (default ``BLOCK_SAMPLES``; at least two delay bounds), each
+    handed to ``on_block`` when made; None where the chain does not go in blocks
+    (``goes_in_blocks``) or the run is not longer than a block (then ``chain.run_study``, at
+    most ``BLOCK_SAMPLES`` samples). InputError as ``run_study`` raises it."""
+    chain = _chain(study)
+    if chain is None:
+        return None
+    platform, algorithm = chain
+    if signal is None:
+        with budget.in_blocks():
+            signal = study.load_signal()
     try:
-        platform = study.platform.build()
         signal = at_control_period(signal, platform)
-        algorithm = study.cueing.build(platform, study)
         n = signal.n_samples
         bound = lag_bound(n, signal.period_s)
         size = max(BLOCK_SAMPLES if block_samples is None else int(block_samples), 2 * bound, 2)
         while n % size == 1:   # no block of a single sample
             size += 1
-        blocks = algorithm.blocks(signal, size) if platform.blockwise and n > size else None
+        blocks = algorithm.blocks(signal, size) if n > size else None
         if blocks is None:
             return None
         run = _Evaluation(study, signal, platform, bound)
-        for i0, cue in zip(range(0, n, size), blocks, strict=True):
-            check_stop()   # a stop signal ends the run between blocks
-            block = run.add(i0, cue)
+        for i0 in range(0, n, size):
+            check_stop()   # a stop signal ends the run between blocks, before the next is cued
+            block = run.add(i0, next(blocks))
             if on_block is not None:
                 on_block(block)
         return run.summary(algorithm.params, f"in {run.count} blocks of {size} samples (blocks.py)")
@@ -157,10 +170,14 @@ class _Evaluation:
         real = platform.realise(cue.motion, self.study.cueing.gravity_mps2)
         check_realisation(real, platform)
         made = real.motion
-        if real.phases or real.reference is not None or real.deviations:
+        if (real.phases or real.reference is not None or real.deviations or real.braking is not None
+                or real.commanded_cues is not None or cue.axes is not None):
             raise RuntimeError(f"{type(platform).__name__} is not blockwise: its realisation carries "
-                               "phases, references or deviations")
+                               "phases, references, deviations, braking or commanded cues, or the "
+                               "command is planned in its axes")
         self.diagnostics.append(real.diagnostics)
+        if len(self.diagnostics) == 1:
+            platform.merged_diagnostics(self.diagnostics)   # its figures merge: known before the run
         vehicle = self.signal.cues[i0:i0 + k]
         if self.perceivers is None:
             self.perceivers = (Perceiver(model, dt, vehicle[0]), Perceiver(model, dt, real.felt_cues[0]))
@@ -179,8 +196,8 @@ class _Evaluation:
             values, r = np.hstack([pose.position_m, pose.euler_rad]), self.ranges[key]
             np.minimum(r[:, 0], values.min(axis=0), out=r[:, 0])
             np.maximum(r[:, 1], values.max(axis=0), out=r[:, 1])
-        rate, th = np.abs(cue.channels["tilt_euler_rate_radps"]), model.threshold_angular_velocity_radps
-        self.tilt_above += (np.count_nonzero(rate[:, 0] > th.x), np.count_nonzero(rate[:, 1] > th.y))
+        self.tilt_above += np.count_nonzero(tilt_rate_above(model, cue.channels["tilt_euler_rate_radps"]),
+                                            axis=0)
         self.count += 1
         self.code_path, self.notes = {**cue.code_path, **real.code_path}, real.notes
         part = MotionSignal(self.signal.t_s[i0:i0 + k], self.signal.specific_force_mps2[i0:i0 + k],

@@ -9,7 +9,8 @@ import numpy as np
 from scipy import fft as sp_fft
 
 __all__ = ["AXES", "ROTATION_DOF", "UNITS", "AxisFidelity", "ReproducedTransforms", "cross_correlation",
-           "cue_fidelity", "estimate_delay_s", "lag_bound", "pearson", "transform", "varies"]
+           "cue_fidelity", "estimate_delay_s", "lag_bound", "peak_lag_s", "pearson", "spans", "transform",
+           "varies"]
 
 AXES = ("fx", "fy", "fz", "wx", "wy", "wz")
 """Cue axes: specific force x, y, z [m/s^2] and angular velocity x, y, z [rad/s], rider frame."""
@@ -100,7 +101,11 @@ class AxisFidelity:
 
 def varies(x: np.ndarray, share: float = 1e-12) -> bool:
     """Not constant: peak-to-peak above ``share`` of max(1, max |x|) (two passes over x)."""
-    hi, lo = float(np.max(x)), float(np.min(x))
+    return spans(float(np.max(x)), float(np.min(x)), share)
+
+
+def spans(hi: float, lo: float, share: float = 1e-12) -> bool:
+    """``varies`` of a signal whose maximum is hi and minimum lo."""
     return hi - lo > share * max(1.0, hi, -lo)
 
 
@@ -133,6 +138,13 @@ def _peak_lag_s(desired: np.ndarray, reproduced: np.ndarray, period_s: float, ma
     bound = lag_bound(n, period_s, max_delay_s)
     window, norms = cross_correlation(desired, reproduced, bound, centred=True,
                                       second_transform=reproduced_transform)
+    return peak_lag_s(window, norms, bound, period_s)
+
+
+def peak_lag_s(window: np.ndarray, norms: tuple[float, float], bound: int, period_s: float) -> float | None:
+    """The delay [s] at the peak of a centred cross-correlation ``window`` (2 bound + 1,) of two
+    signals of centred norms ``norms``; None where the peak lies on the bound or below
+    ``MIN_DELAY_CORRELATION`` of the norms' product."""
     best = int(np.argmax(window))
     lag = best - bound
     if window[best] < MIN_DELAY_CORRELATION * norms[0] * norms[1] or abs(lag) == bound:

@@ -176,17 +176,19 @@ class LimitCheck:
         return all(a.passed for a in self.axes)
 
 
-def mean_jerk(acceleration: np.ndarray, period_s: float) -> np.ndarray:
-    """(N, n) accelerations -> (N, n) mean jerk over each period, (a[k+1] - a[k]) / dt; 0 on the
-    last sample."""
+def mean_jerk(acceleration: np.ndarray, period_s: float, following: np.ndarray | None = None) -> np.ndarray:
+    """(N, n) accelerations -> (N, n) mean jerk over each period, (a[k+1] - a[k]) / dt; on the
+    last sample towards ``following`` (n,), the next sample's acceleration, else 0."""
     jerk = np.zeros_like(acceleration)
     jerk[:-1] = np.diff(acceleration, axis=0) / period_s
+    if following is not None:
+        jerk[-1] = (following - acceleration[-1]) / period_s
     return jerk
 
 
 def check_axes(t_s: np.ndarray, axes: tuple[Axis, ...], position: np.ndarray, velocity: np.ndarray,
                acceleration: np.ndarray) -> LimitCheck:
-    """Check (N, n) samples of n axes (positions, velocities, accelerations; jerk from them by
+    """Check (N, n) samples of n axes (positions, velocities, accelerations; jerk from them,
     ``mean_jerk``) against every axis' limits, on every sample at times ``t_s`` (N,)."""
     t = np.asarray(t_s, dtype=float)
     period = float((t[-1] - t[0]) / (t.size - 1)) if t.size > 1 else 0.0
@@ -198,8 +200,9 @@ def check_axes(t_s: np.ndarray, axes: tuple[Axis, ...], position: np.ndarray, ve
 class RunningLimits:
     """``check_axes`` over a run given block by block (``add``, in time order): each block's
     samples but its last are checked as they come, the last with the next block's first
-    acceleration (its jerk), or with jerk 0 at the run's end (``result``). ``period_s``: the
-    run's sample period (0: a single sample, no jerk)."""
+    acceleration (its jerk), or with jerk 0 at the run's end (``result``, which ends the run:
+    nothing is added after it). ``period_s``: the run's sample period (0: a single sample, no
+    jerk)."""
 
     def __init__(self, axes: tuple[Axis, ...], period_s: float):
         self.axes, self.period_s = axes, period_s
@@ -211,8 +214,8 @@ class RunningLimits:
         """(n,) times and (n, n_axes) positions, velocities, accelerations of the next samples."""
         t, acceleration = np.asarray(t_s, dtype=float), np.asarray(acceleration, dtype=float)
         if self._held is not None:
-            self._check(*self._held, acceleration[:1])
-        self._check(t[:-1], position[:-1], velocity[:-1], acceleration[:-1], acceleration[1:])
+            self._check(*self._held, acceleration[0])
+        self._check(t[:-1], position[:-1], velocity[:-1], acceleration[:-1], acceleration[-1])
         self._held = (t[-1:], position[-1:], velocity[-1:], acceleration[-1:])
 
     def result(self) -> LimitCheck:
@@ -222,12 +225,12 @@ class RunningLimits:
         return LimitCheck(self.period_s, tuple(_merged(axis, parts, self.period_s)
                                              for axis, parts in zip(self.axes, self._parts, strict=True)))
 
-    def _check(self, t, position, velocity, acceleration, acceleration_next) -> None:
-        """Samples (k,) whose next accelerations are ``acceleration_next`` (None: jerk 0)."""
+    def _check(self, t, position, velocity, acceleration, following) -> None:
+        """Samples (k,) followed by a sample of acceleration ``following`` (None: jerk 0)."""
         if not len(t):
             return
-        jerk = (np.zeros_like(acceleration) if acceleration_next is None or self.period_s <= 0
-                else (acceleration_next - acceleration) / self.period_s)
+        jerk = (np.zeros_like(acceleration) if self.period_s <= 0
+                else mean_jerk(acceleration, self.period_s, following))
         for j, axis in enumerate(self.axes):
             lim = axis.limits
             p = position[:, j]
@@ -246,7 +249,6 @@ class RunningLimits:
             first = {k: float(t[np.argmax(b)]) for k, b in beyond.items() if counts[k]}
             self._parts[j].append((float(np.min(p)) if finite_p else -math.inf,
                                    float(np.max(p)) if finite_p else math.inf, peaks, counts, first))
-
 
 
 def _merged(axis: Axis, parts: list[tuple], period_s: float) -> AxisCheck:

@@ -30,8 +30,8 @@ from workbench.evaluation.fidelity import AXES, AxisFidelity, pearson
 from workbench.steps import StepLoop, held_pairs
 
 __all__ = ["CanalModel", "OtolithModel", "PerceptionMetrics", "PerceptionModel", "PerceptionResult",
-           "Perceiver", "SensorModel", "evaluate_perception", "perceive", "perception_code_path",
-           "perception_metrics", "sensor_model"]
+           "Perceiver", "SensorModel", "evaluate_perception", "false_cues", "perceive",
+           "perception_code_path", "perception_metrics", "sensor_model", "tilt_rate_above"]
 
 
 @dataclass(frozen=True)
@@ -265,22 +265,30 @@ def perception_metrics(model: PerceptionModel, vehicle_perceived: np.ndarray, si
             v, s = v - v[0], s - s[0]
         th = thresholds[j]
         err = s - v
-        sim_felt, veh_felt = np.abs(s) > th, np.abs(v) > th
-        false = sim_felt & (~veh_felt | (np.sign(s) != np.sign(v)))
         out.append(PerceptionMetrics(
             axis, float(np.sqrt(np.mean(err**2))), pearson(v, s),
             signals=signals, error_above_threshold_share=float(np.mean(np.abs(err) > th)),
-            false_cue_share=float(np.mean(false))))
+            false_cue_share=float(np.mean(false_cues(v, s, th)))))
     return tuple(out)
+
+
+def false_cues(vehicle: np.ndarray, simulator: np.ndarray, threshold) -> np.ndarray:
+    """Where the simulator's perceived cue is above ``threshold`` while the vehicle's is not, or
+    both are with opposite signs (bool, the cues' shape)."""
+    sim_felt, veh_felt = np.abs(simulator) > threshold, np.abs(vehicle) > threshold
+    return sim_felt & (~veh_felt | (np.sign(simulator) != np.sign(vehicle)))
+
+
+def tilt_rate_above(model: PerceptionModel, tilt_rate_radps: np.ndarray) -> np.ndarray:
+    """(N, 2) where the tilt-coordination rate (roll, pitch) exceeds the canal threshold."""
+    th = model.threshold_angular_velocity_radps
+    return np.abs(tilt_rate_radps[:, :2]) > np.array([th.x, th.y])
 
 
 def tilt_rate_above_threshold_share(model: PerceptionModel, tilt_rate_radps: np.ndarray) -> dict[str, float]:
     """Share of samples where the tilt-coordination rate exceeds the canal threshold (roll, pitch)."""
-    th = model.threshold_angular_velocity_radps
-    return {
-        "roll": float(np.mean(np.abs(tilt_rate_radps[:, 0]) > th.x)),
-        "pitch": float(np.mean(np.abs(tilt_rate_radps[:, 1]) > th.y)),
-    }
+    above = tilt_rate_above(model, tilt_rate_radps)
+    return {"roll": float(np.mean(above[:, 0])), "pitch": float(np.mean(above[:, 1]))}
 
 
 @dataclass(frozen=True, eq=False)

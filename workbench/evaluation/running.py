@@ -1,9 +1,10 @@
 """The fidelity figures of a run given block by block: what ``fidelity.cue_fidelity`` and
 ``perception.perception_metrics`` compute over whole arrays, from sums that blocks add to.
 
-Each series is kept less its first sample (``Stream``), so that the sums of a long run do not
-grow with a constant offset (a specific force near g). Means, correlations and norms follow
-from the sums; a delay's cross-correlation is the sum of each block's own (``cross_correlation``
+Each series is kept less the mean of its first block (``Stream``), so that the sums of a long
+run do not grow with a constant offset (a specific force near g) nor lose digits to it: means,
+correlations and norms follow from the sums (a sum of squares less n times the squared mean of
+what is left). A delay's cross-correlation is the sum of each block's own (``cross_correlation``
 of the block alone) and of the pairs across each boundary between blocks (at most ``bound``
 samples either side of it), centred at the end with the sums of the run's first and last
 ``bound`` samples. tests/test_blocks.py holds the figures equal to the whole arrays'.
@@ -18,12 +19,13 @@ import numpy as np
 from workbench.evaluation.fidelity import (
     AXES,
     CHANGE_FLOOR,
-    MIN_DELAY_CORRELATION,
     AxisFidelity,
     cross_correlation,
+    peak_lag_s,
+    spans,
     transform,
 )
-from workbench.evaluation.perception import PerceptionMetrics
+from workbench.evaluation.perception import PerceptionMetrics, false_cues
 
 __all__ = ["Comparison", "FidelityFigures", "PerceptionFigures", "Stream"]
 
@@ -52,24 +54,25 @@ class PerceptionFigures(FidelityFigures):
 
 
 class Stream:
-    """One (n, 6) series of a run, block by block (``feed``, in time order, each block at least
-    ``bound`` samples but the run's only one): the current block less the run's first sample,
-    its sums, extremes and the transforms ``cross_correlation`` takes of it, and the samples
-    next to the boundaries the delays need. ``bound``: the delays' lag bound [samples]."""
+    """One (n, 6) series of a run, block by block (``feed``, in time order; the last block may
+    be shorter than ``bound``, the others not): the current block less the first block's mean
+    (``shift``), its sums, extremes and the transforms ``cross_correlation`` takes of it, and the
+    samples next to the boundaries the delays need. ``bound``: the delays' lag bound [samples]."""
 
     def __init__(self, bound: int):
         self.bound, self.n = bound, 0
         self.shift = self.block = self.head = self.tail = self.before = None
-        self.total = self.squares = np.zeros(6)
+        self.total, self.squares, self.changes = np.zeros(6), np.zeros(6), np.zeros(6)
         self.highest, self.lowest = np.full(6, -np.inf), np.full(6, np.inf)
-        self.changes, self._last = np.zeros(6), None
+        self._last = None
         self._transforms: dict[int, tuple] = {}
 
     def feed(self, x: np.ndarray) -> None:
         """The run's next samples (m, 6)."""
+        x = np.asarray(x, dtype=float)
         if self.shift is None:
-            self.shift = np.array(x[0], dtype=float)
-        block = np.asarray(x, dtype=float) - self.shift
+            self.shift = x.mean(axis=0)
+        block = x - self.shift
         self.before = self.tail   # the run's last samples before this block, where there are any
         ending = block if self.tail is None or len(block) >= self.bound else np.vstack([self.tail, block])
         self.block, self.tail = block, ending[len(ending) - self.bound:]
@@ -78,8 +81,8 @@ class Stream:
         self.n += len(block)
         self.total = self.total + block.sum(axis=0)
         self.squares = self.squares + np.einsum("ij,ij->j", block, block)
-        self.highest = np.maximum(self.highest, block.max(axis=0) + self.shift)
-        self.lowest = np.minimum(self.lowest, block.min(axis=0) + self.shift)
+        self.highest = np.maximum(self.highest, x.max(axis=0))
+        self.lowest = np.minimum(self.lowest, x.min(axis=0))
         steps = np.diff(block, axis=0, prepend=block[:1] if self._last is None else self._last[None])
         self.changes = self.changes + np.einsum("ij,ij->j", steps, steps)
         self._last = block[-1].copy()
@@ -93,16 +96,15 @@ class Stream:
 
     def varies(self, j: int, share: float = 1e-12) -> bool:
         """``fidelity.varies`` of column j over the run so far."""
-        hi, lo = float(self.highest[j]), float(self.lowest[j])
-        return hi - lo > share * max(1.0, hi, -lo)
+        return spans(float(self.highest[j]), float(self.lowest[j]), share)
 
     def mean(self) -> np.ndarray:
-        """(6,) the mean less the first sample."""
+        """(6,) the mean less ``shift``."""
         return self.total / self.n
 
     def ends(self) -> tuple[np.ndarray, np.ndarray]:
-        """(bound + 1, 6) sums of the run's first m and of its last m samples (less the first
-        sample), m = 0 .. bound: what the centring takes out at each lag."""
+        """(bound + 1, 6) sums of the run's first m and of its last m samples (less ``shift``),
+        m = 0 .. bound: what the centring takes out at each lag."""
         zero = np.zeros((1, 6))
         first = np.vstack([zero, np.cumsum(self.head, axis=0)])
         last = np.vstack([zero, np.cumsum(self.tail[::-1], axis=0)])
@@ -119,22 +121,19 @@ class Comparison:
                  thresholds: np.ndarray | None = None):
         self.d, self.r, self.period_s = desired, reproduced, period_s
         self.change, self.thresholds = change, thresholds
-        bound = desired.bound
         self.products, self.errors = np.zeros(6), np.zeros(6)
-        self.correlations = np.zeros((6, 2 * bound + 1))
-        self.above = self.false = np.zeros(6)
+        self.above, self.false = np.zeros(6), np.zeros(6)
+        self.correlations = np.zeros((6, 2 * desired.bound + 1))
 
     def update(self) -> None:
         d, r, bound = self.d.block, self.r.block, self.d.bound
         self.products = self.products + np.einsum("ij,ij->j", d, r)
-        error = (r + self.r.shift) - (d + self.d.shift)
+        v, s = d + self.d.shift, r + self.r.shift
+        error = s - v
         self.errors = self.errors + np.einsum("ij,ij->j", error, error)
         if self.thresholds is not None:
-            s, v = r + self.r.shift, d + self.d.shift
-            sim_felt, veh_felt = np.abs(s) > self.thresholds, np.abs(v) > self.thresholds
-            false = sim_felt & (~veh_felt | (np.sign(s) != np.sign(v)))
             self.above = self.above + np.count_nonzero(np.abs(error) > self.thresholds, axis=0)
-            self.false = self.false + np.count_nonzero(false, axis=0)
+            self.false = self.false + np.count_nonzero(false_cues(v, s, self.thresholds), axis=0)
         if bound == 0:
             return
         for j in range(6):
@@ -159,7 +158,8 @@ class Comparison:
             if d.varies(j) and r.varies(j):
                 correlation = float(np.clip(cross[j] / np.sqrt(var_d[j] * var_r[j]), -1.0, 1.0))
             rms = float(np.sqrt(self.errors[j] / n))
-            delay = None if correlation is None else self._delay_s(j, md[j], mr[j], var_d[j], var_r[j])
+            delay = (None if correlation is None or d.bound == 0
+                     else self._delay_s(j, md[j], mr[j], var_d[j], var_r[j]))
             if self.thresholds is not None:
                 out.append(PerceptionFigures(axis, rms, correlation, delay, None, float(self.above[j] / n),
                                              float(self.false[j] / n)))
@@ -171,7 +171,7 @@ class Comparison:
         return tuple(out)
 
     def _delay_s(self, j: int, md: float, mr: float, var_d: float, var_r: float) -> float | None:
-        """``fidelity._peak_lag_s`` of column j from the summed cross-correlation, centred: at
+        """``fidelity.peak_lag_s`` of column j from the summed cross-correlation, centred: at
         lag l, sum (d - md)(r - mr) over the pairs that lie in the run."""
         bound, n = self.d.bound, self.d.n
         lags = np.arange(-bound, bound + 1)
@@ -181,10 +181,5 @@ class Comparison:
         d_sum = self.d.total[j] - np.where(ahead, d_last[m, j], d_first[m, j])
         r_sum = self.r.total[j] - np.where(ahead, r_first[m, j], r_last[m, j])
         window = self.correlations[j] - mr * d_sum - md * r_sum + (n - m) * md * mr
-        best = int(np.argmax(window))
-        lag = best - bound
-        norms = np.sqrt(max(var_d, 0.0)) * np.sqrt(max(var_r, 0.0))
-        if window[best] < MIN_DELAY_CORRELATION * norms or abs(lag) == bound:
-            return None
-        return round(float(lag * self.period_s), 9)
-
+        norms = (float(np.sqrt(max(var_d, 0.0))), float(np.sqrt(max(var_r, 0.0))))
+        return peak_lag_s(window, norms, bound, self.period_s)

@@ -41,7 +41,7 @@ def perceived_reference(model: PerceptionModel, cues: np.ndarray, period_s: floa
 
 
 def objective_terms(result, spec: OptimizeSpec) -> dict[str, float]:
-    """Each axis' share of the objective of ``result`` (a ``chain.RunResult``)."""
+    """Each axis' share of the objective of ``result`` (a ``chain.RunResult`` or ``blocks.RunSummary``)."""
     factors = error_weights(spec, result.study.perception)
     return {m.axis: float(f * m.rms_error**2)
             for m, f in zip(result.perception.metrics, factors, strict=True)}

@@ -28,16 +28,26 @@ def thinned(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS) -> tuple
     n = len(t)
     if n <= max_points:
         return t, y
-    size = -(-n // (max_points // 2))                 # samples per bucket
-    whole = (n // size) * size
-    blocks = y[:whole].reshape(-1, size)
-    starts = np.arange(0, whole, size)
-    rest = y[whole:]
-    tail = [whole + int(np.argmin(rest)), whole + int(np.argmax(rest))] if rest.size else []
-    keep = np.concatenate([[0], starts + np.argmin(blocks, axis=1), starts + np.argmax(blocks, axis=1),
-                           tail, [n - 1]]).astype(int)
-    keep = np.unique(keep)
+    keep = _kept(y, 0, n, -(-n // (max_points // 2)))
     return t[keep], y[keep]
+
+
+def _kept(y: np.ndarray, i0: int, n: int, size: int) -> np.ndarray:
+    """Indices into y (samples i0 .. of a run of n) of each bucket's minimum and maximum, buckets
+    of ``size`` samples counted from the run's first and cut at y's ends, and of the run's first
+    and last sample where y holds them; sorted."""
+    m = len(y)
+    head = min(-i0 % size, m)                  # y's samples before its first whole bucket
+    whole = head + (m - head) // size * size   # and after its last
+    keep = [[0]] if i0 == 0 else []
+    if whole > head:
+        buckets, starts = y[head:whole].reshape(-1, size), np.arange(head, whole, size)
+        keep += [starts + np.argmin(buckets, axis=1), starts + np.argmax(buckets, axis=1)]
+    keep += [[a + int(np.argmin(y[a:b])), a + int(np.argmax(y[a:b]))] for a, b in ((0, head), (whole, m))
+             if b > a]
+    if i0 + m == n:
+        keep.append([m - 1])
+    return np.unique(np.concatenate(keep).astype(int))
 
 
 class Series:
@@ -69,20 +79,12 @@ class ThinnedSeries:
         self._strided: dict[str, list] = {}
 
     def add(self, i0: int, columns: dict[str, np.ndarray]) -> None:
-        m = len(columns["t_s"])
-        edges = np.unique(np.concatenate([[0], np.arange(-i0 % self.size, m, self.size), [m]]))
-        keep = None
-        every = np.arange(-i0 % self.step, m, self.step)
+        t = columns["t_s"]
+        every = np.arange(-i0 % self.step, len(t), self.step)
         for name, values in columns.items():
             values = np.asarray(values, dtype=float)
-            lows, highs = (np.minimum.reduceat(values, edges[:-1]), np.maximum.reduceat(values, edges[:-1]))
-            rows = []
-            for a, b, lo, hi in zip(edges[:-1], edges[1:], lows, highs, strict=True):
-                piece = values[a:b]
-                rows += [a + int(np.argmax(piece == lo)), a + int(np.argmax(piece == hi))]
-            ends = ([0] if i0 == 0 else []) + ([m - 1] if i0 + m == self.n else [])
-            keep = np.unique(np.array(rows + ends))
-            self._kept.setdefault(name, []).append((columns["t_s"][keep], values[keep]))
+            keep = _kept(values, i0, self.n, self.size)
+            self._kept.setdefault(name, []).append((t[keep], values[keep]))
             self._strided.setdefault(name, []).append(values[every])
 
     def line(self, name: str) -> tuple[np.ndarray, np.ndarray]:

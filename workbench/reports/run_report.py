@@ -10,7 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from workbench import __version__
+from workbench import __version__, budget
+from workbench.blocks import PerceptionSummary, RunSummary, goes_in_blocks, run_in_blocks
 from workbench.chain import RunResult, run_study
 from workbench.config import to_table
 from workbench.evaluation.fidelity import ROTATION_DOF, UNITS
@@ -53,7 +54,7 @@ def write_run(result: RunResult, out_dir: str | Path, force: bool = False, plots
 
 def _write_files(folder: Path, result: RunResult, plots: bool, extra: dict | None = None,
                  markdown_extra: tuple[str, ...] = ()) -> None:
-    columns = timeseries_columns(result)
+    columns = timeseries_columns(result)   # computes the perception here, before the report's thread
     series = Series(result.t_s, {**columns, **{f"deviation {name}": d.series
                                                for name, d in result.realisation.deviations.items()}})
     # the report and plots made while the series are written (matplotlib in this one other thread
@@ -71,9 +72,6 @@ def run_and_write(study: Study, out_dir: str | Path, force: bool = False, plots:
     does (``blocks.run_in_blocks``), its timeseries.csv written as the blocks come, and
     ``progress(samples done, samples, what)`` told after each. Returns the ``chain.RunResult``
     or ``blocks.RunSummary``."""
-    from workbench import budget
-    from workbench.blocks import goes_in_blocks, run_in_blocks
-
     out_dir = Path(out_dir)
     with atomic_directory(out_dir, "run", study.name, force) as tmp:
         if signal is None:
@@ -100,10 +98,12 @@ class _BlockFiles:
     def add(self, block) -> None:
         columns = block_columns(block)
         if self._file is None:
-            self._file = open(self.path, "wb")
+            self._file, self._names = open(self.path, "wb"), list(columns)
             write_header(self._file, columns)
             if self.plots:
                 self.series = ThinnedSeries(block.n_run)
+        if list(columns) != self._names:
+            raise RuntimeError(f"block at sample {block.i0}: columns other than the first block's")
         append_columns(self._file, columns)
         if self.series is not None:
             self.series.add(block.i0, columns)
@@ -189,7 +189,7 @@ def _checks(check) -> list[dict]:
     return [a.as_dict() for a in check.axes]
 
 
-def report_dict(result, plots: bool = True) -> dict:
+def report_dict(result: RunResult | RunSummary, plots: bool = True) -> dict:
     """The content of report.json of ``result`` (a ``chain.RunResult`` or a ``blocks.RunSummary``;
     ``plots``: whether the PNG files are written beside it)."""
     study, platform, figures = result.study, result.platform, result.figures
@@ -239,7 +239,7 @@ def report_dict(result, plots: bool = True) -> dict:
     }
 
 
-def objective_report(result: RunResult) -> dict:
+def objective_report(result: RunResult | RunSummary) -> dict:
     """The ``objective`` section: the value, each axis' term, the optimum on the same input where
     ``workbench optimize`` has computed it on this machine, and the ratio (>= 1 when feasible)."""
     spec = result.study.optimize
@@ -249,7 +249,7 @@ def objective_report(result: RunResult) -> dict:
             "optimum": known["optimum"], "objective_vs_optimum": known["objective_vs_optimum"]}
 
 
-def perception_report(perception: PerceptionResult, model: PerceptionModel) -> dict:
+def perception_report(perception: PerceptionResult | PerceptionSummary, model: PerceptionModel) -> dict:
     """The ``perception`` section of a report."""
     return {
         "axes": {m.axis: m.as_dict() for m in perception.metrics},
@@ -329,7 +329,7 @@ def _fidelity_table(fidelity, realised_dofs, chatter: bool = False) -> list[str]
     return rows
 
 
-def _markdown(result: RunResult, report: dict, extra: tuple[str, ...] = ()) -> str:
+def _markdown(result: RunResult | RunSummary, report: dict, extra: tuple[str, ...] = ()) -> str:
     study, kind = result.study, result.platform.axis_kind
     limits = (f"PASS — every {kind} stays inside every limit" if result.limits_passed
               else "FAIL — a limit is exceeded")
