@@ -128,6 +128,12 @@ result = run_in_blocks(study, signal)   # what `workbench run` runs for a run lo
 report_dict(result, plots=False)
 t1 = time.perf_counter()
 peak = rss()
+import tracemalloc   # the run's own allocations, untimed (making the input set the process's peak)
+tracemalloc.start()
+report_dict(run_in_blocks(study, signal), plots=False)
+traced = tracemalloc.get_traced_memory()[1] / 1e6
+tracemalloc.stop()
+t1b = time.perf_counter()
 folder = Path(tempfile.mkdtemp())
 try:
     run_and_write(study, folder / "out", signal=signal)   # the command: the run and its files
@@ -137,7 +143,8 @@ finally:
     shutil.rmtree(folder)
 print(json.dumps({"n": signal.n_samples, "seconds": t1 - t0, "memory_mb": peak,
                   "input_mb": 7 * 8 * signal.n_samples / 1e6, "before_mb": before,
-                  "files_seconds": t2 - t1, "files_memory_mb": rss(), "csv_mb": csv_mb,
+                  "files_seconds": t2 - t1b, "files_memory_mb": rss(), "csv_mb": csv_mb,
+                  "run_traced_mb": traced,
                   "path": result.code_path["run"]}))
 """
 
@@ -164,11 +171,12 @@ def bench_long_run(minutes: float) -> dict:
                 f"{n} samples ({n / 3.6e6:.2f} h at 1 kHz) run {run['path']} with the report's figures in "
                 f"{seconds:.1f} s (the first of two processes: {runs[0]['seconds']:.1f} s), "
                 f"{run['memory_mb']:.0f} MB peak resident memory (the input alone {run['input_mb']:.0f} MB; "
-                f"{run['before_mb']:.0f} MB before the run, the input made); the whole command with its "
+                f"{run['before_mb']:.0f} MB before the run, the input made; the run's own allocations "
+                f"{run['run_traced_mb']:.0f} MB at most, tracemalloc); the whole command with its "
                 f"files (report, {run['csv_mb']:.0f} MB timeseries.csv, plots) {run['files_seconds']:.1f} s, "
                 f"{run['files_memory_mb']:.0f} MB peak; no baseline",
                 files_seconds=run["files_seconds"], files_peak_memory_mb=run["files_memory_mb"],
-                first_seconds=runs[0]["seconds"])
+                run_traced_mb=run["run_traced_mb"], first_seconds=runs[0]["seconds"])
 
 
 def _hexapod_study(rate_hz: float, compiled_scope: bool = False):
