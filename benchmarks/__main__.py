@@ -277,7 +277,9 @@ def bench_cms(baseline_seconds_of_input: float) -> dict:
 
 
 _CSV_RUN = """
-import json, resource, sys, time
+import contextlib, json, resource, sys, time
+from workbench import budget
+from workbench.blocks import goes_in_blocks, run_in_blocks
 from workbench.chain import run_study
 from workbench.study import load_study
 try:
@@ -286,22 +288,28 @@ except OSError:
     before = 0
 t0 = time.perf_counter()
 study = load_study(sys.argv[1])
-signal = study.load_signal()
+in_blocks = goes_in_blocks(study)   # as `workbench run` (reports.run_report.run_and_write)
+with budget.in_blocks() if in_blocks else contextlib.nullcontext():
+    signal = study.load_signal()
 t1 = time.perf_counter()
-run_study(study, signal)
+summary = run_in_blocks(study, signal)
+path = "run_study" if summary is None else f"run_in_blocks {summary.code_path['run']}"
+if summary is None:
+    run_study(study, signal)
 t2 = time.perf_counter()
 peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-print(json.dumps({"read_s": t1 - t0, "run_s": t2 - t1, "memory_mb": (peak - before) / 1e6}))
+print(json.dumps({"read_s": t1 - t0, "run_s": t2 - t1, "memory_mb": (peak - before) / 1e6, "path": path}))
 """
 
 
 def bench_csv(rows: int) -> dict:
     """`workbench run` of a study whose input is a ``rows``-row motion CSV (the default drive at
     1 kHz repeated; the default study's 3-DOF platform and washout): ``load_study``, the CSV read by
-    ``read_motion_csv`` (a vectorised pass and numpy's C reader) and ``run_study``, in a fresh
+    ``read_motion_csv`` (a vectorised pass and numpy's C reader) and the run as the command runs it
+    (in blocks beyond a block's samples, their figures summed; else ``run_study``), in a fresh
     process whose peak resident memory above its start is the row's memory (tracemalloc would
     double the run's time); beside the same with the precise row-by-row reader (baseline: its read
-    time measured here plus the same ``run_study`` time)."""
+    time measured here plus the same run's time)."""
     import subprocess
     import sys
     from unittest import mock
@@ -335,9 +343,9 @@ def bench_csv(rows: int) -> dict:
     return _row(f"motion_csv_{rows // 1000}k_rows_run", rows, seconds, rows, precise_s + run["run_s"],
                 run["memory_mb"],
                 f"workbench run of a {rows}-row, {size_mb:.0f} MB motion CSV study (3-DOF; load_study, read, "
-                f"run_study, no report): {seconds:.1f} s, {run['memory_mb']:.0f} MB peak resident memory; "
+                f"{run['path']}, no files): {seconds:.1f} s, {run['memory_mb']:.0f} MB peak resident memory; "
                 f"the read alone {rows / read_s:.3g} rows/s, {read_mb:.0f} MB tracemalloc peak; baseline: "
-                f"the precise row-by-row reader ({rows / precise_s:.3g} rows/s) + the same run_study")
+                f"the precise row-by-row reader ({rows / precise_s:.3g} rows/s) + the same run")
 
 
 def bench_tuning(study: str, trials: int, repeat: int = 2, name: str | None = None) -> dict:
