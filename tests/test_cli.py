@@ -274,5 +274,6 @@ def test_omct_jobs_share_the_points_and_give_the_same_table(tmp_path):
         assert proc.returncode == 0, proc.stderr
         runs[jobs] = (tmp_path / f"j{jobs}" / "omct.csv").read_text()
     assert runs[1] == runs[2] and len(runs[1].splitlines()) == 13
-    bad = _cli("omct", PAPER_STUDY, "--jobs", "0", "--out", tmp_path / "x")
-    assert bad.returncode == 2 and "--jobs must be >= 1" in bad.stderr
+    for jobs in ("0", "100000"):   # as tune's: within this machine's cores and memory
+        bad = _cli("omct", PAPER_STUDY, "--jobs", jobs, "--out", tmp_path / "x")
+        assert bad.returncode == 2 and "--jobs must be in 1.." in bad.stderr and not (tmp_path / "x").exists()

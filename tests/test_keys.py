@@ -104,7 +104,9 @@ def _input_forms() -> dict[str, tuple[dict, dict]]:
     columns = {a: f"col_{a}" for a in ("fx", "fy", "fz", "wx", "wy", "wz")}
     given = {
         "step": {"duration_s": 2.0},
-        "drive": {"initial_speed_mps": 10.0, "maneuvers": [{"kind": "cruise", "duration_s": 2.0}]},
+        "drive": {"initial_speed_mps": 10.0, "maneuvers": [
+            {"kind": "cruise", "duration_s": 2.0},
+            {"kind": "accelerate", "duration_s": 2.0, "peak_mps2": 1.0, "ramp_s": 0.5}]},   # no default
         "telemetry": {"file": "data/example_telemetry.csv", "columns": columns, "time_column": "t_ms"},
     }
     forms = {}

@@ -80,6 +80,14 @@ def _drive(*maneuvers):
      "period_s: 10 s is longer than 0.1 s: an IK loop that slow controls nothing"),
     ("cms_lateral_step", _set(platform__ik__period_s=1.0),   # ran on 4 samples of a 3 s input, unsaid
      "period_s: 1 s is longer than 0.1 s: an IK loop that slow controls nothing"),
+    ("pneumatic_3dof_paper",   # its ramp_s was ignored without a word
+     _drive({"kind": "cruise", "duration_s": 1.0},
+            {"kind": "bump", "duration_s": 0.5, "peak_mps2": 3.0, "ramp_s": 0.2}),
+     "maneuvers[1]: maneuver ramp_s: a bump has no ramp"),
+    ("cms_lateral_step", _set(cueing__start_radius_m=1e6),   # a head 1000 km out was taken as asked
+     "cueing: start_radius_m: 1e+06 m is outside [0, 20] m"),
+    ("cms_lateral_step", _set(cueing__start_height_m=-50.0),
+     "cueing: start_height_m: -50 m is outside [-20, 20] m"),
 ])
 def test_a_bad_value_is_one_message_naming_the_key(tmp_path, capsys, shipped, change, fragment):
     study = _study(tmp_path, shipped, change)

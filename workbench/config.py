@@ -71,6 +71,10 @@ def positive(value, where: str) -> float:
 GRAVITY_RANGE_MPS2 = (1.0, 30.0)
 """The gravity a study may give [m/s^2]: Earth's 9.81, or the Moon's 1.6 up to Jupiter's 24.8."""
 
+MAX_SIZE_M = 20.0
+"""The largest length or position a platform's geometry or a cueing's neutral position may give
+[m]: beyond it a typo in a unit, not a simulator (a KR 500 reaches 2.8 m)."""
+
 
 def check_range(obj, name: str, low: float, high: float) -> None:
     """Field ``name`` of ``obj`` lies in [low, high] (InputError naming the field and its unit)."""

@@ -29,12 +29,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from workbench.chain import run_study
-from workbench.errors import InputError
 from workbench.evaluation.fidelity import AXES
 from workbench.sources.maneuvers import sinusoid
 from workbench.sources.motion import MotionSignal
 from workbench.study import Study
-from workbench.workers import one_blas_thread
+from workbench.workers import check_jobs, one_blas_thread
 
 __all__ = ["OMCT_FREQUENCIES_RADPS", "OMCT_TESTS", "OmctPoint", "OmctTest", "analytic_omct", "run_omct"]
 
@@ -103,8 +102,7 @@ def run_omct(study: Study, frequencies=OMCT_FREQUENCIES_RADPS, tests=OMCT_TESTS,
     platform's control period if it has one, else at the study's sample rate); ``jobs`` worker
     processes share the points (each builds the platform once); the result is in test, then
     frequency order whatever the number of jobs."""
-    if jobs < 1:
-        raise InputError(f"--jobs must be >= 1, got {jobs}")
+    check_jobs(jobs)
     platform = study.platform.build()
     period = platform.control_period_s
     if period is None:

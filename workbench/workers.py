@@ -6,9 +6,27 @@ import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-__all__ = ["one_blas_thread"]
+from workbench.errors import InputError
+
+__all__ = ["MAX_JOBS", "WORKER_MEMORY_B", "check_jobs", "one_blas_thread"]
+
+MAX_JOBS = 64
+WORKER_MEMORY_B = 256 * 2**20
+"""What one worker process may need (about 130 MB measured on the reference studies), x2."""
 
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def check_jobs(jobs: int) -> None:
+    """One ``InputError`` unless ``--jobs`` is in 1 .. what this machine's cores and memory take
+    (at most ``MAX_JOBS``, four per core, ``WORKER_MEMORY_B`` each)."""
+    from workbench.budget import available_memory_bytes
+
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    most = max(1, min(MAX_JOBS, 4 * cores, available_memory_bytes() // WORKER_MEMORY_B))
+    if not 1 <= jobs <= most:
+        raise InputError(f"--jobs must be in 1..{most} on this machine ({cores} cores; each worker "
+                         f"needs up to {WORKER_MEMORY_B >> 20} MB), got {jobs}")
 
 
 @contextmanager

@@ -48,7 +48,7 @@ from typing import Literal
 import casadi
 import numpy as np
 
-from workbench.config import GRAVITY_RANGE_MPS2, check_positive, check_range
+from workbench.config import GRAVITY_RANGE_MPS2, MAX_SIZE_M, check_positive, check_range
 from workbench.cueing.base import CueingAlgorithm, CueingResult, PlatformMotion
 from workbench.cueing.classical import AngularVelocityShaping, Axes, RotationalChannel, check_scale_and_limit
 from workbench.cueing.filters import FirstOrderHold, HighPass3, block_diag_companion
@@ -104,6 +104,9 @@ class CylindricalWashoutParams:
         check_range(self, "gravity_mps2", *GRAVITY_RANGE_MPS2)
         if self.start_radius_m is not None:
             check_positive(self, "start_radius_m")
+            check_range(self, "start_radius_m", 0.0, MAX_SIZE_M)
+        if self.start_height_m is not None:
+            check_range(self, "start_height_m", -MAX_SIZE_M, MAX_SIZE_M)
 
     def resolved(self, neutral_position_m=(2.5, 0.0, 0.0)) -> CylindricalWashoutParams:
         """The parameters with the start position taken from ``neutral_position_m`` (3,) in F_0

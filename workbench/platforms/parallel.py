@@ -15,7 +15,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from workbench.config import build, check_positive, to_table
+from workbench.config import MAX_SIZE_M, build, check_positive, to_table
 from workbench.cueing.base import PlatformMotion
 from workbench.errors import InputError
 from workbench.evaluation.limits import Axis, AxisLimits
@@ -37,9 +37,6 @@ from workbench.tracking.spec import TrackingSpec, parse_actuator_limits, parse_t
 __all__ = ["MAX_SIZE_M", "LegKinematics", "ParallelPlatform", "ParallelPlatformSpec", "PlatformTrajectory",
            "check_joints", "check_sizes"]
 
-MAX_SIZE_M = 20.0
-"""The largest joint coordinate or dimension a parallel platform's geometry may give [m] (the
-serial robot's links are held to the same 20 m): beyond it a typo in a unit, not a simulator."""
 
 
 def check_joints(name: str, points, count: int) -> np.ndarray:

@@ -39,7 +39,7 @@ import casadi as ca
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from workbench.config import build, check_positive, check_range, to_table
+from workbench.config import MAX_SIZE_M, build, check_positive, check_range, to_table
 from workbench.cueing.base import PlatformMotion
 from workbench.errors import InputError
 from workbench.evaluation.limits import Axis, AxisLimits
@@ -63,8 +63,8 @@ Vec3 = tuple[float, float, float]
 Vec6 = tuple[float, float, float, float, float, float]
 
 
-MAX_LINK_M = 20.0
-"""The longest link or offset a robot geometry may give [m] (a KR 500 reaches 2.8 m)."""
+MAX_LINK_M = MAX_SIZE_M
+"""The longest link or offset a robot geometry may give [m] (``config.MAX_SIZE_M``)."""
 MAX_IK_PERIOD_S = 0.1
 """The longest control period of the robot's IK loop [s] (KUKA's RSI: 4 or 12 ms)."""
 MIN_ARM_M = 0.05

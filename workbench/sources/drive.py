@@ -37,21 +37,30 @@ class Maneuver:
     kind: ``cruise`` (no acceleration), ``accelerate``/``brake`` (longitudinal +/- peak),
     ``turn_left``/``turn_right`` (lateral +/- peak), ``bump`` (one period of vertical
     acceleration peak * sin(2 pi tau / duration), as from a road hump).
-    duration_s: length of the maneuver [s]; ramp_s: raised-cosine rise and fall time [s].
+    duration_s: length of the maneuver [s]; ramp_s: raised-cosine rise and fall time [s] of an
+    accelerate, brake or turn (default 1 s; a bump or cruise has none, and refuses one).
     peak_mps2: magnitude of the acceleration plateau [m/s^2] (ignored for ``cruise``).
     """
 
     kind: ManeuverKind
     duration_s: float
     peak_mps2: float = 0.0
-    ramp_s: float = 1.0
+    ramp_s: float | None = None
 
     def __post_init__(self) -> None:
         check_positive(self, "duration_s")
         if not (math.isfinite(self.peak_mps2) and self.peak_mps2 >= 0):
             raise InputError("maneuver peak_mps2 must be >= 0 (direction comes from kind), "
                              f"got {self.peak_mps2!r}")
-        if self.kind not in ("bump", "cruise") and not (0 < self.ramp_s <= self.duration_s / 2):
+        if self.kind in ("bump", "cruise"):
+            if self.ramp_s is not None:
+                shape = "one sine period over duration_s" if self.kind == "bump" else "no acceleration"
+                raise InputError(f"maneuver ramp_s: a {self.kind} has no ramp (its shape: {shape}); leave "
+                                 "ramp_s out")
+            return
+        if self.ramp_s is None:
+            object.__setattr__(self, "ramp_s", 1.0)
+        if not (0 < self.ramp_s <= self.duration_s / 2):
             raise InputError(
                 f"maneuver ramp_s must be in (0, duration_s / 2] = (0, {self.duration_s / 2}], "
                 f"got {self.ramp_s!r}"

@@ -63,7 +63,7 @@ from workbench.tuning.storage import (
     open_storage,
     storage_failure,
 )
-from workbench.workers import one_blas_thread
+from workbench.workers import MAX_JOBS, check_jobs, one_blas_thread
 
 __all__ = ["MAX_JOBS", "MAX_TRIALS", "ROBUSTNESS_DRAWS", "TuneRun", "best_feasible", "check_counts",
            "check_output", "is_feasible", "load_spec", "robust_best", "run_tuning", "tuning_folder",
@@ -80,24 +80,15 @@ def load_spec(path: str | Path) -> TuneSpec:
 
 
 MAX_TRIALS = 1_000_000
-MAX_JOBS = 64
-WORKER_MEMORY_B = 256 * 2**20
-"""What one worker process may need (about 130 MB measured on the reference studies), x2."""
 POLL_S = 0.5
 """How often a worker with nothing to start looks again (the live trials fill the total)."""
 
 
 def check_counts(trials: int | None, jobs: int) -> None:
     """One ``InputError`` unless ``--trials`` and ``--jobs`` are in range for this machine."""
-    from workbench.budget import available_memory_bytes
-
     if trials is not None and not 1 <= trials <= MAX_TRIALS:
         raise InputError(f"--trials must be in 1..{MAX_TRIALS:,}, got {trials}")
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-    most = max(1, min(MAX_JOBS, 4 * cores, available_memory_bytes() // WORKER_MEMORY_B))
-    if not 1 <= jobs <= most:
-        raise InputError(f"--jobs must be in 1..{most} on this machine ({cores} cores; each worker "
-                         f"needs up to {WORKER_MEMORY_B >> 20} MB), got {jobs}")
+    check_jobs(jobs)
 
 
 def check_output(spec: TuneSpec, out_dir: Path, storage: str | None = None, force: bool = False) -> None:
