@@ -17,14 +17,21 @@ from dataclasses import dataclass
 import numpy as np
 
 from workbench import budget
-from workbench.chain import RunFigures, Verdict, at_control_period, check_command, check_realisation
+from workbench.chain import (
+    RunFigures,
+    Verdict,
+    at_control_period,
+    check_command,
+    check_realisation,
+    pose_ranges,
+)
 from workbench.cueing.base import CueingAlgorithm, CueingResult
 from workbench.errors import InputError
 from workbench.evaluation.fidelity import lag_bound
 from workbench.evaluation.limits import LimitCheck, RunningLimits
 from workbench.evaluation.perception import Perceiver, perception_code_path, tilt_rate_above
 from workbench.evaluation.running import Comparison, FidelityFigures, PerceptionFigures, Stream
-from workbench.platforms.base import DOFS, Platform, Realisation
+from workbench.platforms.base import Platform, Realisation
 from workbench.sources.motion import MotionSignal
 from workbench.stopping import check_stop
 from workbench.study import Study
@@ -157,7 +164,7 @@ class _Evaluation:
             "fidelity": Comparison(s["desired"], s["felt"], dt, change=True),
             "vehicle_fidelity": Comparison(s["vehicle"], s["felt"], dt),
             "perception": Comparison(s["vehicle_perceived"], s["perceived"], dt, thresholds=thresholds)}
-        self.ranges = {key: np.array([[np.inf, -np.inf]] * 6) for key in ("commanded", "made")}
+        self.ranges: dict[str, dict[str, list[float]]] = {}
         self.tilt_above = np.zeros(2)
         self.perceivers = self.rests = None
         self.count, self.code_path, self.notes, self.diagnostics = 0, {}, (), []
@@ -193,9 +200,9 @@ class _Evaluation:
         for comparison in self.comparisons.values():
             comparison.update()
         for key, pose in (("commanded", real.commanded_pose), ("made", real.pose)):
-            values, r = np.hstack([pose.position_m, pose.euler_rad]), self.ranges[key]
-            np.minimum(r[:, 0], values.min(axis=0), out=r[:, 0])
-            np.maximum(r[:, 1], values.max(axis=0), out=r[:, 1])
+            part, before = pose_ranges(pose), self.ranges.get(key)
+            self.ranges[key] = part if before is None else {
+                d: [min(before[d][0], lo), max(before[d][1], hi)] for d, (lo, hi) in part.items()}
         self.tilt_above += np.count_nonzero(tilt_rate_above(model, cue.channels["tilt_euler_rate_radps"]),
                                             axis=0)
         self.count += 1
@@ -209,8 +216,6 @@ class _Evaluation:
         n, model = self.signal.n_samples, self.study.perception
         code_path = {**self.code_path, "perception": perception_code_path(model, self.signal.period_s),
                      "run": how}
-        ranges = {key: {d: [float(lo), float(hi)] for d, (lo, hi) in zip(DOFS, r, strict=True)}
-                  for key, r in self.ranges.items()}
         perception = PerceptionSummary(self.comparisons["perception"].figures(),
                                        {"roll": float(self.tilt_above[0] / n),
                                         "pitch": float(self.tilt_above[1] / n)})
@@ -218,4 +223,4 @@ class _Evaluation:
                           self.platform.merged_diagnostics(self.diagnostics),
                           self.limits.result(), self.comparisons["fidelity"].figures(),
                           self.comparisons["vehicle_fidelity"].figures(), perception,
-                          RunFigures(ranges, {}, None, {}))
+                          RunFigures(self.ranges, {}, None, {}))

@@ -55,13 +55,14 @@ class PerceptionFigures(FidelityFigures):
 
 class Stream:
     """One (n, 6) series of a run, block by block (``feed``, in time order; the last block may
-    be shorter than ``bound``, the others not): the current block less the first block's mean
-    (``shift``), its sums, extremes and the transforms ``cross_correlation`` takes of it, and the
-    samples next to the boundaries the delays need. ``bound``: the delays' lag bound [samples]."""
+    be shorter than ``bound``, the others not): the current block as given (``values``) and less
+    the first block's mean (``block``, less ``shift``), its sums, extremes and the transforms
+    ``cross_correlation`` takes of it, and the samples next to the boundaries the delays need.
+    ``bound``: the delays' lag bound [samples]."""
 
     def __init__(self, bound: int):
         self.bound, self.n = bound, 0
-        self.shift = self.block = self.head = self.tail = self.before = None
+        self.shift = self.values = self.block = self.head = self.tail = self.before = None
         self.total, self.squares, self.changes = np.zeros(6), np.zeros(6), np.zeros(6)
         self.highest, self.lowest = np.full(6, -np.inf), np.full(6, np.inf)
         self._last = None
@@ -72,7 +73,7 @@ class Stream:
         x = np.asarray(x, dtype=float)
         if self.shift is None:
             self.shift = x.mean(axis=0)
-        block = x - self.shift
+        self.values, block = x, x - self.shift
         self.before = self.tail   # the run's last samples before this block, where there are any
         ending = block if self.tail is None or len(block) >= self.bound else np.vstack([self.tail, block])
         self.block, self.tail = block, ending[len(ending) - self.bound:]
@@ -128,7 +129,7 @@ class Comparison:
     def update(self) -> None:
         d, r, bound = self.d.block, self.r.block, self.d.bound
         self.products = self.products + np.einsum("ij,ij->j", d, r)
-        v, s = d + self.d.shift, r + self.r.shift
+        v, s = self.d.values, self.r.values
         error = s - v
         self.errors = self.errors + np.einsum("ij,ij->j", error, error)
         if self.thresholds is not None:

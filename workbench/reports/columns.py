@@ -1,7 +1,7 @@
 """Named numeric columns written as CSV (timeseries.csv, lap.csv): compiled where a C++ compiler
 is found (``csv_rows.cpp``, blocks of rows formatted on every core), else numpy's ``savetxt``; the
 same bytes either way, written a block of rows at a time (no (N, columns) copy of a long run's
-series)."""
+series). And the names of timeseries.csv's columns, which its writer and the plots share."""
 
 from __future__ import annotations
 
@@ -15,8 +15,10 @@ from pathlib import Path
 import numpy as np
 
 from workbench import native
+from workbench.evaluation.fidelity import AXES
 
-__all__ = ["DIGITS", "append_columns", "write_columns", "write_header"]
+__all__ = ["DIGITS", "append_columns", "axis_names", "cue_names", "pose_names", "write_columns",
+           "write_header"]
 
 DIGITS = 10
 """Significant digits of every value ("%.10g")."""
@@ -32,6 +34,27 @@ def _library() -> ctypes.CDLL | None:
         lib.wb_csv_rows.argtypes = [ctypes.c_int64, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int64,
                                     ctypes.c_int64, ctypes.c_int, ctypes.c_char_p, ctypes.c_int64]
     return lib
+
+
+def cue_names(tag: str) -> list[str]:
+    """timeseries.csv's names of the cues ``tag``, ``AXES`` order: f{x,y,z}_{tag}_mps2 [m/s^2],
+    w{x,y,z}_{tag}_radps [rad/s]."""
+    return [f"{a}_{tag}_{'mps2' if a[0] == 'f' else 'radps'}" for a in AXES]
+
+
+def pose_names(tag: str) -> list[str]:
+    """timeseries.csv's names of the pose ``tag`` ("": the pose made), in DOF order: x{_tag}_m,
+    y, z [m], roll{_tag}_rad, pitch, yaw [rad]."""
+    suffix = f"_{tag}" if tag else ""
+    return [f"{d}{suffix}_{'m' if j < 3 else 'rad'}"
+            for j, d in enumerate(("x", "y", "z", "roll", "pitch", "yaw"))]
+
+
+def axis_names(axis, tag: str) -> tuple[str, str, str]:
+    """timeseries.csv's names of an ``evaluation.limits.Axis``'s position, velocity and
+    acceleration ``tag`` ("": the motion made), e.g. l1_m, l1_mps, l1_mps2 or q1_ref_rad, ..."""
+    stem = f"{axis.symbol}_{tag}" if tag else axis.symbol
+    return tuple(f"{stem}_{axis.unit}{rate}" for rate in ("", "ps", "ps2"))
 
 
 def write_columns(path: Path, columns: dict[str, np.ndarray]) -> None:

@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 
 from workbench.evaluation.fidelity import AXES, UNITS
+from workbench.reports.columns import axis_names, cue_names, pose_names
 
-__all__ = ["Series", "ThinnedSeries", "cue_grid", "cue_names", "figure", "plot_names", "save", "thinned",
-           "write_plots"]
+__all__ = ["Series", "ThinnedSeries", "cue_grid", "figure", "plot_names", "save", "thinned", "write_plots"]
 
 _SOLID = {"lw": 1.2}
 MAX_POINTS = 4000
@@ -117,11 +117,6 @@ def save(fig, path: Path, dpi: int = 110) -> None:
     fig.savefig(path, dpi=dpi)
 
 
-def cue_names(tag: str) -> list[str]:
-    """The timeseries.csv columns of cues ``tag`` (``reports.run_report.cue_columns``), ``AXES`` order."""
-    return [f"{a[0]}{a[1]}_{tag}_{'mps2' if a[0] == 'f' else 'radps'}" for a in AXES]
-
-
 def _cues(series, tag: str) -> list[tuple[np.ndarray, np.ndarray]]:
     return [series.line(name) for name in cue_names(tag)]
 
@@ -164,11 +159,10 @@ def _pose(result, series, path: Path) -> None:
     """Position and orientation of the rider's reference point, commanded and made."""
     fig, axes = figure(3, 2, sharex=True, figsize=(11, 7))
     labels = ("x [m]", "y [m]", "z [m]", "roll [deg]", "pitch [deg]", "yaw [deg]")
-    for j, (dof, label) in enumerate(zip(("x", "y", "z", "roll", "pitch", "yaw"), labels, strict=True)):
+    for j, label in enumerate(labels):
         ax = axes[j % 3, j // 3]
-        unit = "m" if j < 3 else "rad"
-        for tag, name, style in (("_cmd", "commanded", _DASHED), ("", "made", _SOLID)):
-            t, values = series.line(f"{dof}{tag}_{unit}")
+        for tag, name, style in (("cmd", "commanded", _DASHED), ("", "made", _SOLID)):
+            t, values = series.line(pose_names(tag)[j])
             ax.plot(t, values if j < 3 else np.degrees(values), label=name, **style)
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
@@ -182,8 +176,9 @@ def _pose(result, series, path: Path) -> None:
 def _path(result, series, path: Path) -> None:
     """The reference point's path in the horizontal plane (as seed 000 Fig. 3(a))."""
     fig, ax = figure(figsize=(6, 6))
-    for tag, style, label in (("_cmd", "--", "commanded"), ("", "-", "made")):
-        ax.plot(series.strided(f"x{tag}_m"), series.strided(f"y{tag}_m"), style, label=label)
+    for tag, style, label in (("cmd", "--", "commanded"), ("", "-", "made")):
+        x, y, *_ = pose_names(tag)
+        ax.plot(series.strided(x), series.strided(y), style, label=label)
     ax.plot([0], [0], "k+", ms=12)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x [m] (base frame)")
@@ -205,11 +200,11 @@ def _axes(result, series, path: Path) -> None:
     unit = platform.axes[0].unit
     shown = "deg" if unit == "rad" else unit
     fig, axes = figure(3, 1, sharex=True, figsize=(9, 8))
-    rows = (("", "position", f"from neutral [{shown}]"), ("ps", "velocity", f"velocity [{shown}/s]"),
-            ("ps2", "acceleration", f"acceleration [{shown}/s²]"))
-    for ax, (rate, kind, label) in zip(axes, rows, strict=True):
+    rows = (("position", f"from neutral [{shown}]"), ("velocity", f"velocity [{shown}/s]"),
+            ("acceleration", f"acceleration [{shown}/s²]"))
+    for k, (ax, (kind, label)) in enumerate(zip(axes, rows, strict=True)):
         for axis in platform.axes:
-            t, values = series.line(f"{axis.symbol}_{axis.unit}{rate}")
+            t, values = series.line(axis_names(axis, "")[k])
             offset = axis.rest if kind == "position" else 0.0
             (line,) = ax.plot(t, _shown(values - offset, unit), lw=1.0, label=axis.name)
             lim = axis.limits
@@ -258,9 +253,9 @@ def _tracking(result, series, path: Path) -> None:
     fig, axes = figure(n + 1, 1, sharex=True, figsize=(9, 2.2 * (n + 1)))
     for j, axis in enumerate(platform.axes):
         ax = axes[j]
-        for tag, style, label in (("_ref", {"lw": 1.0, "ls": "--"}, "reference"),
+        for tag, style, label in (("ref", {"lw": 1.0, "ls": "--"}, "reference"),
                                   ("", {"lw": 1.2}, platform.axis_kind)):
-            t, values = series.line(f"{axis.symbol}{tag}_{axis.unit}")
+            t, values = series.line(axis_names(axis, tag)[0])
             ax.plot(t, values - axis.rest, label=label, **style)
         for bound in (axis.limits.min_position, axis.limits.max_position):
             ax.axhline(bound - axis.rest, color="k", ls=":", lw=0.8)

@@ -18,7 +18,14 @@ from workbench.evaluation.fidelity import ROTATION_DOF, UNITS
 from workbench.evaluation.perception import PerceptionModel, PerceptionResult
 from workbench.optimal.objective import OBJECTIVE_DEFINITION, against_optimum, objective_terms
 from workbench.platforms.base import DOFS
-from workbench.reports.columns import append_columns, write_columns, write_header
+from workbench.reports.columns import (
+    append_columns,
+    axis_names,
+    cue_names,
+    pose_names,
+    write_columns,
+    write_header,
+)
 from workbench.reports.output import atomic_directory
 from workbench.reports.plots import Series, ThinnedSeries, plot_names, write_plots
 from workbench.sources.motion import MotionSignal
@@ -130,27 +137,21 @@ def _write_report(folder: Path, result, series, extra: dict | None, markdown_ext
 
 
 def cue_columns(tag: str, cues: np.ndarray) -> dict[str, np.ndarray]:
-    """(N, 6) cues as columns f{x,y,z}_{tag}_mps2 and w{x,y,z}_{tag}_radps."""
-    cols = {f"f{axis}_{tag}_mps2": cues[:, j] for j, axis in enumerate("xyz")}
-    cols.update({f"w{axis}_{tag}_radps": cues[:, 3 + j] for j, axis in enumerate("xyz")})
-    return cols
+    """(N, 6) cues as columns f{x,y,z}_{tag}_mps2 and w{x,y,z}_{tag}_radps (``cue_names``)."""
+    return {name: cues[:, j] for j, name in enumerate(cue_names(tag))}
 
 
 def _pose_columns(tag: str, pose) -> dict[str, np.ndarray]:
-    suffix = f"_{tag}" if tag else ""
-    cols = {f"{d}{suffix}_m": pose.position_m[:, j] for j, d in enumerate("xyz")}
-    cols.update({f"{d}{suffix}_rad": pose.euler_rad[:, j] for j, d in enumerate(DOFS[3:])})
-    return cols
+    values = [*pose.position_m.T, *pose.euler_rad.T]
+    return dict(zip(pose_names(tag), values, strict=True))
 
 
 def _axis_columns(platform, tag: str, motion) -> dict[str, np.ndarray]:
     cols = {}
-    suffix = f"_{tag}" if tag else ""
     for j, axis in enumerate(platform.axes):
-        u = axis.unit
-        for values, unit in ((motion.position, u), (motion.velocity, f"{u}ps"),
-                             (motion.acceleration, f"{u}ps2")):
-            cols[f"{axis.symbol}{suffix}_{unit}"] = values[:, j]
+        rates = (motion.position, motion.velocity, motion.acceleration)
+        for name, values in zip(axis_names(axis, tag), rates, strict=True):
+            cols[name] = values[:, j]
     return cols
 
 
