@@ -495,6 +495,39 @@ def _repeated_writer(out: str, tag: str, exchange: bool, n: int, results) -> Non
     results.put(outcome)
 
 
+def test_a_check_between_two_swaps_is_not_fooled_by_a_reused_inode(tmp_path, monkeypatch):
+    """What the racing writers' test once met in CI: the check listed p0's output, a swap put t0's
+    in before its marker was read, and a second swap put p0's files back in a new folder that took
+    the first one's freed inode (ext4 gives it at once). That folder passed for the one listed, and
+    p0's files were called foreign to t0's marker. The folder being checked is now held open, so its
+    inode is not reused; the check sees the swaps and reads again."""
+    out = tmp_path / "out"
+
+    def write(tag):
+        with atomic_directory(out, "run", tag) as tmp:
+            _write(tmp, tag, n=5)
+
+    write("p0")
+    first, real, swaps = os.stat(out).st_ino, output.read_marker, []
+
+    def swapped_meanwhile(folder):
+        if swaps:  # the writes' own checks, and the check's reads after the swaps
+            return real(folder)
+        swaps.append("t0")
+        write("t0")
+        marker = real(folder)
+        for _ in range(20):  # p0's files again, until its folder has the first one's inode
+            swaps.append("p0")
+            write("p0")
+            if os.stat(out).st_ino == first:
+                break
+        return marker
+
+    monkeypatch.setattr(output, "read_marker", swapped_meanwhile)
+    check_destination(out, "run", "x")
+    assert swaps[0] == "t0" and len(swaps) > 1 and read_marker(out)["study"] == "p0"
+
+
 @pytest.mark.parametrize("exchange", [True, False], ids=["renameat2", "two_renames"])
 def test_writers_racing_on_one_folder_all_succeed_one_after_the_other(exchange, tmp_path, monkeypatch):
     """Two threads and two processes write one folder over and over (the audit: 242 of 600 writes

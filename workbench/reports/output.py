@@ -161,12 +161,34 @@ def _identity(path: Path):
     return st.st_dev, st.st_ino, stat.S_ISDIR(st.st_mode)
 
 
+@contextmanager
+def _pinned(final: Path) -> Iterator[tuple | None]:
+    """The identity of the folder at ``final`` (as ``_identity``), held open while the check reads
+    it: a swap that removes it then cannot free its inode for a folder swapped in next, which would
+    pass for the one read."""
+    try:
+        fd = os.open(final, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    except OSError:  # absent, not a folder, unreadable, or folders cannot be opened (Windows)
+        yield _identity(final)
+        return
+    try:
+        st = os.fstat(fd)
+        yield st.st_dev, st.st_ino, stat.S_ISDIR(st.st_mode)
+    finally:
+        os.close(fd)
+
+
 def _check_once(final: Path, kind: str, study: str | None, force: bool, settled: bool = False) -> None:
+    with _pinned(final) as before:
+        _check_pinned(final, before, kind, study, force, settled)
+
+
+def _check_pinned(final: Path, before: tuple | None, kind: str, study: str | None, force: bool,
+                  settled: bool) -> None:
     def same_folder() -> None:
         if not settled and _identity(final) != before:
             raise _Moved
 
-    before = _identity(final)
     if before is not None and not before[2]:
         raise InputError(f"{final}: output path exists and is not a folder; give another --out")
     _check_parent(final)
