@@ -120,7 +120,7 @@ def test_a_refusal_in_a_later_block_names_the_run_s_sample(tmp_path):
     with pytest.raises(InputError) as parts:
         run_in_blocks(study, block_samples=700)
     assert str(parts.value) == str(whole.value)
-    assert int(re.search(r"at sample (\d+):", str(whole.value)).group(1)) > 700
+    assert int(re.search(r"at sample (\d+) ", str(whole.value)).group(1)) > 700
 
 
 def test_the_files_of_a_run_in_blocks_are_the_whole_run_s(tmp_path, monkeypatch):

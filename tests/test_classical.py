@@ -2,6 +2,7 @@
 
 import dataclasses
 import math
+import re
 
 import numpy as np
 import pytest
@@ -144,6 +145,8 @@ def test_a_sustained_forward_cue_beyond_1_g_is_refused_naming_the_horizontal_cue
     the lateral cue over g cos(pitch), reaches 2; the message says the horizontal cue as a whole
     is too large (the lateral one alone is not)."""
     signal = _step_signal(f_dev=(0.995 * G, 0.2 * G, 0.0), duration_s=10.0)
-    with pytest.raises(InputError, match=r"roll needs asin\(.*\) at sample \d+: the sustained horizontal "
-                       r"cue \(forward and lateral together\) is beyond 1 g"):
+    with pytest.raises(InputError, match=r"roll needs asin\(.*\) at sample (\d+) \(t = (.*) s\): the "
+                       r"sustained horizontal cue \(forward and lateral together\) is beyond 1 g") as refused:
         ClassicalWashout(_params()).run(signal)
+    sample, t_s = re.search(r"at sample (\d+) \(t = (.*) s\)", str(refused.value)).groups()
+    assert t_s == f"{signal.t_s[int(sample)]:.3f}"   # where in the drive

@@ -243,18 +243,18 @@ def _freqresp(num, den, omega: float) -> complex:
     return complex(np.polyval(num, s) / np.polyval(den, s))
 
 
-def _check_asin(u: np.ndarray, i0: int) -> None:
+def _check_asin(u: np.ndarray, i0: int, t_s: np.ndarray) -> None:
     """InputError at the first sample where the tilt's asin arguments u (n, 2: pitch, roll; the
-    run's samples i0 ..) reach 1 in size. Roll's is the lateral cue over g cos(pitch), so it
-    reaches 1 where the forward and lateral cues together reach g: the message says so, as a
-    forward cue alone may be the cause."""
+    run's samples i0 .., at times t_s (n,)) reach 1 in size, with its time (where in the drive).
+    Roll's is the lateral cue over g cos(pitch), so it reaches 1 where the forward and lateral
+    cues together reach g: the message says so, as a forward cue alone may be the cause."""
     beyond = np.abs(u) >= 1.0
     if beyond.any():
         k, j = divmod(int(np.argmax(beyond.ravel())), 2)   # the first sample, pitch before roll
         raise InputError(
-            f"tilt coordination: {('pitch', 'roll')[j]} needs asin({u[k, j]:.3f}) at sample {i0 + k}: the "
-            "sustained horizontal cue (forward and lateral together) is beyond 1 g; lower the "
-            "specific-force scale or set cueing.tilt.max_angle_rad")
+            f"tilt coordination: {('pitch', 'roll')[j]} needs asin({u[k, j]:.3f}) at sample {i0 + k} "
+            f"(t = {t_s[k]:.3f} s): the sustained horizontal cue (forward and lateral together) is "
+            "beyond 1 g; lower the specific-force scale or set cueing.tilt.max_angle_rad")
 
 
 class ClassicalWashout(CueingAlgorithm):
@@ -286,7 +286,7 @@ class ClassicalWashout(CueingAlgorithm):
 
         out = {name: y[:, part] for name, part in cs.OUTPUTS.items()}
         if self.params.tilt.mode == "exact":
-            _check_asin(out["tilt_asin_arguments"], i0)
+            _check_asin(out["tilt_asin_arguments"], i0, t_s)
         motion = PlatformMotion(t_s, *(out[k] for k in (
             "position_m", "velocity_mps", "acceleration_mps2", "euler_rad", "euler_rate_radps",
             "euler_acc_radps2")))
