@@ -34,6 +34,7 @@ import threading
 from pathlib import Path
 
 from workbench.errors import InputError
+from workbench.progress import listening
 from workbench.stopping import interruptible
 
 __all__ = ["main"]
@@ -58,7 +59,8 @@ def _run(args: argparse.Namespace) -> int:
     study = load_study(args.study)
     out = Path(args.out) if args.out else Path("results") / study.name
     check_destination(out, "run", study.name, args.force, study.files())  # before the simulation
-    with interruptible():   # a Ctrl-C inside CasADi stops it too (SWIG may swallow the exception)
+    # a Ctrl-C inside CasADi stops it too (SWIG may swallow the exception)
+    with interruptible(), listening(_progress):
         result = run_and_write(study, out, force=args.force, plots=not args.no_plots, progress=_progress)
     verdict = "PASS" if result.passed else "FAIL"
     kind = result.platform.axis_kind
@@ -309,7 +311,7 @@ def _compare(args: argparse.Namespace) -> int:
         raise InputError(f"compare: study names must differ, got {', '.join(names)}")
     out = Path(args.out) if args.out else Path("results") / ("compare-" + "-vs-".join(names))
     check_destination(out, "compare", None, args.force, tuple(f for s in studies for f in s.files()))
-    with interruptible():
+    with interruptible(), listening(_progress):
         results = [run_study(s) for s in studies]
     write_comparison(results, out, force=args.force)
     print(f"compared {', '.join(names)}; wrote {out}/ (report.md, comparison.json, plots)")

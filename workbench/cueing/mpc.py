@@ -72,6 +72,7 @@ from workbench.optimal.stage import (
     planned_command,
     planned_in_joints,
 )
+from workbench.progress import Ticker
 from workbench.sources.motion import GRAVITY_MPS2, MotionSignal
 from workbench.steps import InPlaceCall, StepLoop
 from workbench.stopping import check_stop
@@ -375,6 +376,7 @@ class MpcCueing(CueingAlgorithm):
             return u_plan + du, ok
 
         seconds = np.zeros(total)
+        tick = Ticker(total, "samples cued by MPC")
         for k in range(total):
             check_stop()                   # a Ctrl-C that CasADi swallowed ends the run here
             t0 = time.perf_counter()
@@ -403,6 +405,7 @@ class MpcCueing(CueingAlgorithm):
             # sample, the grid's stages move up one and a stage at rest is appended
             second = u_plan[nu:2 * nu]
             u_plan = np.concatenate([second, u_plan[nu:]] if r > 1 else [u_plan[nu:], np.zeros(nu)])
+            tick(k + 1)
         return self._result(signal, stage, states, fallback, iterated, seconds, cues)
 
     def _targets(self, signal, cues):
