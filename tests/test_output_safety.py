@@ -495,12 +495,15 @@ def _repeated_writer(out: str, tag: str, exchange: bool, n: int, results) -> Non
     results.put(outcome)
 
 
-def test_a_check_between_two_swaps_is_not_fooled_by_a_reused_inode(tmp_path, monkeypatch):
+@pytest.mark.parametrize("appeared", [False, True], ids=["held", "appeared_after_the_open"])
+def test_a_check_between_two_swaps_is_not_fooled_by_a_reused_inode(appeared, tmp_path, monkeypatch):
     """What the racing writers' test once met in CI: the check listed p0's output, a swap put t0's
     in before its marker was read, and a second swap put p0's files back in a new folder that took
     the first one's freed inode (ext4 gives it at once). That folder passed for the one listed, and
     p0's files were called foreign to t0's marker. The folder being checked is now held open, so its
-    inode is not reused; the check sees the swaps and reads again."""
+    inode is not reused; the check sees the swaps and reads again. ``appeared``: the check's open
+    found no folder, one that came just after (a write, or the two renames of a swap): it is not
+    held, so the check starts again."""
     out = tmp_path / "out"
 
     def write(tag):
@@ -524,8 +527,33 @@ def test_a_check_between_two_swaps_is_not_fooled_by_a_reused_inode(tmp_path, mon
         return marker
 
     monkeypatch.setattr(output, "read_marker", swapped_meanwhile)
+    if appeared:
+        real_open, opens = os.open, []
+
+        def open_before_it_came(path, *args, **kw):
+            if Path(path) == out and not opens:
+                opens.append(path)
+                raise FileNotFoundError(errno.ENOENT, "No such file or directory", str(path))
+            return real_open(path, *args, **kw)
+
+        monkeypatch.setattr(os, "open", open_before_it_came)
     check_destination(out, "run", "x")
     assert swaps[0] == "t0" and len(swaps) > 1 and read_marker(out)["study"] == "p0"
+    assert not appeared or opens
+
+
+def test_an_output_path_in_a_loop_of_links_or_past_a_closed_folder_is_refused_in_one_line(tmp_path,
+                                                                                          monkeypatch):
+    (tmp_path / "a").symlink_to(tmp_path / "b")
+    (tmp_path / "b").symlink_to(tmp_path / "a")
+    with pytest.raises(InputError, match=r"a: output path is a loop of symbolic links|a: cannot read"):
+        check_destination(tmp_path / "a", "run", "x")
+    closed = tmp_path / "closed" / "out"
+    real = Path.is_symlink
+    monkeypatch.setattr(Path, "is_symlink", lambda p: (_ for _ in ()).throw(
+        PermissionError(errno.EACCES, "Permission denied", str(p))) if p == closed else real(p))
+    with pytest.raises(InputError, match=r"out: cannot read the output path \(Permission denied\); give"):
+        check_destination(closed, "run", "x")
 
 
 @pytest.mark.parametrize("exchange", [True, False], ids=["renameat2", "two_renames"])

@@ -106,12 +106,19 @@ def read_marker(folder: Path) -> dict | None:
 
 def _real(final: Path) -> Path:
     """``final``, or the folder a symbolic link ``final`` points to (the link is the user's)."""
-    if final.is_symlink():
+    try:
+        if not final.is_symlink():
+            return final
         target = final.resolve()
-        if not target.is_dir():
-            raise InputError(f"{final}: output path is a symbolic link to no folder; give another --out")
-        return target
-    return final
+        folder = target.is_dir()
+    except OSError as exc:   # a parent folder that cannot be searched
+        raise InputError(f"{final}: cannot read the output path ({_reason(exc)}); give another --out"
+                         ) from None
+    except RuntimeError:     # Python before 3.13 says so of a loop
+        raise InputError(f"{final}: output path is a loop of symbolic links; give another --out") from None
+    if not folder:
+        raise InputError(f"{final}: output path is a symbolic link to no folder; give another --out")
+    return target
 
 
 def _check_parent(final: Path) -> None:
@@ -162,24 +169,34 @@ def _identity(path: Path):
 
 
 @contextmanager
-def _pinned(final: Path) -> Iterator[tuple | None]:
+def _pinned(final: Path, settled: bool) -> Iterator[tuple | None]:
     """The identity of the folder at ``final`` (as ``_identity``), held open while the check reads
     it: a swap that removes it then cannot free its inode for a folder swapped in next, which would
-    pass for the one read."""
+    pass for the one read. A folder that appears between a failed open and the look at the path
+    is not held: ``_Moved`` (unless ``settled``), to be opened on the next try."""
     try:
-        fd = os.open(final, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
-    except OSError:  # absent, not a folder, unreadable, or folders cannot be opened (Windows)
-        yield _identity(final)
+        fd = os.open(final, os.O_RDONLY | os.O_DIRECTORY) if hasattr(os, "O_DIRECTORY") else None
+        absent = False
+    except OSError as exc:   # absent, not a folder, or unreadable (then read as before, not held)
+        fd, absent = None, isinstance(exc, FileNotFoundError)
+    if fd is None:
+        seen = _identity(final)
+        if absent and seen is not None and seen[2] and not settled:
+            raise _Moved
+        yield seen
         return
     try:
-        st = os.fstat(fd)
+        try:
+            st = os.fstat(fd)
+        except OSError as exc:
+            raise InputError(f"{final}: cannot read the output folder ({_reason(exc)})") from None
         yield st.st_dev, st.st_ino, stat.S_ISDIR(st.st_mode)
     finally:
         os.close(fd)
 
 
 def _check_once(final: Path, kind: str, study: str | None, force: bool, settled: bool = False) -> None:
-    with _pinned(final) as before:
+    with _pinned(final, settled) as before:
         _check_pinned(final, before, kind, study, force, settled)
 
 
@@ -211,8 +228,8 @@ def _check_pinned(final: Path, before: tuple | None, kind: str, study: str | Non
     foreign = _foreign(final, marker, listed) if marker and marker["kind"] not in (None, "tune") else []
     same_folder()  # what was read is the folder at ``final``, not one a swap moved away meanwhile
     if not writable and not settled and (os.access(final, os.W_OK | os.X_OK) or _identity(final) != before):
-        # a swap between the reads: a folder renamed away and back by then (its inode reused) passes
-        # same_folder, but the path check above met no folder there, which is never writable
+        # a swap between the reads: the path met no folder when its access was read (a folder not
+        # held open, whose inode a folder swapped in reused, passes same_folder)
         raise _Moved
     if not writable:
         raise InputError(f"{final}: the output folder is not writable; give another --out")
