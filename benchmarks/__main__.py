@@ -46,12 +46,20 @@ from workbench.tracking import RuckigTracker
 ROOT = Path(__file__).resolve().parents[1]
 
 
+TIMING_S = 2.0
+"""``_best_time`` repeats a call until it has timed it this long [s] (at most 50 times): the least
+of many calls of 60 ms is what the code takes once the shared machine leaves it alone, where
+the least of three was up to 40 % above it."""
+
+
 def _best_time(fn, repeat=3):
-    best = float("inf")
-    for _ in range(repeat):
+    """The least time [s] of at least ``repeat`` calls of ``fn``, repeated up to ``TIMING_S``."""
+    best, spent, count = float("inf"), 0.0, 0
+    while count < repeat or (spent < TIMING_S and count < 50):
         t0 = time.perf_counter()
         fn()
-        best = min(best, time.perf_counter() - t0)
+        took = time.perf_counter() - t0
+        best, spent, count = min(best, took), spent + took, count + 1
     return best
 
 
