@@ -38,6 +38,7 @@ import numpy as np
 import ruckig
 
 from benchmarks.baseline import run_chain
+from workbench.allocator import keep_freed_memory
 from workbench.chain import run_study
 from workbench.evaluation.limits import AxisLimits
 from workbench.study import load_study
@@ -123,6 +124,8 @@ def _repeated(one, minutes: float):
 _LONG_RUN = """
 import json, resource, shutil, sys, tempfile, time
 from pathlib import Path
+from workbench.allocator import keep_freed_memory
+keep_freed_memory()   # as the command does
 from benchmarks.__main__ import _paper_study, _repeated
 from workbench.blocks import run_in_blocks
 from workbench.chain import run_study
@@ -287,6 +290,8 @@ def bench_cms(baseline_seconds_of_input: float) -> dict:
 _CSV_RUN = """
 import contextlib, json, resource, sys, time
 from workbench import budget
+from workbench.allocator import keep_freed_memory
+keep_freed_memory()   # as the command does
 from workbench.blocks import goes_in_blocks, run_in_blocks
 from workbench.chain import run_study
 from workbench.study import load_study
@@ -690,6 +695,7 @@ def main() -> None:
     parser.add_argument("--only", metavar="NAMES",
                         help="comma-separated rows to measure; the others keep their results.json entries")
     args = parser.parse_args()
+    keep_freed_memory()   # the commands' allocator (workbench.cli.main), for every row and baseline
     table = _rows(args.quick)
     names = list(table) if args.only is None else args.only.split(",")
     unknown = [n for n in names if n not in table]

@@ -489,8 +489,10 @@ def _terminated(signum, frame):
 
 
 def main(argv: list[str] | None = None) -> int:
+    from workbench.allocator import keep_freed_memory
     from workbench.native import NativeUnavailable
 
+    keep_freed_memory()
     args = _parser().parse_args(argv)
     main_thread = threading.current_thread() is threading.main_thread()
     # SIGTERM (a kill, a job scheduler) unwinds like Ctrl-C, so that temporary folders are removed

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from workbench.allocator import keep_freed_memory
 from workbench.chain import run_study
 from workbench.evaluation.fidelity import AXES
 from workbench.sources.maneuvers import sinusoid
@@ -138,6 +139,7 @@ _WORKER: dict = {}
 
 
 def _start_worker(study: Study) -> None:
+    keep_freed_memory()
     _WORKER["study"], _WORKER["platform"] = study, study.platform.build()
 
 

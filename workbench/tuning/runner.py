@@ -37,6 +37,7 @@ from typing import Any
 
 import optuna
 
+from workbench.allocator import keep_freed_memory
 from workbench.errors import InputError
 from workbench.reports.output import claim_directory
 from workbench.stopping import (
@@ -317,6 +318,7 @@ def _run_trials(study: optuna.Study, objective, total: int, deadline: float | No
 def _worker(spec_path: str, out_dir: str, url: str | None, total: int, deadline: float | None,
             parent_pid: int) -> None:
     """One worker process of ``--jobs J`` (started with SIGINT ignored: ``block_stop_signals``)."""
+    keep_freed_memory()
     with StopSignals(handled=(signal.SIGTERM,), ignored=(signal.SIGINT,)) as stop:
         unblock_stop_signals()
         die_with_parent(parent_pid)
