@@ -6,8 +6,8 @@ allocated and freed again and again. glibc serves blocks above its mmap threshol
 start, raised only as large blocks are freed) with fresh mappings, and gives back the heap's top
 beyond its trim threshold, so each new array is faulted in and zeroed by the kernel page by page:
 about 1,900 page faults and a tenth of the time of the default study's run at 1 kHz. Raising
-both thresholds once lets freed blocks be reused: the process keeps at most ``TRIM_THRESHOLD_B``
-more than it holds.
+both thresholds once lets freed blocks be reused; the heap keeps up to ``TRIM_THRESHOLD_B`` of
+freed memory at its top for that.
 """
 
 from __future__ import annotations
