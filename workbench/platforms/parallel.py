@@ -34,9 +34,8 @@ from workbench.tracking.ruckig_tracker import RuckigTracker
 from workbench.tracking.servo import apply_servo
 from workbench.tracking.spec import TrackingSpec, parse_actuator_limits, parse_tracking
 
-__all__ = ["MAX_SIZE_M", "LegKinematics", "ParallelPlatform", "ParallelPlatformSpec", "PlatformTrajectory",
+__all__ = ["LegKinematics", "ParallelPlatform", "ParallelPlatformSpec", "PlatformTrajectory",
            "check_joints", "check_sizes"]
-
 
 
 def check_joints(name: str, points, count: int) -> np.ndarray:

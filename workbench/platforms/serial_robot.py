@@ -63,8 +63,6 @@ Vec3 = tuple[float, float, float]
 Vec6 = tuple[float, float, float, float, float, float]
 
 
-MAX_LINK_M = MAX_SIZE_M
-"""The longest link or offset a robot geometry may give [m] (``config.MAX_SIZE_M``)."""
 MAX_IK_PERIOD_S = 0.1
 """The longest control period of the robot's IK loop [s] (KUKA's RSI: 4 or 12 ms)."""
 MIN_ARM_M = 0.05
@@ -88,9 +86,9 @@ class SerialRobotGeometry:
     def __post_init__(self) -> None:
         check_positive(self, "axis2_height_m", "a1_m", "a2_m", "d4_m", "d6_m")
         for name in ("axis2_height_m", "a1_m", "a2_m", "a3_m", "d4_m", "d6_m", "home_head_height_m"):
-            check_range(self, name, -MAX_LINK_M, MAX_LINK_M)
+            check_range(self, name, -MAX_SIZE_M, MAX_SIZE_M)
         for name in ("a2_m", "d4_m"):   # the upper arm and the forearm carry the reach
-            check_range(self, name, MIN_ARM_M, MAX_LINK_M)
+            check_range(self, name, MIN_ARM_M, MAX_SIZE_M)
 
 
 # Joint limits (docs/reference.md §1): position ranges of the CMS MPC code where given, else the data

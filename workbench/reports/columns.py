@@ -16,6 +16,7 @@ import numpy as np
 
 from workbench import native
 from workbench.evaluation.fidelity import AXES
+from workbench.platforms.base import DOFS
 
 __all__ = ["DIGITS", "append_columns", "axis_names", "cue_names", "pose_names", "write_columns",
            "write_header"]
@@ -46,8 +47,7 @@ def pose_names(tag: str) -> list[str]:
     """timeseries.csv's names of the pose ``tag`` ("": the pose made), in DOF order: x{_tag}_m,
     y, z [m], roll{_tag}_rad, pitch, yaw [rad]."""
     suffix = f"_{tag}" if tag else ""
-    return [f"{d}{suffix}_{'m' if j < 3 else 'rad'}"
-            for j, d in enumerate(("x", "y", "z", "roll", "pitch", "yaw"))]
+    return [f"{d}{suffix}_{'m' if j < 3 else 'rad'}" for j, d in enumerate(DOFS)]
 
 
 def axis_names(axis, tag: str) -> tuple[str, str, str]:
